@@ -1,4 +1,11 @@
 //! clampd, the daemon: the cyclic engine (start-up, SYNC, PDO exchange, controller step) and the
-//! real-time service around it.
-//!
-//! Not yet implemented: see the project's simulation and daemon issues.
+//! real-time service around it (configuration, real-time loop, operator interface, faults, logs,
+//! telemetry).
+
+pub mod config;
+pub mod ctl;
+pub mod engine;
+pub mod logging;
+pub mod rt;
+pub mod service;
+pub mod telemetry;
