@@ -1,0 +1,355 @@
+#!/usr/bin/env bash
+# The vcan hardware-in-the-loop (HIL) harness: runs the HIL tests over real SocketCAN on vcan0..vcan7.
+#
+# Usage: scripts/hil.sh [test-binary-or-command ...]
+#   No arguments: builds the HIL test executables (`cargo test -p vcan_tests --features hil --test 'hil*'
+#   --no-run --message-format=json`) and runs each with --test-threads=1.
+#   Arguments: each argument is one command (a test executable, or a shell command such as
+#   "candump -n 1 vcan0"); Rust test executables get --test-threads=1 appended.
+#
+# Path (a): the kernel has vcan (robot PC, laptop): creates vcan0..vcan7 natively and runs the tests.
+# Path (b): it has not (this project's CI machines): boots a QEMU guest with Debian's kernel, exports the
+#   host root read-only over 9p, chroots into it, creates vcan0..vcan7 there and runs the host's own
+#   executables; results come back through a writable 9p export, the serial log and isa-debug-exit.
+# Neither possible: fails and says what is missing. It never passes by skipping.
+#
+# Environment:
+#   CLAMPD_HIL_MODE=auto|native|qemu   (default auto: native when the kernel has vcan)
+#   CLAMPD_HIL_TEST_TIMEOUT=300        seconds per test command
+#   CLAMPD_HIL_GUEST_TIMEOUT=840       seconds for the whole guest run (boot + all tests)
+#   CLAMPD_HIL_ACCEL=tcg               QEMU accelerator (KVM was seen hanging during boot here)
+#   CLAMPD_HIL_KERNEL=<version>        e.g. 6.1.0-58-amd64 (default: what linux-image-amd64 depends on)
+#   CLAMPD_HIL_MEM=1024 CLAMPD_HIL_SMP=2
+set -euo pipefail
+
+repo=$(cd "$(dirname "$0")/.." && pwd)
+cd "$repo"
+target=${CARGO_TARGET_DIR:-$repo/target}
+case "$target" in /*) ;; *) target=$repo/$target ;; esac
+hil=$target/hil
+hil_src=$repo/vcan_tests/hil
+mode=${CLAMPD_HIL_MODE:-auto}
+test_timeout=${CLAMPD_HIL_TEST_TIMEOUT:-300}
+guest_timeout=${CLAMPD_HIL_GUEST_TIMEOUT:-840}
+accel=${CLAMPD_HIL_ACCEL:-tcg}
+mem=${CLAMPD_HIL_MEM:-1024}
+smp=${CLAMPD_HIL_SMP:-2}
+t_start=$(date +%s)
+
+say() { echo "hil: $*" >&2; }
+die() {
+    echo "hil: FAILED: $*" >&2
+    echo "HIL summary: not run: $*" >&2
+    exit 1
+}
+elapsed() { echo $(($(date +%s) - t_start)); }
+is_root() { [ "$(id -u)" = 0 ]; }
+
+# Installs Debian packages when missing (root only). Arguments: pairs of command and package.
+apt_updated=0
+ensure_tools() {
+    local missing_pkgs=() missing_cmds=()
+    while [ $# -gt 0 ]; do
+        local cmd=$1 pkg=$2
+        shift 2
+        if ! command -v "$cmd" >/dev/null 2>&1 && ! [ -x "$cmd" ]; then
+            missing_pkgs+=("$pkg")
+            missing_cmds+=("$cmd")
+        fi
+    done
+    [ ${#missing_pkgs[@]} -eq 0 ] && return 0
+    if ! is_root || ! command -v apt-get >/dev/null 2>&1; then
+        die "missing ${missing_cmds[*]} (Debian packages: ${missing_pkgs[*]}); run as root on Debian to install them"
+    fi
+    say "installing ${missing_pkgs[*]}"
+    apt_update
+    DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends "${missing_pkgs[@]}" >&2 ||
+        die "apt-get install ${missing_pkgs[*]} failed"
+}
+apt_update() {
+    if [ "$apt_updated" = 0 ]; then
+        apt-get update >&2 || die "apt-get update failed"
+        apt_updated=1
+    fi
+}
+
+# --- 1. what to run -----------------------------------------------------------------------------
+commands=()
+is_rust_test() { [[ "$1" =~ -[0-9a-f]{16}$ ]]; }
+if [ $# -gt 0 ]; then
+    for arg in "$@"; do
+        first=${arg%% *}
+        if is_rust_test "$first" && [[ "$arg" != *--test-threads* ]]; then
+            arg="$arg --test-threads=1"
+        fi
+        commands+=("$arg")
+    done
+else
+    say "building the HIL test executables"
+    json=$(cargo test -p vcan_tests --features hil --test 'hil*' --no-run --message-format=json) ||
+        die "cargo could not build the HIL tests"
+    # One JSON object a line; keep the executables of test targets named hil*.
+    mapfile -t exes < <(printf '%s\n' "$json" |
+        grep '"reason":"compiler-artifact"' |
+        grep -E '"kind":\["test"\]' |
+        grep -E '"name":"hil[^"]*"' |
+        sed -n 's/.*"executable":"\([^"]*\)".*/\1/p')
+    [ ${#exes[@]} -gt 0 ] || die "cargo built no HIL test executables (vcan_tests/tests/hil*.rs)"
+    for exe in "${exes[@]}"; do
+        commands+=("$exe --test-threads=1")
+    done
+fi
+say "${#commands[@]} command(s) to run"
+
+# can-utils are used by the tests on both paths (candump, canplayer, cansend).
+ensure_tools candump can-utils canplayer can-utils cansend can-utils timeout coreutils
+
+# Python CANopen node for the interop test: use an installed `canopen`, otherwise install it (with
+# python-can) into target/hil/python, which the guest sees through the read-only host root too.
+python=$(command -v python3 || true)
+pydeps=$hil/python
+if [ -n "$python" ]; then
+    python=$("$python" -c 'import sys; print(sys.executable)')
+    if ! PYTHONPATH=$pydeps "$python" -c 'import canopen, can' 2>/dev/null; then
+        say "installing canopen and python-can into $pydeps"
+        mkdir -p "$pydeps"
+        "$python" -m pip install --quiet --target "$pydeps" canopen python-can >&2 ||
+            die "pip install canopen python-can failed (the interop test needs them)"
+    fi
+else
+    die "python3 is missing (the CANopen interop test runs python canopen)"
+fi
+
+mkdir -p "$hil/runs"
+stamp=$(date -u +%Y%m%dT%H%M%SZ)-$$
+run=$hil/runs/$stamp
+mkdir -p "$run"
+ln -sfn "$run" "$hil/last"
+# Keep the five newest runs.
+find "$hil/runs" -mindepth 1 -maxdepth 1 -type d | sort | head -n -5 | xargs -r rm -rf
+printf '%s\n' "${commands[@]}" > "$run/commands"
+{
+    printf 'export CLAMPD_HIL_TEST_TIMEOUT=%q\n' "$test_timeout"
+    printf 'export CLAMPD_HIL_PYTHON=%q\n' "$python"
+    printf 'export PYTHONPATH=%q\n' "$pydeps${PYTHONPATH:+:$PYTHONPATH}"
+    printf 'export CLAMPD_HIL_REPO=%q\n' "$repo"
+    printf 'export CLAMPD_HIL_RESULTS=%q\n' "$run"
+    printf 'export RUST_BACKTRACE=1\n'
+} > "$run/env"
+
+# --- 2. native vcan? -----------------------------------------------------------------------------
+native_vcan() {
+    # Every interface already there (a robot PC set up by its administrator)?
+    local i ok=1
+    for i in 0 1 2 3 4 5 6 7; do
+        [ -e "/sys/class/net/vcan$i" ] || ok=0
+    done
+    [ "$ok" = 1 ] && return 0
+    is_root || return 1
+    command -v ip >/dev/null 2>&1 || return 1
+    modprobe vcan 2>/dev/null || true
+    if ip link add dev clampdprobe0 type vcan 2>/dev/null; then
+        ip link delete dev clampdprobe0
+        return 0
+    fi
+    return 1
+}
+
+run_native() {
+    say "kernel has vcan: running natively"
+    sh "$hil_src/setup-vcan.sh" 8 >&2 || die "could not set up vcan0..vcan7 (needs root or CAP_NET_ADMIN)"
+    set +e
+    (
+        # shellcheck disable=SC1091
+        . "$run/env"
+        CLAMPD_HIL_PATH=native sh "$hil_src/run-tests.sh" "$run"
+    )
+    status=$?
+    set -e
+    echo "$status" > "$run/guest-status"
+}
+
+# --- 3. QEMU guest -------------------------------------------------------------------------------
+# Modules of Debian's kernel, in load order (no modules.dep is shipped in the initramfs: load by path).
+modules=(
+    net/can/can.ko
+    net/can/can-raw.ko
+    drivers/net/can/dev/can-dev.ko
+    drivers/net/can/vcan.ko
+    drivers/virtio/virtio_ring.ko
+    drivers/virtio/virtio.ko
+    drivers/virtio/virtio_pci_modern_dev.ko
+    drivers/virtio/virtio_pci_legacy_dev.ko
+    drivers/virtio/virtio_pci.ko
+    fs/netfs/netfs.ko
+    fs/fscache/fscache.ko
+    net/9p/9pnet.ko
+    net/9p/9pnet_virtio.ko
+    fs/9p/9p.ko
+)
+
+kernel_version() {
+    if [ -n "${CLAMPD_HIL_KERNEL:-}" ]; then
+        echo "$CLAMPD_HIL_KERNEL"
+        return
+    fi
+    local v
+    v=$(apt-cache depends linux-image-amd64 2>/dev/null | sed -n 's/.*Depends: linux-image-\([0-9].*-amd64\)$/\1/p' | head -n1)
+    if [ -z "$v" ] && is_root; then
+        apt_update
+        v=$(apt-cache depends linux-image-amd64 2>/dev/null | sed -n 's/.*Depends: linux-image-\([0-9].*-amd64\)$/\1/p' | head -n1)
+    fi
+    if [ -z "$v" ]; then
+        # Offline: fall back to the newest cached kernel.
+        v=$(find "$hil" -maxdepth 1 -type d -name 'kernel-*' -printf '%f\n' 2>/dev/null | sed 's/^kernel-//' | sort -V | tail -n1)
+    fi
+    [ -n "$v" ] || die "cannot tell which Debian kernel to use (apt-cache depends linux-image-amd64 names none; set CLAMPD_HIL_KERNEL)"
+    echo "$v"
+}
+
+# Downloads linux-image-<version> with apt-get download and keeps vmlinuz and the modules above.
+fetch_kernel() {
+    local ver=$1 dir=$hil/kernel-$1
+    if [ -f "$dir/vmlinuz" ] && [ -f "$dir/complete" ]; then
+        return 0
+    fi
+    say "fetching Debian kernel $ver (cached in $dir)"
+    local tmp
+    tmp=$(mktemp -d "$hil/fetch.XXXXXX")
+    (cd "$tmp" && apt-get download "linux-image-$ver" >&2) || {
+        rm -rf "$tmp"
+        die "apt-get download linux-image-$ver failed (network? apt-get update?)"
+    }
+    local members=("./boot/vmlinuz-$ver")
+    local m
+    for m in "${modules[@]}"; do
+        members+=("./lib/modules/$ver/kernel/$m")
+    done
+    dpkg-deb --fsys-tarfile "$tmp"/linux-image-*.deb | tar -x -C "$tmp" "${members[@]}" ||
+        die "linux-image-$ver lacks a module the guest needs (one of ${modules[*]})"
+    rm -rf "$dir"
+    mkdir -p "$dir/modules"
+    mv "$tmp/boot/vmlinuz-$ver" "$dir/vmlinuz"
+    for m in "${modules[@]}"; do
+        mv "$tmp/lib/modules/$ver/kernel/$m" "$dir/modules/"
+    done
+    rm -rf "$tmp"
+    touch "$dir/complete"
+}
+
+# Builds the busybox initramfs (cached by a hash of everything that goes into it).
+build_initrd() {
+    local ver=$1 kdir=$hil/kernel-$1 busybox
+    busybox=$(command -v busybox)
+    local key
+    key=$( {
+        echo "$ver"
+        printf '%s\n' "${modules[@]}"
+        cat "$hil_src/init.sh"
+        sha256sum "$busybox"
+    } | sha256sum | cut -c1-16)
+    initrd=$hil/initrd-$ver-$key.gz
+    [ -f "$initrd" ] && return 0
+    say "building the initramfs $initrd"
+    local tmp
+    tmp=$(mktemp -d "$hil/initrd.XXXXXX")
+    mkdir -p "$tmp"/{bin,dev,proc,sys,host,tmp,modules}
+    cp "$busybox" "$tmp/bin/busybox"
+    ln -s busybox "$tmp/bin/sh"
+    cp "$hil_src/init.sh" "$tmp/init"
+    chmod 755 "$tmp/init"
+    local m
+    : > "$tmp/modules/order"
+    for m in "${modules[@]}"; do
+        cp "$kdir/modules/$(basename "$m")" "$tmp/modules/"
+        basename "$m" >> "$tmp/modules/order"
+    done
+    if is_root; then
+        mknod "$tmp/dev/console" c 5 1
+    fi
+    (cd "$tmp" && find . | cpio -o -H newc --quiet | gzip -1 > "$initrd.part")
+    mv "$initrd.part" "$initrd"
+    rm -rf "$tmp"
+}
+
+run_qemu() {
+    ensure_tools qemu-system-x86_64 qemu-system-x86 cpio cpio ip iproute2 dpkg-deb dpkg \
+        apt-get apt
+    # A static busybox (ldd fails on a static executable): the initramfs has no libc.
+    if ! command -v busybox >/dev/null 2>&1 || ldd "$(command -v busybox)" >/dev/null 2>&1; then
+        if is_root; then
+            say "installing busybox-static"
+            apt_update
+            DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends busybox-static >&2 ||
+                die "apt-get install busybox-static failed"
+        else
+            die "a static busybox is missing (Debian package busybox-static)"
+        fi
+    fi
+    local ver
+    ver=$(kernel_version)
+    fetch_kernel "$ver"
+    build_initrd "$ver"
+    case "$repo$run" in *' '*) die "the repository path must not contain spaces (it goes on the kernel command line)" ;; esac
+    local t_boot
+    t_boot=$(date +%s)
+    say "booting the QEMU guest (kernel $ver, accel $accel); serial log: $run/serial.log"
+    set +e
+    timeout --kill-after=10 "$guest_timeout" qemu-system-x86_64 \
+        -accel "$accel" -cpu max -m "$mem" -smp "$smp" \
+        -display none -monitor none -no-reboot -nic none \
+        -chardev "stdio,id=con,signal=off,logfile=$run/serial.log" -serial chardev:con \
+        -kernel "$hil/kernel-$ver/vmlinuz" -initrd "$initrd" \
+        -append "console=ttyS0 panic=-1 quiet loglevel=3 clampd.job=$hil_src/guest-job.sh clampd.results=$run" \
+        -virtfs local,path=/,mount_tag=host,security_model=none,readonly=on,multidevs=remap \
+        -virtfs "local,path=$run,mount_tag=results,security_model=none,multidevs=remap" \
+        -device isa-debug-exit,iobase=0xf4,iosize=0x04 </dev/null
+    local qrc=$?
+    set -e
+    say "guest ran $(($(date +%s) - t_boot)) s"
+    if [ "$qrc" = 124 ] || [ "$qrc" = 137 ]; then
+        die "the guest did not finish within ${guest_timeout}s (serial log: $run/serial.log)"
+    fi
+    local file_status=""
+    [ -f "$run/guest-status" ] && file_status=$(cat "$run/guest-status")
+    if [ $((qrc % 2)) = 1 ]; then
+        local port_status=$(((qrc - 1) / 2))
+        if [ -n "$file_status" ] && [ "$file_status" != "$port_status" ]; then
+            die "guest exit status disagrees: result file $file_status, isa-debug-exit $port_status"
+        fi
+        status=$port_status
+        return 0
+    fi
+    if [ -n "$file_status" ]; then
+        status=$file_status
+        return 0
+    fi
+    die "the guest stopped without reporting a result (qemu exit $qrc; serial log: $run/serial.log)"
+}
+
+case "$mode" in
+    native) native_vcan || die "CLAMPD_HIL_MODE=native but the kernel has no vcan (modprobe vcan failed)" ;;
+    qemu | auto) ;;
+    *) die "CLAMPD_HIL_MODE must be auto, native or qemu, not '$mode'" ;;
+esac
+
+# run_native and run_qemu set $status (the tests' exit status); harness failures exit through die.
+status=1
+if [ "$mode" = native ] || { [ "$mode" = auto ] && native_vcan; }; then
+    run_native
+else
+    [ "$mode" = auto ] && say "kernel has no vcan (socket(AF_CAN) unsupported here): using a QEMU guest"
+    if ! command -v apt-get >/dev/null 2>&1 && ! command -v qemu-system-x86_64 >/dev/null 2>&1; then
+        die "the kernel has no vcan and qemu-system-x86_64 is missing (no apt-get to install it)"
+    fi
+    run_qemu
+fi
+
+summary="(no summary: see $run)"
+[ -f "$run/summary" ] && summary=$(cat "$run/summary")
+echo "$summary"
+if [ -f "$run/status" ]; then
+    grep -v '\] PASS in' "$run/status" >&2 || true
+fi
+echo "hil: results in $run (exit $status, total $(elapsed) s)"
+exit "$status"
