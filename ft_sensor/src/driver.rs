@@ -1,0 +1,544 @@
+//! The master-side driver: two TPDOs per cycle in, W_i (pad applies to object, pad frame) out.
+//!
+//! Per cycle (allocation-free): feed every frame of the cycle with [`FtDriver::accept`], then call
+//! [`FtDriver::finish_cycle`] with the sensor's orientation from forward kinematics. The chain is
+//!
+//! 1. pair TPDO1 and TPDO2 by sample counter; report missing halves, mismatches, skipped samples;
+//! 2. check the device's fault byte and saturation bits, and the INT16 rails;
+//! 3. counts → SI with the scales and the calibration matrix ([`Calibration::counts_to_si`]),
+//!    reject non-finite channels;
+//! 4. subtract the bias b (the sensor's true offset) and the tool's weight W_g(R) at the current
+//!    orientation: W_o = W_s − b − W_g(R), the object's wrench on the pad;
+//! 5. W_i = X · W_o with X from [`crate::compensation::object_on_pad_to_wi`]: the wrench the pad applies to the object, in
+//!    the pad frame, about the pad origin (the W_i of W_c = [W_1; W_2] in eq. (2) and (12));
+//! 6. optional first-order low-pass.
+
+use crate::calibration::Calibration;
+use crate::compensation::{
+    BiasSource, Compensator, GRAVITY_BASE, TareState, ToolLoad, validate_isometry,
+};
+use crate::condition::{Condition, Conditions};
+use crate::error::{Error, Result};
+use crate::filter::LowPass;
+use crate::ids::{Channel, SensorId, Tpdo};
+use crate::profile::{
+    RawCounts, Sample, StateFlags, Tpdo1, Tpdo2, classify_cob_id, combine, decode_tpdo1,
+    decode_tpdo2, tpdo1_cob_id, tpdo2_cob_id,
+};
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6};
+
+/// Default stale limit: 3 cycles (3 ms at 1 kHz) without a new sample counter.
+pub const DEFAULT_STALE_AFTER_CYCLES: u32 = 3;
+
+/// Driver configuration. Build with [`DriverConfig::urdf_default`] and override fields; checked by
+/// [`DriverConfig::validate`] (called by [`FtDriver::new`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriverConfig {
+    /// Which sensor (side and node); every condition carries it.
+    pub sensor: SensorId,
+    /// Pad mass and centre of mass in the sensor frame (from `control::model`'s `tool_inertial`).
+    pub tool: ToolLoad,
+    /// Pose of the pad frame in the sensor frame (p_sensor = T · p_pad), the URDF's `*_pad_mount` origin.
+    pub sensor_to_pad: Isometry3<f64>,
+    /// Gravity in the base frame, m/s². Default (0, 0, −9.81).
+    pub gravity: Vector3<f64>,
+    /// k: cycles without a new sample counter after which the reading is stale (≥ 1). Default 3.
+    pub stale_after_cycles: u32,
+    /// Optional low-pass cutoff, Hz. Default `None` (no filter).
+    pub filter_cutoff_hz: Option<f64>,
+    /// Cycle time Δt, s (the SYNC period). Default 0.001.
+    pub cycle_time: f64,
+}
+
+impl DriverConfig {
+    /// Defaults taken from `config/robot/dual_arm.urdf`: pad 0.15 kg with its COM at (0, 0, −0.01) m
+    /// in the sensor frame, pad frame at (0, 0, −0.02) m rotated +90° about y (pad x = sensor −z);
+    /// gravity (0, 0, −9.81); stale after 3 cycles; no filter; 1 ms cycle.
+    pub fn urdf_default(sensor: SensorId) -> Self {
+        DriverConfig {
+            sensor,
+            tool: ToolLoad {
+                mass: 0.15,
+                com: Vector3::new(0.0, 0.0, -0.01),
+            },
+            sensor_to_pad: Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, -0.02),
+                UnitQuaternion::from_euler_angles(0.0, core::f64::consts::FRAC_PI_2, 0.0),
+            ),
+            gravity: GRAVITY_BASE,
+            stale_after_cycles: DEFAULT_STALE_AFTER_CYCLES,
+            filter_cutoff_hz: None,
+            cycle_time: 1e-3,
+        }
+    }
+
+    /// Checks every field; the error names the key and the value.
+    pub fn validate(&self) -> Result<()> {
+        self.tool.validate()?;
+        validate_isometry("sensor_to_pad", &self.sensor_to_pad)?;
+        for (key, value) in [
+            ("gravity.x", self.gravity.x),
+            ("gravity.y", self.gravity.y),
+            ("gravity.z", self.gravity.z),
+        ] {
+            if !value.is_finite() {
+                return Err(Error::InvalidConfig {
+                    key,
+                    value,
+                    reason: "must be finite (m/s^2)",
+                });
+            }
+        }
+        if self.stale_after_cycles == 0 {
+            return Err(Error::InvalidConfig {
+                key: "stale_after_cycles",
+                value: 0.0,
+                reason: "must be >= 1 cycle",
+            });
+        }
+        if !(self.cycle_time.is_finite() && self.cycle_time > 0.0) {
+            return Err(Error::InvalidConfig {
+                key: "cycle_time",
+                value: self.cycle_time,
+                reason: "must be finite and > 0 s",
+            });
+        }
+        if let Some(fc) = self.filter_cutoff_hz {
+            LowPass::new(fc, self.cycle_time)?;
+        }
+        Ok(())
+    }
+}
+
+/// One cycle's result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    /// W_i: the wrench the pad applies to the object, pad frame, about the pad origin, `[m; f]`,
+    /// filtered if configured. Held at the last usable value when `fresh` or `valid` is false.
+    pub wrench: Vector6<f64>,
+    /// W_o: the object's wrench on the pad (bias and tool weight removed), sensor frame, about the
+    /// sensor origin, `[m; f]`, unfiltered. Held like `wrench`.
+    pub contact_in_sensor: Vector6<f64>,
+    /// The calibrated reading W_s in SI, sensor frame, `[m; f]`, before bias and gravity.
+    pub raw: Vector6<f64>,
+    /// Raw counts of the last complete sample.
+    pub counts: RawCounts,
+    /// Sample counter of the last new sample, `None` before the first.
+    pub counter: Option<u8>,
+    /// A new sample was processed this cycle.
+    pub fresh: bool,
+    /// `wrench` can be used: the last new sample was usable and is at most k − 1 cycles old.
+    pub valid: bool,
+    /// Cycles since the last new sample (0 when fresh).
+    pub cycles_since_sample: u32,
+    /// The device's state byte of the last sample.
+    pub device_state: StateFlags,
+    /// Driver-side tare progress.
+    pub tare: TareState,
+    /// What happened this cycle.
+    pub conditions: Conditions,
+}
+
+impl Reading {
+    fn initial() -> Self {
+        Reading {
+            wrench: Vector6::zeros(),
+            contact_in_sensor: Vector6::zeros(),
+            raw: Vector6::zeros(),
+            counts: RawCounts::default(),
+            counter: None,
+            fresh: false,
+            valid: false,
+            cycles_since_sample: 0,
+            device_state: StateFlags::default(),
+            tare: TareState::Idle,
+            conditions: Conditions::default(),
+        }
+    }
+}
+
+/// Master-side driver of one F/T sensor. Owns no bus: the caller routes frames in (so one bus task
+/// can serve a drive and a sensor) and calls [`FtDriver::finish_cycle`] once per SYNC cycle.
+#[derive(Debug, Clone)]
+pub struct FtDriver {
+    config: DriverConfig,
+    calibration: Calibration,
+    compensator: Compensator,
+    device_flags: Option<StateFlags>,
+    filter: Option<LowPass>,
+    pending1: Option<Tpdo1>,
+    pending2: Option<Tpdo2>,
+    pair: Option<Sample>,
+    malformed: [Option<usize>; 2],
+    last_counter: Option<u8>,
+    cycles_since_sample: u32,
+    reading: Reading,
+}
+
+impl FtDriver {
+    /// A driver for the configured sensor with the calibration read from it (see [`crate::setup`]).
+    pub fn new(config: DriverConfig, calibration: Calibration) -> Result<Self> {
+        config.validate()?;
+        let filter = match config.filter_cutoff_hz {
+            Some(fc) => Some(LowPass::new(fc, config.cycle_time)?),
+            None => None,
+        };
+        Ok(FtDriver {
+            compensator: Compensator::new(config.tool, config.gravity, &config.sensor_to_pad)?,
+            config,
+            calibration,
+            device_flags: None,
+            filter,
+            pending1: None,
+            pending2: None,
+            pair: None,
+            malformed: [None; 2],
+            last_counter: None,
+            cycles_since_sample: 0,
+            reading: Reading::initial(),
+        })
+    }
+
+    /// The sensor this driver serves.
+    pub fn sensor(&self) -> SensorId {
+        self.config.sensor
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &DriverConfig {
+        &self.config
+    }
+
+    /// The calibration in use.
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+
+    /// COB-IDs of TPDO1 and TPDO2 (for the bus receive filter).
+    pub fn cob_ids(&self) -> [u16; 2] {
+        let n = self.config.sensor.node;
+        [tpdo1_cob_id(n), tpdo2_cob_id(n)]
+    }
+
+    /// Offers a received frame. Returns `true` if it was one of this sensor's TPDOs (consumed, even
+    /// when malformed), `false` if it belongs to someone else. Never panics, whatever the payload.
+    pub fn accept(&mut self, cob_id: u16, payload: &[u8]) -> bool {
+        match classify_cob_id(self.config.sensor.node, cob_id) {
+            Some(pdo) => {
+                self.on_tpdo(pdo, payload);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Feeds the payload of one of this sensor's TPDOs.
+    pub fn on_tpdo(&mut self, pdo: Tpdo, payload: &[u8]) {
+        match pdo {
+            Tpdo::First => match decode_tpdo1(payload) {
+                Ok(t1) => {
+                    self.pending1 = Some(t1);
+                    if let Some(Ok(s)) = self.pending2.map(|t2| combine(&t1, &t2)) {
+                        self.pair = Some(s);
+                    }
+                }
+                Err(_) => self.malformed[0] = Some(payload.len()),
+            },
+            Tpdo::Second => match decode_tpdo2(payload) {
+                Ok(t2) => {
+                    self.pending2 = Some(t2);
+                    if let Some(Ok(s)) = self.pending1.map(|t1| combine(&t1, &t2)) {
+                        self.pair = Some(s);
+                    }
+                }
+                Err(_) => self.malformed[1] = Some(payload.len()),
+            },
+        }
+    }
+
+    /// The wrench the tool's weight exerts on the sensor at orientation `base_r_sensor` (sensor
+    /// frame, about its origin, `[m; f]`).
+    pub fn predicted_tool_gravity(&self, base_r_sensor: &Rotation3<f64>) -> Vector6<f64> {
+        self.compensator.tool_gravity(base_r_sensor)
+    }
+
+    /// Ends the cycle: processes what arrived since the previous call. `base_r_sensor` is the
+    /// sensor frame's orientation in the base frame (from forward kinematics, this cycle); a
+    /// `UnitQuaternion` converts with `.into()` or [`FtDriver::finish_cycle_quat`].
+    pub fn finish_cycle(&mut self, base_r_sensor: &Rotation3<f64>) -> &Reading {
+        let sensor = self.config.sensor;
+        let r = &mut self.reading;
+        r.conditions.clear();
+        r.fresh = false;
+        for (slot, pdo) in self.malformed.iter_mut().zip([Tpdo::First, Tpdo::Second]) {
+            if let Some(len) = slot.take() {
+                r.conditions
+                    .push(Condition::MalformedTpdo { sensor, pdo, len });
+            }
+        }
+
+        let sample = self.pair.take();
+        let (p1, p2) = (self.pending1.take(), self.pending2.take());
+        if sample.is_none() {
+            match (p1, p2) {
+                (Some(a), Some(b)) => r.conditions.push(Condition::CounterMismatch {
+                    sensor,
+                    tpdo1: a.counter,
+                    tpdo2: b.counter,
+                }),
+                (Some(_), None) => r.conditions.push(Condition::MissingTpdo {
+                    sensor,
+                    pdo: Tpdo::Second,
+                }),
+                (None, Some(_)) => r.conditions.push(Condition::MissingTpdo {
+                    sensor,
+                    pdo: Tpdo::First,
+                }),
+                (None, None) => {
+                    r.conditions.push(Condition::MissingTpdo {
+                        sensor,
+                        pdo: Tpdo::First,
+                    });
+                    r.conditions.push(Condition::MissingTpdo {
+                        sensor,
+                        pdo: Tpdo::Second,
+                    });
+                }
+            }
+        }
+
+        let new_sample = sample.filter(|s| self.last_counter != Some(s.counter));
+        match new_sample {
+            Some(s) => {
+                if let Some(last) = self.last_counter {
+                    let missed = s.counter.wrapping_sub(last).wrapping_sub(1);
+                    if missed > 0 {
+                        r.conditions
+                            .push(Condition::SamplesSkipped { sensor, missed });
+                    }
+                }
+                self.last_counter = Some(s.counter);
+                self.cycles_since_sample = 0;
+                self.process_sample(&s, base_r_sensor);
+            }
+            None => {
+                self.cycles_since_sample = self.cycles_since_sample.saturating_add(1);
+                let r = &mut self.reading;
+                if self.cycles_since_sample >= self.config.stale_after_cycles {
+                    r.valid = false;
+                    r.conditions.push(Condition::Stale {
+                        sensor,
+                        cycles: self.cycles_since_sample,
+                        last_counter: self.last_counter,
+                    });
+                }
+            }
+        }
+        let r = &mut self.reading;
+        r.counter = self.last_counter;
+        r.cycles_since_sample = self.cycles_since_sample;
+        r.tare = self.compensator.tare_state();
+        &self.reading
+    }
+
+    /// [`FtDriver::finish_cycle`] with the orientation as a unit quaternion.
+    pub fn finish_cycle_quat(&mut self, base_q_sensor: &UnitQuaternion<f64>) -> &Reading {
+        let rot: Rotation3<f64> = (*base_q_sensor).into();
+        self.finish_cycle(&rot)
+    }
+
+    fn process_sample(&mut self, s: &Sample, base_r_sensor: &Rotation3<f64>) {
+        let sensor = self.config.sensor;
+        let r = &mut self.reading;
+        r.fresh = true;
+        r.counts = s.counts;
+        r.device_state = s.state;
+        let mut usable = true;
+        if !s.faults.is_ok() {
+            usable = false;
+            r.conditions.push(Condition::DeviceFault {
+                sensor,
+                faults: s.faults,
+            });
+        }
+        for channel in Channel::ALL {
+            let by_status = s.state.saturated(channel);
+            let at_rail = s.counts.at_rail(channel);
+            if by_status || at_rail {
+                usable = false;
+                r.conditions.push(Condition::Saturated {
+                    sensor,
+                    channel,
+                    by_status,
+                    at_rail,
+                });
+            }
+        }
+        let raw = self.calibration.counts_to_si(&s.counts);
+        for channel in Channel::ALL {
+            if !raw[channel.si_index()].is_finite() {
+                usable = false;
+                r.conditions.push(Condition::NonFinite { sensor, channel });
+            }
+        }
+        self.track_device_bias(s.state, usable, base_r_sensor);
+        if !usable {
+            self.reading.valid = false;
+            return;
+        }
+        let c = self.compensator.process(&raw, base_r_sensor);
+        let r = &mut self.reading;
+        r.raw = raw;
+        r.contact_in_sensor = c.contact_in_sensor;
+        r.wrench = match self.filter.as_mut() {
+            Some(f) if c.retared => {
+                f.reset_to(&c.wrench);
+                c.wrench
+            }
+            Some(f) => f.update(&c.wrench),
+            None => c.wrench,
+        };
+        r.valid = true;
+    }
+
+    /// Follows the device's tare and bias flags (0x2012:01 bits 6 and 7), see
+    /// [`Compensator::device_tare_finished`]: a device tare bakes the tool weight at the tare
+    /// orientation into the counts, which the driver's bias then undoes.
+    fn track_device_bias(
+        &mut self,
+        state: StateFlags,
+        usable: bool,
+        base_r_sensor: &Rotation3<f64>,
+    ) {
+        let prev = self.device_flags.replace(state);
+        let was_taring = prev.is_some_and(|p| p.tare_in_progress());
+        if state.tare_in_progress() {
+            if usable {
+                self.compensator
+                    .device_tare_sample(!was_taring, base_r_sensor);
+            }
+            return;
+        }
+        if was_taring && state.device_bias_active() {
+            if self.compensator.device_tare_finished()
+                && let Some(f) = self.filter.as_mut()
+            {
+                f.reset();
+            }
+        } else if prev.is_some_and(|p| p.device_bias_active()) && !state.device_bias_active() {
+            self.compensator.device_bias_cleared();
+        }
+    }
+
+    /// Starts a driver-side tare over the next `samples` usable samples (arms at rest; the
+    /// orientation may differ from the one used later). Bias and tool gravity do not double count:
+    /// each sample contributes W_s − W_g(R) at its own orientation.
+    pub fn start_tare(&mut self, samples: u32) -> Result<()> {
+        self.compensator.start_tare(self.config.sensor, samples)
+    }
+
+    /// Abandons a running tare; the previous bias stays.
+    pub fn cancel_tare(&mut self) {
+        self.compensator.cancel_tare();
+    }
+
+    /// Progress of the driver-side tare.
+    pub fn tare_state(&self) -> TareState {
+        self.compensator.tare_state()
+    }
+
+    /// The bias b subtracted from every reading (sensor frame, `[m; f]`, SI).
+    pub fn bias(&self) -> &Vector6<f64> {
+        self.compensator.bias()
+    }
+
+    /// Where the bias came from.
+    pub fn bias_source(&self) -> BiasSource {
+        self.compensator.bias_source()
+    }
+
+    /// Sets the bias explicitly (e.g. restored from a previous run).
+    pub fn set_bias(&mut self, bias: Vector6<f64>) {
+        self.compensator.set_bias(bias);
+    }
+
+    /// The SI compensation stage.
+    pub fn compensator(&self) -> &Compensator {
+        &self.compensator
+    }
+
+    /// The last cycle's reading.
+    pub fn reading(&self) -> &Reading {
+        &self.reading
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ids::{NodeId, Side};
+
+    fn cfg() -> DriverConfig {
+        DriverConfig::urdf_default(SensorId::new(Side::Left, NodeId::new(40).expect("node")))
+    }
+
+    #[test]
+    fn invalid_config_values_are_rejected_by_key() {
+        let mut c = cfg();
+        c.stale_after_cycles = 0;
+        assert!(matches!(
+            c.validate(),
+            Err(Error::InvalidConfig {
+                key: "stale_after_cycles",
+                ..
+            })
+        ));
+        let mut c = cfg();
+        c.filter_cutoff_hz = Some(-1.0);
+        assert!(matches!(
+            c.validate(),
+            Err(Error::InvalidConfig {
+                key: "filter_cutoff_hz",
+                ..
+            })
+        ));
+        let mut c = cfg();
+        c.gravity.z = f64::NAN;
+        assert!(matches!(
+            c.validate(),
+            Err(Error::InvalidConfig {
+                key: "gravity.z",
+                ..
+            })
+        ));
+        let mut c = cfg();
+        c.tool.com.y = f64::INFINITY;
+        assert!(matches!(
+            c.validate(),
+            Err(Error::InvalidConfig {
+                key: "tool.com.y",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn urdf_default_pad_x_is_sensor_minus_z() {
+        let c = cfg();
+        let x_in_sensor = c.sensor_to_pad.rotation * Vector3::x();
+        assert!((x_in_sensor - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn tare_rejects_zero_samples_and_overlapping_requests() {
+        let mut d = FtDriver::new(cfg(), Calibration::factory_default()).expect("valid");
+        assert!(matches!(
+            d.start_tare(0),
+            Err(Error::TareSampleCount { samples: 0, .. })
+        ));
+        d.start_tare(5).expect("first tare");
+        assert!(matches!(d.start_tare(5), Err(Error::TareInProgress { .. })));
+        d.cancel_tare();
+        assert_eq!(d.tare_state(), TareState::Idle);
+    }
+}
