@@ -2,5 +2,48 @@
 //!
 //! The rigid-body dynamics it shares with the emulated robot live in the `dynamics` crate
 //! (`control/dynamics/`), re-exported here as [`model`].
+//!
+//! | module | paper |
+//! |---|---|
+//! | [`observer`] | eq. (12): momentum observer, τ̂_ext and τ̂_l |
+//! | [`grasp`] | eq. (3)–(6): G, Ē, Q, velocity map |
+//! | [`object_admittance`] | eq. (8) (+ optional weight feed-forward) |
+//! | [`internal_force`] | eq. (9): optimal internal wrench (Clarabel) |
+//! | [`internal_admittance`] | eq. (10) PID and eq. (11) internal admittance |
+//! | [`joint_admittance`] | eq. (13) |
+//! | [`hqp`] | eq. (14)–(15) and the baselines |
+//! | [`controller`] | phases, commands, the per-cycle step |
+//!
+//! ```no_run
+//! use control::{Controller, ControllerConfig, Measurements, Command};
+//! let model = control::model::DualArmModel::dual_arm_from_urdf_file("config/robot/dual_arm.urdf")?;
+//! let mut ctl = Controller::new(model, ControllerConfig::default())?;
+//! ctl.command(Command::Clamp)?;
+//! # let m: Measurements = unimplemented!();
+//! let out = ctl.step(&m);
+//! let _targets = out.q_target;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+// Index loops over joints and contacts mirror the equations; iterator chains would hide them.
+#![allow(clippy::needless_range_loop)]
 
 pub use dynamics as model;
+
+pub mod config;
+pub mod controller;
+pub mod error;
+pub mod grasp;
+pub mod hqp;
+pub mod internal_admittance;
+pub mod internal_force;
+pub mod joint_admittance;
+pub mod object_admittance;
+pub mod observer;
+pub mod qp;
+pub mod types;
+
+pub use config::ControllerConfig;
+pub use controller::Controller;
+pub use error::{CommandError, ConfigError, ControlError};
+pub use types::{Command, Diagnostics, Flags, Measurements, Output, Phase};

@@ -1,0 +1,734 @@
+//! Controller configuration: every gain, limit, friction coefficient, pad size and rate, as data.
+//!
+//! [`ControllerConfig`] is a serde struct with a documented default for every field (`#[serde(default)]`:
+//! a TOML/JSON file only needs the keys it changes) and a [`ControllerConfig::validate`] that names the key
+//! and the bad value. Nothing invalid reaches the control loop: [`crate::Controller::new`] validates first.
+//!
+//! Vectors in the Cartesian parts use the project order **[angular; linear]** (CONVENTIONS.md), so a
+//! `[f64; 6]` stiffness is `[k_mx, k_my, k_mz, k_x, k_y, k_z]`. Per-joint arrays follow the joint order of
+//! CONVENTIONS.md (`left_j1..left_j7`, `right_j1..right_j7`).
+//!
+//! The paper gives no gains; the defaults and their justification are in `docs/controller.md`
+//! ("Gains").
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ConfigError;
+
+/// Number of actuated joints of the dual-arm robot.
+pub const NJ: usize = 14;
+
+/// Top-level controller configuration. See the field docs for units and defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Nominal control rate in Hz (default 1000, the paper's 1 ms cycle). Used for the nominal Δt of the
+    /// solvers' position bounds when a cycle's measured `dt` is rejected.
+    pub rate_hz: f64,
+    /// Largest accepted `Measurements::dt` in seconds (default 0.005 = 5 nominal cycles). A longer or
+    /// non-positive `dt` is an input fault.
+    pub max_dt: f64,
+    /// Names of the two contact frames in the URDF.
+    pub frames: FrameConfig,
+    /// Contact model for the internal-wrench optimization, eq. (9).
+    pub contact: ContactConfig,
+    /// Internal (squeeze) force: mode, PID of eq. (10), ramps.
+    pub internal_force: InternalForceConfig,
+    /// Object admittance, eq. (8).
+    pub object_admittance: ObjectAdmittanceConfig,
+    /// Internal admittance, eq. (11).
+    pub internal_admittance: InternalAdmittanceConfig,
+    /// Joint-space admittance for arm disturbances, eq. (13).
+    pub joint_admittance: JointAdmittanceConfig,
+    /// Momentum observer, eq. (12), and its friction model.
+    pub observer: ObserverConfig,
+    /// Inverse kinematics: HQP eq. (14)–(15) and the baselines.
+    pub hqp: HqpConfig,
+    /// Approach phase.
+    pub approach: ApproachConfig,
+    /// Squeeze phase.
+    pub squeeze: SqueezeConfig,
+    /// Release phase.
+    pub release: ReleaseConfig,
+    /// Grasp validity checks.
+    pub grasp: GraspConfig,
+    /// Input checks and fault reactions.
+    pub safety: SafetyConfig,
+}
+
+/// URDF frame names of the contacts Σ1 (left) and Σ2 (right).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FrameConfig {
+    /// Pad frame of arm 1 (default `left_pad`).
+    pub left_pad: String,
+    /// Pad frame of arm 2 (default `right_pad`).
+    pub right_pad: String,
+}
+
+/// Friction-cone approximation of eq. (9a).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConeModel {
+    /// Exact second-order cone ‖(f_y, f_z)‖ ≤ μ f_x (beyond the paper; the default).
+    Exact,
+    /// The paper's inscribed octagon: |f_y cos θ_k + f_z sin θ_k| ≤ μ cos(π/8) f_x, θ_k = kπ/4.
+    /// Conservative: never admits a force outside the exact cone.
+    Octagon,
+}
+
+/// Which internal-wrench components eq. (9) optimizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InternalComponents {
+    /// All six components of W_r are free (default): the optimizer may use internal tangential forces
+    /// and moments to balance asymmetric loads, which lowers the squeeze. Objective
+    /// ½ W_r,x² + ½ ε ‖W_r,(other)‖².
+    All,
+    /// The paper: only W_r,x is free, the other five are held at zero (their desired value).
+    NormalOnly,
+}
+
+/// Internal-force target mode, for the paper's comparison (Fig. 5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ForceMode {
+    /// Optimized internal wrench from eq. (9) (Fig. 5b; the default).
+    Optimized,
+    /// Constant squeeze `internal_force.constant_force` (Fig. 5a, 12 N in the paper).
+    Constant,
+}
+
+/// How joint velocities are computed from the task commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Redundancy {
+    /// The paper's strict two-level HQP, eq. (14)–(15) (default).
+    Hqp,
+    /// Baseline: classic null-space projection q̇ = J⁺ẋ_cmd + (I − J⁺J) q̇_c, then saturated.
+    /// No inequality handling.
+    NullSpace,
+    /// Baseline: one weighted QP min ‖J q̇ − ẋ_cmd‖² + w ‖q̇ − q̇_c‖² under the bounds (no strict priority).
+    WeightedQp,
+}
+
+/// Contact and friction parameters (eq. 9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ContactConfig {
+    /// Tangential friction coefficient μ used by the optimizer (default 0.15, the paper's safety value).
+    pub mu: [f64; 2],
+    /// Torsional friction coefficient λ in metres, |m_x| ≤ λ f_x (default 0.01 m, the paper's value).
+    pub lambda: [f64; 2],
+    /// Pad side length along the pad y axis δ_y in metres (default 0.045, the URDF pad).
+    pub pad_dy: [f64; 2],
+    /// Pad side length along the pad z axis δ_z in metres (default 0.045).
+    pub pad_dz: [f64; 2],
+    /// Smallest normal force per contact f_min in N (default 2.0): keeps the contact closed.
+    pub f_min: f64,
+    /// Largest normal force per contact f_max in N (default 80.0): finite bound; the optimization is
+    /// infeasible beyond it (flagged, target held at its last value).
+    pub f_max: f64,
+    /// Friction-cone model (default `exact`).
+    pub cone: ConeModel,
+    /// Optimized components (default `all`).
+    pub components: InternalComponents,
+    /// Regularization ε on the non-normal internal components in `all` mode (default 1e-3).
+    pub regularization: f64,
+}
+
+/// Internal-force loop: mode, PID eq. (10), ramps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InternalForceConfig {
+    /// Target mode at start-up (default `optimized`); switchable with `Command::SetForceMode`.
+    pub mode: ForceMode,
+    /// Squeeze in `constant` mode, N (default 12.0, the paper's Fig. 5a).
+    pub constant_force: f64,
+    /// Margin added to the optimal squeeze, N (default 1.0): the optimum sits on the cone boundary
+    /// for the *measured* W_a; the margin absorbs one cycle of load change.
+    pub optimal_margin: f64,
+    /// Floor of the optimized squeeze target, N (default 4.0): with a light or supported object the
+    /// optimum is near f_min; the floor keeps a grip that survives a sudden load while the loop reacts.
+    pub min_target: f64,
+    /// Proportional gain k_p of eq. (10), dimensionless (default 0.5).
+    pub kp: f64,
+    /// Integral gain k_i of eq. (10), 1/s (default 2.0).
+    pub ki: f64,
+    /// Velocity-feedback gain k_d of eq. (10), N·s/m (default 1000).
+    pub kd: f64,
+    /// Anti-windup bound of k_i ∫f̃ dt, N (default 10).
+    pub integral_limit: f64,
+    /// First-order filter time constant on the optimal target, s (default 0.01).
+    pub target_filter_tau: f64,
+}
+
+/// Object admittance eq. (8), in base-frame axes at the object frame origin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObjectAdmittanceConfig {
+    /// Stiffness K_a diagonal [N·m/rad ×3; N/m ×3] (default [20,20,20, 400,400,400]: a 10 N push moves
+    /// the object 2.5 cm, 1 N·m turns it 0.05 rad).
+    pub stiffness: [f64; 6],
+    /// Damping B_a diagonal [N·m·s/rad ×3; N·s/m ×3] (default [4,4,4, 80,80,80]: τ = B/K = 0.2 s).
+    pub damping: [f64; 6],
+    /// Feed the object weight, estimated while squeezing, forward (beyond the paper; default true):
+    /// removes the sag m g / K_a,z without reducing the compliance to real disturbances.
+    pub weight_feedforward: bool,
+    /// Time constant of the low-pass filter on W_a used for the weight estimate, s (default 0.05).
+    pub weight_filter_tau: f64,
+    /// Largest linear speed of the desired object pose x_a,d when a new pose is commanded, m/s (0.05).
+    pub max_pose_speed: f64,
+    /// Largest angular speed of x_a,d, rad/s (default 0.3).
+    pub max_pose_angular_speed: f64,
+    /// Largest distance between a commanded pose and the pose at clamp time, m (default 0.3).
+    pub max_pose_offset: f64,
+}
+
+/// Internal admittance eq. (11), in Σ1 axes ([angular; linear]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InternalAdmittanceConfig {
+    /// Stiffness K_r diagonal (default [50,50,50, 0,2000,2000]). K_r,x = 0: the normal direction is
+    /// force-controlled, the pad separation is free.
+    pub stiffness: [f64; 6],
+    /// Damping B_r diagonal (default [5,5,5, 3000,200,200]). B_r,x sets the force loop time constant
+    /// (B_r,x + k_d) / ((1 + k_p) k_contact) ≈ 50 ms for a 5·10⁴ N/m contact.
+    pub damping: [f64; 6],
+    /// Largest internal-motion speed |ẋ_r,c| linear part, m/s (default 0.05).
+    pub max_speed: f64,
+}
+
+/// Joint admittance eq. (13).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JointAdmittanceConfig {
+    /// Virtual inertia Λ_j per joint, kg·m² (default 0.5).
+    pub inertia: [f64; NJ],
+    /// Damping B_j per joint, N·m·s/rad (default 8).
+    pub damping: [f64; NJ],
+    /// Stiffness K_j per joint, N·m/rad (default 16: τ = B/K = 0.5 s, a 2 N·m push deflects 0.125 rad).
+    pub stiffness: [f64; NJ],
+    /// Dead band on |τ̂_l| per joint, N·m (default 0.3): model and friction errors below it do not
+    /// move the arms.
+    pub deadband: [f64; NJ],
+    /// Largest |q̇_c| per joint, rad/s (default 0.5).
+    pub max_velocity: f64,
+}
+
+/// Momentum observer eq. (12) and friction model τ_f = τ_c tanh(q̇ / v_s) + b q̇.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObserverConfig {
+    /// Observer gain K per joint, 1/s (default 50: time constant 20 ms).
+    pub gain: [f64; NJ],
+    /// Coulomb friction τ_c per joint, N·m (default 0: set from identification).
+    pub coulomb: [f64; NJ],
+    /// Viscous friction b per joint, N·m·s/rad (default 0).
+    pub viscous: [f64; NJ],
+    /// Velocity scale v_s of the smooth Coulomb term, rad/s (default 0.01).
+    pub coulomb_velocity: f64,
+    /// Cut-off of the low-pass on the finite-difference velocity (when `Measurements::qd` is None), Hz
+    /// (default 80).
+    pub velocity_cutoff_hz: f64,
+}
+
+/// Inverse kinematics settings (eq. 14–15) and solver tolerances.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HqpConfig {
+    /// Redundancy resolution at start-up (default `hqp`); switchable with `Command::SetRedundancy`.
+    pub redundancy: Redundancy,
+    /// Damping ρ of eq. (14) (default 1e-4).
+    pub rho: f64,
+    /// Weight w of the weighted-QP baseline (default 1e-2).
+    pub weighted_qp_weight: f64,
+    /// Fraction of the URDF velocity limits used as q̇_max (default 0.8).
+    pub velocity_scale: f64,
+    /// Margin inside the URDF position limits for the targets, rad (default 0.02).
+    pub position_margin: f64,
+    /// Clarabel iteration limit per solve (default 50).
+    pub max_iter: u32,
+    /// Clarabel gap and feasibility tolerances (default 1e-8).
+    pub tolerance: f64,
+}
+
+/// Approach phase: pads move along their normals until both touch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ApproachConfig {
+    /// Pad speed along its normal, m/s (default 0.02).
+    pub speed: f64,
+    /// Normal force that counts as contact, N (default 3.0).
+    pub contact_force: f64,
+    /// Largest travel per pad before the approach is aborted, m (default 0.15).
+    pub max_distance: f64,
+}
+
+/// Squeeze phase: ramp of the internal force target.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SqueezeConfig {
+    /// Ramp rate of the squeeze target, N/s (default 20).
+    pub ramp_rate: f64,
+    /// |W_r,x − target| below which the squeeze counts as reached, N (default 1.0).
+    pub tolerance: f64,
+    /// Time the squeeze must stay within tolerance before Clamped, s (default 0.1).
+    pub settle_time: f64,
+    /// Abort (to Hold, flagged) if Clamped is not reached within this time, s (default 5).
+    pub timeout: f64,
+}
+
+/// Release phase: ramp the squeeze down, then open.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReleaseConfig {
+    /// Ramp-down rate, N/s (default 20).
+    pub ramp_rate: f64,
+    /// Squeeze at which the pads start opening, N (default 1.0).
+    pub open_force: f64,
+    /// Opening distance per pad along its normal, m (default 0.03).
+    pub open_distance: f64,
+    /// Opening speed, m/s (default 0.02).
+    pub speed: f64,
+}
+
+/// Grasp validity checks on Q and the pad geometry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GraspConfig {
+    /// Largest accepted condition estimate ‖Q‖_F ‖Q⁻¹‖_F (default 1e4).
+    pub max_condition: f64,
+    /// Smallest pad separation, m (default 0.01).
+    pub min_separation: f64,
+    /// Largest pad separation, m (default 0.6).
+    pub max_separation: f64,
+    /// Largest angle between −x_1 and x_2 (pads facing each other), degrees (default 30).
+    pub max_misalignment_deg: f64,
+}
+
+/// Input validation and fault reactions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Force magnitude beyond which a wrench sample is rejected, N (default 400).
+    pub wrench_force_limit: f64,
+    /// Moment magnitude beyond which a wrench sample is rejected, N·m (default 40).
+    pub wrench_moment_limit: f64,
+    /// |τ| beyond `torque_limit_factor` × URDF effort is an input fault (default 2.0).
+    pub torque_limit_factor: f64,
+    /// Measured q this far outside the URDF limits is flagged, rad (default 0.05).
+    pub position_tolerance: f64,
+    /// Largest |q_target − q| before a tracking fault is flagged, rad (default 0.3).
+    pub tracking_limit: f64,
+    /// Consecutive faulty cycles tolerated (holding the last safe target) before the phase drops to
+    /// Hold (default 3).
+    pub fault_cycles: u32,
+    /// In Clamped, a pad normal force below this is a lost contact, N (default 0.5).
+    pub contact_lost_force: f64,
+}
+
+const fn arr<const N: usize>(v: f64) -> [f64; N] {
+    [v; N]
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000.0,
+            max_dt: 0.005,
+            frames: FrameConfig::default(),
+            contact: ContactConfig::default(),
+            internal_force: InternalForceConfig::default(),
+            object_admittance: ObjectAdmittanceConfig::default(),
+            internal_admittance: InternalAdmittanceConfig::default(),
+            joint_admittance: JointAdmittanceConfig::default(),
+            observer: ObserverConfig::default(),
+            hqp: HqpConfig::default(),
+            approach: ApproachConfig::default(),
+            squeeze: SqueezeConfig::default(),
+            release: ReleaseConfig::default(),
+            grasp: GraspConfig::default(),
+            safety: SafetyConfig::default(),
+        }
+    }
+}
+
+impl Default for FrameConfig {
+    fn default() -> Self {
+        Self {
+            left_pad: "left_pad".into(),
+            right_pad: "right_pad".into(),
+        }
+    }
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        Self {
+            mu: [0.15; 2],
+            lambda: [0.01; 2],
+            pad_dy: [0.045; 2],
+            pad_dz: [0.045; 2],
+            f_min: 2.0,
+            f_max: 80.0,
+            cone: ConeModel::Exact,
+            components: InternalComponents::All,
+            regularization: 1e-3,
+        }
+    }
+}
+
+impl Default for InternalForceConfig {
+    fn default() -> Self {
+        Self {
+            mode: ForceMode::Optimized,
+            constant_force: 12.0,
+            optimal_margin: 1.0,
+            min_target: 4.0,
+            kp: 0.5,
+            ki: 2.0,
+            kd: 1000.0,
+            integral_limit: 10.0,
+            target_filter_tau: 0.01,
+        }
+    }
+}
+
+impl Default for ObjectAdmittanceConfig {
+    fn default() -> Self {
+        Self {
+            stiffness: [20.0, 20.0, 20.0, 400.0, 400.0, 400.0],
+            damping: [4.0, 4.0, 4.0, 80.0, 80.0, 80.0],
+            weight_feedforward: true,
+            weight_filter_tau: 0.05,
+            max_pose_speed: 0.05,
+            max_pose_angular_speed: 0.3,
+            max_pose_offset: 0.3,
+        }
+    }
+}
+
+impl Default for InternalAdmittanceConfig {
+    fn default() -> Self {
+        Self {
+            stiffness: [50.0, 50.0, 50.0, 0.0, 2000.0, 2000.0],
+            damping: [5.0, 5.0, 5.0, 3000.0, 200.0, 200.0],
+            max_speed: 0.05,
+        }
+    }
+}
+
+impl Default for JointAdmittanceConfig {
+    fn default() -> Self {
+        Self {
+            inertia: arr(0.5),
+            damping: arr(8.0),
+            stiffness: arr(16.0),
+            deadband: arr(0.3),
+            max_velocity: 0.5,
+        }
+    }
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        Self {
+            gain: arr(50.0),
+            coulomb: arr(0.0),
+            viscous: arr(0.0),
+            coulomb_velocity: 0.01,
+            velocity_cutoff_hz: 80.0,
+        }
+    }
+}
+
+impl Default for HqpConfig {
+    fn default() -> Self {
+        Self {
+            redundancy: Redundancy::Hqp,
+            rho: 1e-4,
+            weighted_qp_weight: 1e-2,
+            velocity_scale: 0.8,
+            position_margin: 0.02,
+            max_iter: 50,
+            tolerance: 1e-8,
+        }
+    }
+}
+
+impl Default for ApproachConfig {
+    fn default() -> Self {
+        Self {
+            speed: 0.02,
+            contact_force: 3.0,
+            max_distance: 0.15,
+        }
+    }
+}
+
+impl Default for SqueezeConfig {
+    fn default() -> Self {
+        Self {
+            ramp_rate: 20.0,
+            tolerance: 1.0,
+            settle_time: 0.1,
+            timeout: 5.0,
+        }
+    }
+}
+
+impl Default for ReleaseConfig {
+    fn default() -> Self {
+        Self {
+            ramp_rate: 20.0,
+            open_force: 1.0,
+            open_distance: 0.03,
+            speed: 0.02,
+        }
+    }
+}
+
+impl Default for GraspConfig {
+    fn default() -> Self {
+        Self {
+            max_condition: 1e4,
+            min_separation: 0.01,
+            max_separation: 0.6,
+            max_misalignment_deg: 30.0,
+        }
+    }
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            wrench_force_limit: 400.0,
+            wrench_moment_limit: 40.0,
+            torque_limit_factor: 2.0,
+            position_tolerance: 0.05,
+            tracking_limit: 0.3,
+            fault_cycles: 3,
+            contact_lost_force: 0.5,
+        }
+    }
+}
+
+/// Collects checks with the dotted key of the field.
+struct Check;
+
+impl Check {
+    fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
+        if v.is_finite() {
+            Ok(())
+        } else {
+            Err(ConfigError::invalid(key, v, "must be finite"))
+        }
+    }
+    fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(ConfigError::invalid(key, v, "must be finite and > 0"))
+        }
+    }
+    fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(())
+        } else {
+            Err(ConfigError::invalid(key, v, "must be finite and >= 0"))
+        }
+    }
+    fn range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(())
+        } else {
+            Err(ConfigError::invalid(
+                key,
+                v,
+                &format!("must be in [{lo}, {hi}]"),
+            ))
+        }
+    }
+    fn each(
+        key: &str,
+        vs: &[f64],
+        f: fn(&str, f64) -> Result<(), ConfigError>,
+    ) -> Result<(), ConfigError> {
+        for (i, &v) in vs.iter().enumerate() {
+            f(&format!("{key}[{i}]"), v)?;
+        }
+        Ok(())
+    }
+}
+
+impl ControllerConfig {
+    /// Checks every field. The error names the dotted key (e.g. `contact.mu[1]`) and the bad value.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        Check::positive("rate_hz", self.rate_hz)?;
+        Check::positive("max_dt", self.max_dt)?;
+        if self.max_dt < 1.0 / self.rate_hz {
+            return Err(ConfigError::invalid(
+                "max_dt",
+                self.max_dt,
+                "must be >= 1 / rate_hz",
+            ));
+        }
+        for (key, name) in [
+            ("frames.left_pad", &self.frames.left_pad),
+            ("frames.right_pad", &self.frames.right_pad),
+        ] {
+            if name.is_empty() {
+                return Err(ConfigError::Invalid {
+                    key: key.into(),
+                    value: "\"\"".into(),
+                    reason: "must name a URDF link".into(),
+                });
+            }
+        }
+        if self.frames.left_pad == self.frames.right_pad {
+            return Err(ConfigError::Invalid {
+                key: "frames.right_pad".into(),
+                value: self.frames.right_pad.clone(),
+                reason: "must differ from frames.left_pad".into(),
+            });
+        }
+        let c = &self.contact;
+        Check::each("contact.mu", &c.mu, Check::positive)?;
+        Check::each("contact.lambda", &c.lambda, Check::positive)?;
+        Check::each("contact.pad_dy", &c.pad_dy, Check::positive)?;
+        Check::each("contact.pad_dz", &c.pad_dz, Check::positive)?;
+        Check::positive("contact.f_min", c.f_min)?;
+        Check::positive("contact.f_max", c.f_max)?;
+        if c.f_max <= c.f_min {
+            return Err(ConfigError::invalid(
+                "contact.f_max",
+                c.f_max,
+                "must be > contact.f_min",
+            ));
+        }
+        Check::positive("contact.regularization", c.regularization)?;
+        let f = &self.internal_force;
+        Check::positive("internal_force.constant_force", f.constant_force)?;
+        if f.constant_force < c.f_min || f.constant_force > c.f_max {
+            return Err(ConfigError::invalid(
+                "internal_force.constant_force",
+                f.constant_force,
+                "must be within [contact.f_min, contact.f_max]",
+            ));
+        }
+        Check::non_negative("internal_force.optimal_margin", f.optimal_margin)?;
+        Check::positive("internal_force.min_target", f.min_target)?;
+        if f.min_target > c.f_max {
+            return Err(ConfigError::invalid(
+                "internal_force.min_target",
+                f.min_target,
+                "must be <= contact.f_max",
+            ));
+        }
+        Check::non_negative("internal_force.kp", f.kp)?;
+        Check::non_negative("internal_force.ki", f.ki)?;
+        Check::non_negative("internal_force.kd", f.kd)?;
+        Check::non_negative("internal_force.integral_limit", f.integral_limit)?;
+        Check::non_negative("internal_force.target_filter_tau", f.target_filter_tau)?;
+        let a = &self.object_admittance;
+        Check::each(
+            "object_admittance.stiffness",
+            &a.stiffness,
+            Check::non_negative,
+        )?;
+        Check::each("object_admittance.damping", &a.damping, Check::positive)?;
+        Check::positive("object_admittance.weight_filter_tau", a.weight_filter_tau)?;
+        Check::positive("object_admittance.max_pose_speed", a.max_pose_speed)?;
+        Check::positive(
+            "object_admittance.max_pose_angular_speed",
+            a.max_pose_angular_speed,
+        )?;
+        Check::positive("object_admittance.max_pose_offset", a.max_pose_offset)?;
+        let r = &self.internal_admittance;
+        Check::each(
+            "internal_admittance.stiffness",
+            &r.stiffness,
+            Check::non_negative,
+        )?;
+        Check::each("internal_admittance.damping", &r.damping, Check::positive)?;
+        Check::positive("internal_admittance.max_speed", r.max_speed)?;
+        let j = &self.joint_admittance;
+        Check::each("joint_admittance.inertia", &j.inertia, Check::positive)?;
+        Check::each("joint_admittance.damping", &j.damping, Check::positive)?;
+        Check::each(
+            "joint_admittance.stiffness",
+            &j.stiffness,
+            Check::non_negative,
+        )?;
+        Check::each(
+            "joint_admittance.deadband",
+            &j.deadband,
+            Check::non_negative,
+        )?;
+        Check::positive("joint_admittance.max_velocity", j.max_velocity)?;
+        let o = &self.observer;
+        Check::each("observer.gain", &o.gain, Check::positive)?;
+        Check::each("observer.coulomb", &o.coulomb, Check::non_negative)?;
+        Check::each("observer.viscous", &o.viscous, Check::non_negative)?;
+        Check::positive("observer.coulomb_velocity", o.coulomb_velocity)?;
+        Check::positive("observer.velocity_cutoff_hz", o.velocity_cutoff_hz)?;
+        let h = &self.hqp;
+        Check::positive("hqp.rho", h.rho)?;
+        Check::positive("hqp.weighted_qp_weight", h.weighted_qp_weight)?;
+        Check::range("hqp.velocity_scale", h.velocity_scale, 1e-3, 1.0)?;
+        Check::range("hqp.position_margin", h.position_margin, 0.0, 0.5)?;
+        if h.max_iter == 0 || h.max_iter > 1000 {
+            return Err(ConfigError::Invalid {
+                key: "hqp.max_iter".into(),
+                value: h.max_iter.to_string(),
+                reason: "must be in [1, 1000]".into(),
+            });
+        }
+        Check::range("hqp.tolerance", h.tolerance, 1e-12, 1e-3)?;
+        Check::positive("approach.speed", self.approach.speed)?;
+        Check::positive("approach.contact_force", self.approach.contact_force)?;
+        Check::positive("approach.max_distance", self.approach.max_distance)?;
+        Check::positive("squeeze.ramp_rate", self.squeeze.ramp_rate)?;
+        Check::positive("squeeze.tolerance", self.squeeze.tolerance)?;
+        Check::non_negative("squeeze.settle_time", self.squeeze.settle_time)?;
+        Check::positive("squeeze.timeout", self.squeeze.timeout)?;
+        Check::positive("release.ramp_rate", self.release.ramp_rate)?;
+        Check::non_negative("release.open_force", self.release.open_force)?;
+        Check::non_negative("release.open_distance", self.release.open_distance)?;
+        Check::positive("release.speed", self.release.speed)?;
+        let g = &self.grasp;
+        Check::positive("grasp.max_condition", g.max_condition)?;
+        Check::positive("grasp.min_separation", g.min_separation)?;
+        Check::positive("grasp.max_separation", g.max_separation)?;
+        if g.max_separation <= g.min_separation {
+            return Err(ConfigError::invalid(
+                "grasp.max_separation",
+                g.max_separation,
+                "must be > grasp.min_separation",
+            ));
+        }
+        Check::range(
+            "grasp.max_misalignment_deg",
+            g.max_misalignment_deg,
+            0.0,
+            90.0,
+        )?;
+        let s = &self.safety;
+        Check::positive("safety.wrench_force_limit", s.wrench_force_limit)?;
+        Check::positive("safety.wrench_moment_limit", s.wrench_moment_limit)?;
+        Check::positive("safety.torque_limit_factor", s.torque_limit_factor)?;
+        Check::non_negative("safety.position_tolerance", s.position_tolerance)?;
+        Check::positive("safety.tracking_limit", s.tracking_limit)?;
+        Check::non_negative("safety.contact_lost_force", s.contact_lost_force)?;
+        if s.contact_lost_force >= self.approach.contact_force {
+            return Err(ConfigError::invalid(
+                "safety.contact_lost_force",
+                s.contact_lost_force,
+                "must be < approach.contact_force",
+            ));
+        }
+        Check::finite("rate_hz", self.rate_hz)?;
+        Ok(())
+    }
+}

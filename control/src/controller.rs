@@ -1,0 +1,889 @@
+//! The controller object: phases, commands, and the per-cycle `step` that chains the blocks
+//! (observer eq. 12 → grasp maps eq. 3–6 → object admittance eq. 8 → optimization eq. 9 → PID eq. 10 →
+//! internal admittance eq. 11 → joint admittance eq. 13 → HQP eq. 14–15 → integration to targets).
+//!
+//! Everything is allocated in [`Controller::new`]; `step` works on fixed-size types and preallocated
+//! solver buffers (Clarabel itself still makes one small allocation per solve for its timers,
+//! REFERENCE.md §5). `step` never panics and never returns an error: faults are [`Flags`] with a
+//! defined reaction (module table in `docs/controller.md`).
+
+use nalgebra::{Isometry3, SMatrix, Vector6};
+
+use crate::config::{ControllerConfig, ForceMode, NJ, Redundancy};
+use crate::error::{CommandError, ControlError};
+use crate::grasp::{GraspMaps, Vec12, pad_to_base};
+use crate::hqp::{
+    ClarabelHqp, ContactJacobian, HqpSolver, JointBounds, JointVec, NullSpaceProjection, TaskVec,
+};
+use crate::internal_admittance::{
+    InternalAdmittance, InternalForcePid, relative_pose, relative_pose_error,
+};
+use crate::internal_force::{
+    ClarabelInternalForce, FX, InternalForceProblem, InternalForceSolution, InternalForceSolver,
+    constraint_violation,
+};
+use crate::joint_admittance::JointAdmittance;
+use crate::model::{Data, FrameId, Model};
+use crate::object_admittance::{ObjectAdmittance, PoseSetpoint, pose_error};
+use crate::observer::{MomentumObserver, arm_disturbance};
+use crate::qp::{QpReport, QpStatus};
+use crate::types::{Command, Diagnostics, Flags, Measurements, Output, Phase};
+
+/// Velocity overshoot of a solver beyond its bounds that is clipped silently (solver tolerance), rad/s.
+const CLIP_TOLERANCE: f64 = 1e-6;
+
+/// The clamping controller. Build once with [`Controller::new`], call [`Controller::step`] every cycle.
+pub struct Controller {
+    model: Model<NJ>,
+    data: Data<NJ>,
+    cfg: ControllerConfig,
+    pads: [FrameId; 2],
+    period: f64,
+    /// Target position box (URDF limits with the margin) and the URDF limits.
+    q_lo_margin: JointVec,
+    q_hi_margin: JointVec,
+    q_lo: JointVec,
+    q_hi: JointVec,
+    qd_max: JointVec,
+    effort: JointVec,
+    hqp: Box<dyn HqpSolver + Send>,
+    force_solver: Box<dyn InternalForceSolver + Send>,
+    observer: MomentumObserver,
+    grasp: GraspMaps,
+    object: ObjectAdmittance,
+    pid: InternalForcePid,
+    internal: InternalAdmittance,
+    joint: JointAdmittance,
+    // --- state ---
+    phase: Phase,
+    entering: bool,
+    ready: bool,
+    q_target: JointVec,
+    q_hold: JointVec,
+    q_prev: JointVec,
+    qd_est: JointVec,
+    j_pad: [SMatrix<f64, 6, NJ>; 2],
+    jc: ContactJacobian,
+    force_mode: ForceMode,
+    redundancy: Redundancy,
+    setpoint: PoseSetpoint,
+    clamp_pose: Isometry3<f64>,
+    rel_ref: Isometry3<f64>,
+    q_d: JointVec,
+    ramp: f64,
+    force_target: f64,
+    force_sol: InternalForceSolution,
+    settle: f64,
+    phase_time: f64,
+    move_start: [Isometry3<f64>; 2],
+    opening: bool,
+    fault_count: u32,
+    tare: bool,
+    out: Output,
+}
+
+impl std::fmt::Debug for Controller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Controller")
+            .field("phase", &self.phase)
+            .field("cycle", &self.out.cycle)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Per-cycle validated inputs.
+struct Inputs {
+    q: JointVec,
+    qd: JointVec,
+    tau_ok: bool,
+    tau: JointVec,
+    wrench_ok: [bool; 2],
+    wrench: [Vector6<f64>; 2],
+    dt: f64,
+}
+
+impl Controller {
+    /// Builds the controller with the Clarabel solvers.
+    pub fn new(model: Model<NJ>, cfg: ControllerConfig) -> Result<Self, ControlError> {
+        cfg.validate()?;
+        let hqp = Box::new(ClarabelHqp::new(cfg.hqp.max_iter, cfg.hqp.tolerance)?);
+        let force = Box::new(ClarabelInternalForce::new(
+            &cfg.contact,
+            cfg.hqp.max_iter,
+            cfg.hqp.tolerance,
+        )?);
+        Self::with_solvers(model, cfg, hqp, force)
+    }
+
+    /// Builds the controller with caller-provided solvers (e.g. a dense active-set HQP).
+    pub fn with_solvers(
+        model: Model<NJ>,
+        cfg: ControllerConfig,
+        hqp: Box<dyn HqpSolver + Send>,
+        force_solver: Box<dyn InternalForceSolver + Send>,
+    ) -> Result<Self, ControlError> {
+        cfg.validate()?;
+        let left = model
+            .frame(&cfg.frames.left_pad)
+            .map_err(|source| ControlError::Frame {
+                key: "frames.left_pad",
+                frame: cfg.frames.left_pad.clone(),
+                source,
+            })?;
+        let right = model
+            .frame(&cfg.frames.right_pad)
+            .map_err(|source| ControlError::Frame {
+                key: "frames.right_pad",
+                frame: cfg.frames.right_pad.clone(),
+                source,
+            })?;
+        let lim = model.limits();
+        let margin = cfg.hqp.position_margin;
+        for i in 0..NJ {
+            let name = || model.joint_names().get(i).cloned().unwrap_or_default();
+            if !(lim.velocity[i].is_finite() && lim.velocity[i] > 0.0) {
+                return Err(ControlError::ModelLimits {
+                    joint: i,
+                    name: name(),
+                    reason: format!("velocity limit {} must be > 0", lim.velocity[i]),
+                });
+            }
+            if !(lim.lower[i].is_finite()
+                && lim.upper[i].is_finite()
+                && lim.upper[i] - lim.lower[i] > 2.0 * margin)
+            {
+                return Err(ControlError::ModelLimits {
+                    joint: i,
+                    name: name(),
+                    reason: format!(
+                        "position range [{}, {}] narrower than twice hqp.position_margin {margin}",
+                        lim.lower[i], lim.upper[i]
+                    ),
+                });
+            }
+        }
+        let q_lo = lim.lower;
+        let q_hi = lim.upper;
+        let qd_max = lim.velocity * cfg.hqp.velocity_scale;
+        let effort = lim.effort;
+        let data = model.new_data();
+        Ok(Self {
+            period: 1.0 / cfg.rate_hz,
+            q_lo_margin: q_lo.add_scalar(margin),
+            q_hi_margin: q_hi.add_scalar(-margin),
+            q_lo,
+            q_hi,
+            qd_max,
+            effort,
+            hqp,
+            force_solver,
+            observer: MomentumObserver::new(&cfg.observer),
+            grasp: GraspMaps::new(),
+            object: ObjectAdmittance::new(&cfg.object_admittance),
+            pid: InternalForcePid::new(&cfg.internal_force),
+            internal: InternalAdmittance::new(&cfg.internal_admittance),
+            joint: JointAdmittance::new(&cfg.joint_admittance),
+            phase: Phase::Idle,
+            entering: false,
+            ready: false,
+            q_target: JointVec::zeros(),
+            q_hold: JointVec::zeros(),
+            q_prev: JointVec::zeros(),
+            qd_est: JointVec::zeros(),
+            j_pad: [SMatrix::zeros(); 2],
+            jc: ContactJacobian::zeros(),
+            force_mode: cfg.internal_force.mode,
+            redundancy: cfg.hqp.redundancy,
+            setpoint: PoseSetpoint::at(Isometry3::identity()),
+            clamp_pose: Isometry3::identity(),
+            rel_ref: Isometry3::identity(),
+            q_d: JointVec::zeros(),
+            ramp: 0.0,
+            force_target: cfg.contact.f_min,
+            force_sol: InternalForceSolution::default(),
+            settle: 0.0,
+            phase_time: 0.0,
+            move_start: [Isometry3::identity(); 2],
+            opening: false,
+            fault_count: 0,
+            tare: false,
+            out: Output::default(),
+            pads: [left, right],
+            model,
+            data,
+            cfg,
+        })
+    }
+
+    /// The robot model.
+    pub fn model(&self) -> &Model<NJ> {
+        &self.model
+    }
+
+    /// The validated configuration.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    /// Current phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The last output.
+    pub fn output(&self) -> &Output {
+        &self.out
+    }
+
+    /// The pad frames (left, right).
+    pub fn pad_frames(&self) -> [FrameId; 2] {
+        self.pads
+    }
+
+    fn enter(&mut self, phase: Phase) {
+        if matches!(phase, Phase::Hold | Phase::Idle) {
+            self.q_hold = self.q_target;
+        }
+        self.phase = phase;
+        self.entering = true;
+        self.phase_time = 0.0;
+    }
+
+    /// Applies an operator command. Rejected commands leave the controller unchanged.
+    pub fn command(&mut self, cmd: Command) -> Result<(), CommandError> {
+        let not_allowed = |command| {
+            Err(CommandError::NotAllowed {
+                command,
+                phase: self.phase,
+            })
+        };
+        match cmd {
+            Command::Clamp => match self.phase {
+                Phase::Idle | Phase::Hold => {
+                    self.enter(Phase::Approach);
+                    Ok(())
+                }
+                _ => not_allowed("clamp"),
+            },
+            Command::Release => match self.phase {
+                Phase::Approach => {
+                    self.enter(Phase::Hold);
+                    Ok(())
+                }
+                Phase::Squeeze | Phase::Clamped => {
+                    self.enter(Phase::Release);
+                    Ok(())
+                }
+                _ => not_allowed("release"),
+            },
+            Command::Hold => {
+                self.enter(Phase::Hold);
+                Ok(())
+            }
+            Command::SetObjectPose(pose) => {
+                if self.phase != Phase::Clamped {
+                    return not_allowed("set object pose");
+                }
+                let finite = pose
+                    .translation
+                    .vector
+                    .iter()
+                    .chain(pose.rotation.coords.iter())
+                    .all(|v| v.is_finite());
+                if !finite {
+                    return Err(CommandError::BadPose {
+                        reason: "non-finite pose",
+                    });
+                }
+                let off = (pose.translation.vector - self.clamp_pose.translation.vector).norm();
+                if off > self.cfg.object_admittance.max_pose_offset {
+                    return Err(CommandError::BadPose {
+                        reason: "farther than object_admittance.max_pose_offset from the clamp pose",
+                    });
+                }
+                self.setpoint.goal = pose;
+                Ok(())
+            }
+            Command::SetForceMode(mode) => {
+                self.force_mode = mode;
+                Ok(())
+            }
+            Command::SetRedundancy(r) => {
+                self.redundancy = r;
+                Ok(())
+            }
+            Command::TareObject => {
+                if self.phase != Phase::Clamped {
+                    return not_allowed("tare object");
+                }
+                self.tare = true;
+                Ok(())
+            }
+        }
+    }
+
+    fn fault_joint(&mut self, j: usize) {
+        if self.out.fault_joint.is_none() {
+            self.out.fault_joint = Some(j as u8);
+        }
+    }
+
+    /// Checks the inputs; returns None if the cycle cannot be computed (q or dt unusable).
+    fn check_inputs(&mut self, m: &Measurements) -> Option<Inputs> {
+        let s = self.cfg.safety.clone();
+        let dt_ok = m.dt.is_finite() && m.dt > 0.0 && m.dt <= self.cfg.max_dt;
+        if !dt_ok {
+            self.out.flags.insert(Flags::INPUT_DT);
+        }
+        if let Some(j) = m.q.iter().position(|v| !v.is_finite()) {
+            self.out.flags.insert(Flags::INPUT_Q);
+            self.fault_joint(j);
+            return None;
+        }
+        if !dt_ok {
+            return None;
+        }
+        let dt = m.dt;
+        for i in 0..NJ {
+            if m.q[i] < self.q_lo[i] - s.position_tolerance
+                || m.q[i] > self.q_hi[i] + s.position_tolerance
+            {
+                self.out.flags.insert(Flags::Q_OUT_OF_RANGE);
+                self.fault_joint(i);
+            }
+        }
+        // Velocity estimate (kept up to date even when q̇ is measured, so a fallback is smooth).
+        if self.ready {
+            let a = 1.0
+                - (-2.0 * std::f64::consts::PI * self.cfg.observer.velocity_cutoff_hz * dt).exp();
+            let raw = (m.q - self.q_prev) / dt;
+            self.qd_est += a * (raw - self.qd_est);
+        }
+        self.q_prev = m.q;
+        let qd = match m.qd {
+            Some(v) if v.iter().all(|x| x.is_finite()) => v,
+            Some(v) => {
+                self.out.flags.insert(Flags::INPUT_QD);
+                if let Some(j) = v.iter().position(|x| !x.is_finite()) {
+                    self.fault_joint(j);
+                }
+                self.qd_est
+            }
+            None => self.qd_est,
+        };
+        let mut tau_ok = true;
+        for i in 0..NJ {
+            if !m.tau[i].is_finite() || m.tau[i].abs() > s.torque_limit_factor * self.effort[i] {
+                tau_ok = false;
+                self.fault_joint(i);
+            }
+        }
+        if !tau_ok {
+            self.out.flags.insert(Flags::INPUT_TAU);
+        }
+        let mut wrench_ok = [true; 2];
+        let mut wrench = [Vector6::zeros(); 2];
+        for i in 0..2 {
+            let w = &m.wrench[i];
+            let ok = m.wrench_valid[i]
+                && w.iter().all(|v| v.is_finite())
+                && w.fixed_rows::<3>(3).norm() <= s.wrench_force_limit
+                && w.fixed_rows::<3>(0).norm() <= s.wrench_moment_limit;
+            wrench_ok[i] = ok;
+            if ok {
+                wrench[i] = *w;
+            } else {
+                self.out.flags.insert(if i == 0 {
+                    Flags::INPUT_WRENCH_LEFT
+                } else {
+                    Flags::INPUT_WRENCH_RIGHT
+                });
+            }
+        }
+        Some(Inputs {
+            q: m.q,
+            qd,
+            tau_ok,
+            tau: m.tau,
+            wrench_ok,
+            wrench,
+            dt,
+        })
+    }
+
+    /// Counts a serious fault; after `safety.fault_cycles` consecutive ones the phase drops to Hold.
+    fn serious_fault(&mut self) {
+        self.fault_count += 1;
+        if self.fault_count > self.cfg.safety.fault_cycles
+            && !matches!(self.phase, Phase::Hold | Phase::Idle)
+        {
+            self.enter(Phase::Hold);
+            self.out.flags.insert(Flags::FAULT_HOLD);
+        }
+    }
+
+    /// Immediate drop to Hold (a fault that makes the current phase meaningless).
+    fn abort_to_hold(&mut self, flag: Flags) {
+        self.out.flags.insert(flag | Flags::FAULT_HOLD);
+        self.enter(Phase::Hold);
+    }
+
+    /// One control cycle. See the module docs; never panics.
+    pub fn step(&mut self, m: &Measurements) -> &Output {
+        self.out.flags = Flags::empty();
+        self.out.fault_joint = None;
+        self.out.cycle = self.out.cycle.wrapping_add(1);
+        let q_prev_target = self.q_target;
+        let Some(inp) = self.check_inputs(m) else {
+            // Reaction: hold the last safe target, zero velocity; count towards Hold.
+            self.serious_fault();
+            self.out.qd_cmd = JointVec::zeros();
+            self.out.q_target = self.q_target;
+            self.out.phase = self.phase;
+            return &self.out;
+        };
+        if !self.ready {
+            self.ready = true;
+            self.q_target = inp.q.sup(&self.q_lo).inf(&self.q_hi);
+            self.q_hold = self.q_target;
+            self.qd_est = JointVec::zeros();
+        }
+        let dt = inp.dt;
+        let mut serious = false;
+        let mut d = Diagnostics {
+            force_mode: self.force_mode,
+            redundancy: self.redundancy,
+            ..self.out.diag
+        };
+        d.qd = inp.qd;
+        d.qp_level1 = QpReport::default();
+        d.qp_level2 = QpReport::default();
+        d.qp_force = QpReport::default();
+
+        // Kinematics and grasp maps (eq. 3–6).
+        self.model.update_kinematics(&mut self.data, &inp.q);
+        let pose = [
+            self.model.frame_pose(&self.data, self.pads[0]),
+            self.model.frame_pose(&self.data, self.pads[1]),
+        ];
+        self.model
+            .frame_jacobian(&self.data, self.pads[0], &mut self.j_pad[0]);
+        self.model
+            .frame_jacobian(&self.data, self.pads[1], &mut self.j_pad[1]);
+        self.jc
+            .fixed_view_mut::<6, NJ>(0, 0)
+            .copy_from(&self.j_pad[0]);
+        self.jc
+            .fixed_view_mut::<6, NJ>(6, 0)
+            .copy_from(&self.j_pad[1]);
+        let grasp = self.grasp.update(&pose[0], &pose[1], &self.cfg.grasp);
+        d.grasp = grasp;
+        d.grasp_condition = self.grasp.condition;
+        let w_c = [
+            pad_to_base(&pose[0], &inp.wrench[0]),
+            pad_to_base(&pose[1], &inp.wrench[1]),
+        ];
+        d.w_c = w_c;
+        let mut w_c12 = Vec12::zeros();
+        w_c12.fixed_rows_mut::<6>(0).copy_from(&w_c[0]);
+        w_c12.fixed_rows_mut::<6>(6).copy_from(&w_c[1]);
+        let (w_a, w_r) = self.grasp.split_wrench(&w_c12);
+        d.w_a = w_a;
+        d.w_r = w_r;
+        d.squeeze_force = w_r[FX];
+        let xd_c = self.jc * inp.qd;
+        let (xd_a, xd_r) = self.grasp.split_twist(&xd_c);
+        d.xd_a = xd_a;
+        d.xd_r = xd_r;
+        d.x_a = self.grasp.object_pose();
+
+        // Observer (eq. 12).
+        if inp.tau_ok {
+            self.observer
+                .update(&self.model, &mut self.data, &inp.q, &inp.qd, &inp.tau, dt);
+        }
+        d.tau_ext = *self.observer.estimate();
+        d.tau_l = arm_disturbance(&d.tau_ext, &self.jc, &w_c12);
+
+        let in_contact_phase =
+            matches!(self.phase, Phase::Squeeze | Phase::Clamped | Phase::Release);
+        let force_phase = matches!(
+            self.phase,
+            Phase::Approach | Phase::Squeeze | Phase::Clamped | Phase::Release
+        );
+        if force_phase && !(inp.wrench_ok[0] && inp.wrench_ok[1]) {
+            serious = true;
+        }
+        if in_contact_phase && !grasp.is_valid() {
+            self.out.flags.insert(Flags::GRASP_INVALID);
+            serious = true;
+        }
+
+        // Phase logic: a task command (or None = hold) and the joint admittance velocity.
+        let mut xd_cmd: Option<TaskVec> = None;
+        let mut qd_c = JointVec::zeros();
+        self.phase_time += dt;
+        let local_fx = [inp.wrench[0][FX], inp.wrench[1][FX]];
+        match self.phase {
+            Phase::Idle | Phase::Hold => {
+                self.entering = false;
+            }
+            Phase::Approach => {
+                if self.entering {
+                    self.entering = false;
+                    self.move_start = pose;
+                }
+                let mut cmd = TaskVec::zeros();
+                let mut touching = 0;
+                let mut travelled_out = false;
+                for i in 0..2 {
+                    let n = self.move_start[i].rotation * nalgebra::Vector3::x();
+                    let travel = (pose[i].translation.vector
+                        - self.move_start[i].translation.vector)
+                        .dot(&n);
+                    if local_fx[i] >= self.cfg.approach.contact_force {
+                        touching += 1;
+                    } else {
+                        let v = n * self.cfg.approach.speed;
+                        cmd.fixed_rows_mut::<3>(6 * i + 3).copy_from(&v);
+                        if travel > self.cfg.approach.max_distance {
+                            travelled_out = true;
+                        }
+                    }
+                }
+                if travelled_out {
+                    self.abort_to_hold(Flags::APPROACH_FAILED);
+                } else if touching == 2 && inp.wrench_ok[0] && inp.wrench_ok[1] {
+                    self.enter(Phase::Squeeze);
+                } else {
+                    xd_cmd = Some(cmd);
+                }
+            }
+            Phase::Squeeze => {
+                if self.entering {
+                    self.entering = false;
+                    self.setpoint = PoseSetpoint::at(d.x_a);
+                    self.clamp_pose = d.x_a;
+                    self.rel_ref = relative_pose(&pose[0], &pose[1]);
+                    self.pid.reset();
+                    self.object.reset_weight(&w_a);
+                    self.ramp = w_r[FX].max(0.0);
+                    self.settle = 0.0;
+                    self.force_target = self
+                        .cfg
+                        .internal_force
+                        .constant_force
+                        .max(self.cfg.internal_force.min_target);
+                }
+                self.object.track_weight(&w_a, dt);
+                let goal = self.squeeze_goal(&w_a, &mut d, dt);
+                self.ramp = (self.ramp + self.cfg.squeeze.ramp_rate * dt).min(goal);
+                let xd_r_c = self.internal_loop(self.ramp, &w_r, &xd_r, &pose, &mut d, dt);
+                d.x_a_err = pose_error(&d.x_a, &self.setpoint.current);
+                let xd_a_c = self.object.hold(&d.x_a_err, &Vector6::zeros());
+                xd_cmd = Some(self.task_command(&xd_a_c, &xd_r_c, &mut d));
+                if self.ramp >= goal && (w_r[FX] - goal).abs() < self.cfg.squeeze.tolerance {
+                    self.settle += dt;
+                } else {
+                    self.settle = 0.0;
+                }
+                if self.settle >= self.cfg.squeeze.settle_time {
+                    self.enter(Phase::Clamped);
+                } else if self.phase_time > self.cfg.squeeze.timeout {
+                    self.abort_to_hold(Flags::SQUEEZE_TIMEOUT);
+                }
+            }
+            Phase::Clamped => {
+                if self.entering {
+                    self.entering = false;
+                    self.setpoint = PoseSetpoint::at(d.x_a);
+                    self.clamp_pose = d.x_a;
+                    self.q_d = inp.q;
+                    self.joint.reset();
+                    self.object.latch_weight();
+                }
+                self.object.track_weight(&w_a, dt);
+                if self.tare {
+                    self.tare = false;
+                    self.object.latch_weight();
+                }
+                if local_fx[0] < self.cfg.safety.contact_lost_force
+                    || local_fx[1] < self.cfg.safety.contact_lost_force
+                {
+                    self.out.flags.insert(Flags::CONTACT_LOST);
+                    serious = true;
+                }
+                let goal = self.squeeze_goal(&w_a, &mut d, dt);
+                self.ramp = goal;
+                let xd_r_c = self.internal_loop(goal, &w_r, &xd_r, &pose, &mut d, dt);
+                let xd_a_d = self.setpoint.advance(
+                    dt,
+                    self.cfg.object_admittance.max_pose_speed,
+                    self.cfg.object_admittance.max_pose_angular_speed,
+                );
+                d.x_a_err = pose_error(&d.x_a, &self.setpoint.current);
+                let xd_a_c = self.object.command(&w_a, &d.x_a_err, &xd_a_d);
+                xd_cmd = Some(self.task_command(&xd_a_c, &xd_r_c, &mut d));
+                qd_c = *self.joint.update(&d.tau_l, &inp.q, &self.q_d, dt);
+            }
+            Phase::Release => {
+                if self.entering {
+                    self.entering = false;
+                    self.opening = false;
+                    self.ramp = self.ramp.max(w_r[FX]);
+                }
+                if !self.opening {
+                    let open_force = self.cfg.release.open_force;
+                    self.ramp = (self.ramp - self.cfg.release.ramp_rate * dt).max(open_force);
+                    let xd_r_c = self.internal_loop(self.ramp, &w_r, &xd_r, &pose, &mut d, dt);
+                    d.x_a_err = pose_error(&d.x_a, &self.setpoint.current);
+                    let xd_a_c = self.object.hold(&d.x_a_err, &Vector6::zeros());
+                    xd_cmd = Some(self.task_command(&xd_a_c, &xd_r_c, &mut d));
+                    if self.ramp <= open_force && w_r[FX] <= open_force + self.cfg.squeeze.tolerance
+                    {
+                        self.opening = true;
+                        self.move_start = pose;
+                    }
+                } else {
+                    let mut cmd = TaskVec::zeros();
+                    let mut done = 0;
+                    for i in 0..2 {
+                        let n = self.move_start[i].rotation * nalgebra::Vector3::x();
+                        let travel = -(pose[i].translation.vector
+                            - self.move_start[i].translation.vector)
+                            .dot(&n);
+                        if travel >= self.cfg.release.open_distance {
+                            done += 1;
+                        } else {
+                            cmd.fixed_rows_mut::<3>(6 * i + 3)
+                                .copy_from(&(-n * self.cfg.release.speed));
+                        }
+                    }
+                    if done == 2 {
+                        self.enter(Phase::Idle);
+                    } else {
+                        xd_cmd = Some(cmd);
+                    }
+                }
+                d.opening = self.opening;
+            }
+        }
+        d.x_a_d = self.setpoint.current;
+        d.qd_c = qd_c;
+        d.weight = self.object.weight();
+        // Grasp faults do not concern the free-space opening motion.
+        if self.phase == Phase::Release && self.opening {
+            serious = serious && !(inp.wrench_ok[0] && inp.wrench_ok[1]);
+        }
+
+        // Redundancy resolution (eq. 14–15 or a baseline) and integration.
+        let bounds = JointBounds::compute(
+            &self.q_target,
+            &self.q_lo_margin,
+            &self.q_hi_margin,
+            &self.qd_max,
+            self.period,
+        );
+        d.bound_lower = bounds.lower;
+        d.bound_upper = bounds.upper;
+        let mut qd = JointVec::zeros();
+        if let Some(xd_cmd) = xd_cmd.filter(|_| !matches!(self.phase, Phase::Idle | Phase::Hold)) {
+            d.xd_cmd = xd_cmd;
+            if !self.resolve(&xd_cmd, &qd_c, &bounds, &mut qd, &mut d) {
+                serious = true;
+            }
+        } else {
+            d.xd_cmd = TaskVec::zeros();
+            d.qd_1 = JointVec::zeros();
+        }
+        let (joint, over) = bounds.clamp(&mut qd);
+        if over > CLIP_TOLERANCE {
+            self.out.flags.insert(Flags::VELOCITY_CLIPPED);
+            self.fault_joint(joint);
+        }
+        d.qd_cmd = qd;
+        let mut q_new = if matches!(self.phase, Phase::Idle | Phase::Hold) {
+            self.q_hold
+        } else {
+            self.q_target + qd * self.period
+        };
+        // Last line of defence: URDF limits and |Δq| ≤ q̇_max Δt relative to the previous target.
+        for i in 0..NJ {
+            let step_max = self.qd_max[i] * self.period * (1.0 + 1e-9);
+            let lim = (q_new[i] - q_prev_target[i]).clamp(-step_max, step_max);
+            let v = (q_prev_target[i] + lim).clamp(self.q_lo[i], self.q_hi[i]);
+            let v = if v.is_finite() { v } else { q_prev_target[i] };
+            if (v - q_new[i]).abs() > 1e-9 || !q_new[i].is_finite() {
+                self.out.flags.insert(Flags::LIMIT_CLAMP);
+                self.fault_joint(i);
+            }
+            q_new[i] = v;
+        }
+        for i in 0..NJ {
+            if (q_new[i] - inp.q[i]).abs() > self.cfg.safety.tracking_limit {
+                self.out.flags.insert(Flags::TRACKING);
+                self.fault_joint(i);
+                break;
+            }
+        }
+        self.q_target = q_new;
+        if matches!(self.phase, Phase::Idle | Phase::Hold) {
+            self.q_hold = q_new;
+        }
+
+        if serious {
+            self.serious_fault();
+        } else {
+            self.fault_count = 0;
+        }
+        d.squeeze_target = self.ramp;
+        self.out.q_target = q_new;
+        self.out.qd_cmd = (q_new - q_prev_target) / self.period;
+        self.out.phase = self.phase;
+        self.out.diag = d;
+        &self.out
+    }
+
+    /// Squeeze target of this cycle: eq. (9)'s optimum + margin (optimized mode), or the constant.
+    fn squeeze_goal(&mut self, w_a: &Vector6<f64>, d: &mut Diagnostics, dt: f64) -> f64 {
+        let f = &self.cfg.internal_force;
+        let c = &self.cfg.contact;
+        match self.force_mode {
+            ForceMode::Constant => {
+                d.w_r_opt = Vector6::new(0.0, 0.0, 0.0, f.constant_force, 0.0, 0.0);
+                f.constant_force
+            }
+            ForceMode::Optimized => {
+                let problem = InternalForceProblem::from_grasp(&self.grasp, w_a);
+                let report = self.force_solver.solve(&problem, &mut self.force_sol);
+                d.qp_force = report;
+                if report.status.is_ok() {
+                    d.force_violation =
+                        constraint_violation(c, 0, &self.force_sol.contacts_local[0]).max(
+                            constraint_violation(c, 1, &self.force_sol.contacts_local[1]),
+                        );
+                    let raw = self.force_sol.w_r[FX] + f.optimal_margin;
+                    if raw > c.f_max {
+                        self.out.flags.insert(Flags::FORCE_LIMITED);
+                    }
+                    let raw = raw.clamp(f.min_target, c.f_max);
+                    let a = if f.target_filter_tau > 0.0 {
+                        1.0 - (-dt / f.target_filter_tau).exp()
+                    } else {
+                        1.0
+                    };
+                    // Rise at once (slip protection), decay through the filter.
+                    self.force_target = if raw > self.force_target {
+                        raw
+                    } else {
+                        self.force_target + a * (raw - self.force_target)
+                    };
+                } else {
+                    self.out.flags.insert(Flags::QP_FORCE);
+                    if report.status == QpStatus::Infeasible {
+                        self.out.flags.insert(Flags::FORCE_LIMITED);
+                    }
+                }
+                d.w_r_opt = self.force_sol.w_r;
+                self.force_target
+            }
+        }
+    }
+
+    /// Eq. (10) + eq. (11) for the squeeze target `target` → ẋ_r,c.
+    fn internal_loop(
+        &mut self,
+        target: f64,
+        w_r: &Vector6<f64>,
+        xd_r: &Vector6<f64>,
+        pose: &[Isometry3<f64>; 2],
+        d: &mut Diagnostics,
+        dt: f64,
+    ) -> Vector6<f64> {
+        let mut w_r_d = match (self.force_mode, self.phase) {
+            (ForceMode::Optimized, Phase::Clamped) => self.force_sol.w_r,
+            _ => Vector6::zeros(),
+        };
+        w_r_d[FX] = target;
+        let w_star = self.pid.update(&w_r_d, w_r[FX], xd_r[FX], dt);
+        d.w_r_target = w_star;
+        d.x_r_err = relative_pose_error(&pose[0], &pose[1], &self.rel_ref);
+        let xd_r_c = self
+            .internal
+            .command(w_r, &w_star, &d.x_r_err, &Vector6::zeros());
+        d.xd_r_c = xd_r_c;
+        xd_r_c
+    }
+
+    /// ẋ_cmd = Qᵀ[ẋ_a,c; ẋ_r,c] (eq. 14 with eq. 6).
+    fn task_command(
+        &self,
+        xd_a_c: &Vector6<f64>,
+        xd_r_c: &Vector6<f64>,
+        d: &mut Diagnostics,
+    ) -> TaskVec {
+        d.xd_a_c = *xd_a_c;
+        d.xd_r_c = *xd_r_c;
+        self.grasp.contact_twists(xd_a_c, xd_r_c)
+    }
+
+    /// Joint velocities for the task command; false if the primary solve failed (q̇ = 0 then).
+    fn resolve(
+        &mut self,
+        xd_cmd: &TaskVec,
+        qd_c: &JointVec,
+        bounds: &JointBounds,
+        qd: &mut JointVec,
+        d: &mut Diagnostics,
+    ) -> bool {
+        let rho = self.cfg.hqp.rho;
+        match self.redundancy {
+            Redundancy::Hqp => {
+                let mut qd1 = JointVec::zeros();
+                d.qp_level1 =
+                    self.hqp
+                        .level1(&self.jc, xd_cmd, rho, &JointVec::zeros(), bounds, &mut qd1);
+                if !d.qp_level1.status.is_ok() {
+                    self.out.flags.insert(Flags::QP_LEVEL1);
+                    qd.fill(0.0);
+                    d.qd_1 = JointVec::zeros();
+                    return false;
+                }
+                bounds.clamp(&mut qd1);
+                d.qd_1 = qd1;
+                let mut qd2 = qd1;
+                d.qp_level2 = self.hqp.level2(&self.jc, &qd1, qd_c, bounds, &mut qd2);
+                if d.qp_level2.status.is_ok() {
+                    *qd = qd2;
+                } else {
+                    self.out.flags.insert(Flags::QP_LEVEL2);
+                    *qd = qd1;
+                }
+                true
+            }
+            Redundancy::WeightedQp => {
+                let w = self.cfg.hqp.weighted_qp_weight;
+                d.qp_level1 = self.hqp.level1(&self.jc, xd_cmd, w, qd_c, bounds, qd);
+                d.qd_1 = *qd;
+                if !d.qp_level1.status.is_ok() {
+                    self.out.flags.insert(Flags::QP_LEVEL1);
+                    qd.fill(0.0);
+                    return false;
+                }
+                true
+            }
+            Redundancy::NullSpace => {
+                let ok = NullSpaceProjection::solve(&self.jc, xd_cmd, qd_c, rho.sqrt(), qd);
+                d.qd_1 = *qd;
+                if !ok {
+                    self.out.flags.insert(Flags::NULLSPACE_FAILED);
+                    qd.fill(0.0);
+                    return false;
+                }
+                // The baseline has no inequality handling: it is only saturated by the caller's clip
+                // (flagged VELOCITY_CLIPPED when it acts).
+                true
+            }
+        }
+    }
+}

@@ -1,0 +1,126 @@
+//! Eq. (10) PID on the normal internal force and eq. (11) internal admittance.
+//!
+//! Eq. (10): W*_r,d = W_r,d + S_x (k_p f̃_x + k_i ∫f̃_x dt − k_d ẋ_r,x), f̃_x = W*_r,dx − W_r,x, with the
+//! velocity ẋ_r,x as feedback instead of the noisy wrench derivative (S_x selects f_x of `[m; f]`).
+//!
+//! Eq. (11) **sign**: the paper writes ẋ_r,c = ẋ_r,d + B_r⁻¹(W̃_r − K_r x̃_r) with W̃_r = W_r − W*_r,d.
+//! With the power-consistent velocity map (eq. 6), ẋ_r,x > 0 *closes* the pads and W_r,x > 0 is the
+//! squeeze (see [`crate::grasp`]), so that literal form would close the pads further when the squeeze
+//! is already too high. We use the reaction form, exactly as eq. (8) uses −W_a:
+//! **ẋ_r,c = ẋ_r,d + B_r⁻¹(−W̃_r − K_r x̃_r)**. Along x the loop is then
+//! (B_r,x + k_d) ẋ = (1 + k_p) f̃ + k_i ∫f̃ with Ḟ = k_contact ẋ: a first-order force response of time
+//! constant (B_r,x + k_d) / ((1 + k_p) k_contact) plus the integral for zero steady-state error.
+//!
+//! x̃_r: the pose of pad 1 relative to pad 2, T_rel = T_2⁻¹ T_1, against its value at clamp time:
+//! x̃_r = [log R_e; p_e] of T_rel,d⁻¹ T_rel (Σ1 axes); its derivative is ẋ_r.
+
+use nalgebra::{Isometry3, Vector6};
+
+use crate::config::{InternalAdmittanceConfig, InternalForceConfig};
+use crate::internal_force::FX;
+
+/// Relative pose error x̃_r of eq. (11) (Σ1 axes) for the current pads and the reference T_rel,d.
+pub fn relative_pose_error(
+    pad1: &Isometry3<f64>,
+    pad2: &Isometry3<f64>,
+    reference: &Isometry3<f64>,
+) -> Vector6<f64> {
+    let rel = pad2.inverse() * pad1;
+    let e = reference.inverse() * rel;
+    let r = e.rotation.scaled_axis();
+    let p = e.translation.vector;
+    Vector6::new(r.x, r.y, r.z, p.x, p.y, p.z)
+}
+
+/// Relative pose T_rel = T_2⁻¹ T_1 of pad 1 seen from pad 2 (the reference stored at clamp time).
+pub fn relative_pose(pad1: &Isometry3<f64>, pad2: &Isometry3<f64>) -> Isometry3<f64> {
+    pad2.inverse() * pad1
+}
+
+/// Eq. (10): PID on the normal internal force.
+#[derive(Debug, Clone)]
+pub struct InternalForcePid {
+    kp: f64,
+    ki: f64,
+    kd: f64,
+    limit: f64,
+    integral: f64,
+}
+
+impl InternalForcePid {
+    /// From the configuration.
+    pub fn new(cfg: &InternalForceConfig) -> Self {
+        Self {
+            kp: cfg.kp,
+            ki: cfg.ki,
+            kd: cfg.kd,
+            limit: cfg.integral_limit,
+            integral: 0.0,
+        }
+    }
+
+    /// Clears the integral.
+    pub fn reset(&mut self) {
+        self.integral = 0.0;
+    }
+
+    /// Current k_i ∫f̃ dt term, N.
+    pub fn integral(&self) -> f64 {
+        self.integral
+    }
+
+    /// Eq. (10): returns W*_r,d = W_r,d + S_x(k_p f̃ + k_i ∫f̃ − k_d ẋ_r,x) for the desired internal
+    /// wrench `w_r_d` (its x component is the target W*_r,dx), the measured W_r,x and ẋ_r,x.
+    /// The integral is clamped to ±`integral_limit` (anti-windup).
+    pub fn update(
+        &mut self,
+        w_r_d: &Vector6<f64>,
+        w_r_x: f64,
+        xd_r_x: f64,
+        dt: f64,
+    ) -> Vector6<f64> {
+        let err = w_r_d[FX] - w_r_x;
+        self.integral = (self.integral + self.ki * err * dt).clamp(-self.limit, self.limit);
+        let mut out = *w_r_d;
+        out[FX] += self.kp * err + self.integral - self.kd * xd_r_x;
+        out
+    }
+}
+
+/// Eq. (11) in the reaction form.
+#[derive(Debug, Clone)]
+pub struct InternalAdmittance {
+    k: Vector6<f64>,
+    b: Vector6<f64>,
+    max_speed: f64,
+}
+
+impl InternalAdmittance {
+    /// From the configuration.
+    pub fn new(cfg: &InternalAdmittanceConfig) -> Self {
+        Self {
+            k: Vector6::from_column_slice(&cfg.stiffness),
+            b: Vector6::from_column_slice(&cfg.damping),
+            max_speed: cfg.max_speed,
+        }
+    }
+
+    /// ẋ_r,c = ẋ_r,d + B_r⁻¹(W*_r,d − W_r − K_r x̃_r), linear part limited to `max_speed`.
+    pub fn command(
+        &self,
+        w_r: &Vector6<f64>,
+        w_r_target: &Vector6<f64>,
+        x_err: &Vector6<f64>,
+        xd_d: &Vector6<f64>,
+    ) -> Vector6<f64> {
+        let mut v = xd_d + (w_r_target - w_r - self.k.component_mul(x_err)).component_div(&self.b);
+        let lin = v.fixed_rows::<3>(3).norm();
+        if lin > self.max_speed {
+            let s = self.max_speed / lin;
+            for i in 3..6 {
+                v[i] *= s;
+            }
+        }
+        v
+    }
+}

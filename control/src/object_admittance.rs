@@ -1,0 +1,147 @@
+//! Eq. (8): Cartesian admittance of the clamped object, ẋ_a,c = ẋ_a,d + B_a⁻¹(−W_a − K_a x̃_a),
+//! with an optional weight feed-forward (beyond the paper).
+//!
+//! W_a is the total wrench the pads apply to the object (eq. 3), in base axes about the object origin
+//! p_a. In static equilibrium W_a = −(W_ext + G_a), so −W_a is the disturbance plus gravity pushing on
+//! the object, and the object yields along it with stiffness K_a and damping B_a.
+//!
+//! **Weight feed-forward.** The paper treats the unknown object's gravity G_a as a disturbance, so the
+//! object sags by m g / K_a,z. With `object_admittance.weight_feedforward` the controller low-pass
+//! filters −W_a while squeezing and latches it as Ĝ_a when Clamped is entered (and on
+//! `Command::TareObject`); eq. (8) then uses −W_a − Ĝ_a. Only the gravity-like components are latched:
+//! the vertical force f_z and the moments about the horizontal axes m_x, m_y (a COM offset); a
+//! horizontal push at clamp time is not mistaken for weight. Compliance to later disturbances is
+//! unchanged (same K_a, B_a).
+//!
+//! x̃_a = x_a − x_a,d is `[log(R_a R_a,dᵀ); p_a − p_a,d]` in base axes.
+
+use nalgebra::{Isometry3, UnitQuaternion, Vector3, Vector6};
+
+use crate::config::ObjectAdmittanceConfig;
+
+/// Pose error `[log(R Rdᵀ); p − p_d]` (base axes), the x̃ of eq. (8).
+pub fn pose_error(x: &Isometry3<f64>, xd: &Isometry3<f64>) -> Vector6<f64> {
+    let rot = (x.rotation * xd.rotation.inverse()).scaled_axis();
+    let p = x.translation.vector - xd.translation.vector;
+    Vector6::new(rot.x, rot.y, rot.z, p.x, p.y, p.z)
+}
+
+/// Eq. (8) with its weight estimate.
+#[derive(Debug, Clone)]
+pub struct ObjectAdmittance {
+    k: Vector6<f64>,
+    b: Vector6<f64>,
+    feedforward: bool,
+    tau: f64,
+    filtered: Vector6<f64>,
+    weight: Vector6<f64>,
+}
+
+impl ObjectAdmittance {
+    /// From the configuration.
+    pub fn new(cfg: &ObjectAdmittanceConfig) -> Self {
+        Self {
+            k: Vector6::from_column_slice(&cfg.stiffness),
+            b: Vector6::from_column_slice(&cfg.damping),
+            feedforward: cfg.weight_feedforward,
+            tau: cfg.weight_filter_tau,
+            filtered: Vector6::zeros(),
+            weight: Vector6::zeros(),
+        }
+    }
+
+    /// Resets the weight filter to `−W_a` (start of a squeeze) and clears the latched estimate.
+    pub fn reset_weight(&mut self, w_a: &Vector6<f64>) {
+        self.filtered = -w_a;
+        self.weight = Vector6::zeros();
+    }
+
+    /// Feeds one measurement of W_a into the low-pass filter of the weight estimate.
+    pub fn track_weight(&mut self, w_a: &Vector6<f64>, dt: f64) {
+        let a = 1.0 - (-dt / self.tau).exp();
+        self.filtered += a * (-w_a - self.filtered);
+    }
+
+    /// Latches the filtered gravity-like components (m_x, m_y, f_z) as Ĝ_a.
+    pub fn latch_weight(&mut self) {
+        self.weight = Vector6::new(
+            self.filtered[0],
+            self.filtered[1],
+            0.0,
+            0.0,
+            0.0,
+            self.filtered[5],
+        );
+    }
+
+    /// The latched estimate Ĝ_a (zero when the feed-forward is disabled).
+    pub fn weight(&self) -> Vector6<f64> {
+        if self.feedforward {
+            self.weight
+        } else {
+            Vector6::zeros()
+        }
+    }
+
+    /// Eq. (8): ẋ_a,c = ẋ_a,d + B_a⁻¹(−W_a − Ĝ_a − K_a x̃_a).
+    pub fn command(
+        &self,
+        w_a: &Vector6<f64>,
+        x_err: &Vector6<f64>,
+        xd_d: &Vector6<f64>,
+    ) -> Vector6<f64> {
+        let drive = -w_a - self.weight() - self.k.component_mul(x_err);
+        xd_d + drive.component_div(&self.b)
+    }
+
+    /// Pose hold without force feedback, ẋ = ẋ_d − (K_a/B_a) x̃: used while squeezing and releasing.
+    pub fn hold(&self, x_err: &Vector6<f64>, xd_d: &Vector6<f64>) -> Vector6<f64> {
+        xd_d - self.k.component_mul(x_err).component_div(&self.b)
+    }
+}
+
+/// The desired object pose x_a,d and its rate-limited motion towards a commanded goal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseSetpoint {
+    /// Current x_a,d.
+    pub current: Isometry3<f64>,
+    /// Commanded goal.
+    pub goal: Isometry3<f64>,
+    /// ẋ_a,d of the last `advance` (base axes).
+    pub velocity: Vector6<f64>,
+}
+
+impl PoseSetpoint {
+    /// A setpoint at rest at `pose`.
+    pub fn at(pose: Isometry3<f64>) -> Self {
+        Self {
+            current: pose,
+            goal: pose,
+            velocity: Vector6::zeros(),
+        }
+    }
+
+    /// Moves x_a,d towards the goal by at most `v_max·dt` and `w_max·dt`; returns ẋ_a,d.
+    pub fn advance(&mut self, dt: f64, v_max: f64, w_max: f64) -> Vector6<f64> {
+        let dp = self.goal.translation.vector - self.current.translation.vector;
+        let step_p = if dp.norm() > v_max * dt {
+            dp * (v_max * dt / dp.norm())
+        } else {
+            dp
+        };
+        let dr = (self.goal.rotation * self.current.rotation.inverse()).scaled_axis();
+        let step_r: Vector3<f64> = if dr.norm() > w_max * dt {
+            dr * (w_max * dt / dr.norm())
+        } else {
+            dr
+        };
+        self.current.translation.vector += step_p;
+        self.current.rotation = UnitQuaternion::from_scaled_axis(step_r) * self.current.rotation;
+        self.velocity = if dt > 0.0 {
+            Vector6::new(step_r.x, step_r.y, step_r.z, step_p.x, step_p.y, step_p.z) / dt
+        } else {
+            Vector6::zeros()
+        };
+        self.velocity
+    }
+}

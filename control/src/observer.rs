@@ -1,0 +1,121 @@
+//! Eq. (12): generalized-momentum observer of the external joint torques, and τ̂_l.
+//!
+//! r = K (M q̇ − ∫(τ + Cᵀq̇ − G − τ_f + r) dt − p(0)) has the first-order dynamics ṙ = K(τ_ext − r),
+//! independent of q̈ thanks to ṗ = τ + τ_ext + Cᵀq̇ − G − τ_f (Ṁ = C + Cᵀ). Discretized exactly for a
+//! piecewise-constant τ_ext (REFERENCE.md §5): with β = τ + Cᵀq̇ − G − τ_f integrated by the trapezoid
+//! rule over one cycle,
+//!
+//! τ̄_ext,k = (p_{k+1} − p_k)/Δt − ½(β_k + β_{k+1}),   r_{k+1} = γ r_k + (1 − γ) τ̄_ext,k,   γ = e^(−K Δt),
+//!
+//! so a step in τ_ext is followed with the time constant 1/K per joint. Cᵀq̇ is the exact O(n) term of
+//! `dynamics` (`coriolis_transpose_qd`, the factorization with Ṁ = C + Cᵀ). The friction model is
+//! τ_f = τ_c tanh(q̇ / v_s) + b q̇ (smooth through zero).
+//!
+//! τ̂_l = τ̂_ext + J_cᵀ W_c (eq. 12, second line) is the part of the external torque the F/T-measured
+//! contact wrenches (W_c in base axes, about the pad origins) do not explain: disturbances on the arms.
+
+use nalgebra::SMatrix;
+
+use crate::config::{NJ, ObserverConfig};
+use crate::hqp::{ContactJacobian, JointVec, TaskVec};
+use crate::model::{Data, Model};
+
+/// Friction model τ_f(q̇) = τ_c tanh(q̇ / v_s) + b q̇ per joint.
+#[derive(Debug, Clone)]
+pub struct FrictionModel {
+    coulomb: JointVec,
+    viscous: JointVec,
+    v_s: f64,
+}
+
+impl FrictionModel {
+    /// From the observer configuration.
+    pub fn new(cfg: &ObserverConfig) -> Self {
+        Self {
+            coulomb: JointVec::from_column_slice(&cfg.coulomb),
+            viscous: JointVec::from_column_slice(&cfg.viscous),
+            v_s: cfg.coulomb_velocity,
+        }
+    }
+
+    /// τ_f(q̇).
+    pub fn torque(&self, qd: &JointVec) -> JointVec {
+        JointVec::from_fn(|i, _| {
+            self.coulomb[i] * (qd[i] / self.v_s).tanh() + self.viscous[i] * qd[i]
+        })
+    }
+}
+
+/// Momentum observer state (eq. 12).
+#[derive(Debug, Clone)]
+pub struct MomentumObserver {
+    gain: JointVec,
+    friction: FrictionModel,
+    r: JointVec,
+    p_prev: JointVec,
+    beta_prev: JointVec,
+    initialized: bool,
+    mass: SMatrix<f64, NJ, NJ>,
+}
+
+impl MomentumObserver {
+    /// From the configuration.
+    pub fn new(cfg: &ObserverConfig) -> Self {
+        Self {
+            gain: JointVec::from_column_slice(&cfg.gain),
+            friction: FrictionModel::new(cfg),
+            r: JointVec::zeros(),
+            p_prev: JointVec::zeros(),
+            beta_prev: JointVec::zeros(),
+            initialized: false,
+            mass: SMatrix::zeros(),
+        }
+    }
+
+    /// Forgets the state: the next update restarts the integral with r = 0 (p(0) = current momentum).
+    pub fn reset(&mut self) {
+        self.initialized = false;
+        self.r.fill(0.0);
+    }
+
+    /// Current estimate τ̂_ext.
+    pub fn estimate(&self) -> &JointVec {
+        &self.r
+    }
+
+    /// One observer step for the sample (q, q̇, τ) taken Δt after the previous one. The first call
+    /// only initializes p(0) and returns zero.
+    pub fn update(
+        &mut self,
+        model: &Model<NJ>,
+        data: &mut Data<NJ>,
+        q: &JointVec,
+        qd: &JointVec,
+        tau: &JointVec,
+        dt: f64,
+    ) -> &JointVec {
+        model.mass_matrix(data, q, &mut self.mass);
+        let p = self.mass * qd;
+        let ctqd = model.coriolis_transpose_qd(data, q, qd);
+        let g = model.gravity_torque(data, q);
+        let beta = tau + ctqd - g - self.friction.torque(qd);
+        if self.initialized && dt > 0.0 {
+            for i in 0..NJ {
+                let gamma = (-self.gain[i] * dt).exp();
+                let tau_bar = (p[i] - self.p_prev[i]) / dt - 0.5 * (beta[i] + self.beta_prev[i]);
+                self.r[i] = gamma * self.r[i] + (1.0 - gamma) * tau_bar;
+            }
+        } else {
+            self.r.fill(0.0);
+            self.initialized = true;
+        }
+        self.p_prev = p;
+        self.beta_prev = beta;
+        &self.r
+    }
+}
+
+/// τ̂_l = τ̂_ext + J_cᵀ W_c (eq. 12): the external torque not explained by the contact wrenches.
+pub fn arm_disturbance(tau_ext: &JointVec, j_c: &ContactJacobian, w_c_base: &TaskVec) -> JointVec {
+    tau_ext + j_c.tr_mul(w_c_base)
+}
