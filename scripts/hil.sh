@@ -22,6 +22,7 @@
 #   CLAMPD_HIL_MEM=1024 CLAMPD_HIL_SMP=2
 set -euo pipefail
 
+caller_cwd=$(pwd)
 repo=$(cd "$(dirname "$0")/.." && pwd)
 cd "$repo"
 target=${CARGO_TARGET_DIR:-$repo/target}
@@ -134,6 +135,7 @@ printf '%s\n' "${commands[@]}" > "$run/commands"
     printf 'export PYTHONPATH=%q\n' "$pydeps${PYTHONPATH:+:$PYTHONPATH}"
     printf 'export CLAMPD_HIL_REPO=%q\n' "$repo"
     printf 'export CLAMPD_HIL_RESULTS=%q\n' "$run"
+    printf 'export CLAMPD_HIL_CWD=%q\n' "$caller_cwd"
     printf 'export RUST_BACKTRACE=1\n'
 } > "$run/env"
 
@@ -237,6 +239,28 @@ fetch_kernel() {
     touch "$dir/complete"
 }
 
+# The uncompressed ELF kernel (vmlinux), which QEMU boots through its PVH entry point: that skips
+# the xz decompression of vmlinuz, which takes ~7 s under TCG. Empty result: boot vmlinuz.
+pvh_kernel() {
+    local dir=$hil/kernel-$1
+    if [ "${CLAMPD_HIL_PVH:-1}" != 1 ] || ! command -v xz >/dev/null 2>&1; then
+        return 0
+    fi
+    if [ ! -f "$dir/vmlinux" ] && [ ! -f "$dir/vmlinux.unusable" ]; then
+        local pos
+        pos=$(grep -abo $'\xfd7zXZ\x00' "$dir/vmlinuz" | head -n1 | cut -d: -f1 || true)
+        if [ -n "$pos" ] && xz -dc --single-stream < <(tail -c +$((pos + 1)) "$dir/vmlinuz") > "$dir/vmlinux.part" 2>/dev/null &&
+            [ "$(head -c 4 "$dir/vmlinux.part" | od -An -c | tr -d ' ')" = '177ELF' ]; then
+            mv "$dir/vmlinux.part" "$dir/vmlinux"
+        else
+            rm -f "$dir/vmlinux.part"
+            touch "$dir/vmlinux.unusable"
+        fi
+    fi
+    [ -f "$dir/vmlinux" ] && echo "$dir/vmlinux"
+    return 0
+}
+
 # Builds the busybox initramfs (cached by a hash of everything that goes into it).
 build_initrd() {
     local ver=$1 kdir=$hil/kernel-$1 busybox
@@ -291,15 +315,25 @@ run_qemu() {
     fetch_kernel "$ver"
     build_initrd "$ver"
     case "$repo$run" in *' '*) die "the repository path must not contain spaces (it goes on the kernel command line)" ;; esac
+    local kernel firmware=()
+    kernel=$(pvh_kernel "$ver")
+    [ -n "$kernel" ] || kernel=$hil/kernel-$ver/vmlinuz
+    # qboot (shipped with Debian's QEMU) starts in a fraction of SeaBIOS's time.
+    for rom in /usr/share/qemu/qboot.rom /usr/share/seabios/qboot.rom; do
+        if [ -f "$rom" ] && [ "${CLAMPD_HIL_QBOOT:-1}" = 1 ]; then
+            firmware=(-bios "$rom")
+            break
+        fi
+    done
     local t_boot
     t_boot=$(date +%s)
-    say "booting the QEMU guest (kernel $ver, accel $accel); serial log: $run/serial.log"
+    say "booting the QEMU guest (kernel $ver as $(basename "$kernel"), accel $accel); serial log: $run/serial.log"
     set +e
     timeout --kill-after=10 "$guest_timeout" qemu-system-x86_64 \
         -accel "$accel" -cpu max -m "$mem" -smp "$smp" \
         -display none -monitor none -no-reboot -nic none \
         -chardev "stdio,id=con,signal=off,logfile=$run/serial.log" -serial chardev:con \
-        -kernel "$hil/kernel-$ver/vmlinuz" -initrd "$initrd" \
+        "${firmware[@]}" -kernel "$kernel" -initrd "$initrd" \
         -append "console=ttyS0 panic=-1 quiet loglevel=3 clampd.job=$hil_src/guest-job.sh clampd.results=$run" \
         -virtfs local,path=/,mount_tag=host,security_model=none,readonly=on,multidevs=remap \
         -virtfs "local,path=$run,mount_tag=results,security_model=none,multidevs=remap" \

@@ -5,9 +5,12 @@
 # any command failed or timed out, or when there was nothing to run.
 # Environment: CLAMPD_HIL_TEST_TIMEOUT (seconds per command, default 300), CLAMPD_HIL_PATH (label
 # of the path the tests run on: "native" or "qemu").
+# Commands run in CLAMPD_HIL_CWD (the directory scripts/hil.sh was called from: the same path in
+# the guest), so relative paths in them work.
 # Usage: run-tests.sh <results-dir>
 set -u
 results=$1
+cd "${CLAMPD_HIL_CWD:-/}" || exit 2
 timeout_s=${CLAMPD_HIL_TEST_TIMEOUT:-300}
 label=${CLAMPD_HIL_PATH:-unknown}
 : > "$results/status"
