@@ -1,4 +1,38 @@
 //! CANopen (CiA 301) master and device side, the CiA 402 drive profile, and the CAN transports
-//! (SocketCAN and an in-memory bus) that clampd talks to its 14 joint drives and two F/T sensors over.
+//! (SocketCAN and an in-memory bus) that clampd talks to its 14 joint drives and two F/T sensors
+//! over.
 //!
-//! Not yet implemented: see the project's CANopen issue.
+//! Layers, bottom up:
+//! - [`frame`]: the `Copy` classic-CAN [`Frame`] with a validated 11-bit [`CanId`].
+//! - [`bus`]: the [`CanBus`] trait, [`MemoryBus`] (in-memory hub) and [`SocketCanBus`].
+//! - [`node`], [`nmt`], [`sync`], [`emcy`]: CiA 301 ids, NMT and heartbeat, SYNC, EMCY.
+//! - [`sdo`]: abort codes, the non-blocking [`SdoClient`], the [`SdoServer`], sequences and a
+//!   blocking wrapper for start-up code.
+//! - [`od`], [`pdo`], [`device`]: object dictionary, PDO mapping and codec, the device side.
+//! - [`cia402`]: drive states, the master's enable state machine, the device-side drive, units.
+//! - [`master`]: a per-bus master that brings nodes up and runs the cyclic exchange.
+//! - [`busload`]: worst-case bus-load calculation for a topology.
+//!
+//! Time is injected everywhere ([`Instant`], [`Clock`]), so tests run in simulated time.
+
+pub mod bus;
+pub mod cia402;
+pub mod counters;
+pub mod device;
+pub mod emcy;
+mod error;
+pub mod frame;
+pub mod nmt;
+pub mod node;
+pub mod od;
+pub mod pdo;
+pub mod sdo;
+pub mod sync;
+pub mod time;
+
+pub use bus::{BusEvent, CanBus, MemoryBus, MemoryPort, Received, SocketCanBus};
+pub use error::{Error, Result};
+pub use frame::{CanId, Frame};
+pub use node::NodeId;
+pub use sdo::{AbortCode, SdoClient, SdoServer};
+pub use time::{Clock, Instant, ManualClock, MonotonicClock};

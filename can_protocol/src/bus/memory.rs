@@ -1,0 +1,294 @@
+//! An in-memory CAN bus with real bus semantics.
+//!
+//! A [`MemoryBus`] is a hub; each [`MemoryPort`] attached to it sees every frame sent by the
+//! other ports, never its own, in global send order (one lock orders all sends, like bus
+//! arbitration serialises frames on the wire). Delivery is immediate and deterministic: no thread
+//! is required, a single-threaded test can drive a master and devices in turn. Ports are `Send`,
+//! so a test may also run devices and the master on different threads; `recv` with a timeout then
+//! waits on a condition variable.
+//!
+//! Each port has a bounded receive queue (preallocated: sending does not allocate); when it is
+//! full the frame is dropped for that port and it receives a [`BusEvent::RxOverflow`], as a
+//! SocketCAN socket drops frames when its receive buffer is full.
+
+use super::{BusEvent, CanBus, Received};
+use crate::frame::Frame;
+use crate::time::Clock;
+use crate::{Error, Result};
+use std::collections::VecDeque;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::Duration;
+
+/// Default receive-queue capacity of a port, in frames.
+pub const DEFAULT_PORT_CAPACITY: usize = 4096;
+
+#[derive(Debug)]
+struct PortQueue {
+    attached: bool,
+    frames: VecDeque<Frame>,
+    capacity: usize,
+    overflowed: bool,
+}
+
+#[derive(Debug, Default)]
+struct HubState {
+    ports: Vec<PortQueue>,
+    /// Frames sent on this bus since creation.
+    sent: u64,
+}
+
+struct Hub {
+    name: String,
+    state: Mutex<HubState>,
+    arrived: Condvar,
+    clock: Option<Arc<dyn Clock>>,
+}
+
+impl std::fmt::Debug for Hub {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Hub").field("name", &self.name).finish()
+    }
+}
+
+impl Hub {
+    fn lock(&self) -> MutexGuard<'_, HubState> {
+        // A panic while holding the lock leaves plain queues behind: still consistent.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// An in-memory bus (the hub). Cheap to clone; clones are the same bus.
+#[derive(Debug, Clone)]
+pub struct MemoryBus {
+    hub: Arc<Hub>,
+}
+
+impl MemoryBus {
+    /// A new, empty bus called `name` (e.g. `can0`). Frames carry no timestamp.
+    pub fn new(name: &str) -> Self {
+        Self::build(name, None)
+    }
+
+    /// A new bus whose ports stamp received frames with `clock`'s time of sending.
+    pub fn with_clock(name: &str, clock: Arc<dyn Clock>) -> Self {
+        Self::build(name, Some(clock))
+    }
+
+    fn build(name: &str, clock: Option<Arc<dyn Clock>>) -> Self {
+        Self {
+            hub: Arc::new(Hub {
+                name: name.to_owned(),
+                state: Mutex::new(HubState::default()),
+                arrived: Condvar::new(),
+                clock,
+            }),
+        }
+    }
+
+    /// The bus name.
+    pub fn name(&self) -> &str {
+        &self.hub.name
+    }
+
+    /// Attaches a new port with the default receive capacity.
+    pub fn attach(&self) -> MemoryPort {
+        self.attach_with_capacity(DEFAULT_PORT_CAPACITY)
+    }
+
+    /// Attaches a new port whose receive queue holds `capacity` frames (at least 1).
+    pub fn attach_with_capacity(&self, capacity: usize) -> MemoryPort {
+        let capacity = capacity.max(1);
+        let mut st = self.hub.lock();
+        let index = st.ports.len();
+        st.ports.push(PortQueue {
+            attached: true,
+            frames: VecDeque::with_capacity(capacity),
+            capacity,
+            overflowed: false,
+        });
+        MemoryPort {
+            hub: Arc::clone(&self.hub),
+            index,
+        }
+    }
+
+    /// Number of frames sent on this bus so far (by any port).
+    pub fn frames_sent(&self) -> u64 {
+        self.hub.lock().sent
+    }
+}
+
+/// One endpoint on a [`MemoryBus`].
+#[derive(Debug)]
+pub struct MemoryPort {
+    hub: Arc<Hub>,
+    index: usize,
+}
+
+impl MemoryPort {
+    /// Number of frames waiting in this port's receive queue.
+    pub fn pending(&self) -> usize {
+        let st = self.hub.lock();
+        st.ports.get(self.index).map_or(0, |p| p.frames.len())
+    }
+}
+
+impl Drop for MemoryPort {
+    fn drop(&mut self) {
+        let mut st = self.hub.lock();
+        if let Some(p) = st.ports.get_mut(self.index) {
+            p.attached = false;
+            p.frames.clear();
+        }
+    }
+}
+
+impl CanBus for MemoryPort {
+    fn name(&self) -> &str {
+        &self.hub.name
+    }
+
+    fn send(&mut self, frame: &Frame) -> Result<()> {
+        let stamped = match &self.hub.clock {
+            Some(c) => frame.with_timestamp(c.now()),
+            None => *frame,
+        };
+        let mut st = self.hub.lock();
+        st.sent += 1;
+        for (i, p) in st.ports.iter_mut().enumerate() {
+            if i == self.index || !p.attached {
+                continue;
+            }
+            if p.frames.len() >= p.capacity {
+                p.overflowed = true;
+            } else {
+                p.frames.push_back(stamped);
+            }
+        }
+        drop(st);
+        self.hub.arrived.notify_all();
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>> {
+        let mut st = self.hub.lock();
+        let deadline = std::time::Instant::now().checked_add(timeout);
+        loop {
+            let Some(p) = st.ports.get_mut(self.index) else {
+                return Err(Error::Disconnected {
+                    bus: self.hub.name.clone(),
+                });
+            };
+            if p.overflowed {
+                p.overflowed = false;
+                return Ok(Some(Received::Event(BusEvent::RxOverflow)));
+            }
+            if let Some(f) = p.frames.pop_front() {
+                return Ok(Some(Received::Frame(f)));
+            }
+            if timeout.is_zero() {
+                return Ok(None);
+            }
+            let now = std::time::Instant::now();
+            let remaining = match deadline {
+                Some(d) if d > now => d - now,
+                Some(_) => return Ok(None),
+                None => Duration::from_secs(3600),
+            };
+            let (guard, _) = self
+                .hub
+                .arrived
+                .wait_timeout(st, remaining)
+                .unwrap_or_else(|p| p.into_inner());
+            st = guard;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::CanId;
+
+    fn f(id: u16, b: u8) -> Frame {
+        Frame::new(CanId::new(id).unwrap(), &[b]).unwrap()
+    }
+
+    fn drain(p: &mut MemoryPort) -> Vec<Frame> {
+        let mut v = Vec::new();
+        while let Some(r) = p.try_recv().unwrap() {
+            v.extend(r.frame());
+        }
+        v
+    }
+
+    #[test]
+    fn every_port_sees_others_frames_in_global_send_order_but_not_its_own() {
+        let bus = MemoryBus::new("can0");
+        let mut a = bus.attach();
+        let mut b = bus.attach();
+        let mut c = bus.attach();
+        a.send(&f(0x100, 1)).unwrap();
+        b.send(&f(0x200, 2)).unwrap();
+        a.send(&f(0x101, 3)).unwrap();
+        c.send(&f(0x300, 4)).unwrap();
+        assert_eq!(drain(&mut a), vec![f(0x200, 2), f(0x300, 4)]);
+        assert_eq!(drain(&mut b), vec![f(0x100, 1), f(0x101, 3), f(0x300, 4)]);
+        assert_eq!(drain(&mut c), vec![f(0x100, 1), f(0x200, 2), f(0x101, 3)]);
+        assert_eq!(bus.frames_sent(), 4);
+    }
+
+    #[test]
+    fn separate_buses_do_not_share_frames() {
+        let b0 = MemoryBus::new("can0");
+        let b1 = MemoryBus::new("can1");
+        let mut a0 = b0.attach();
+        let mut x0 = b0.attach();
+        let mut x1 = b1.attach();
+        a0.send(&f(0x80, 0)).unwrap();
+        assert_eq!(drain(&mut x0).len(), 1);
+        assert!(drain(&mut x1).is_empty());
+        assert_eq!(x1.name(), "can1");
+    }
+
+    #[test]
+    fn full_receive_queue_drops_frames_and_reports_overflow() {
+        let bus = MemoryBus::new("can0");
+        let mut tx = bus.attach();
+        let mut rx = bus.attach_with_capacity(2);
+        for i in 0..5 {
+            tx.send(&f(0x100, i)).unwrap();
+        }
+        assert_eq!(
+            rx.try_recv().unwrap(),
+            Some(Received::Event(BusEvent::RxOverflow))
+        );
+        assert_eq!(drain(&mut rx), vec![f(0x100, 0), f(0x100, 1)]);
+    }
+
+    #[test]
+    fn recv_with_timeout_wakes_up_when_another_thread_sends() {
+        let bus = MemoryBus::new("can0");
+        let mut rx = bus.attach();
+        let mut tx = bus.attach();
+        let h = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(20));
+            tx.send(&f(0x123, 9)).unwrap();
+        });
+        let got = rx.recv(Duration::from_secs(5)).unwrap();
+        assert_eq!(got, Some(Received::Frame(f(0x123, 9))));
+        h.join().unwrap();
+        assert_eq!(rx.recv(Duration::from_millis(5)).unwrap(), None);
+    }
+
+    #[test]
+    fn detached_ports_receive_nothing_and_cost_nothing() {
+        let bus = MemoryBus::new("can0");
+        let mut tx = bus.attach();
+        let gone = bus.attach();
+        drop(gone);
+        tx.send(&f(0x1, 1)).unwrap();
+        let mut late = bus.attach();
+        assert!(drain(&mut late).is_empty());
+    }
+}

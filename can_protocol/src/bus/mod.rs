@@ -1,0 +1,121 @@
+//! The frame-level transport trait and its implementations.
+//!
+//! Protocol code is generic over [`CanBus`] (modelled on embedded-can's `Can`): a driver takes a
+//! bus by value and owns it. [`MemoryBus`] is an in-memory hub with real bus semantics for tests
+//! and the emulator; [`SocketCanBus`] is the Linux SocketCAN transport.
+
+mod memory;
+mod socketcan;
+
+pub use memory::{MemoryBus, MemoryPort};
+pub use socketcan::{SocketCanBus, SocketCanConfig, decode_error_frame};
+
+use crate::Result;
+use crate::frame::Frame;
+use std::time::Duration;
+
+/// A bus condition reported by the controller or the transport, as a typed value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum BusEvent {
+    /// An error counter reached the warning level (96).
+    ErrorWarning {
+        /// Transmit error counter, if reported.
+        tx_errors: Option<u8>,
+        /// Receive error counter, if reported.
+        rx_errors: Option<u8>,
+    },
+    /// An error counter reached the error-passive level (128).
+    ErrorPassive {
+        /// Transmit error counter, if reported.
+        tx_errors: Option<u8>,
+        /// Receive error counter, if reported.
+        rx_errors: Option<u8>,
+    },
+    /// The controller recovered to error-active.
+    ErrorActive,
+    /// The controller went bus-off.
+    BusOff,
+    /// The controller restarted after bus-off.
+    Restarted,
+    /// A transmitted frame was not acknowledged by any node.
+    NoAck,
+    /// The transmit queue was full (ENOBUFS); a frame was dropped.
+    TxQueueFull,
+    /// Received frames were lost because a receive queue overflowed.
+    RxOverflow,
+    /// A protocol violation (bit, stuff, form, CRC error) was seen on the wire.
+    ProtocolViolation,
+    /// A transceiver (line) fault.
+    TransceiverFault,
+    /// The transmit timed out in the driver.
+    TxTimeout,
+    /// Lost arbitration (informational).
+    LostArbitration,
+    /// An error frame whose class bits this crate does not know.
+    Other {
+        /// The raw error class bits.
+        class_bits: u32,
+    },
+}
+
+/// What [`CanBus::recv`] returns: a data frame or a bus event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Received {
+    /// A data frame from another node.
+    Frame(Frame),
+    /// A bus condition.
+    Event(BusEvent),
+}
+
+impl Received {
+    /// The frame, if this is one.
+    pub fn frame(self) -> Option<Frame> {
+        match self {
+            Received::Frame(f) => Some(f),
+            Received::Event(_) => None,
+        }
+    }
+}
+
+/// A classic-CAN transport.
+pub trait CanBus {
+    /// The interface name (e.g. `can3`), used in errors and events.
+    fn name(&self) -> &str;
+
+    /// Queues `frame` for transmission. Fails at once (no retry loop) with
+    /// [`Error::TxQueueFull`](crate::Error::TxQueueFull) when the transmit queue is full.
+    fn send(&mut self, frame: &Frame) -> Result<()>;
+
+    /// Receives the next frame or event, waiting at most `timeout` (`Duration::ZERO`: don't
+    /// wait). `Ok(None)`: nothing arrived in time.
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>>;
+
+    /// Non-blocking receive: `recv(Duration::ZERO)`.
+    fn try_recv(&mut self) -> Result<Option<Received>> {
+        self.recv(Duration::ZERO)
+    }
+}
+
+impl<B: CanBus + ?Sized> CanBus for &mut B {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn send(&mut self, frame: &Frame) -> Result<()> {
+        (**self).send(frame)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>> {
+        (**self).recv(timeout)
+    }
+}
+
+impl<B: CanBus + ?Sized> CanBus for Box<B> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn send(&mut self, frame: &Frame) -> Result<()> {
+        (**self).send(frame)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Received>> {
+        (**self).recv(timeout)
+    }
+}

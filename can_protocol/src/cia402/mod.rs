@@ -1,0 +1,400 @@
+//! The CiA 402 drive profile: states, controlword/statusword, the default cyclic PDOs, the
+//! master-side enable state machine, the device-side drive state machine and unit conversion.
+
+mod device;
+mod drive;
+mod master;
+mod units;
+
+pub use device::{DEVICE_TYPE_SERVO, DriveDevice};
+pub use drive::Cia402Drive;
+pub use master::{DriveCycle, DriveEvent, DriveGoal, DriveMaster};
+pub use units::JointUnits;
+
+use crate::frame::{CanId, Frame};
+use crate::node::{NodeId, rpdo_id, tpdo_id};
+use crate::pdo::{MappedObject, PdoConfig, PdoDirection, PdoMapping, PdoType, PdoValue};
+use crate::{Error, Result};
+
+/// Object indices of the CiA 402 objects used here.
+pub mod obj {
+    /// Controlword (UNSIGNED16).
+    pub const CONTROLWORD: u16 = 0x6040;
+    /// Statusword (UNSIGNED16).
+    pub const STATUSWORD: u16 = 0x6041;
+    /// Quick stop option code (INTEGER16).
+    pub const QUICK_STOP_OPTION: u16 = 0x605A;
+    /// Modes of operation (INTEGER8).
+    pub const MODES_OF_OPERATION: u16 = 0x6060;
+    /// Modes of operation display (INTEGER8).
+    pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
+    /// Position actual value (INTEGER32, counts).
+    pub const POSITION_ACTUAL: u16 = 0x6064;
+    /// Velocity actual value (INTEGER32).
+    pub const VELOCITY_ACTUAL: u16 = 0x606C;
+    /// Motor rated current (UNSIGNED32, mA).
+    pub const RATED_CURRENT: u16 = 0x6075;
+    /// Motor rated torque (UNSIGNED32, mN·m).
+    pub const RATED_TORQUE: u16 = 0x6076;
+    /// Torque actual value (INTEGER16, per mille of rated torque).
+    pub const TORQUE_ACTUAL: u16 = 0x6077;
+    /// Current actual value (INTEGER16, per mille of rated current).
+    pub const CURRENT_ACTUAL: u16 = 0x6078;
+    /// Target position (INTEGER32, counts).
+    pub const TARGET_POSITION: u16 = 0x607A;
+    /// Interpolation time period (sub1 UNSIGNED8 value, sub2 INTEGER8 exponent of 10 s).
+    pub const INTERPOLATION_PERIOD: u16 = 0x60C2;
+    /// Supported drive modes (UNSIGNED32).
+    pub const SUPPORTED_MODES: u16 = 0x6502;
+}
+
+/// Mode of operation: cyclic synchronous position (0x6060 = 8).
+pub const MODE_CSP: i8 = 8;
+
+/// Controlword commands (CiA 402).
+pub mod cw {
+    /// Shutdown: → Ready to switch on.
+    pub const SHUTDOWN: u16 = 0x0006;
+    /// Switch on: → Switched on.
+    pub const SWITCH_ON: u16 = 0x0007;
+    /// Enable operation: → Operation enabled.
+    pub const ENABLE_OPERATION: u16 = 0x000F;
+    /// Disable voltage: → Switch on disabled.
+    pub const DISABLE_VOLTAGE: u16 = 0x0000;
+    /// Quick stop: → Quick stop active (from Operation enabled).
+    pub const QUICK_STOP: u16 = 0x0002;
+    /// Disable operation: → Switched on.
+    pub const DISABLE_OPERATION: u16 = 0x0007;
+    /// Fault reset (its rising edge).
+    pub const FAULT_RESET: u16 = 0x0080;
+}
+
+/// Statusword bits.
+pub mod sw {
+    /// Ready to switch on.
+    pub const READY_TO_SWITCH_ON: u16 = 1 << 0;
+    /// Switched on.
+    pub const SWITCHED_ON: u16 = 1 << 1;
+    /// Operation enabled.
+    pub const OPERATION_ENABLED: u16 = 1 << 2;
+    /// Fault.
+    pub const FAULT: u16 = 1 << 3;
+    /// Voltage enabled.
+    pub const VOLTAGE_ENABLED: u16 = 1 << 4;
+    /// Quick stop (active low: 0 = quick stop in progress).
+    pub const QUICK_STOP: u16 = 1 << 5;
+    /// Switch on disabled.
+    pub const SWITCH_ON_DISABLED: u16 = 1 << 6;
+    /// Warning.
+    pub const WARNING: u16 = 1 << 7;
+    /// Remote (controlword processed).
+    pub const REMOTE: u16 = 1 << 9;
+    /// Target reached.
+    pub const TARGET_REACHED: u16 = 1 << 10;
+    /// CSP: drive follows the command value.
+    pub const FOLLOWS_COMMAND: u16 = 1 << 12;
+    /// Following error.
+    pub const FOLLOWING_ERROR: u16 = 1 << 13;
+}
+
+/// The CiA 402 power state machine states, decoded from the statusword.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum DriveState {
+    /// 0x4F → 0x00.
+    NotReadyToSwitchOn,
+    /// 0x4F → 0x40.
+    SwitchOnDisabled,
+    /// 0x6F → 0x21.
+    ReadyToSwitchOn,
+    /// 0x6F → 0x23.
+    SwitchedOn,
+    /// 0x6F → 0x27.
+    OperationEnabled,
+    /// 0x6F → 0x07.
+    QuickStopActive,
+    /// 0x4F → 0x0F.
+    FaultReactionActive,
+    /// 0x4F → 0x08.
+    Fault,
+    /// A statusword that matches no state.
+    Unknown,
+}
+
+impl DriveState {
+    /// Decodes the state from a statusword (REFERENCE.md §3 masks).
+    pub const fn from_statusword(s: u16) -> Self {
+        if s & 0x4F == 0x00 {
+            DriveState::NotReadyToSwitchOn
+        } else if s & 0x4F == 0x40 {
+            DriveState::SwitchOnDisabled
+        } else if s & 0x6F == 0x21 {
+            DriveState::ReadyToSwitchOn
+        } else if s & 0x6F == 0x23 {
+            DriveState::SwitchedOn
+        } else if s & 0x6F == 0x27 {
+            DriveState::OperationEnabled
+        } else if s & 0x6F == 0x07 {
+            DriveState::QuickStopActive
+        } else if s & 0x4F == 0x0F {
+            DriveState::FaultReactionActive
+        } else if s & 0x4F == 0x08 {
+            DriveState::Fault
+        } else {
+            DriveState::Unknown
+        }
+    }
+
+    /// The state bits of the statusword (bits 0..6) a drive in this state reports.
+    pub const fn statusword_bits(self) -> u16 {
+        match self {
+            DriveState::NotReadyToSwitchOn => 0x00,
+            DriveState::SwitchOnDisabled => 0x40,
+            DriveState::ReadyToSwitchOn => 0x21 | sw::VOLTAGE_ENABLED,
+            DriveState::SwitchedOn => 0x23 | sw::VOLTAGE_ENABLED,
+            DriveState::OperationEnabled => 0x27 | sw::VOLTAGE_ENABLED,
+            DriveState::QuickStopActive => 0x07 | sw::VOLTAGE_ENABLED,
+            DriveState::FaultReactionActive => 0x0F,
+            DriveState::Fault => 0x08,
+            DriveState::Unknown => 0x00,
+        }
+    }
+
+    /// Name, for messages.
+    pub const fn name(self) -> &'static str {
+        match self {
+            DriveState::NotReadyToSwitchOn => "not ready to switch on",
+            DriveState::SwitchOnDisabled => "switch on disabled",
+            DriveState::ReadyToSwitchOn => "ready to switch on",
+            DriveState::SwitchedOn => "switched on",
+            DriveState::OperationEnabled => "operation enabled",
+            DriveState::QuickStopActive => "quick stop active",
+            DriveState::FaultReactionActive => "fault reaction active",
+            DriveState::Fault => "fault",
+            DriveState::Unknown => "unknown",
+        }
+    }
+}
+
+/// The default RPDO1 mapping of a drive: controlword (u16) + target position (i32), 6 bytes.
+pub fn drive_rpdo_mapping() -> PdoMapping {
+    PdoMapping::new(&[
+        MappedObject::new(obj::CONTROLWORD, 0, PdoType::U16),
+        MappedObject::new(obj::TARGET_POSITION, 0, PdoType::I32),
+    ])
+    .unwrap_or(PdoMapping::empty())
+}
+
+/// The default TPDO1 mapping of a drive: statusword (u16) + position actual (i32) + current
+/// actual (i16), 8 bytes.
+pub fn drive_tpdo_mapping() -> PdoMapping {
+    PdoMapping::new(&[
+        MappedObject::new(obj::STATUSWORD, 0, PdoType::U16),
+        MappedObject::new(obj::POSITION_ACTUAL, 0, PdoType::I32),
+        MappedObject::new(obj::CURRENT_ACTUAL, 0, PdoType::I16),
+    ])
+    .unwrap_or(PdoMapping::empty())
+}
+
+/// RPDO1 configuration of a drive (COB-ID 0x200 + node, every SYNC).
+pub fn drive_rpdo_config(node: NodeId) -> PdoConfig {
+    PdoConfig {
+        number: 1,
+        direction: PdoDirection::Rpdo,
+        cob_id: rpdo_id(1, node),
+        transmission_type: 1,
+        mapping: drive_rpdo_mapping(),
+    }
+}
+
+/// TPDO1 configuration of a drive (COB-ID 0x180 + node, every SYNC).
+pub fn drive_tpdo_config(node: NodeId) -> PdoConfig {
+    PdoConfig {
+        number: 1,
+        direction: PdoDirection::Tpdo,
+        cob_id: tpdo_id(1, node),
+        transmission_type: 1,
+        mapping: drive_tpdo_mapping(),
+    }
+}
+
+/// The master's per-cycle command to a drive (RPDO1 content).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct DriveCommand {
+    /// Controlword (0x6040).
+    pub controlword: u16,
+    /// Target position in counts (0x607A).
+    pub target: i32,
+}
+
+impl DriveCommand {
+    /// Encodes RPDO1 on `id` (allocation-free).
+    pub fn encode(&self, id: CanId) -> Result<Frame> {
+        drive_rpdo_mapping().encode(
+            id,
+            &[PdoValue::U16(self.controlword), PdoValue::I32(self.target)],
+        )
+    }
+
+    /// Decodes RPDO1.
+    pub fn decode(frame: &Frame) -> Result<Self> {
+        let mut v = [PdoValue::U8(0); 2];
+        drive_rpdo_mapping().decode(frame.id(), frame.data(), &mut v)?;
+        match v {
+            [PdoValue::U16(controlword), PdoValue::I32(target)] => Ok(Self {
+                controlword,
+                target,
+            }),
+            _ => Err(Error::PdoLength {
+                cob_id: frame.id().raw(),
+                expected: 6,
+                got: frame.dlc(),
+            }),
+        }
+    }
+}
+
+/// A drive's per-cycle feedback (TPDO1 content).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct DriveFeedback {
+    /// Statusword (0x6041).
+    pub statusword: u16,
+    /// Position actual value in counts (0x6064).
+    pub position: i32,
+    /// Current actual value in per mille of rated current (0x6078).
+    pub current: i16,
+}
+
+impl DriveFeedback {
+    /// The drive state.
+    pub const fn state(&self) -> DriveState {
+        DriveState::from_statusword(self.statusword)
+    }
+
+    /// Encodes TPDO1 on `id`.
+    pub fn encode(&self, id: CanId) -> Result<Frame> {
+        drive_tpdo_mapping().encode(
+            id,
+            &[
+                PdoValue::U16(self.statusword),
+                PdoValue::I32(self.position),
+                PdoValue::I16(self.current),
+            ],
+        )
+    }
+
+    /// Decodes TPDO1 (allocation-free; the length must be 8).
+    pub fn decode(frame: &Frame) -> Result<Self> {
+        let mut v = [PdoValue::U8(0); 3];
+        drive_tpdo_mapping().decode(frame.id(), frame.data(), &mut v)?;
+        match v {
+            [
+                PdoValue::U16(statusword),
+                PdoValue::I32(position),
+                PdoValue::I16(current),
+            ] => Ok(Self {
+                statusword,
+                position,
+                current,
+            }),
+            _ => Err(Error::PdoLength {
+                cob_id: frame.id().raw(),
+                expected: 8,
+                got: frame.dlc(),
+            }),
+        }
+    }
+}
+
+/// The SDO set-up of a drive for cyclic synchronous position mode: mode 8, interpolation period
+/// = `cycle` (as value × 10^exponent s with exponent −3 for whole ms, else −6), the default
+/// RPDO1/TPDO1 mapping. Run it in pre-operational.
+pub fn csp_setup_sequence(node: NodeId, cycle: std::time::Duration) -> Vec<crate::sdo::SdoOp> {
+    use crate::sdo::SdoOp;
+    let us = cycle.as_micros();
+    let (value, exp) = if us.is_multiple_of(1000) && us / 1000 <= 255 {
+        ((us / 1000) as u8, -3i8)
+    } else {
+        (u8::try_from(us).unwrap_or(u8::MAX), -6i8)
+    };
+    let mut ops = vec![
+        SdoOp::write_i8(obj::MODES_OF_OPERATION, 0, MODE_CSP),
+        SdoOp::write_u8(obj::INTERPOLATION_PERIOD, 1, value),
+        SdoOp::write_i8(obj::INTERPOLATION_PERIOD, 2, exp),
+    ];
+    ops.extend(drive_rpdo_config(node).setup_sequence());
+    ops.extend(drive_tpdo_config(node).setup_sequence());
+    ops.push(SdoOp::Read {
+        index: obj::MODES_OF_OPERATION_DISPLAY,
+        sub: 0,
+    });
+    ops.push(SdoOp::Read {
+        index: obj::RATED_CURRENT,
+        sub: 0,
+    });
+    ops
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statusword_masks_decode_every_state_of_reference_table() {
+        for (s, st) in [
+            (0x0000, DriveState::NotReadyToSwitchOn),
+            (0x0040, DriveState::SwitchOnDisabled),
+            (0x0021, DriveState::ReadyToSwitchOn),
+            (0x0023, DriveState::SwitchedOn),
+            (0x0027, DriveState::OperationEnabled),
+            (0x0007, DriveState::QuickStopActive),
+            (0x000F, DriveState::FaultReactionActive),
+            (0x0008, DriveState::Fault),
+            (0x1237, DriveState::OperationEnabled),
+            (0x0250, DriveState::SwitchOnDisabled),
+        ] {
+            assert_eq!(DriveState::from_statusword(s), st, "statusword {s:#06X}");
+        }
+        for st in [
+            DriveState::NotReadyToSwitchOn,
+            DriveState::SwitchOnDisabled,
+            DriveState::ReadyToSwitchOn,
+            DriveState::SwitchedOn,
+            DriveState::OperationEnabled,
+            DriveState::QuickStopActive,
+            DriveState::FaultReactionActive,
+            DriveState::Fault,
+        ] {
+            assert_eq!(DriveState::from_statusword(st.statusword_bits()), st);
+        }
+    }
+
+    #[test]
+    fn default_drive_pdos_are_six_and_eight_bytes_little_endian() {
+        let n = NodeId::new(4).unwrap();
+        let c = DriveCommand {
+            controlword: 0x000F,
+            target: -2,
+        };
+        let f = c.encode(rpdo_id(1, n)).unwrap();
+        assert_eq!(f.id().raw(), 0x204);
+        assert_eq!(f.data(), &[0x0F, 0x00, 0xFE, 0xFF, 0xFF, 0xFF]);
+        assert_eq!(DriveCommand::decode(&f).unwrap(), c);
+        let fb = DriveFeedback {
+            statusword: 0x1237,
+            position: 0x0102_0304,
+            current: -500,
+        };
+        let f = fb.encode(tpdo_id(1, n)).unwrap();
+        assert_eq!(f.data(), &[0x37, 0x12, 0x04, 0x03, 0x02, 0x01, 0x0C, 0xFE]);
+        assert_eq!(DriveFeedback::decode(&f).unwrap(), fb);
+        let short = Frame::new(f.id(), &f.data()[..7]).unwrap();
+        assert!(matches!(
+            DriveFeedback::decode(&short),
+            Err(Error::PdoLength {
+                expected: 8,
+                got: 7,
+                ..
+            })
+        ));
+    }
+}
