@@ -1,4 +1,14 @@
-//! The emulated robot (arm and contact physics behind 14 CiA 402 drives and two F/T sensors) and the
-//! vcan hardware-in-the-loop harness.
+//! The emulated robot: arm and contact physics behind 14 CiA 402 drives and two F/T sensors, for closed-loop
+//! tests of the clamping controller without hardware.
 //!
-//! Not yet implemented: see the project's emulator and HIL issues.
+//! - [`physics`]: forward dynamics of both arms from the URDF, drive models, F/T sensors, the box, pad
+//!   contact patches with stick–slip friction, the table, ground truth, IK for the initial configuration.
+//! - the CANopen devices (14 drives, two F/T sensors on 8 buses) in lockstep with the physics follow.
+//!
+//! See `docs/emulator.md` for the models, their parameters and the lockstep protocol.
+
+pub mod error;
+pub mod physics;
+pub mod scenario;
+
+pub use error::{EmulatorError, Result};
