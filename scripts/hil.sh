@@ -40,7 +40,7 @@ t_start=$(date +%s)
 say() { echo "hil: $*" >&2; }
 die() {
     echo "hil: FAILED: $*" >&2
-    echo "HIL summary: not run: $*" >&2
+    echo "HIL summary: FAILED: $*" >&2
     exit 1
 }
 elapsed() { echo $(($(date +%s) - t_start)); }
@@ -176,6 +176,7 @@ run_native() {
 modules=(
     net/can/can.ko
     net/can/can-raw.ko
+    net/can/can-bcm.ko
     drivers/net/can/dev/can-dev.ko
     drivers/net/can/vcan.ko
     drivers/virtio/virtio_ring.ko
@@ -213,7 +214,11 @@ kernel_version() {
 fetch_kernel() {
     local ver=$1 dir=$hil/kernel-$1
     if [ -f "$dir/vmlinuz" ] && [ -f "$dir/complete" ]; then
-        return 0
+        local m have=1
+        for m in "${modules[@]}"; do
+            [ -f "$dir/modules/$(basename "$m")" ] || have=0
+        done
+        [ "$have" = 1 ] && return 0
     fi
     say "fetching Debian kernel $ver (cached in $dir)"
     local tmp
