@@ -1,0 +1,650 @@
+//! Scenario files: the object, the model mismatch and a timeline of events for a closed-loop run.
+//!
+//! A scenario is a TOML file (see `docs/scenarios.md` and the shipped ones in `config/scenarios/`):
+//!
+//! ```toml
+//! name = "stacked_loads_optimized"
+//! duration = 14.0                     # simulated seconds
+//!
+//! [object]                            # the clamped box (emulator truth)
+//! size = [0.12, 0.16, 0.12]           # m, x × y × z; y lies between the pads
+//! mass = 0.4                          # kg
+//! mu = 0.2                            # true Coulomb friction coefficient pad–box
+//! position = [0.40, 0.0, 0.20]        # m, box centre in the base frame
+//!
+//! [controller]                        # controller modes for this run
+//! squeeze = "optimized"               # or "constant"
+//! constant_squeeze = 12.0             # N, used when squeeze = "constant"
+//! strategy = "hqp"                    # "hqp", "null_space" or "weighted_qp"
+//!
+//! [[event]]
+//! at = 0.2
+//! kind = "clamp"
+//!
+//! [[event]]
+//! at = 4.0
+//! kind = "add_load"
+//! mass = 0.8
+//! ```
+//!
+//! Every error names the key (`event[3].until`) and the bad value.
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+/// A scenario file could not be used. Each variant names the key and the value.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("scenario {path}: cannot read: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or had an unknown or mistyped key.
+    #[error("scenario {path}: {message}")]
+    Parse {
+        /// The file (or `<string>`).
+        path: String,
+        /// The parser's message, naming the key and line.
+        message: String,
+    },
+    /// A value is out of range.
+    #[error("scenario {path}: key `{key}` = {value}: {reason}")]
+    Invalid {
+        /// The file (or `<string>`).
+        path: String,
+        /// The dotted key, e.g. `event[2].mass`.
+        key: String,
+        /// The value as written.
+        value: String,
+        /// Why it is rejected.
+        reason: &'static str,
+    },
+}
+
+/// Which internal-force target the controller tracks (the paper's Fig. 5a vs 5b).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SqueezeMode {
+    /// The optimized squeeze of eq. (9).
+    #[default]
+    Optimized,
+    /// A constant squeeze (`constant_squeeze`, 12 N in the paper).
+    Constant,
+}
+
+/// How joint compliance is combined with the clamping task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Strategy {
+    /// The paper's two-level HQP, eq. (14)–(15).
+    #[default]
+    Hqp,
+    /// Baseline: classic null-space projection, no inequality handling.
+    NullSpace,
+    /// Baseline: one weighted QP without strict priority.
+    WeightedQp,
+}
+
+/// The clamped box, as the emulator simulates it.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectSpec {
+    /// Edge lengths x × y × z (m); y lies between the pads.
+    #[serde(default = "default_size")]
+    pub size: [f64; 3],
+    /// Mass (kg).
+    #[serde(default = "default_mass")]
+    pub mass: f64,
+    /// True Coulomb friction coefficient between pad and box.
+    #[serde(default = "default_mu")]
+    pub mu: f64,
+    /// Box centre in the base frame (m).
+    #[serde(default = "default_position")]
+    pub position: [f64; 3],
+}
+
+impl Default for ObjectSpec {
+    fn default() -> Self {
+        Self {
+            size: default_size(),
+            mass: default_mass(),
+            mu: default_mu(),
+            position: default_position(),
+        }
+    }
+}
+
+fn default_size() -> [f64; 3] {
+    [0.12, 0.16, 0.12]
+}
+fn default_mass() -> f64 {
+    0.4
+}
+fn default_mu() -> f64 {
+    0.2
+}
+fn default_position() -> [f64; 3] {
+    [0.40, 0.0, 0.20]
+}
+fn default_constant_squeeze() -> f64 {
+    12.0
+}
+fn default_duration() -> f64 {
+    10.0
+}
+fn one() -> f64 {
+    1.0
+}
+
+/// Controller modes for the run.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSpec {
+    /// Optimized (eq. 9) or constant squeeze.
+    #[serde(default)]
+    pub squeeze: SqueezeMode,
+    /// The constant squeeze (N) when `squeeze = "constant"`.
+    #[serde(default = "default_constant_squeeze")]
+    pub constant_squeeze: f64,
+    /// HQP or one of the baselines.
+    #[serde(default)]
+    pub strategy: Strategy,
+}
+
+impl Default for ControllerSpec {
+    fn default() -> Self {
+        Self {
+            squeeze: SqueezeMode::default(),
+            constant_squeeze: default_constant_squeeze(),
+            strategy: Strategy::default(),
+        }
+    }
+}
+
+/// Deliberate differences between the emulated robot and the controller's model, as a real robot has.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MismatchSpec {
+    /// Factor on every link mass of the emulated arms.
+    #[serde(default = "one")]
+    pub link_mass_scale: f64,
+    /// Shift of every link's centre of mass (m, in the link frame).
+    #[serde(default)]
+    pub com_offset: [f64; 3],
+    /// Factor on the emulated joints' Coulomb and viscous friction relative to the controller's model.
+    #[serde(default = "one")]
+    pub friction_scale: f64,
+    /// Factor on the true torque constants relative to the configured ones.
+    #[serde(default = "one")]
+    pub torque_constant_scale: f64,
+    /// Drift of the F/T sensors' bias after taring (N/s on forces, N·m/s on moments).
+    #[serde(default)]
+    pub ft_bias_drift: f64,
+}
+
+impl Default for MismatchSpec {
+    fn default() -> Self {
+        Self {
+            link_mass_scale: 1.0,
+            com_offset: [0.0; 3],
+            friction_scale: 1.0,
+            torque_constant_scale: 1.0,
+            ft_bias_drift: 0.0,
+        }
+    }
+}
+
+/// One timed event.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EventKind {
+    /// Operator command: clamp the object.
+    Clamp,
+    /// Operator command: release the object.
+    Release,
+    /// Operator command: hold (freeze) the current pose.
+    Hold,
+    /// Remove the support the box rests on before it is clamped.
+    RemoveSupport,
+    /// Put a load on top of the box (kg); it stays.
+    AddLoad {
+        /// Mass added (kg).
+        mass: f64,
+    },
+    /// A wrench on the box during [at, until], base frame, [m; f] (N·m, N), about the box centre.
+    BoxWrench {
+        /// The wrench.
+        wrench: [f64; 6],
+    },
+    /// A force on an arm link during [at, until].
+    LinkForce {
+        /// URDF link name.
+        link: String,
+        /// Point of application in the link frame (m).
+        point: [f64; 3],
+        /// Force in the base frame (N).
+        force: [f64; 3],
+    },
+    /// Switch the squeeze mode.
+    SetSqueeze {
+        /// The new mode.
+        mode: SqueezeMode,
+    },
+    /// Move the object's desired pose by an offset (m), rate-limited by the controller.
+    MoveObject {
+        /// Offset in the base frame (m).
+        offset: [f64; 3],
+    },
+}
+
+/// An event on the timeline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Event {
+    /// Start time (s).
+    pub at: f64,
+    /// End time (s) for windowed events (wrenches, forces).
+    pub until: Option<f64>,
+    /// What happens.
+    pub kind: EventKind,
+}
+
+impl Event {
+    /// Whether the event is a disturbance on an arm link (used for the arm-only displacement metric).
+    pub fn is_arm_disturbance(&self) -> bool {
+        matches!(self.kind, EventKind::LinkForce { .. })
+    }
+    /// Whether the event is a disturbance on the box.
+    pub fn is_box_disturbance(&self) -> bool {
+        matches!(self.kind, EventKind::BoxWrench { .. })
+    }
+    /// Whether `t` lies in the event's window (windowed events only).
+    pub fn active_at(&self, t: f64) -> bool {
+        match self.until {
+            Some(u) => t >= self.at && t < u,
+            None => false,
+        }
+    }
+    /// A short human-readable label (for summaries and plots).
+    pub fn label(&self) -> String {
+        match &self.kind {
+            EventKind::Clamp => "clamp".into(),
+            EventKind::Release => "release".into(),
+            EventKind::Hold => "hold".into(),
+            EventKind::RemoveSupport => "support removed".into(),
+            EventKind::AddLoad { mass } => format!("load +{mass} kg"),
+            EventKind::BoxWrench { wrench } => {
+                let f = [wrench[3], wrench[4], wrench[5]];
+                format!("push box [{:.0}, {:.0}, {:.0}] N", f[0], f[1], f[2])
+            }
+            EventKind::LinkForce { link, force, .. } => {
+                format!(
+                    "force on {link} [{:.0}, {:.0}, {:.0}] N",
+                    force[0], force[1], force[2]
+                )
+            }
+            EventKind::SetSqueeze { mode } => format!("squeeze {mode:?}"),
+            EventKind::MoveObject { offset } => format!("move object {offset:?} m"),
+        }
+    }
+}
+
+/// A closed-loop scenario.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// Short name (used in reports and file names).
+    pub name: String,
+    /// Free text.
+    pub description: String,
+    /// Simulated duration (s).
+    pub duration: f64,
+    /// The box.
+    pub object: ObjectSpec,
+    /// Controller modes.
+    pub controller: ControllerSpec,
+    /// Model mismatch between emulator and controller.
+    pub mismatch: MismatchSpec,
+    /// Timeline, sorted by start time.
+    pub events: Vec<Event>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    name: String,
+    #[serde(default)]
+    description: String,
+    #[serde(default = "default_duration")]
+    duration: f64,
+    #[serde(default)]
+    object: ObjectSpec,
+    #[serde(default)]
+    controller: ControllerSpec,
+    #[serde(default)]
+    mismatch: MismatchSpec,
+    #[serde(default, rename = "event")]
+    events: Vec<RawEvent>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawEvent {
+    at: f64,
+    until: Option<f64>,
+    kind: String,
+    mass: Option<f64>,
+    wrench: Option<[f64; 6]>,
+    link: Option<String>,
+    point: Option<[f64; 3]>,
+    force: Option<[f64; 3]>,
+    mode: Option<SqueezeMode>,
+    offset: Option<[f64; 3]>,
+}
+
+impl Scenario {
+    /// Reads and validates a scenario file.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Self, ScenarioError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates scenario TOML; `origin` names the source in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let raw: RawScenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        let bad = |key: String, value: String, reason: &'static str| ScenarioError::Invalid {
+            path: origin.to_string(),
+            key,
+            value,
+            reason,
+        };
+        let positive = |key: &str, v: f64| -> Result<(), ScenarioError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(
+                    key.to_string(),
+                    v.to_string(),
+                    "must be a positive finite number",
+                ))
+            }
+        };
+        let finite = |key: &str, v: &[f64]| -> Result<(), ScenarioError> {
+            match v.iter().find(|x| !x.is_finite()) {
+                Some(x) => Err(bad(key.to_string(), x.to_string(), "must be finite")),
+                None => Ok(()),
+            }
+        };
+        if raw.name.trim().is_empty()
+            || !raw
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return Err(bad(
+                "name".into(),
+                format!("{:?}", raw.name),
+                "must be non-empty, letters, digits, '_' or '-'",
+            ));
+        }
+        positive("duration", raw.duration)?;
+        if raw.duration > 3600.0 {
+            return Err(bad(
+                "duration".into(),
+                raw.duration.to_string(),
+                "must be at most 3600 s",
+            ));
+        }
+        for (i, s) in raw.object.size.iter().enumerate() {
+            positive(&format!("object.size[{i}]"), *s)?;
+        }
+        positive("object.mass", raw.object.mass)?;
+        positive("object.mu", raw.object.mu)?;
+        finite("object.position", &raw.object.position)?;
+        positive(
+            "controller.constant_squeeze",
+            raw.controller.constant_squeeze,
+        )?;
+        positive("mismatch.link_mass_scale", raw.mismatch.link_mass_scale)?;
+        positive("mismatch.friction_scale", raw.mismatch.friction_scale)?;
+        positive(
+            "mismatch.torque_constant_scale",
+            raw.mismatch.torque_constant_scale,
+        )?;
+        finite("mismatch.com_offset", &raw.mismatch.com_offset)?;
+        finite("mismatch.ft_bias_drift", &[raw.mismatch.ft_bias_drift])?;
+
+        let mut events = Vec::with_capacity(raw.events.len());
+        for (i, e) in raw.events.into_iter().enumerate() {
+            let key = |k: &str| format!("event[{i}].{k}");
+            if !e.at.is_finite() || e.at < 0.0 || e.at > raw.duration {
+                return Err(bad(
+                    key("at"),
+                    e.at.to_string(),
+                    "must lie within [0, duration]",
+                ));
+            }
+            let windowed = matches!(e.kind.as_str(), "box_wrench" | "link_force");
+            match (windowed, e.until) {
+                (true, None) => {
+                    return Err(bad(
+                        key("until"),
+                        "missing".into(),
+                        "a wrench or force needs an end time",
+                    ));
+                }
+                (true, Some(u)) if !(u.is_finite() && u > e.at) => {
+                    return Err(bad(
+                        key("until"),
+                        u.to_string(),
+                        "must be finite and after `at`",
+                    ));
+                }
+                (false, Some(u)) => {
+                    return Err(bad(
+                        key("until"),
+                        u.to_string(),
+                        "only box_wrench and link_force have an end time",
+                    ));
+                }
+                _ => {}
+            }
+            let need = |name: &str, present: bool| -> Result<(), ScenarioError> {
+                if present {
+                    Ok(())
+                } else {
+                    Err(bad(
+                        key(name),
+                        "missing".into(),
+                        "required for this kind of event",
+                    ))
+                }
+            };
+            let kind = match e.kind.as_str() {
+                "clamp" => EventKind::Clamp,
+                "release" => EventKind::Release,
+                "hold" => EventKind::Hold,
+                "remove_support" => EventKind::RemoveSupport,
+                "add_load" => {
+                    need("mass", e.mass.is_some())?;
+                    let mass = e.mass.unwrap_or_default();
+                    positive(&key("mass"), mass)?;
+                    EventKind::AddLoad { mass }
+                }
+                "box_wrench" => {
+                    need("wrench", e.wrench.is_some())?;
+                    let wrench = e.wrench.unwrap_or_default();
+                    finite(&key("wrench"), &wrench)?;
+                    EventKind::BoxWrench { wrench }
+                }
+                "link_force" => {
+                    need("link", e.link.is_some())?;
+                    need("force", e.force.is_some())?;
+                    let force = e.force.unwrap_or_default();
+                    let point = e.point.unwrap_or_default();
+                    finite(&key("force"), &force)?;
+                    finite(&key("point"), &point)?;
+                    EventKind::LinkForce {
+                        link: e.link.unwrap_or_default(),
+                        point,
+                        force,
+                    }
+                }
+                "set_squeeze" => {
+                    need("mode", e.mode.is_some())?;
+                    EventKind::SetSqueeze {
+                        mode: e.mode.unwrap_or_default(),
+                    }
+                }
+                "move_object" => {
+                    need("offset", e.offset.is_some())?;
+                    let offset = e.offset.unwrap_or_default();
+                    finite(&key("offset"), &offset)?;
+                    if offset.iter().map(|x| x * x).sum::<f64>().sqrt() > 0.2 {
+                        return Err(bad(
+                            key("offset"),
+                            format!("{offset:?}"),
+                            "must be at most 0.2 m",
+                        ));
+                    }
+                    EventKind::MoveObject { offset }
+                }
+                other => {
+                    return Err(bad(
+                        key("kind"),
+                        format!("{other:?}"),
+                        "unknown kind (clamp, release, hold, remove_support, add_load, box_wrench, link_force, set_squeeze, move_object)",
+                    ));
+                }
+            };
+            events.push(Event {
+                at: e.at,
+                until: e.until,
+                kind,
+            });
+        }
+        events.sort_by(|a, b| a.at.total_cmp(&b.at));
+        Ok(Scenario {
+            name: raw.name,
+            description: raw.description,
+            duration: raw.duration,
+            object: raw.object,
+            controller: raw.controller,
+            mismatch: raw.mismatch,
+            events,
+        })
+    }
+
+    /// Total mass of the box with every load added up to time `t` (kg).
+    pub fn object_mass_at(&self, t: f64) -> f64 {
+        self.object.mass
+            + self
+                .events
+                .iter()
+                .filter(|e| e.at <= t)
+                .map(|e| {
+                    if let EventKind::AddLoad { mass } = e.kind {
+                        mass
+                    } else {
+                        0.0
+                    }
+                })
+                .sum::<f64>()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+name = "s1"
+duration = 5.0
+[object]
+mass = 0.4
+[[event]]
+at = 0.1
+kind = "clamp"
+[[event]]
+at = 2.0
+kind = "add_load"
+mass = 0.8
+[[event]]
+at = 3.0
+until = 3.5
+kind = "link_force"
+link = "left_link4"
+force = [0.0, 0.0, 20.0]
+"#;
+
+    #[test]
+    fn a_valid_scenario_parses_with_sorted_events_and_accumulated_load() {
+        let s = Scenario::from_toml(GOOD, "good").expect("valid");
+        assert_eq!(s.events.len(), 3);
+        assert_eq!(s.events[0].kind, EventKind::Clamp);
+        assert!((s.object_mass_at(2.5) - 1.2).abs() < 1e-12);
+        assert!((s.object_mass_at(1.0) - 0.4).abs() < 1e-12);
+        assert!(s.events[2].active_at(3.2) && !s.events[2].active_at(3.5));
+        assert!(s.events[2].is_arm_disturbance());
+    }
+
+    fn err(text: &str) -> String {
+        Scenario::from_toml(text, "bad")
+            .expect_err("must be rejected")
+            .to_string()
+    }
+
+    #[test]
+    fn bad_scenarios_name_the_key_and_the_value() {
+        let cases: &[(&str, &str)] = &[
+            (
+                "name = \"x\"\n[object]\nmass = -1.0\n",
+                "`object.mass` = -1",
+            ),
+            ("name = \"x\"\nduration = 0.0\n", "`duration` = 0"),
+            (
+                "name = \"x\"\n[[event]]\nat = 1.0\nkind = \"explode\"\n",
+                "`event[0].kind` = \"explode\"",
+            ),
+            (
+                "name = \"x\"\n[[event]]\nat = 1.0\nkind = \"add_load\"\n",
+                "`event[0].mass` = missing",
+            ),
+            (
+                "name = \"x\"\n[[event]]\nat = 1.0\nkind = \"box_wrench\"\nwrench = [0,0,0,1,0,0]\n",
+                "`event[0].until` = missing",
+            ),
+            (
+                "name = \"x\"\n[[event]]\nat = 2.0\nuntil = 1.0\nkind = \"box_wrench\"\nwrench = [0,0,0,1,0,0]\n",
+                "`event[0].until` = 1",
+            ),
+            (
+                "name = \"x\"\nduration = 5.0\n[[event]]\nat = 9.0\nkind = \"clamp\"\n",
+                "`event[0].at` = 9",
+            ),
+            ("name = \"x y\"\n", "`name` = \"x y\""),
+        ];
+        for (text, expected) in cases {
+            let msg = err(text);
+            assert!(
+                msg.contains(expected),
+                "{text:?}: got {msg:?}, expected it to contain {expected:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_with_their_name() {
+        let msg = err("name = \"x\"\n[object]\nmas = 1.0\n");
+        assert!(msg.contains("mas"), "{msg}");
+    }
+}
