@@ -1,2 +1,681 @@
 //! The daemon's configuration file (`/etc/clampd/clampd.toml`): serde structs with documented
 //! defaults and start-up validation whose errors name the key and the bad value.
+//!
+//! Loading is two steps: [`Config::from_toml_str`] parses (unknown keys are rejected with the key's
+//! name and line, thanks to `deny_unknown_fields`), then [`Config::validate`] checks every value and
+//! returns *all* the problems, each naming its key (`joint[3].gear_ratio`) and the bad value.
+//! [`Config::load`] does both; nothing that fails either step reaches the real-time loop.
+//!
+//! Every field has a default (`#[serde(default)]`): an empty file is the default topology of
+//! `docs/CONVENTIONS.md` (8 buses at 1 Mbit/s, 14 drives, 2 F/T sensors, 1 kHz).
+
+mod controller;
+mod topology;
+
+pub use controller::{ControllerSection, LiveGains};
+pub use topology::{
+    Arm, BusConfig, JOINT_NAMES, JointConfig, NodeRef, SensorConfig, default_buses, default_joints,
+    default_sensors,
+};
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+/// The default location of the configuration file.
+pub const DEFAULT_CONFIG_PATH: &str = "/etc/clampd/clampd.toml";
+
+/// One problem found by [`Config::validate`]: the key, the value it had and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigIssue {
+    /// The key, in TOML path notation with array indices: `joint[3].gear_ratio`.
+    pub key: String,
+    /// The offending value as written (or as parsed).
+    pub value: String,
+    /// What is wrong and what is allowed.
+    pub reason: String,
+}
+
+impl fmt::Display for ConfigIssue {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} = {}: {}", self.key, self.value, self.reason)
+    }
+}
+
+/// Why a configuration could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read configuration file {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML for this schema (syntax error, wrong type, unknown key). The
+    /// message from the TOML parser names the key and the line and column.
+    #[error("cannot parse configuration file {path}: {message}")]
+    Parse {
+        /// The file (or `<string>` when parsed from memory).
+        path: PathBuf,
+        /// The parser's message, with line, column and key.
+        message: String,
+    },
+    /// The file parsed but some values are invalid; every issue is listed.
+    #[error("invalid configuration {path}: {}", join_issues(issues))]
+    Invalid {
+        /// The file (or `<string>`).
+        path: PathBuf,
+        /// Every problem found, in file order.
+        issues: Vec<ConfigIssue>,
+    },
+}
+
+fn join_issues(issues: &[ConfigIssue]) -> String {
+    issues
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+impl ConfigError {
+    /// The issues of an [`ConfigError::Invalid`] error (empty for the other kinds).
+    pub fn issues(&self) -> &[ConfigIssue] {
+        match self {
+            ConfigError::Invalid { issues, .. } => issues,
+            _ => &[],
+        }
+    }
+}
+
+/// Collects validation issues.
+#[derive(Debug, Default)]
+pub(crate) struct Issues(pub(crate) Vec<ConfigIssue>);
+
+impl Issues {
+    pub(crate) fn push(
+        &mut self,
+        key: impl Into<String>,
+        value: impl fmt::Display,
+        reason: impl Into<String>,
+    ) {
+        self.0.push(ConfigIssue {
+            key: key.into(),
+            value: value.to_string(),
+            reason: reason.into(),
+        });
+    }
+
+    /// A finite number strictly greater than zero.
+    pub(crate) fn positive(&mut self, key: impl Into<String>, v: f64) {
+        if !(v.is_finite() && v > 0.0) {
+            self.push(key, v, "must be a finite number > 0");
+        }
+    }
+
+    /// A finite number ≥ 0.
+    pub(crate) fn non_negative(&mut self, key: impl Into<String>, v: f64) {
+        if !(v.is_finite() && v >= 0.0) {
+            self.push(key, v, "must be a finite number >= 0");
+        }
+    }
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Robot description. Default `/etc/clampd/robot/dual_arm.urdf`.
+    pub urdf: PathBuf,
+    /// Control cycle rate in Hz (SYNC rate). Default 1000. Allowed 1..=4000.
+    pub cycle_rate_hz: f64,
+    /// Real-time thread settings.
+    pub rt: RtConfig,
+    /// The CAN buses (`[[bus]]`). Default `can0`..`can7` at 1 Mbit/s.
+    pub bus: Vec<BusConfig>,
+    /// The 14 joint drives (`[[joint]]`), each a CiA 402 node on a bus.
+    pub joint: Vec<JointConfig>,
+    /// The two wrist F/T sensors (`[[sensor]]`).
+    pub sensor: Vec<SensorConfig>,
+    /// Fault thresholds.
+    pub faults: FaultConfig,
+    /// Operator socket.
+    pub ctl: CtlConfig,
+    /// Telemetry recording.
+    pub telemetry: TelemetryConfig,
+    /// Logging.
+    pub logging: LoggingConfig,
+    /// The controller (gains, limits, pad sizes).
+    pub controller: ControllerSection,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            urdf: PathBuf::from("/etc/clampd/robot/dual_arm.urdf"),
+            cycle_rate_hz: 1000.0,
+            rt: RtConfig::default(),
+            bus: default_buses(),
+            joint: default_joints(),
+            sensor: default_sensors(),
+            faults: FaultConfig::default(),
+            ctl: CtlConfig::default(),
+            telemetry: TelemetryConfig::default(),
+            logging: LoggingConfig::default(),
+            controller: ControllerSection::default(),
+        }
+    }
+}
+
+/// Real-time thread settings (`[rt]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RtConfig {
+    /// SCHED_FIFO priority of the cyclic thread, 1..=99. Default 80. If the process may not use
+    /// SCHED_FIFO the daemon warns once and runs with normal scheduling.
+    pub priority: i32,
+    /// CPU the cyclic thread is pinned to. Default none (no pinning). Ideally an isolated core.
+    pub cpu: Option<usize>,
+    /// Lock all memory (`mlockall(MCL_CURRENT | MCL_FUTURE)`) before the loop starts. Default true.
+    pub mlockall: bool,
+    /// When, as a fraction of the period after the cycle start, the targets must have been sent
+    /// (the `deadline` passed to the engine). Default 0.8. Allowed (0, 1].
+    pub deadline_fraction: f64,
+    /// Capacity of the event queue from the real-time thread (events; a full queue drops and
+    /// counts). Default 1024.
+    pub event_queue: usize,
+    /// Capacity of the operator command queue. Default 64.
+    pub command_queue: usize,
+    /// How long shutdown may take (hold, safe stop, flush) before the daemon gives up and exits
+    /// with an error, in seconds. Default 5.
+    pub shutdown_timeout_s: f64,
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        RtConfig {
+            priority: 80,
+            cpu: None,
+            mlockall: true,
+            deadline_fraction: 0.8,
+            event_queue: 1024,
+            command_queue: 64,
+            shutdown_timeout_s: 5.0,
+        }
+    }
+}
+
+/// Fault thresholds (`[faults]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultConfig {
+    /// Heartbeat consumer timeout per node in ms (0x1016). Default 100 (3 × a 30 ms producer time
+    /// plus margin). Allowed 1..=65535.
+    pub heartbeat_timeout_ms: u32,
+    /// Heartbeat producer time the drives are set to, in ms (0x1017). Default 30. Must be less than
+    /// the timeout.
+    pub heartbeat_producer_ms: u32,
+    /// Consecutive cycles without a node's TPDO before it counts as missing (a fault), "k".
+    /// Default 3. Allowed 1..=1000.
+    pub pdo_missing_cycles: u32,
+    /// Consecutive cycles without a fresh F/T sample before the sensor counts as stale. Default 5.
+    pub ft_stale_cycles: u32,
+    /// Margin inside a joint's position limits where a near-limit event is raised, in rad.
+    /// Default 0.05. Allowed [0, 0.5].
+    pub joint_limit_margin_rad: f64,
+}
+
+impl Default for FaultConfig {
+    fn default() -> Self {
+        FaultConfig {
+            heartbeat_timeout_ms: 100,
+            heartbeat_producer_ms: 30,
+            pdo_missing_cycles: 3,
+            ft_stale_cycles: 5,
+            joint_limit_margin_rad: 0.05,
+        }
+    }
+}
+
+/// The operator socket (`[ctl]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CtlConfig {
+    /// Path of the Unix domain socket. Default `/run/clampd/ctl.sock`.
+    pub socket: PathBuf,
+    /// Group that may use the socket (owner group of the socket file, and checked against the
+    /// peer's credentials). Default `clampd`.
+    pub group: String,
+    /// File mode of the socket, octal in TOML (`0o660`). Default `0o660`. Must not grant anything
+    /// to "other" (the group check is the access control).
+    pub mode: u32,
+    /// Largest object translation one `move-object` request may ask for, relative to the current
+    /// desired pose, in m. Default 0.05.
+    pub max_move_m: f64,
+    /// Largest object rotation one `move-object` request may ask for, per axis, in rad.
+    /// Default 0.2.
+    pub max_move_rad: f64,
+    /// Largest request line in bytes; longer requests are refused. Default 4096.
+    pub max_request_bytes: usize,
+}
+
+impl Default for CtlConfig {
+    fn default() -> Self {
+        CtlConfig {
+            socket: PathBuf::from("/run/clampd/ctl.sock"),
+            group: "clampd".to_owned(),
+            mode: 0o660,
+            max_move_m: 0.05,
+            max_move_rad: 0.2,
+            max_request_bytes: 4096,
+        }
+    }
+}
+
+/// Telemetry recording (`[telemetry]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// Directory of the telemetry files. Default `/var/lib/clampd/telemetry`.
+    pub dir: PathBuf,
+    /// Size bound of one file in bytes before it rotates. Default 256 MiB.
+    pub max_file_bytes: u64,
+    /// Number of files kept; the oldest is removed. Default 8.
+    pub max_files: u32,
+    /// Capacity of the row queue from the real-time thread. Default 4096 (4 s at 1 kHz).
+    pub queue_rows: usize,
+    /// Start recording when the daemon starts. Default false.
+    pub record_on_start: bool,
+}
+
+impl Default for TelemetryConfig {
+    fn default() -> Self {
+        TelemetryConfig {
+            dir: PathBuf::from("/var/lib/clampd/telemetry"),
+            max_file_bytes: 256 * 1024 * 1024,
+            max_files: 8,
+            queue_rows: 4096,
+            record_on_start: false,
+        }
+    }
+}
+
+/// Logging (`[logging]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoggingConfig {
+    /// `tracing` filter: a level (`error`, `warn`, `info`, `debug`, `trace`) or an `EnvFilter`
+    /// directive list (`info,clampd=debug`). Default `info`. `RUST_LOG` overrides it.
+    pub level: String,
+    /// Optional candump-format log of all bus traffic (`(sec.usec) iface ID#DATA`). Default none.
+    pub candump: Option<PathBuf>,
+    /// Capacity of the frame queue to the candump writer. Default 65536 (frames; a full queue
+    /// drops and counts).
+    pub candump_queue: usize,
+    /// Interval of the periodic health line in seconds. Default 10.
+    pub health_interval_s: f64,
+}
+
+impl Default for LoggingConfig {
+    fn default() -> Self {
+        LoggingConfig {
+            level: "info".to_owned(),
+            candump: None,
+            candump_queue: 65536,
+            health_interval_s: 10.0,
+        }
+    }
+}
+
+/// The log levels accepted on their own in `logging.level`.
+const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
+
+/// The CAN bitrates accepted (the CiA 301 bit timing table).
+pub const BITRATES: [u32; 8] = [
+    10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000,
+];
+
+impl Config {
+    /// Parses a configuration from TOML text (no validation). `path` is only used in errors.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })
+    }
+
+    /// Reads, parses and validates the file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let config = Config::from_toml_str(&text, path)?;
+        config.validate().map_err(|issues| ConfigError::Invalid {
+            path: path.to_owned(),
+            issues,
+        })?;
+        Ok(config)
+    }
+
+    /// Parses and validates TOML text (`path` is only used in errors).
+    pub fn parse_and_validate(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        let config = Config::from_toml_str(text, path)?;
+        config.validate().map_err(|issues| ConfigError::Invalid {
+            path: path.to_owned(),
+            issues,
+        })?;
+        Ok(config)
+    }
+
+    /// Checks every value; returns all issues found (empty `Err` never happens).
+    pub fn validate(&self) -> Result<(), Vec<ConfigIssue>> {
+        let mut is = Issues::default();
+        if self.urdf.as_os_str().is_empty() {
+            is.push("urdf", "\"\"", "must name the robot's URDF file");
+        }
+        if !(self.cycle_rate_hz.is_finite() && (1.0..=4000.0).contains(&self.cycle_rate_hz)) {
+            is.push(
+                "cycle_rate_hz",
+                self.cycle_rate_hz,
+                "must be in 1..=4000 Hz",
+            );
+        }
+        self.validate_rt(&mut is);
+        topology::validate(self, &mut is);
+        self.validate_faults(&mut is);
+        self.validate_ctl(&mut is);
+        self.validate_telemetry(&mut is);
+        self.validate_logging(&mut is);
+        self.controller.validate(&mut is);
+        if is.0.is_empty() { Ok(()) } else { Err(is.0) }
+    }
+
+    fn validate_rt(&self, is: &mut Issues) {
+        let rt = &self.rt;
+        if !(1..=99).contains(&rt.priority) {
+            is.push(
+                "rt.priority",
+                rt.priority,
+                "SCHED_FIFO priority must be in 1..=99",
+            );
+        }
+        if let Some(cpu) = rt.cpu
+            && cpu >= libc_cpu_setsize()
+        {
+            is.push(
+                "rt.cpu",
+                cpu,
+                format!("must be a CPU index below {}", libc_cpu_setsize()),
+            );
+        }
+        if !(rt.deadline_fraction.is_finite()
+            && rt.deadline_fraction > 0.0
+            && rt.deadline_fraction <= 1.0)
+        {
+            is.push(
+                "rt.deadline_fraction",
+                rt.deadline_fraction,
+                "must be in (0, 1] (fraction of the period)",
+            );
+        }
+        if !(16..=1 << 20).contains(&rt.event_queue) {
+            is.push("rt.event_queue", rt.event_queue, "must be in 16..=1048576");
+        }
+        if !(1..=4096).contains(&rt.command_queue) {
+            is.push("rt.command_queue", rt.command_queue, "must be in 1..=4096");
+        }
+        if !(rt.shutdown_timeout_s.is_finite() && (0.1..=60.0).contains(&rt.shutdown_timeout_s)) {
+            is.push(
+                "rt.shutdown_timeout_s",
+                rt.shutdown_timeout_s,
+                "must be in 0.1..=60 s",
+            );
+        }
+    }
+
+    fn validate_faults(&self, is: &mut Issues) {
+        let f = &self.faults;
+        if !(1..=65535).contains(&f.heartbeat_timeout_ms) {
+            is.push(
+                "faults.heartbeat_timeout_ms",
+                f.heartbeat_timeout_ms,
+                "must be in 1..=65535 ms (0x1016 is 16 bits)",
+            );
+        }
+        if f.heartbeat_producer_ms == 0 || f.heartbeat_producer_ms >= f.heartbeat_timeout_ms {
+            is.push(
+                "faults.heartbeat_producer_ms",
+                f.heartbeat_producer_ms,
+                format!(
+                    "must be > 0 and below faults.heartbeat_timeout_ms = {}",
+                    f.heartbeat_timeout_ms
+                ),
+            );
+        }
+        if !(1..=1000).contains(&f.pdo_missing_cycles) {
+            is.push(
+                "faults.pdo_missing_cycles",
+                f.pdo_missing_cycles,
+                "must be in 1..=1000 cycles",
+            );
+        }
+        if !(1..=1000).contains(&f.ft_stale_cycles) {
+            is.push(
+                "faults.ft_stale_cycles",
+                f.ft_stale_cycles,
+                "must be in 1..=1000 cycles",
+            );
+        }
+        if !(f.joint_limit_margin_rad.is_finite()
+            && (0.0..=0.5).contains(&f.joint_limit_margin_rad))
+        {
+            is.push(
+                "faults.joint_limit_margin_rad",
+                f.joint_limit_margin_rad,
+                "must be in [0, 0.5] rad",
+            );
+        }
+    }
+
+    fn validate_ctl(&self, is: &mut Issues) {
+        let c = &self.ctl;
+        if !c.socket.is_absolute() {
+            is.push("ctl.socket", c.socket.display(), "must be an absolute path");
+        }
+        // sun_path is 108 bytes including the terminating NUL.
+        if c.socket.as_os_str().len() > 107 {
+            is.push(
+                "ctl.socket",
+                c.socket.display(),
+                "is longer than the 107 bytes a Unix socket path may have",
+            );
+        }
+        if c.group.is_empty() || c.group.contains([':', '/', ' ', '\n']) {
+            is.push(
+                "ctl.group",
+                format!("{:?}", c.group),
+                "must be a group name",
+            );
+        }
+        if c.mode > 0o777 {
+            is.push(
+                "ctl.mode",
+                format!("{:#o}", c.mode),
+                "must be a file mode <= 0o777",
+            );
+        } else if c.mode & 0o007 != 0 {
+            is.push(
+                "ctl.mode",
+                format!("{:#o}", c.mode),
+                "must not grant access to other users (only the group may connect)",
+            );
+        } else if c.mode & 0o060 != 0o060 {
+            is.push(
+                "ctl.mode",
+                format!("{:#o}", c.mode),
+                "must give the group read and write (0o060) or nobody in it can connect",
+            );
+        }
+        is.positive("ctl.max_move_m", c.max_move_m);
+        is.positive("ctl.max_move_rad", c.max_move_rad);
+        if !(64..=1 << 20).contains(&c.max_request_bytes) {
+            is.push(
+                "ctl.max_request_bytes",
+                c.max_request_bytes,
+                "must be in 64..=1048576",
+            );
+        }
+    }
+
+    fn validate_telemetry(&self, is: &mut Issues) {
+        let t = &self.telemetry;
+        if t.dir.as_os_str().is_empty() {
+            is.push("telemetry.dir", "\"\"", "must name a directory");
+        }
+        if t.max_file_bytes < 64 * 1024 {
+            is.push(
+                "telemetry.max_file_bytes",
+                t.max_file_bytes,
+                "must be at least 65536 bytes",
+            );
+        }
+        if t.max_files == 0 {
+            is.push("telemetry.max_files", t.max_files, "must be at least 1");
+        }
+        if !(16..=1 << 22).contains(&t.queue_rows) {
+            is.push(
+                "telemetry.queue_rows",
+                t.queue_rows,
+                "must be in 16..=4194304",
+            );
+        }
+    }
+
+    fn validate_logging(&self, is: &mut Issues) {
+        let l = &self.logging;
+        let lower = l.level.to_ascii_lowercase();
+        let plain_level = LEVELS.contains(&lower.as_str());
+        if !plain_level && tracing_subscriber::EnvFilter::try_new(&l.level).is_err()
+            || l.level.trim().is_empty()
+        {
+            is.push(
+                "logging.level",
+                format!("{:?}", l.level),
+                "must be one of off/error/warn/info/debug/trace or a tracing filter directive",
+            );
+        }
+        if let Some(p) = &l.candump
+            && p.as_os_str().is_empty()
+        {
+            is.push("logging.candump", "\"\"", "must be a file path or absent");
+        }
+        if !(64..=1 << 24).contains(&l.candump_queue) {
+            is.push(
+                "logging.candump_queue",
+                l.candump_queue,
+                "must be in 64..=16777216",
+            );
+        }
+        if !(l.health_interval_s.is_finite() && (0.1..=3600.0).contains(&l.health_interval_s)) {
+            is.push(
+                "logging.health_interval_s",
+                l.health_interval_s,
+                "must be in 0.1..=3600 s",
+            );
+        }
+    }
+
+    /// The nominal cycle period.
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.cycle_rate_hz)
+    }
+
+    /// Checks the files the configuration refers to (the URDF exists and names the 14 joints of
+    /// the configuration). Separate from [`Config::validate`] so a configuration can be checked on
+    /// another machine.
+    pub fn check_files(&self) -> Result<(), Vec<ConfigIssue>> {
+        let mut is = Issues::default();
+        match std::fs::read_to_string(&self.urdf) {
+            Err(e) => is.push(
+                "urdf",
+                self.urdf.display(),
+                format!("cannot read the robot description: {e}"),
+            ),
+            Ok(text) => {
+                for (i, j) in self.joint.iter().enumerate() {
+                    let needle = format!("<joint name=\"{}\"", j.name);
+                    if !text.contains(&needle) {
+                        is.push(
+                            format!("joint[{i}].name"),
+                            format!("{:?}", j.name),
+                            format!("no such joint in {}", self.urdf.display()),
+                        );
+                    }
+                }
+            }
+        }
+        if is.0.is_empty() { Ok(()) } else { Err(is.0) }
+    }
+
+    /// The resolved configuration as TOML (defaults filled in), as `check-config` prints it.
+    pub fn to_toml_string(&self) -> String {
+        // Serializing plain structs of strings, numbers, paths and tables cannot fail, except a
+        // path that is not UTF-8; show the error in that case rather than panic.
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot print: {e}\n"))
+    }
+
+    /// The node table in slot order: joints (in configuration order) then sensors. The slot index
+    /// is what [`crate::rt::NodeSet`] and the per-node counters use.
+    pub fn node_table(&self) -> Vec<NodeRef> {
+        let mut v = Vec::with_capacity(self.joint.len() + self.sensor.len());
+        for j in &self.joint {
+            v.push(NodeRef {
+                name: j.name.clone(),
+                bus: j.bus.clone(),
+                node: j.node,
+            });
+        }
+        for s in &self.sensor {
+            v.push(NodeRef {
+                name: s.name.clone(),
+                bus: s.bus.clone(),
+                node: s.node,
+            });
+        }
+        v
+    }
+}
+
+/// `CPU_SETSIZE`: the number of CPUs a `cpu_set_t` can name.
+fn libc_cpu_setsize() -> usize {
+    libc::CPU_SETSIZE as usize
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_conventions_topology_and_valid() {
+        let c = Config::from_toml_str("", Path::new("<t>")).expect("parses");
+        assert_eq!(c, Config::default());
+        c.validate().expect("default is valid");
+        assert_eq!(c.bus.len(), 8);
+        assert_eq!(c.joint.len(), 14);
+        assert_eq!(c.sensor.len(), 2);
+        assert_eq!(c.period(), Duration::from_millis(1));
+    }
+
+    #[test]
+    fn resolved_configuration_round_trips_through_toml() {
+        let c = Config::default();
+        let text = c.to_toml_string();
+        let back = Config::from_toml_str(&text, Path::new("<t>")).expect("parses");
+        assert_eq!(back, c);
+    }
+}

@@ -1,2 +1,31 @@
 //! The operator interface: a Unix domain socket speaking line-delimited JSON, and the `clampd ctl`
 //! client.
+//!
+//! One request per line, one reply per line, any number of requests per connection:
+//!
+//! ```text
+//! → {"cmd":"status"}
+//! ← {"ok":true,"status":{"state":"hold","cycle":81234,...}}
+//! → {"cmd":"move_object","position":[0.5,0.0,0.3]}
+//! ← {"ok":false,"error":{"kind":"out_of_range","message":"move of 0.212 m exceeds ctl.max_move_m = 0.05 m"}}
+//! ```
+//!
+//! Requests: `status`, `clamp`, `release`, `hold`, `move_object` (`position` [m], optional `rpy`
+//! [rad]), `reset_fault`, `record` (`action`: `start` | `stop`). A malformed, unknown, oversized or
+//! unauthorized request gets an error reply and changes nothing.
+//!
+//! Access control is twofold: the socket file is owned by the configured group with the configured
+//! mode (no access for others), and every connection's peer credentials (`SO_PEERCRED`) are checked
+//! against the group (primary or supplementary), so a socket made reachable by mistake still only
+//! serves the group. Root and the daemon's own user are always allowed.
+
+mod client;
+mod protocol;
+mod server;
+
+pub use client::{CtlClientError, parse_ctl_args, request};
+pub use protocol::{
+    ErrorKind, ErrorView, LoopView, NodeView, PoseView, RecordAction, Reply, Request, RtView,
+    StatusView,
+};
+pub use server::{AccessPolicy, CtlError, CtlHandler, CtlServer, PeerCred, Unauthorized};

@@ -1,0 +1,405 @@
+//! The JSON messages of the ctl socket.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::NodeRef;
+use crate::rt::{Event, LoopReport, ObjectPose, RtSetup};
+
+/// What `clampd ctl record` does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordAction {
+    /// Start recording telemetry.
+    Start,
+    /// Stop recording.
+    Stop,
+}
+
+/// One request line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Request {
+    /// The engine's status and the loop's statistics.
+    Status,
+    /// Approach, squeeze, hold the object.
+    Clamp,
+    /// Release the object.
+    Release,
+    /// Hold the current position.
+    Hold,
+    /// Move the desired object pose (base frame `torso`).
+    MoveObject {
+        /// x, y, z in m.
+        position: [f64; 3],
+        /// Roll, pitch, yaw in rad; absent keeps the current desired orientation.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        rpy: Option<[f64; 3]>,
+    },
+    /// Clear latched faults.
+    ResetFault,
+    /// Start or stop telemetry recording.
+    Record {
+        /// Start or stop.
+        action: RecordAction,
+    },
+}
+
+/// Error classes of a reply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorKind {
+    /// Not JSON, unknown command, missing or extra field, wrong type.
+    BadRequest,
+    /// A value is out of the allowed range (non-finite, a move too large).
+    OutOfRange,
+    /// The peer is not in the configured group.
+    Unauthorized,
+    /// The request line exceeds `ctl.max_request_bytes`.
+    TooLarge,
+    /// The engine refused the command in its current state.
+    Refused,
+    /// The real-time loop is not running or not answering (starting, stopping, stalled).
+    Unavailable,
+    /// Too many connections at once.
+    Busy,
+}
+
+/// The error part of a reply.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ErrorView {
+    /// The class.
+    pub kind: ErrorKind,
+    /// What went wrong, for people.
+    pub message: String,
+}
+
+/// A pose for people: position m, roll/pitch/yaw rad.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseView {
+    /// x, y, z, m.
+    pub position: [f64; 3],
+    /// Roll, pitch, yaw, rad.
+    pub rpy: [f64; 3],
+}
+
+impl From<ObjectPose> for PoseView {
+    fn from(p: ObjectPose) -> Self {
+        PoseView {
+            position: p.position,
+            rpy: p.rpy,
+        }
+    }
+}
+
+/// One node's health, named.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NodeView {
+    /// Joint or sensor name.
+    pub name: String,
+    /// Bus name.
+    pub bus: String,
+    /// Node id.
+    pub node: u8,
+    /// NMT state.
+    pub nmt: String,
+    /// Heartbeat within its timeout.
+    pub heartbeat_ok: bool,
+    /// Cyclic PDOs arrive.
+    pub pdo_ok: bool,
+    /// Fault flag.
+    pub fault: bool,
+    /// Late TPDOs since start.
+    pub pdo_late: u64,
+    /// Missing TPDOs since start.
+    pub pdo_missing: u64,
+}
+
+/// Loop statistics for people.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopView {
+    /// Period, ms.
+    pub period_ms: f64,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Overruns.
+    pub overruns: u64,
+    /// Deadline misses.
+    pub deadline_misses: u64,
+    /// Jitter min/max, µs (signed).
+    pub jitter_min_us: f64,
+    /// Jitter max, µs.
+    pub jitter_max_us: f64,
+    /// Jitter p99 (absolute), µs.
+    pub jitter_p99_us: f64,
+    /// Step time p99, µs.
+    pub step_p99_us: f64,
+    /// Step time max, µs.
+    pub step_max_us: f64,
+    /// Events dropped (queue full).
+    pub events_dropped: u64,
+}
+
+/// The real-time set-up obtained.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RtView {
+    /// SCHED_FIFO priority, if obtained.
+    pub fifo_priority: Option<i32>,
+    /// Pinned CPU.
+    pub cpu: Option<usize>,
+    /// mlockall succeeded.
+    pub memory_locked: bool,
+    /// What could not be set up.
+    pub problems: Vec<String>,
+}
+
+impl From<&RtSetup> for RtView {
+    fn from(s: &RtSetup) -> Self {
+        RtView {
+            fifo_priority: s.fifo_priority,
+            cpu: s.cpu,
+            memory_locked: s.memory_locked,
+            problems: s.problems.clone(),
+        }
+    }
+}
+
+/// The `status` reply.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusView {
+    /// Engine state (`hold`, `clamped`, …).
+    pub state: String,
+    /// Cycle counter of the snapshot.
+    pub cycle: u64,
+    /// The latched fault, described with names.
+    pub fault: Option<String>,
+    /// Faults since start.
+    pub fault_count: u32,
+    /// Actual internal normal force, N.
+    pub internal_force_n: f64,
+    /// Its target, N.
+    pub internal_force_target_n: f64,
+    /// Object pose estimate.
+    pub object_pose: PoseView,
+    /// Desired object pose.
+    pub object_pose_desired: PoseView,
+    /// Telemetry recording on.
+    pub recording: bool,
+    /// Per node.
+    pub nodes: Vec<NodeView>,
+    /// Loop statistics.
+    #[serde(rename = "loop")]
+    pub loop_stats: LoopView,
+    /// Real-time set-up.
+    pub rt: RtView,
+}
+
+impl StatusView {
+    /// Builds the view from a report, naming nodes from the node table and buses from `buses`.
+    pub fn from_report(
+        r: &LoopReport,
+        nodes: &[NodeRef],
+        buses: &[String],
+        setup: &RtSetup,
+    ) -> StatusView {
+        let s = &r.snapshot;
+        let n = usize::from(s.node_count).min(nodes.len());
+        let node_views = nodes
+            .iter()
+            .take(n)
+            .enumerate()
+            .map(|(i, nr)| {
+                let h = s.nodes[i];
+                NodeView {
+                    name: nr.name.clone(),
+                    bus: nr.bus.clone(),
+                    node: nr.node,
+                    nmt: h.nmt.name().to_owned(),
+                    heartbeat_ok: h.heartbeat_ok,
+                    pdo_ok: h.pdo_ok,
+                    fault: h.fault,
+                    pdo_late: r.stats.pdo_late[i],
+                    pdo_missing: r.stats.pdo_missing[i],
+                }
+            })
+            .collect();
+        StatusView {
+            state: s.state.name().to_owned(),
+            cycle: s.cycle,
+            fault: s
+                .fault
+                .map(|e: Event| crate::logging::describe_event(&e, nodes, buses)),
+            fault_count: s.fault_count,
+            internal_force_n: s.internal_force_n,
+            internal_force_target_n: s.internal_force_target_n,
+            object_pose: s.object_pose.into(),
+            object_pose_desired: s.object_pose_desired.into(),
+            recording: s.recording,
+            nodes: node_views,
+            loop_stats: LoopView {
+                period_ms: r.stats.period.as_secs_f64() * 1e3,
+                cycles: r.stats.cycles,
+                overruns: r.stats.overruns,
+                deadline_misses: r.stats.deadline_misses,
+                jitter_min_us: r.stats.jitter_min_ns as f64 / 1e3,
+                jitter_max_us: r.stats.jitter_max_ns as f64 / 1e3,
+                jitter_p99_us: r.stats.jitter_p99_ns as f64 / 1e3,
+                step_p99_us: r.stats.step_p99_ns as f64 / 1e3,
+                step_max_us: r.stats.step_max_ns as f64 / 1e3,
+                events_dropped: r.stats.events_dropped,
+            },
+            rt: setup.into(),
+        }
+    }
+}
+
+/// One reply line.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reply {
+    /// The request was carried out.
+    pub ok: bool,
+    /// For `status`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub status: Option<Box<StatusView>>,
+    /// For failures.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<ErrorView>,
+}
+
+impl Reply {
+    /// Success without data.
+    pub fn ok() -> Reply {
+        Reply {
+            ok: true,
+            status: None,
+            error: None,
+        }
+    }
+
+    /// A failure.
+    pub fn error(kind: ErrorKind, message: impl Into<String>) -> Reply {
+        Reply {
+            ok: false,
+            status: None,
+            error: Some(ErrorView {
+                kind,
+                message: message.into(),
+            }),
+        }
+    }
+
+    /// A status reply.
+    pub fn status(view: StatusView) -> Reply {
+        Reply {
+            ok: true,
+            status: Some(Box::new(view)),
+            error: None,
+        }
+    }
+
+    /// The reply as one JSON line (with the newline).
+    pub fn to_line(&self) -> String {
+        let mut s = serde_json::to_string(self).unwrap_or_else(|e| {
+            format!(
+                "{{\"ok\":false,\"error\":{{\"kind\":\"bad_request\",\"message\":\"cannot encode reply: {e}\"}}}}"
+            )
+        });
+        s.push('\n');
+        s
+    }
+}
+
+impl Request {
+    /// Parses one request line; the error message says what is wrong (serde's text names the
+    /// field or the unknown command).
+    pub fn parse(line: &str) -> Result<Request, Reply> {
+        let bad = |msg: String| Reply::error(ErrorKind::BadRequest, msg);
+        let value: serde_json::Value = serde_json::from_str(line.trim())
+            .map_err(|e| bad(format!("malformed request: {e}")))?;
+        // serde does not reject extra fields next to the tag of a unit variant: check the keys.
+        let Some(obj) = value.as_object() else {
+            return Err(bad("malformed request: not a JSON object".to_owned()));
+        };
+        let allowed: &[&str] = match obj.get("cmd").and_then(serde_json::Value::as_str) {
+            Some("move_object") => &["cmd", "position", "rpy"],
+            Some("record") => &["cmd", "action"],
+            _ => &["cmd"],
+        };
+        if let Some(extra) = obj.keys().find(|k| !allowed.contains(&k.as_str())) {
+            return Err(bad(format!("malformed request: unknown field `{extra}`")));
+        }
+        let req: Request =
+            serde_json::from_value(value).map_err(|e| bad(format!("malformed request: {e}")))?;
+        if let Request::MoveObject { position, rpy } = &req {
+            let all = position.iter().chain(rpy.iter().flatten());
+            if all.clone().any(|v| !v.is_finite()) {
+                return Err(Reply::error(
+                    ErrorKind::OutOfRange,
+                    "move_object: position and rpy must be finite numbers",
+                ));
+            }
+        }
+        Ok(req)
+    }
+
+    /// The request as one JSON line (with the newline).
+    pub fn to_line(&self) -> String {
+        let mut s = serde_json::to_string(self).unwrap_or_default();
+        s.push('\n');
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_round_trip_through_their_json_lines() {
+        let reqs = [
+            Request::Status,
+            Request::Clamp,
+            Request::Release,
+            Request::Hold,
+            Request::MoveObject {
+                position: [0.5, -0.1, 0.3],
+                rpy: Some([0.0, 0.1, -0.2]),
+            },
+            Request::MoveObject {
+                position: [0.5, -0.1, 0.3],
+                rpy: None,
+            },
+            Request::ResetFault,
+            Request::Record {
+                action: RecordAction::Start,
+            },
+        ];
+        for r in reqs {
+            let line = r.to_line();
+            assert!(line.ends_with('\n') && !line[..line.len() - 1].contains('\n'));
+            assert_eq!(Request::parse(&line), Ok(r));
+        }
+        assert_eq!(Request::Status.to_line(), "{\"cmd\":\"status\"}\n");
+    }
+
+    #[test]
+    fn unknown_commands_and_extra_fields_are_bad_requests() {
+        for bad in [
+            "",
+            "status",
+            "{\"cmd\":\"explode\"}",
+            "{\"cmd\":\"clamp\",\"force\":100}",
+            "{\"cmd\":\"move_object\",\"position\":[1,2]}",
+            "{\"cmd\":\"record\",\"action\":\"pause\"}",
+            "{\"cmd\":\"move_object\"}",
+        ] {
+            let err = Request::parse(bad).expect_err(bad);
+            assert_eq!(
+                err.error.as_ref().map(|e| e.kind),
+                Some(ErrorKind::BadRequest),
+                "{bad}"
+            );
+            assert!(!err.ok);
+        }
+    }
+}
