@@ -20,6 +20,8 @@ pub struct Data<const N: usize> {
     /// Configuration of the cached kinematics (`kin_valid`).
     q: SVector<f64, N>,
     kin_valid: bool,
+    /// `inertia` matches `q` (computed on demand by the dynamics functions).
+    inertia_valid: bool,
     /// Body orientations and origins in the base frame.
     rot: [Matrix3<f64>; N],
     pos: [Vector3<f64>; N],
@@ -50,6 +52,7 @@ impl<const N: usize> Model<N> {
         Data {
             q: SVector::from_element(f64::NAN),
             kin_valid: false,
+            inertia_valid: false,
             rot: [Matrix3::identity(); N],
             pos: [Vector3::zeros(); N],
             s: [Vec6::zeros(); N],
@@ -61,8 +64,7 @@ impl<const N: usize> Model<N> {
         }
     }
 
-    /// Forward kinematics of every body for `q` (and the bodies' inertias in the base frame);
-    /// must be called before [`Model::frame_pose`], [`Model::frame_jacobian`],
+    /// Forward kinematics of every body for `q`; must be called before [`Model::frame_pose`], [`Model::frame_jacobian`],
     /// [`Model::point_jacobian`] and [`Model::frame_velocity`]. A no-op when `q` equals the
     /// cached configuration. The dynamics functions call it themselves.
     pub fn update_kinematics(&self, data: &mut Data<N>, q: &SVector<f64, N>) {
@@ -81,13 +83,26 @@ impl<const N: usize> Model<N> {
             data.rot[i] = r;
             data.pos[i] = p;
             data.s[i] = join(&z, &p.cross(&z));
-            let com = p + r * self.body_com[i];
-            let ic = r * self.body_inertia[i] * r.transpose();
-            data.inertia[i] = SpatialInertia::from_com(self.body_mass[i], &com, &ic);
         }
         data.q = *q;
         // NaN never compares equal, so a NaN configuration is recomputed every time.
         data.kin_valid = true;
+        data.inertia_valid = false;
+    }
+
+    /// Kinematics for `q` plus the body inertias in the base frame (what the dynamics need).
+    fn update_dynamics(&self, data: &mut Data<N>, q: &SVector<f64, N>) {
+        self.update_kinematics(data, q);
+        if data.inertia_valid {
+            return;
+        }
+        for i in 0..N {
+            let r = data.rot[i];
+            let com = data.pos[i] + r * self.body_com[i];
+            let ic = r * self.body_inertia[i] * r.transpose();
+            data.inertia[i] = SpatialInertia::from_com(self.body_mass[i], &com, &ic);
+        }
+        data.inertia_valid = true;
     }
 
     #[inline]
@@ -227,7 +242,7 @@ impl<const N: usize> Model<N> {
         qd: &SVector<f64, N>,
         qdd: &SVector<f64, N>,
     ) -> SVector<f64, N> {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         self.rnea_forward(data, qd, Some(qdd), &self.gravity_acc());
         self.rnea_backward(data)
     }
@@ -243,7 +258,7 @@ impl<const N: usize> Model<N> {
         qdd: &SVector<f64, N>,
         wrenches: &[ExternalWrench],
     ) -> SVector<f64, N> {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         self.rnea_forward(data, qd, Some(qdd), &self.gravity_acc());
         for w in wrenches {
             let Some(b) = self.frames[w.frame.0].body else {
@@ -259,7 +274,7 @@ impl<const N: usize> Model<N> {
 
     /// Gravity torques `G(q)` of eq. (1), `∂V/∂q` with `V` the potential energy.
     pub fn gravity_torque(&self, data: &mut Data<N>, q: &SVector<f64, N>) -> SVector<f64, N> {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         // Composite mass and first moment of each subtree; the gravity wrench on it about the
         // base origin is [h × g; m g].
         for i in 0..N {
@@ -284,7 +299,7 @@ impl<const N: usize> Model<N> {
         q: &SVector<f64, N>,
         out: &mut SMatrix<f64, N, N>,
     ) {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         Self::crba(&self.parent, data, out);
     }
 
@@ -320,7 +335,7 @@ impl<const N: usize> Model<N> {
         q: &SVector<f64, N>,
         qd: &SVector<f64, N>,
     ) -> SVector<f64, N> {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         self.rnea_forward(data, qd, None, &Vec6::zeros());
         self.rnea_backward(data)
     }
@@ -340,7 +355,7 @@ impl<const N: usize> Model<N> {
         q: &SVector<f64, N>,
         qd: &SVector<f64, N>,
     ) -> SVector<f64, N> {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         for i in 0..N {
             let vp = match self.parent[i] {
                 Some(p) => data.v[p],
@@ -372,7 +387,7 @@ impl<const N: usize> Model<N> {
         qd: &SVector<f64, N>,
         tau: &SVector<f64, N>,
     ) -> SVector<f64, N> {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         self.rnea_forward(data, qd, None, &self.gravity_acc());
         let bias = self.rnea_backward(data);
         let mut m = SMatrix::<f64, N, N>::zeros();
@@ -394,7 +409,7 @@ impl<const N: usize> Model<N> {
         q: &SVector<f64, N>,
         qd: &SVector<f64, N>,
     ) -> f64 {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         let mut t = 0.0;
         for i in 0..N {
             let vp = match self.parent[i] {
@@ -411,7 +426,7 @@ impl<const N: usize> Model<N> {
     /// Potential energy of the moving bodies in the gravity field, `V = −Σ mₖ gᵀ cₖ`, J
     /// (zero level at the base origin). `G(q) = ∂V/∂q`.
     pub fn potential_energy(&self, data: &mut Data<N>, q: &SVector<f64, N>) -> f64 {
-        self.update_kinematics(data, q);
+        self.update_dynamics(data, q);
         -(0..N)
             .map(|i| self.gravity.dot(&data.inertia[i].h))
             .sum::<f64>()
