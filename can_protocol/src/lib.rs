@@ -22,6 +22,7 @@ pub mod device;
 pub mod emcy;
 mod error;
 pub mod frame;
+pub mod master;
 pub mod nmt;
 pub mod node;
 pub mod od;

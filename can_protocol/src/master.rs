@@ -1,0 +1,757 @@
+//! The CANopen master of one bus ([`BusMaster`]) and of several ([`Master`]): brings nodes from
+//! boot-up to Operational (NMT reset communication, SDO set-up in pre-operational, NMT start),
+//! tracks them (heartbeat consumer, EMCY), produces SYNC, and runs the cyclic exchange with the
+//! CiA 402 drives (TPDO1 in, RPDO1 out) allocation-free.
+//!
+//! Cycle protocol (each bus): [`BusMaster::sync`] sends SYNC at the start of the cycle;
+//! [`BusMaster::receive`] drains the bus (feedback, heartbeats, EMCY, SDO, other PDOs to a
+//! callback); the caller reads [`BusMaster::feedback`] and sets targets; [`BusMaster::transmit`]
+//! runs the drive state machines and sends the RPDOs, which the drives apply at the next SYNC.
+
+use crate::bus::{BusEvent, CanBus, Received};
+use crate::cia402::csp_setup_sequence;
+use crate::cia402::{DriveCommand, DriveEvent, DriveFeedback, DriveMaster, JointUnits};
+use crate::counters::{RxCounters, bump};
+use crate::emcy::Emcy;
+use crate::frame::{CanId, Frame};
+use crate::nmt::{NmtCommand, NmtState, NodeEvent, NodeMonitor, nmt_frame};
+use crate::node::{CobKind, NodeId, classify, rpdo_id, tpdo_id};
+use crate::sdo::{SdoClient, SdoOp, SdoSequence, SequenceStatus};
+use crate::sync::SyncProducer;
+use crate::time::Instant;
+use crate::{Error, Result};
+use std::collections::VecDeque;
+use std::time::Duration;
+
+/// Capacity of a bus master's event queue; older events are kept, newer ones dropped (counted).
+pub const EVENT_CAPACITY: usize = 256;
+
+/// Timing of a bus master.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MasterConfig {
+    /// Cycle (SYNC period, 0x1006, and the drives' interpolation period 0x60C2). Default 1 ms.
+    pub cycle: Duration,
+    /// Heartbeat producer time written to each node (0x1017). Default 50 ms.
+    pub heartbeat_period: Duration,
+    /// Heartbeat consumer timeout (loss is reported after it). Default 150 ms.
+    pub heartbeat_timeout: Duration,
+    /// SDO response timeout. Default 100 ms.
+    pub sdo_timeout: Duration,
+    /// Time a node may take to boot up, or to report Operational after NMT start. Default 2 s.
+    pub boot_timeout: Duration,
+    /// Time a drive may stay in one CiA 402 state while being enabled. Default 200 ms.
+    pub enable_timeout: Duration,
+}
+
+impl Default for MasterConfig {
+    fn default() -> Self {
+        Self {
+            cycle: Duration::from_millis(1),
+            heartbeat_period: Duration::from_millis(50),
+            heartbeat_timeout: Duration::from_millis(150),
+            sdo_timeout: Duration::from_millis(100),
+            boot_timeout: Duration::from_secs(2),
+            enable_timeout: Duration::from_millis(200),
+        }
+    }
+}
+
+/// A CiA 402 drive on a bus.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DriveSpec {
+    /// Joint name (e.g. `left_j3`).
+    pub joint: String,
+    /// Node id.
+    pub node: NodeId,
+    /// Unit conversion.
+    pub units: JointUnits,
+}
+
+/// Another CANopen node on a bus (e.g. an F/T sensor): its SDO set-up and the PDOs it sends.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeSpec {
+    /// Name for events (e.g. `left_ft`).
+    pub name: String,
+    /// Node id.
+    pub node: NodeId,
+    /// SDO operations run in pre-operational (after the heartbeat and SYNC-period writes).
+    pub setup: Vec<SdoOp>,
+}
+
+/// Bring-up phase of a node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum NodePhase {
+    /// Reset communication sent; waiting for boot-up.
+    WaitingBootUp,
+    /// Running the SDO set-up.
+    Configuring,
+    /// Set up; waiting for the other nodes before NMT start.
+    Configured,
+    /// NMT start sent; waiting for an Operational heartbeat.
+    Starting,
+    /// Operational.
+    Operational,
+    /// Set-up failed or the node timed out (see the event).
+    Failed,
+}
+
+/// An event of a bus master.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MasterEvent {
+    /// NMT tracking (boot-up, state change, heartbeat lost/resumed).
+    Node(NodeEvent),
+    /// An emergency message.
+    Emcy(Emcy),
+    /// A bus condition.
+    Bus {
+        /// The condition (the bus is the one of the master that queued the event).
+        event: BusEvent,
+    },
+    /// A drive event (enabled, fault, ...), with the drive's index on this bus.
+    Drive {
+        /// Index of the drive in the order it was added.
+        drive: usize,
+        /// The event.
+        event: DriveEvent,
+    },
+    /// A node's bring-up phase changed.
+    Phase {
+        /// The node.
+        node: NodeId,
+        /// The new phase.
+        phase: NodePhase,
+    },
+    /// An error: SDO set-up failure, boot timeout, drive timeout.
+    Error(Error),
+}
+
+#[derive(Debug)]
+struct NodeSlot {
+    name: String,
+    node: NodeId,
+    phase: NodePhase,
+    since: Instant,
+    client: SdoClient,
+    seq: SdoSequence,
+    drive: Option<usize>,
+}
+
+#[derive(Debug)]
+struct DriveSlot {
+    master: DriveMaster,
+    node: NodeId,
+    tpdo: CanId,
+    rpdo: CanId,
+    feedback: Option<DriveFeedback>,
+    fresh: bool,
+    missed: u64,
+    command: DriveCommand,
+}
+
+/// The master of one bus.
+#[derive(Debug)]
+pub struct BusMaster<B: CanBus> {
+    bus: B,
+    config: MasterConfig,
+    sync: SyncProducer,
+    monitor: NodeMonitor,
+    nodes: Vec<NodeSlot>,
+    drives: Vec<DriveSlot>,
+    events: VecDeque<MasterEvent>,
+    dropped_events: u64,
+    counters: RxCounters,
+    started: bool,
+    cycles: u64,
+}
+
+impl<B: CanBus> BusMaster<B> {
+    /// A master owning `bus`.
+    pub fn new(bus: B, config: MasterConfig) -> Self {
+        Self {
+            sync: SyncProducer::new(config.cycle),
+            bus,
+            config,
+            monitor: NodeMonitor::new(),
+            nodes: Vec::new(),
+            drives: Vec::new(),
+            events: VecDeque::with_capacity(EVENT_CAPACITY),
+            dropped_events: 0,
+            counters: RxCounters::default(),
+            started: false,
+            cycles: 0,
+        }
+    }
+
+    /// The bus name.
+    pub fn name(&self) -> &str {
+        self.bus.name()
+    }
+
+    /// The bus (e.g. to send frames of other protocols).
+    pub fn bus_mut(&mut self) -> &mut B {
+        &mut self.bus
+    }
+
+    fn base_setup(&self) -> Vec<SdoOp> {
+        let hb = u16::try_from(self.config.heartbeat_period.as_millis()).unwrap_or(u16::MAX);
+        let cyc = u32::try_from(self.config.cycle.as_micros()).unwrap_or(u32::MAX);
+        vec![
+            SdoOp::write_u16(0x1017, 0, hb),
+            SdoOp::write_u32(0x1006, 0, cyc),
+        ]
+    }
+
+    fn check_new(&self, node: NodeId) -> Result<()> {
+        if self.nodes.iter().any(|n| n.node == node) {
+            return Err(Error::InvalidConfig {
+                key: format!("bus {} node", self.bus.name()),
+                value: node.to_string(),
+                reason: "node id used twice on one bus",
+            });
+        }
+        Ok(())
+    }
+
+    /// Adds a CiA 402 drive; returns its index on this bus. Its set-up is the CSP sequence
+    /// ([`csp_setup_sequence`]).
+    pub fn add_drive(&mut self, spec: DriveSpec) -> Result<usize> {
+        self.check_new(spec.node)?;
+        let master = DriveMaster::new(&spec.joint, spec.units, self.config.enable_timeout)?;
+        let mut ops = self.base_setup();
+        ops.extend(csp_setup_sequence(spec.node, self.config.cycle));
+        let idx = self.drives.len();
+        self.drives.push(DriveSlot {
+            master,
+            node: spec.node,
+            tpdo: tpdo_id(1, spec.node),
+            rpdo: rpdo_id(1, spec.node),
+            feedback: None,
+            fresh: false,
+            missed: 0,
+            command: DriveCommand::default(),
+        });
+        self.push_node(spec.joint, spec.node, ops, Some(idx));
+        Ok(idx)
+    }
+
+    /// Adds another node (its PDOs go to the `receive` callback).
+    pub fn add_node(&mut self, spec: NodeSpec) -> Result<()> {
+        self.check_new(spec.node)?;
+        let mut ops = self.base_setup();
+        ops.extend(spec.setup);
+        self.push_node(spec.name, spec.node, ops, None);
+        Ok(())
+    }
+
+    fn push_node(&mut self, name: String, node: NodeId, ops: Vec<SdoOp>, drive: Option<usize>) {
+        self.monitor
+            .track(node, Some(self.config.heartbeat_timeout));
+        self.nodes.push(NodeSlot {
+            name,
+            node,
+            phase: NodePhase::WaitingBootUp,
+            since: Instant::ZERO,
+            client: SdoClient::new(node, self.config.sdo_timeout),
+            seq: SdoSequence::new(ops),
+            drive,
+        });
+    }
+
+    fn event(&mut self, e: MasterEvent) {
+        if self.events.len() >= EVENT_CAPACITY {
+            self.dropped_events += 1;
+        } else {
+            self.events.push_back(e);
+        }
+    }
+
+    /// The next event.
+    pub fn next_event(&mut self) -> Option<MasterEvent> {
+        self.events.pop_front()
+    }
+
+    /// Events dropped because the queue was full.
+    pub fn dropped_events(&self) -> u64 {
+        self.dropped_events
+    }
+
+    /// Counters of unusable frames.
+    pub fn counters(&self) -> RxCounters {
+        let mut c = self.counters;
+        c.malformed_heartbeat = c
+            .malformed_heartbeat
+            .saturating_add(self.monitor.counters().malformed_heartbeat);
+        for n in &self.nodes {
+            c.malformed_sdo = c
+                .malformed_sdo
+                .saturating_add(n.client.counters().malformed_sdo);
+            c.unexpected_sdo = c
+                .unexpected_sdo
+                .saturating_add(n.client.counters().unexpected_sdo);
+        }
+        c
+    }
+
+    /// Starts the bring-up: NMT reset communication to every node.
+    pub fn start(&mut self, now: Instant) -> Result<()> {
+        self.started = true;
+        for i in 0..self.nodes.len() {
+            let node = self.nodes[i].node;
+            self.bus
+                .send(&nmt_frame(NmtCommand::ResetCommunication, Some(node)))?;
+            self.set_phase(i, NodePhase::WaitingBootUp, now);
+        }
+        Ok(())
+    }
+
+    fn set_phase(&mut self, i: usize, phase: NodePhase, now: Instant) {
+        let slot = &mut self.nodes[i];
+        if slot.phase != phase || phase == NodePhase::WaitingBootUp {
+            slot.phase = phase;
+            slot.since = now;
+            let node = slot.node;
+            self.event(MasterEvent::Phase { node, phase });
+        }
+    }
+
+    /// The bring-up phase of `node`.
+    pub fn phase(&self, node: NodeId) -> Option<NodePhase> {
+        self.nodes.iter().find(|n| n.node == node).map(|n| n.phase)
+    }
+
+    /// Whether every node is Operational.
+    pub fn all_operational(&self) -> bool {
+        self.nodes.iter().all(|n| n.phase == NodePhase::Operational)
+    }
+
+    /// The NMT state of `node` from its heartbeats.
+    pub fn nmt_state(&self, node: NodeId) -> Option<NmtState> {
+        self.monitor.state(node)
+    }
+
+    fn dispatch(&mut self, f: &Frame, now: Instant, other: &mut dyn FnMut(&Frame)) {
+        let kind = classify(f.id());
+        if let Some(d) = self.drives.iter_mut().find(|d| d.tpdo == f.id()) {
+            match DriveFeedback::decode(f) {
+                Ok(fb) => {
+                    d.feedback = Some(fb);
+                    d.fresh = true;
+                }
+                Err(_) => bump(&mut self.counters.malformed_pdo),
+            }
+            return;
+        }
+        match kind {
+            CobKind::Heartbeat(_) => {
+                if let Some(ev) = self.monitor.on_frame(f, now) {
+                    self.on_node_event(ev, now);
+                }
+            }
+            CobKind::Emcy(_) => {
+                if let Some(e) = Emcy::decode(f, &mut self.counters) {
+                    self.event(MasterEvent::Emcy(e));
+                }
+            }
+            CobKind::SdoResponse(n) => {
+                if let Some(slot) = self.nodes.iter_mut().find(|s| s.node == n) {
+                    slot.client.on_frame(f, now);
+                } else {
+                    bump(&mut self.counters.unknown_id);
+                }
+            }
+            _ => other(f),
+        }
+    }
+
+    fn on_node_event(&mut self, ev: NodeEvent, now: Instant) {
+        self.event(MasterEvent::Node(ev));
+        match ev {
+            NodeEvent::BootUp { node } => {
+                if let Some(i) = self.nodes.iter().position(|s| s.node == node) {
+                    if !self.started {
+                        return;
+                    }
+                    // A (re)boot loses the configuration: configure again.
+                    let ops = self.nodes[i].seq.ops().to_vec();
+                    self.nodes[i].seq = SdoSequence::new(ops);
+                    self.nodes[i].client = SdoClient::new(node, self.config.sdo_timeout);
+                    self.set_phase(i, NodePhase::Configuring, now);
+                }
+            }
+            NodeEvent::StateChanged {
+                node,
+                to: NmtState::Operational,
+                ..
+            }
+            | NodeEvent::HeartbeatResumed {
+                node,
+                state: NmtState::Operational,
+            } => {
+                if let Some(i) = self.nodes.iter().position(|s| s.node == node)
+                    && self.nodes[i].phase == NodePhase::Starting
+                {
+                    self.set_phase(i, NodePhase::Operational, now);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Drains the bus without blocking: drive feedback, heartbeats, EMCY, SDO responses; other
+    /// frames (e.g. F/T sensor PDOs) go to `other`. Then advances the bring-up and checks the
+    /// heartbeat timeouts.
+    pub fn receive(&mut self, now: Instant, other: &mut dyn FnMut(&Frame)) -> Result<()> {
+        while let Some(r) = self.bus.try_recv()? {
+            match r {
+                Received::Frame(f) => self.dispatch(&f, now, other),
+                Received::Event(event) => self.event(MasterEvent::Bus { event }),
+            }
+        }
+        while let Some(ev) = self.monitor.poll(now) {
+            self.on_node_event(ev, now);
+        }
+        self.advance_setup(now)
+    }
+
+    fn advance_setup(&mut self, now: Instant) -> Result<()> {
+        if !self.started {
+            return Ok(());
+        }
+        for i in 0..self.nodes.len() {
+            let phase = self.nodes[i].phase;
+            let waited = now.saturating_duration_since(self.nodes[i].since);
+            match phase {
+                NodePhase::WaitingBootUp | NodePhase::Starting
+                    if waited > self.config.boot_timeout =>
+                {
+                    let node = self.nodes[i].node;
+                    let what = if phase == NodePhase::Starting {
+                        "operational heartbeat"
+                    } else {
+                        "boot-up"
+                    };
+                    self.set_phase(i, NodePhase::Failed, now);
+                    self.event(MasterEvent::Error(Error::NodeTimeout {
+                        node,
+                        what,
+                        timeout: self.config.boot_timeout,
+                    }));
+                }
+                NodePhase::Configuring => {
+                    let slot = &mut self.nodes[i];
+                    slot.client.poll(now);
+                    let st = slot.seq.step(&mut slot.client, now);
+                    while let Some(f) = slot.client.poll_transmit() {
+                        self.bus.send(&f)?;
+                    }
+                    match st {
+                        SequenceStatus::Running => {}
+                        SequenceStatus::Done => self.set_phase(i, NodePhase::Configured, now),
+                        SequenceStatus::Failed(e) => {
+                            self.set_phase(i, NodePhase::Failed, now);
+                            self.event(MasterEvent::Error(e));
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+        let all_configured = !self.nodes.is_empty()
+            && self.nodes.iter().all(|n| {
+                matches!(
+                    n.phase,
+                    NodePhase::Configured | NodePhase::Operational | NodePhase::Starting
+                )
+            });
+        if all_configured {
+            for i in 0..self.nodes.len() {
+                if self.nodes[i].phase == NodePhase::Configured {
+                    let node = self.nodes[i].node;
+                    self.bus.send(&nmt_frame(NmtCommand::Start, Some(node)))?;
+                    self.set_phase(i, NodePhase::Starting, now);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends SYNC if it is due at `now` (start of a cycle). Returns whether it was sent.
+    pub fn sync(&mut self, now: Instant) -> Result<bool> {
+        match self.sync.poll(now) {
+            Some(f) => {
+                self.bus.send(&f)?;
+                self.cycles += 1;
+                for d in &mut self.drives {
+                    d.fresh = false;
+                }
+                Ok(true)
+            }
+            None => Ok(false),
+        }
+    }
+
+    /// SYNC cycles started.
+    pub fn cycles(&self) -> u64 {
+        self.cycles
+    }
+
+    /// Number of drives on this bus.
+    pub fn drive_count(&self) -> usize {
+        self.drives.len()
+    }
+
+    /// The drive master of drive `i` (joint name, units, state...).
+    pub fn drive(&self, i: usize) -> Option<&DriveMaster> {
+        self.drives.get(i).map(|d| &d.master)
+    }
+
+    /// The node of drive `i`.
+    pub fn drive_node(&self, i: usize) -> Option<NodeId> {
+        self.drives.get(i).map(|d| d.node)
+    }
+
+    /// The last feedback of drive `i`, and whether it arrived since the last SYNC.
+    pub fn feedback(&self, i: usize) -> Option<(DriveFeedback, bool)> {
+        let d = self.drives.get(i)?;
+        d.feedback.map(|f| (f, d.fresh))
+    }
+
+    /// Cycles in which drive `i`'s TPDO did not arrive before `transmit`.
+    pub fn missed_feedback(&self, i: usize) -> u64 {
+        self.drives.get(i).map_or(0, |d| d.missed)
+    }
+
+    /// Sets drive `i`'s target (rad); effective only while it is enabled.
+    pub fn set_target_rad(&mut self, i: usize, q: f64) -> Result<()> {
+        match self.drives.get_mut(i) {
+            Some(d) => d.master.set_target_rad(q),
+            None => Err(Error::InvalidConfig {
+                key: "drive index".into(),
+                value: i.to_string(),
+                reason: "no such drive on this bus",
+            }),
+        }
+    }
+
+    /// Enables every drive (from any state, resetting faults).
+    pub fn enable_all(&mut self) {
+        for d in &mut self.drives {
+            d.master.enable();
+        }
+    }
+
+    /// Disables every drive.
+    pub fn disable_all(&mut self) {
+        for d in &mut self.drives {
+            d.master.disable();
+        }
+    }
+
+    /// Quick-stops every drive.
+    pub fn quick_stop_all(&mut self) {
+        for d in &mut self.drives {
+            d.master.quick_stop();
+        }
+    }
+
+    /// Mutable access to drive `i`'s master (enable/disable one joint).
+    pub fn drive_mut(&mut self, i: usize) -> Option<&mut DriveMaster> {
+        self.drives.get_mut(i).map(|d| &mut d.master)
+    }
+
+    /// Whether every drive is in Operation enabled.
+    pub fn all_enabled(&self) -> bool {
+        self.drives.iter().all(|d| d.master.is_enabled())
+    }
+
+    /// End of the cycle's receive phase: runs each drive's state machine on its feedback and
+    /// sends the RPDOs (only once every node is Operational). Allocation-free except on errors.
+    pub fn transmit(&mut self, now: Instant) -> Result<()> {
+        let operational = self.all_operational();
+        for i in 0..self.drives.len() {
+            let d = &mut self.drives[i];
+            let Some(fb) = d.feedback else { continue };
+            if !d.fresh {
+                d.missed += 1;
+            }
+            match d.master.cycle(&fb, now) {
+                Ok(c) => {
+                    d.command = c.command;
+                    if let Some(event) = c.event {
+                        self.event(MasterEvent::Drive { drive: i, event });
+                    }
+                }
+                Err(e) => {
+                    d.command.target = fb.position;
+                    self.event(MasterEvent::Error(e));
+                }
+            }
+            let d = &self.drives[i];
+            if operational {
+                let f = d.command.encode(d.rpdo)?;
+                self.bus.send(&f)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Names of the nodes in the order they were added (drives and others).
+    pub fn node_names(&self) -> impl Iterator<Item = (&str, NodeId)> {
+        self.nodes.iter().map(|n| (n.name.as_str(), n.node))
+    }
+
+    /// Whether `node`'s heartbeat is lost.
+    pub fn heartbeat_lost(&self, node: NodeId) -> bool {
+        self.monitor.is_lost(node)
+    }
+
+    /// Whether the drive index belongs to a node that is on this bus (internal consistency).
+    pub fn node_of_drive(&self, i: usize) -> Option<&str> {
+        self.nodes
+            .iter()
+            .find(|n| n.drive == Some(i))
+            .map(|n| n.name.as_str())
+    }
+}
+
+/// Masters of several buses, with drives numbered globally in the order they were added.
+#[derive(Debug)]
+pub struct Master<B: CanBus> {
+    buses: Vec<BusMaster<B>>,
+    drives: Vec<(usize, usize)>,
+}
+
+impl<B: CanBus> Default for Master<B> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<B: CanBus> Master<B> {
+    /// No buses yet.
+    pub fn new() -> Self {
+        Self {
+            buses: Vec::new(),
+            drives: Vec::new(),
+        }
+    }
+
+    /// Adds a bus master; returns its index.
+    pub fn add_bus(&mut self, bus: BusMaster<B>) -> usize {
+        self.buses.push(bus);
+        self.buses.len() - 1
+    }
+
+    /// Adds a drive on bus `bus`; returns its global joint index.
+    pub fn add_drive(&mut self, bus: usize, spec: DriveSpec) -> Result<usize> {
+        let b = self
+            .buses
+            .get_mut(bus)
+            .ok_or_else(|| Error::InvalidConfig {
+                key: "bus index".into(),
+                value: bus.to_string(),
+                reason: "no such bus",
+            })?;
+        let local = b.add_drive(spec)?;
+        self.drives.push((bus, local));
+        Ok(self.drives.len() - 1)
+    }
+
+    /// The bus masters.
+    pub fn buses(&self) -> &[BusMaster<B>] {
+        &self.buses
+    }
+
+    /// The bus masters, mutable.
+    pub fn buses_mut(&mut self) -> &mut [BusMaster<B>] {
+        &mut self.buses
+    }
+
+    /// Number of drives.
+    pub fn drive_count(&self) -> usize {
+        self.drives.len()
+    }
+
+    /// Starts the bring-up on every bus.
+    pub fn start(&mut self, now: Instant) -> Result<()> {
+        self.buses.iter_mut().try_for_each(|b| b.start(now))
+    }
+
+    /// SYNC on every bus.
+    pub fn sync(&mut self, now: Instant) -> Result<()> {
+        for b in &mut self.buses {
+            b.sync(now)?;
+        }
+        Ok(())
+    }
+
+    /// Receive on every bus; `other(bus_index, frame)` gets the frames not consumed.
+    pub fn receive(&mut self, now: Instant, other: &mut dyn FnMut(usize, &Frame)) -> Result<()> {
+        for (i, b) in self.buses.iter_mut().enumerate() {
+            b.receive(now, &mut |f| other(i, f))?;
+        }
+        Ok(())
+    }
+
+    /// Transmit on every bus.
+    pub fn transmit(&mut self, now: Instant) -> Result<()> {
+        self.buses.iter_mut().try_for_each(|b| b.transmit(now))
+    }
+
+    /// Whether every node on every bus is Operational.
+    pub fn all_operational(&self) -> bool {
+        self.buses.iter().all(BusMaster::all_operational)
+    }
+
+    /// Whether every drive is enabled.
+    pub fn all_enabled(&self) -> bool {
+        self.buses.iter().all(BusMaster::all_enabled)
+    }
+
+    /// Enables every drive.
+    pub fn enable_all(&mut self) {
+        self.buses.iter_mut().for_each(BusMaster::enable_all);
+    }
+
+    /// Feedback of global drive `j`.
+    pub fn feedback(&self, j: usize) -> Option<(DriveFeedback, bool)> {
+        let (b, l) = *self.drives.get(j)?;
+        self.buses[b].feedback(l)
+    }
+
+    /// Drive master of global drive `j`.
+    pub fn drive(&self, j: usize) -> Option<&DriveMaster> {
+        let (b, l) = *self.drives.get(j)?;
+        self.buses[b].drive(l)
+    }
+
+    /// Joint position (rad) of global drive `j` from its last feedback.
+    pub fn position_rad(&self, j: usize) -> Option<f64> {
+        let (fb, _) = self.feedback(j)?;
+        Some(self.drive(j)?.position_rad(&fb))
+    }
+
+    /// Joint torque (N·m) of global drive `j` from its last feedback's current.
+    pub fn torque_nm(&self, j: usize) -> Option<f64> {
+        let (fb, _) = self.feedback(j)?;
+        Some(self.drive(j)?.torque_nm(&fb))
+    }
+
+    /// Sets global drive `j`'s target (rad).
+    pub fn set_target_rad(&mut self, j: usize, q: f64) -> Result<()> {
+        let (b, l) = *self.drives.get(j).ok_or_else(|| Error::InvalidConfig {
+            key: "joint index".into(),
+            value: j.to_string(),
+            reason: "no such joint",
+        })?;
+        self.buses[b].set_target_rad(l, q)
+    }
+
+    /// The next event of any bus, with the bus index.
+    pub fn next_event(&mut self) -> Option<(usize, MasterEvent)> {
+        self.buses
+            .iter_mut()
+            .enumerate()
+            .find_map(|(i, b)| b.next_event().map(|e| (i, e)))
+    }
+}
