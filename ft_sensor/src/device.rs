@@ -123,7 +123,7 @@ fn entry(
 pub fn object_dictionary(node: NodeId, calibration: &Calibration) -> Vec<ObjectEntry> {
     use Access::*;
     use ObjectValue::*;
-    let n = u32::from(node.get());
+    let n = u32::from(node.raw());
     let (cpf, cpt, c) = calibration.to_device();
     let mut od = vec![
         entry(
@@ -329,6 +329,8 @@ pub struct DeviceFrames {
     pub tpdo1: (u16, [u8; TPDO_LEN]),
     /// TPDO2 COB-ID and data.
     pub tpdo2: (u16, [u8; TPDO_LEN]),
+    /// The same sample, decoded (what the object dictionary entries 0x2010–0x2012 hold).
+    pub sample: Sample,
 }
 
 /// A device tare in progress.
@@ -446,10 +448,17 @@ impl SensorDevice {
             self.counter = self.counter.wrapping_add(1);
         }
         self.started = true;
-        let (p1, p2) = encode_sample(&RawCounts(counts), self.counter, state, self.faults);
+        let sample = Sample {
+            counts: RawCounts(counts),
+            counter: self.counter,
+            state,
+            faults: self.faults,
+        };
+        let (p1, p2) = encode_sample(&sample.counts, sample.counter, sample.state, sample.faults);
         let frames = DeviceFrames {
             tpdo1: (tpdo1_cob_id(self.node), p1),
             tpdo2: (tpdo2_cob_id(self.node), p2),
+            sample,
         };
         self.last = Some(frames);
         Ok(frames)

@@ -232,6 +232,11 @@ impl FtDriver {
         }
     }
 
+    /// [`FtDriver::accept`] for a `can_protocol` frame.
+    pub fn accept_frame(&mut self, frame: &can_protocol::Frame) -> bool {
+        self.accept(frame.id().raw(), frame.data())
+    }
+
     /// Feeds the payload of one of this sensor's TPDOs.
     pub fn on_tpdo(&mut self, pdo: Tpdo, payload: &[u8]) {
         match pdo {

@@ -52,15 +52,33 @@ pub enum Error {
         /// The sensor.
         sensor: SensorId,
     },
-    /// An SDO transfer of the set-up sequence failed.
-    #[error("{sensor}: SDO access to {:#06x}:{:02x} failed: {reason}", addr.index, addr.sub)]
+    /// An object the set-up needs is missing from the set-up results.
+    #[error("{sensor}: object {:#06x}:{:02x}: {reason}", addr.index, addr.sub)]
     Sdo {
         /// The sensor.
         sensor: SensorId,
         /// The object accessed.
         addr: ObjectAddr,
-        /// The transport's description (abort code and meaning, timeout, ...).
+        /// What is wrong.
         reason: String,
+    },
+    /// The device at the sensor's node id is not this profile's sensor (0x1018:02 differs).
+    #[error(
+        "{sensor}: node reports product code {product_code:#010x}, not an F/T sensor of this profile"
+    )]
+    WrongDevice {
+        /// The sensor.
+        sensor: SensorId,
+        /// The product code read from 0x1018:02.
+        product_code: u32,
+    },
+    /// A `can_protocol` operation (SDO transfer, bus) failed during set-up.
+    #[error("{sensor}: {source}")]
+    Can {
+        /// The sensor.
+        sensor: SensorId,
+        /// The protocol error (names node, object and abort code or timeout).
+        source: can_protocol::Error,
     },
     /// An SDO upload returned a different number of bytes than the object's type has.
     #[error("{sensor}: object {:#06x}:{:02x} returned {actual} bytes, expected {expected}", addr.index, addr.sub)]

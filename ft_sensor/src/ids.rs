@@ -21,10 +21,10 @@ impl Side {
     }
 
     /// Default CANopen node id of this side's sensor (CONVENTIONS.md: 40 left, 41 right).
-    pub const fn default_node(self) -> NodeId {
+    pub const fn default_node_raw(self) -> u8 {
         match self {
-            Side::Left => NodeId(40),
-            Side::Right => NodeId(41),
+            Side::Left => 40,
+            Side::Right => 41,
         }
     }
 }
@@ -35,31 +35,8 @@ impl fmt::Display for Side {
     }
 }
 
-/// A CANopen node id, validated to the CiA 301 range 1..=127.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct NodeId(u8);
-
-impl NodeId {
-    /// `Some` for 1..=127, `None` otherwise (0 is the NMT broadcast address, 128.. do not exist).
-    pub const fn new(raw: u8) -> Option<Self> {
-        if raw >= 1 && raw <= 127 {
-            Some(NodeId(raw))
-        } else {
-            None
-        }
-    }
-
-    /// The raw node id.
-    pub const fn get(self) -> u8 {
-        self.0
-    }
-}
-
-impl fmt::Display for NodeId {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}", self.0)
-    }
-}
+/// The CANopen node id type shared with `can_protocol` (validated to 1..=127).
+pub use can_protocol::NodeId;
 
 /// Names one physical sensor: the arm it sits on and its node id. Every condition carries one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -77,11 +54,12 @@ impl SensorId {
     }
 
     /// The default id of a side (CONVENTIONS.md topology: left node 40, right node 41).
-    pub const fn default_for(side: Side) -> Self {
-        SensorId {
-            side,
-            node: side.default_node(),
-        }
+    pub fn default_for(side: Side) -> Self {
+        let node = match NodeId::new(side.default_node_raw()) {
+            Ok(n) => n,
+            Err(_) => unreachable!("40 and 41 are CANopen node ids"),
+        };
+        SensorId { side, node }
     }
 }
 
@@ -197,12 +175,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn node_id_accepts_only_the_cia301_range() {
-        assert!(NodeId::new(0).is_none());
-        assert_eq!(NodeId::new(1).map(NodeId::get), Some(1));
-        assert_eq!(NodeId::new(127).map(NodeId::get), Some(127));
-        assert!(NodeId::new(128).is_none());
-        assert!(NodeId::new(255).is_none());
+    fn default_sensor_nodes_follow_the_conventions_topology() {
+        assert_eq!(SensorId::default_for(Side::Left).node.raw(), 40);
+        assert_eq!(SensorId::default_for(Side::Right).node.raw(), 41);
     }
 
     #[test]

@@ -12,9 +12,12 @@
 //! - [`filter`]: first-order low-pass, exact discretization.
 //! - [`driver`]: the master-side per-cycle driver [`FtDriver`].
 //! - [`device`]: the device-side model and object dictionary table for the emulator.
-//! - [`setup`]: the SDO start-up sequence (read scales and calibration, map the TPDOs).
+//! - [`canopen`]: the sensor as a complete `can_protocol` CANopen device (for the emulator).
+//! - [`setup`]: the master's SDO start-up sequence (check identity, map the TPDOs, read scales and
+//!   calibration).
 
 pub mod calibration;
+pub mod canopen;
 pub mod compensation;
 pub mod condition;
 pub mod device;
@@ -23,8 +26,10 @@ mod error;
 pub mod filter;
 pub mod ids;
 pub mod profile;
+pub mod setup;
 
 pub use calibration::Calibration;
+pub use canopen::CanopenSensor;
 pub use compensation::{BiasSource, Compensated, Compensator, TareState, ToolLoad};
 pub use condition::{Condition, Conditions};
 pub use device::SensorDevice;

@@ -41,12 +41,12 @@ pub const TPDO2_COB_BASE: u16 = 0x280;
 
 /// COB-ID of TPDO1 of `node`.
 pub const fn tpdo1_cob_id(node: NodeId) -> u16 {
-    TPDO1_COB_BASE + node.get() as u16
+    TPDO1_COB_BASE + node.raw() as u16
 }
 
 /// COB-ID of TPDO2 of `node`.
 pub const fn tpdo2_cob_id(node: NodeId) -> u16 {
-    TPDO2_COB_BASE + node.get() as u16
+    TPDO2_COB_BASE + node.raw() as u16
 }
 
 /// Which TPDO of `node` a COB-ID is, if any.
@@ -137,7 +137,7 @@ pub const OD_SAMPLE_COUNTER: u16 = 0x2011;
 /// 0x2012 status (RECORD, ro, PDO-mappable): sub1 state byte ([`StateFlags`]), sub2 fault byte ([`FaultFlags`]).
 pub const OD_STATUS: u16 = 0x2012;
 /// 0x2020 bias command (UNSIGNED8, wo): [`BIAS_CMD_TARE`] or [`BIAS_CMD_CLEAR`]; anything else aborts
-/// with [`SDO_ABORT_VALUE_RANGE`].
+/// (0x06090030 value range family: 0x0609_0031 too high / 0x0609_0032 too low on the CANopen device).
 pub const OD_BIAS_COMMAND: u16 = 0x2020;
 /// 0x2020 value: average the next 0x2021 samples and subtract them from every later sample (tare).
 pub const BIAS_CMD_TARE: u8 = 0x01;
@@ -243,7 +243,10 @@ impl FaultFlags {
     /// Bit 3: calibration data checksum invalid; EMCY 0x6300.
     pub const CALIBRATION: u8 = 1 << 3;
     /// Bit 4: last device tare failed (a channel saturated while averaging); bias unchanged.
+    /// No EMCY: the master sees it in the fault byte.
     pub const TARE_FAILED: u8 = 1 << 4;
+    /// The bits that raise an EMCY (bridge, supply, temperature, calibration).
+    pub const EMCY_MASK: u8 = Self::BRIDGE | Self::SUPPLY | Self::TEMPERATURE | Self::CALIBRATION;
 
     /// No fault bit set.
     pub const fn is_ok(self) -> bool {
