@@ -19,6 +19,8 @@ use crate::spatial::{SpatialInertia, Vec6, ang, axis_angle, cross_force, cross_m
 pub struct Data<const N: usize> {
     /// Configuration of the cached kinematics (`kin_valid`).
     q: SVector<f64, N>,
+    /// Model whose kinematics are cached (0: none).
+    model_id: u64,
     kin_valid: bool,
     /// `inertia` matches `q` (computed on demand by the dynamics functions).
     inertia_valid: bool,
@@ -51,6 +53,7 @@ impl<const N: usize> Model<N> {
     pub fn new_data(&self) -> Data<N> {
         Data {
             q: SVector::from_element(f64::NAN),
+            model_id: 0,
             kin_valid: false,
             inertia_valid: false,
             rot: [Matrix3::identity(); N],
@@ -66,9 +69,10 @@ impl<const N: usize> Model<N> {
 
     /// Forward kinematics of every body for `q`; must be called before [`Model::frame_pose`], [`Model::frame_jacobian`],
     /// [`Model::point_jacobian`] and [`Model::frame_velocity`]. A no-op when `q` equals the
-    /// cached configuration. The dynamics functions call it themselves.
+    /// cached configuration (of this model: a `Data` used with another model is recomputed).
+    /// The dynamics functions call it themselves.
     pub fn update_kinematics(&self, data: &mut Data<N>, q: &SVector<f64, N>) {
-        if data.kin_valid && data.q == *q {
+        if data.kin_valid && data.model_id == self.id && data.q == *q {
             return;
         }
         for i in 0..N {
@@ -85,6 +89,7 @@ impl<const N: usize> Model<N> {
             data.s[i] = join(&z, &p.cross(&z));
         }
         data.q = *q;
+        data.model_id = self.id;
         // NaN never compares equal, so a NaN configuration is recomputed every time.
         data.kin_valid = true;
         data.inertia_valid = false;

@@ -2,6 +2,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use nalgebra::{Matrix3, SVector, SymmetricEigen, Vector3};
 use urdf_rs::JointType;
@@ -68,7 +69,12 @@ pub struct Model<const N: usize> {
     pub(crate) frames: Vec<Frame>,
     pub(crate) frame_index: HashMap<String, usize>,
     pub(crate) gravity: Vector3<f64>,
+    /// Identity of this model's tree and inertias, so that a [`crate::Data`] filled by another
+    /// model is never mistaken for this one's cache (clones share it: they are identical).
+    pub(crate) id: u64,
 }
+
+static NEXT_MODEL_ID: AtomicU64 = AtomicU64::new(1);
 
 /// The dual-arm robot of `config/robot/dual_arm.urdf`: 14 revolute joints.
 pub type DualArmModel = Model<14>;
@@ -451,6 +457,7 @@ impl<const N: usize> Model<N> {
             frames,
             frame_index,
             gravity: Vector3::new(0.0, 0.0, -9.81),
+            id: NEXT_MODEL_ID.fetch_add(1, Ordering::Relaxed),
         })
     }
 

@@ -367,11 +367,13 @@ fn edited_masses_in_a_parsed_robot_change_the_dynamics() {
     let heavier = DualArmModel::dual_arm_from_robot(&robot).unwrap();
     let mut q = nalgebra::SVector::<f64, 14>::zeros();
     q[0] = -1.0;
-    let (mut d1, mut d2) = (nominal.new_data(), heavier.new_data());
-    let (g1, g2) = (
-        nominal.gravity_torque(&mut d1, &q),
-        heavier.gravity_torque(&mut d2, &q),
-    );
+    // One Data shared by both models at the same q: the cache must not serve one model's
+    // inertias to the other.
+    let mut d = nominal.new_data();
+    let g1 = nominal.gravity_torque(&mut d, &q);
+    let g2 = heavier.gravity_torque(&mut d, &q);
+    let g1_again = nominal.gravity_torque(&mut d, &q);
+    assert_eq!(g1, g1_again);
     // Shoulder holds more (more negative), right arm unchanged.
     assert!(g2[0] < g1[0] - 1.0);
     assert_eq!(g1.fixed_rows::<7>(7), g2.fixed_rows::<7>(7));
