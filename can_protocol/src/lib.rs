@@ -16,6 +16,7 @@
 //! Time is injected everywhere ([`Instant`], [`Clock`]), so tests run in simulated time.
 
 pub mod bus;
+pub mod busload;
 pub mod cia402;
 pub mod counters;
 pub mod device;

@@ -5,7 +5,7 @@
 //! and the emulator; [`SocketCanBus`] is the Linux SocketCAN transport.
 
 mod memory;
-mod socketcan;
+pub mod socketcan;
 
 pub use memory::{MemoryBus, MemoryPort};
 pub use socketcan::{SocketCanBus, SocketCanConfig, decode_error_frame};
