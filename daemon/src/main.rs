@@ -1,8 +1,252 @@
 //! `clampd`: the dual-arm clamping daemon.
+//!
+//! ```text
+//! clampd [run] [--config F] [--pace X]   run the service (systemd: Type=notify)
+//! clampd check-config [--config F] [--skip-files]
+//!                                        validate, print the resolved configuration and bus load
+//! clampd ctl [--config F | --socket S] <status | clamp | release | hold |
+//!            move-object X Y Z [ROLL PITCH YAW] | reset-fault | record start|stop>
+//! ```
+//! Exit codes: 0 success, 1 runtime failure, 2 usage or configuration error.
 
-fn main() -> std::process::ExitCode {
-    eprintln!(
-        "clampd: the daemon is not implemented yet (see the daemon issue); nothing was started"
-    );
-    std::process::ExitCode::FAILURE
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clampd::config::{Config, DEFAULT_CONFIG_PATH};
+use clampd::ctl::{self, Request};
+use clampd::rt::{Command, CommandError, CycleOutcome, Cyclic, StatusSnapshot};
+use clampd::service::{self, EngineContext, SdNotifier, ServiceOptions, Started, StartupError};
+
+const USAGE: &str = "\
+usage:
+  clampd [run] [--config FILE] [--pace X]
+      Run the daemon. --pace X (0 < X <= 1) runs the loop at X times the configured
+      cycle rate (e.g. 0.1: a 1 kHz configuration at 100 Hz), for tests on loaded machines.
+  clampd check-config [--config FILE] [--skip-files]
+      Validate the configuration, print it with every default filled in and the bus-load
+      table; exit 2 on any error. --skip-files does not check that the URDF exists.
+  clampd ctl [--config FILE | --socket PATH] COMMAND
+      COMMAND: status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW]
+               | reset-fault | record start | record stop
+The default configuration file is /etc/clampd/clampd.toml.";
+
+/// The real engine is not wired into `clampd run` yet: this type has no values, so the service
+/// can never run it. When the engine lands, `start_engine` returns it instead.
+#[derive(Debug)]
+enum NotWired {}
+
+impl Cyclic for NotWired {
+    fn cycle(&mut self, _: std::time::Instant, _: std::time::Instant) -> CycleOutcome {
+        match *self {}
+    }
+    fn apply(&mut self, _: &Command) -> Result<(), CommandError> {
+        match *self {}
+    }
+    fn snapshot(&self, _: &mut StatusSnapshot) {
+        match *self {}
+    }
+    fn safe_stop(&mut self) {
+        match *self {}
+    }
+}
+
+/// THE place where `clampd run` builds the real engine (robot: SocketCAN buses, CiA 402 start-up,
+/// F/T bias; see `clampd::engine`). It runs on the main thread before the real-time loop starts.
+fn start_engine(ctx: EngineContext<'_>) -> Result<Started<NotWired>, StartupError> {
+    let _ = ctx;
+    Err(
+        "the cyclic engine (clampd::engine) is not wired into `clampd run` yet; \
+         nothing was started and no drive was enabled"
+            .into(),
+    )
+}
+
+struct Args {
+    words: Vec<String>,
+    config: Option<PathBuf>,
+    socket: Option<PathBuf>,
+    pace: Option<f64>,
+    skip_files: bool,
+}
+
+fn parse_args(raw: Vec<String>) -> Result<Args, String> {
+    let mut a = Args {
+        words: Vec::new(),
+        config: None,
+        socket: None,
+        pace: None,
+        skip_files: false,
+    };
+    let mut it = raw.into_iter();
+    while let Some(w) = it.next() {
+        match w.as_str() {
+            "--config" | "-c" => {
+                a.config = Some(it.next().ok_or("--config needs a file")?.into());
+            }
+            "--socket" => a.socket = Some(it.next().ok_or("--socket needs a path")?.into()),
+            "--pace" => {
+                let v = it.next().ok_or("--pace needs a number")?;
+                let p: f64 = v
+                    .parse()
+                    .map_err(|_| format!("--pace = {v:?} is not a number"))?;
+                a.pace = Some(p);
+            }
+            "--skip-files" => a.skip_files = true,
+            s if s.starts_with("--") && !a.words.is_empty() && a.words[0] == "ctl" => {
+                return Err(format!("unknown option {s:?}"));
+            }
+            s if s.starts_with("--") => return Err(format!("unknown option {s:?}")),
+            _ => a.words.push(w),
+        }
+    }
+    Ok(a)
+}
+
+fn main() -> ExitCode {
+    let raw: Vec<String> = std::env::args().skip(1).collect();
+    if raw.iter().any(|a| a == "--help" || a == "-h") {
+        println!("{USAGE}");
+        return ExitCode::SUCCESS;
+    }
+    if raw.iter().any(|a| a == "--version" || a == "-V") {
+        println!("clampd {}", env!("CARGO_PKG_VERSION"));
+        return ExitCode::SUCCESS;
+    }
+    let args = match parse_args(raw) {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("clampd: {e}\n{USAGE}");
+            return ExitCode::from(2);
+        }
+    };
+    let sub = args
+        .words
+        .first()
+        .cloned()
+        .unwrap_or_else(|| "run".to_owned());
+    match sub.as_str() {
+        "run" if args.words.len() <= 1 => cmd_run(&args),
+        "check-config" if args.words.len() == 1 => cmd_check(&args),
+        "ctl" => cmd_ctl(&args),
+        _ => {
+            eprintln!(
+                "clampd: unknown command {:?}\n{USAGE}",
+                args.words.join(" ")
+            );
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn config_path(args: &Args) -> PathBuf {
+    args.config
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG_PATH))
+}
+
+fn cmd_run(args: &Args) -> ExitCode {
+    let path = config_path(args);
+    let config = match Config::load(&path) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("clampd: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Err(e) = clampd::logging::init(&config.logging.level) {
+        eprintln!("clampd: {e}");
+        return ExitCode::from(2);
+    }
+    let opts = ServiceOptions {
+        config_path: path,
+        pace: args.pace.unwrap_or(1.0),
+        notifier: Box::new(SdNotifier::default()),
+    };
+    match service::run(config, opts, start_engine) {
+        Ok(exit) => {
+            tracing::info!(
+                shutdown_ms = exit.shutdown_time.as_millis() as u64,
+                "clampd stopped cleanly"
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            tracing::error!(error = %e, "clampd failed");
+            eprintln!("clampd: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn cmd_check(args: &Args) -> ExitCode {
+    let path = config_path(args);
+    let config = match Config::load(&path) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("clampd: {e}");
+            for issue in e.issues() {
+                eprintln!("  {issue}");
+            }
+            return ExitCode::from(2);
+        }
+    };
+    if !args.skip_files
+        && let Err(issues) = config.check_files()
+    {
+        for issue in issues {
+            eprintln!("clampd: {}: {issue}", path.display());
+        }
+        return ExitCode::from(2);
+    }
+    println!("# {}: valid. Resolved configuration:\n", path.display());
+    print!("{}", config.to_toml_string());
+    ExitCode::SUCCESS
+}
+
+fn cmd_ctl(args: &Args) -> ExitCode {
+    let request = match ctl::parse_ctl_args(&args.words[1..]) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("clampd ctl: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let socket = match (&args.socket, &args.config) {
+        (Some(s), _) => s.clone(),
+        (None, Some(c)) => match Config::load(c) {
+            Ok(cfg) => cfg.ctl.socket,
+            Err(e) => {
+                eprintln!("clampd ctl: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        (None, None) => Config::load(&PathBuf::from(DEFAULT_CONFIG_PATH))
+            .map(|c| c.ctl.socket)
+            .unwrap_or_else(|_| Config::default().ctl.socket),
+    };
+    match ctl::request(&socket, &request, Duration::from_secs(5)) {
+        Ok(reply) if reply.ok => {
+            match (&request, &reply.status) {
+                (Request::Status, Some(s)) => match serde_json::to_string_pretty(s) {
+                    Ok(text) => println!("{text}"),
+                    Err(e) => println!("{s:?} ({e})"),
+                },
+                _ => println!("ok"),
+            }
+            ExitCode::SUCCESS
+        }
+        Ok(reply) => {
+            let (kind, msg) = reply
+                .error
+                .map(|e| (format!("{:?}", e.kind), e.message))
+                .unwrap_or_else(|| ("Unknown".to_owned(), "no error detail".to_owned()));
+            eprintln!("clampd ctl: {kind}: {msg}");
+            ExitCode::FAILURE
+        }
+        Err(e) => {
+            eprintln!("clampd ctl: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }

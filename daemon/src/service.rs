@@ -1,1 +1,772 @@
 //! The service around the engine: start-up, signals, supervisor thread, sd_notify, shutdown.
+//!
+//! [`run`] is the whole life of the daemon for any engine implementing [`Cyclic`]:
+//! 1. signal handlers (SIGTERM, SIGINT, SIGHUP) are installed first, so a stop request during
+//!    start-up is not lost;
+//! 2. the optional candump writer starts, then the engine's non-real-time start-up (the `start`
+//!    closure: NMT, SDO set-up, CiA 402 enable, sensor bias) builds the engine;
+//! 3. the real-time loop starts; the engine is told to `hold` before the first cycle and holds
+//!    position until an operator says `clamp`;
+//! 4. the ctl socket opens, and systemd is told `READY=1`;
+//! 5. the supervisor (the calling thread) logs the loop's events, keeps the latest status, pets
+//!    the systemd watchdog **only while the loop's cycle counter advances**, writes a periodic
+//!    health line and `STATUS=`, and handles signals:
+//!    - SIGHUP: re-reads the configuration file, validates it, and sends the live gains
+//!      ([`LiveGains`]) to the engine as [`Command::ReloadGains`] (the engine applies them without
+//!      a jump); an invalid file changes nothing; keys that need a restart are named in a warning;
+//!    - SIGTERM / SIGINT: `STOPPING=1`, the ctl socket stops taking commands, the loop holds (a
+//!      clamped object stays clamped) and calls the engine's `safe_stop`, then events, the candump
+//!      log and telemetry are flushed, within `rt.shutdown_timeout_s`.
+//!
+//! `sd_notify` allocates and opens a socket per call: it is only called here, never on the
+//! real-time thread.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use sd_notify::NotifyState;
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+use signal_hook::iterator::Signals;
+
+use crate::config::{Config, ConfigError, CtlConfig, LiveGains, NodeRef};
+use crate::ctl::{
+    CtlError, CtlHandler, CtlServer, ErrorKind, RecordAction, Reply, Request, StatusView,
+};
+use crate::logging::{CandumpWriter, FrameTap, candump_channel, log_event};
+use crate::rt::{
+    self, Command, CommandError, CommandPort, CycleStats, Cyclic, LoopMonitor, LoopReport,
+    LoopSettings, ObjectPose, RtError, RtSetup,
+};
+
+/// How long a ctl request waits for the real-time loop's answer.
+pub const COMMAND_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// The supervisor's tick.
+const SUPERVISOR_TICK: Duration = Duration::from_millis(10);
+
+/// What the engine's start-up gets from the service.
+#[derive(Debug)]
+pub struct EngineContext<'a> {
+    /// The validated configuration.
+    pub config: &'a Config,
+    /// Where it was read from.
+    pub config_path: &'a Path,
+    /// Where to push bus frames for the candump log (`logging.candump`), if configured.
+    pub frame_tap: Option<FrameTap>,
+    /// The pace factor (the loop runs at `cycle_rate_hz × pace`).
+    pub pace: f64,
+}
+
+/// The non-real-time side of telemetry recording (files, rotation), started and stopped by the
+/// operator's `record start|stop` and closed at shutdown. The engine's start-up provides it
+/// (e.g. over `telemetry::Recorder`); the real-time side is the engine's own row producer.
+pub trait RecordingControl: Send + Sync {
+    /// Opens a new recording; returns its file path.
+    fn start(&self) -> Result<PathBuf, String>;
+    /// Closes the current recording; returns a summary for the log.
+    fn stop(&self) -> Result<String, String>;
+    /// Flushes and closes everything (shutdown); returns a summary for the log.
+    fn shutdown(&self) -> Result<String, String>;
+}
+
+/// What the engine's start-up returns.
+pub struct Started<E> {
+    /// The engine, ready for its first cycle.
+    pub engine: E,
+    /// Telemetry recording, if the engine records.
+    pub recorder: Option<Box<dyn RecordingControl>>,
+}
+
+impl<E: std::fmt::Debug> std::fmt::Debug for Started<E> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Started")
+            .field("engine", &self.engine)
+            .field("recorder", &self.recorder.is_some())
+            .finish()
+    }
+}
+
+/// The engine start-up failed.
+pub type StartupError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Talks to the service manager. [`SdNotifier`] is systemd; tests record the messages.
+pub trait Notifier: Send {
+    /// Sends state changes (`READY=1`, `WATCHDOG=1`, `STATUS=…`).
+    fn notify(&mut self, state: &[NotifyState<'_>]);
+    /// The watchdog interval systemd expects pets within, if the watchdog is on.
+    fn watchdog(&self) -> Option<Duration>;
+}
+
+/// systemd's notification socket (`NOTIFY_SOCKET`); does nothing outside systemd.
+#[derive(Debug, Default)]
+pub struct SdNotifier {
+    failed_once: bool,
+}
+
+impl Notifier for SdNotifier {
+    fn notify(&mut self, state: &[NotifyState<'_>]) {
+        if let Err(e) = sd_notify::notify(state)
+            && !self.failed_once
+        {
+            self.failed_once = true;
+            tracing::warn!(error = %e, "sd_notify failed (further failures are not logged)");
+        }
+    }
+
+    fn watchdog(&self) -> Option<Duration> {
+        sd_notify::watchdog_enabled()
+    }
+}
+
+/// Options of [`run`].
+pub struct ServiceOptions {
+    /// The configuration file (re-read on SIGHUP).
+    pub config_path: PathBuf,
+    /// Pace factor in (0, 1].
+    pub pace: f64,
+    /// Where READY/STATUS/WATCHDOG go.
+    pub notifier: Box<dyn Notifier>,
+}
+
+impl std::fmt::Debug for ServiceOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ServiceOptions")
+            .field("config_path", &self.config_path)
+            .field("pace", &self.pace)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Why the service failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// Signal handlers could not be installed.
+    #[error("cannot install signal handlers: {0}")]
+    Signals(#[source] std::io::Error),
+    /// The candump log could not be opened.
+    #[error("logging.candump = {path}: {source}")]
+    Candump {
+        /// The path.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The engine's start-up failed.
+    #[error("engine start-up failed: {0}")]
+    Startup(#[source] StartupError),
+    /// The real-time loop failed.
+    #[error(transparent)]
+    Rt(#[from] RtError),
+    /// The ctl socket could not be opened.
+    #[error(transparent)]
+    Ctl(#[from] CtlError),
+    /// The real-time thread ended on its own (it panicked).
+    #[error("the real-time loop ended unexpectedly after {cycles} cycles")]
+    LoopDied {
+        /// Cycles it ran.
+        cycles: u64,
+    },
+}
+
+/// What a clean shutdown returns.
+#[derive(Debug)]
+pub struct ServiceExit<E> {
+    /// The engine after `safe_stop`.
+    pub engine: E,
+    /// The loop's statistics.
+    pub stats: Box<CycleStats>,
+    /// SIGHUP reloads applied.
+    pub reloads_applied: u32,
+    /// SIGHUP reloads refused (invalid file or refused by the engine).
+    pub reloads_refused: u32,
+    /// How long the shutdown took (signal to loop stopped and flushed).
+    pub shutdown_time: Duration,
+}
+
+struct Shared {
+    port: Mutex<CommandPort>,
+    latest: Mutex<Option<LoopReport>>,
+    setup: RtSetup,
+    nodes: Vec<NodeRef>,
+    buses: Vec<String>,
+    ctl: CtlConfig,
+    recorder: Option<Box<dyn RecordingControl>>,
+    accepting: AtomicBool,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic in another ctl thread must not take the service down: the data is plain values.
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn command_reply(r: Result<(), CommandError>) -> Reply {
+    match r {
+        Ok(()) => Reply::ok(),
+        Err(e @ (CommandError::Timeout { .. } | CommandError::NotRunning)) => {
+            Reply::error(ErrorKind::Unavailable, e.to_string())
+        }
+        Err(e @ CommandError::QueueFull) => Reply::error(ErrorKind::Busy, e.to_string()),
+        Err(e @ CommandError::OutOfRange { .. }) => {
+            Reply::error(ErrorKind::OutOfRange, e.to_string())
+        }
+        Err(e) => Reply::error(ErrorKind::Refused, e.to_string()),
+    }
+}
+
+/// Smallest absolute difference of two angles, rad.
+fn angle_diff(a: f64, b: f64) -> f64 {
+    let d = (a - b).rem_euclid(std::f64::consts::TAU);
+    d.min(std::f64::consts::TAU - d)
+}
+
+impl Shared {
+    fn send(&self, cmd: Command) -> Result<(), CommandError> {
+        lock(&self.port).send(cmd, COMMAND_TIMEOUT)
+    }
+
+    fn move_object(&self, position: [f64; 3], rpy: Option<[f64; 3]>) -> Reply {
+        let Some(report) = *lock(&self.latest) else {
+            return Reply::error(ErrorKind::Unavailable, "no status from the loop yet");
+        };
+        let current = report.snapshot.object_pose_desired;
+        let target = ObjectPose {
+            position,
+            rpy: rpy.unwrap_or(current.rpy),
+        };
+        let step = current
+            .position
+            .iter()
+            .zip(target.position)
+            .map(|(a, b)| (a - b) * (a - b))
+            .sum::<f64>()
+            .sqrt();
+        if step > self.ctl.max_move_m {
+            return Reply::error(
+                ErrorKind::OutOfRange,
+                format!(
+                    "move of {step:.4} m from the desired pose exceeds ctl.max_move_m = {} m",
+                    self.ctl.max_move_m
+                ),
+            );
+        }
+        for (i, name) in ["roll", "pitch", "yaw"].iter().enumerate() {
+            let d = angle_diff(current.rpy[i], target.rpy[i]);
+            if d > self.ctl.max_move_rad {
+                return Reply::error(
+                    ErrorKind::OutOfRange,
+                    format!(
+                        "{name} change of {d:.4} rad exceeds ctl.max_move_rad = {} rad",
+                        self.ctl.max_move_rad
+                    ),
+                );
+            }
+        }
+        command_reply(self.send(Command::MoveObject(target)))
+    }
+
+    fn record(&self, action: RecordAction) -> Reply {
+        let Some(rec) = &self.recorder else {
+            return Reply::error(ErrorKind::Refused, "this engine records no telemetry");
+        };
+        match action {
+            RecordAction::Start => {
+                let path = match rec.start() {
+                    Ok(p) => p,
+                    Err(e) => return Reply::error(ErrorKind::Refused, e),
+                };
+                match self.send(Command::RecordStart) {
+                    Ok(()) => {
+                        tracing::info!(path = %path.display(), "telemetry recording started");
+                        Reply::ok()
+                    }
+                    Err(e) => {
+                        let _ = rec.stop();
+                        command_reply(Err(e))
+                    }
+                }
+            }
+            RecordAction::Stop => {
+                let sent = self.send(Command::RecordStop);
+                match rec.stop() {
+                    Ok(summary) => {
+                        tracing::info!(summary = %summary, "telemetry recording stopped");
+                        command_reply(sent)
+                    }
+                    Err(e) => Reply::error(ErrorKind::Refused, e),
+                }
+            }
+        }
+    }
+}
+
+impl CtlHandler for Shared {
+    fn handle(&self, request: Request) -> Reply {
+        if !self.accepting.load(Ordering::Acquire) {
+            return Reply::error(ErrorKind::Unavailable, "clampd is shutting down");
+        }
+        match request {
+            Request::Status => match *lock(&self.latest) {
+                Some(r) => Reply::status(StatusView::from_report(
+                    &r,
+                    &self.nodes,
+                    &self.buses,
+                    &self.setup,
+                )),
+                None => Reply::error(ErrorKind::Unavailable, "no status from the loop yet"),
+            },
+            Request::Clamp => command_reply(self.send(Command::Clamp)),
+            Request::Release => command_reply(self.send(Command::Release)),
+            Request::Hold => command_reply(self.send(Command::Hold)),
+            Request::ResetFault => command_reply(self.send(Command::ResetFault)),
+            Request::MoveObject { position, rpy } => self.move_object(position, rpy),
+            Request::Record { action } => self.record(action),
+        }
+    }
+}
+
+/// The result of re-reading the configuration on SIGHUP.
+#[derive(Debug)]
+pub enum Reload {
+    /// Valid; these live gains are to be sent, and these keys changed but need a restart.
+    Apply {
+        /// The new gains.
+        gains: LiveGains,
+        /// Changed keys that are not live.
+        restart_needed: Vec<String>,
+    },
+    /// Valid but the live gains did not change.
+    Unchanged {
+        /// Changed keys that are not live.
+        restart_needed: Vec<String>,
+    },
+    /// The file is invalid: nothing changes.
+    Invalid(ConfigError),
+}
+
+/// Re-reads and validates the configuration at `path` against the running one.
+pub fn prepare_reload(running: &Config, path: &Path) -> Reload {
+    let new = match Config::load(path) {
+        Ok(c) => c,
+        Err(e) => return Reload::Invalid(e),
+    };
+    let mut restart_needed: Vec<String> = running
+        .controller
+        .restart_only_changes(&new.controller)
+        .into_iter()
+        .map(str::to_owned)
+        .collect();
+    // Every other section is start-up only.
+    let mut a = running.clone();
+    let mut b = new.clone();
+    a.controller = Default::default();
+    b.controller = Default::default();
+    if a != b {
+        for (key, differs) in [
+            ("urdf", a.urdf != b.urdf),
+            ("cycle_rate_hz", a.cycle_rate_hz != b.cycle_rate_hz),
+            ("rt", a.rt != b.rt),
+            ("bus", a.bus != b.bus),
+            ("joint", a.joint != b.joint),
+            ("sensor", a.sensor != b.sensor),
+            ("faults", a.faults != b.faults),
+            ("ctl", a.ctl != b.ctl),
+            ("telemetry", a.telemetry != b.telemetry),
+            ("logging", a.logging != b.logging),
+        ] {
+            if differs {
+                restart_needed.push(key.to_owned());
+            }
+        }
+    }
+    if new.controller.gains == running.controller.gains {
+        Reload::Unchanged { restart_needed }
+    } else {
+        Reload::Apply {
+            gains: new.controller.gains,
+            restart_needed,
+        }
+    }
+}
+
+struct Supervisor<'a> {
+    notifier: Box<dyn Notifier>,
+    monitor: LoopMonitor,
+    shared: Arc<Shared>,
+    config: &'a Config,
+    config_path: PathBuf,
+    health_every: Duration,
+    watchdog: Option<Duration>,
+    last_pet: Instant,
+    cycles_at_pet: u64,
+    stall_reported: bool,
+    last_health: Instant,
+    reloads_applied: u32,
+    reloads_refused: u32,
+    overruns_logged: Instant,
+    overruns_suppressed: u64,
+}
+
+impl Supervisor<'_> {
+    fn drain(
+        &mut self,
+        events: &mut rtrb::Consumer<rt::EventRecord>,
+        reports: &mut rtrb::Consumer<LoopReport>,
+    ) {
+        while let Ok(r) = events.pop() {
+            // Overruns can come every cycle on a loaded machine: log at most one a second.
+            if matches!(r.event, rt::Event::Overrun { .. }) {
+                if self.overruns_logged.elapsed() < Duration::from_secs(1) {
+                    self.overruns_suppressed += 1;
+                    continue;
+                }
+                if self.overruns_suppressed > 0 {
+                    tracing::warn!(
+                        suppressed = self.overruns_suppressed,
+                        "more overruns in the last second"
+                    );
+                }
+                self.overruns_logged = Instant::now();
+                self.overruns_suppressed = 0;
+            }
+            log_event(&r, &self.shared.nodes, &self.shared.buses);
+        }
+        let mut newest = None;
+        while let Ok(r) = reports.pop() {
+            newest = Some(r);
+        }
+        if let Some(r) = newest {
+            *lock(&self.shared.latest) = Some(r);
+        }
+    }
+
+    fn watchdog_and_health(&mut self) {
+        let now = Instant::now();
+        let cycles = self.monitor.cycles();
+        if let Some(wd) = self.watchdog
+            && now.duration_since(self.last_pet) >= wd / 2
+        {
+            if cycles > self.cycles_at_pet {
+                self.notifier.notify(&[NotifyState::Watchdog]);
+                self.last_pet = now;
+                self.cycles_at_pet = cycles;
+                if self.stall_reported {
+                    tracing::info!(cycle = cycles, "real-time loop advancing again");
+                    self.stall_reported = false;
+                }
+            } else if !self.stall_reported {
+                tracing::error!(
+                    cycle = cycles,
+                    "real-time loop stalled: cycle counter not advancing; not petting the watchdog"
+                );
+                self.stall_reported = true;
+            }
+        }
+        if now.duration_since(self.last_health) >= self.health_every {
+            self.last_health = now;
+            if let Some(r) = *lock(&self.shared.latest) {
+                let state = r.snapshot.state.name();
+                tracing::info!(
+                    cycle = r.snapshot.cycle,
+                    state,
+                    internal_force_n = r.snapshot.internal_force_n,
+                    stats = %r.stats,
+                    "health"
+                );
+                let status = format!(
+                    "{state}; {} cycles, jitter p99 {:.0} µs, {} overruns",
+                    r.stats.cycles,
+                    r.stats.jitter_p99_ns as f64 / 1e3,
+                    r.stats.overruns
+                );
+                self.notifier.notify(&[NotifyState::Status(&status)]);
+            }
+        }
+    }
+
+    fn reload(&mut self) {
+        self.notifier.notify(&[NotifyState::Reloading]);
+        let path = self.config_path.display().to_string();
+        match prepare_reload(self.config, &self.config_path) {
+            Reload::Invalid(e) => {
+                self.reloads_refused += 1;
+                tracing::error!(config = %path, error = %e, "SIGHUP: configuration invalid, nothing changed");
+            }
+            Reload::Unchanged { restart_needed } => {
+                tracing::info!(config = %path, "SIGHUP: live gains unchanged");
+                warn_restart(&restart_needed);
+            }
+            Reload::Apply {
+                gains,
+                restart_needed,
+            } => {
+                match self.shared.send(Command::ReloadGains(gains)) {
+                    Ok(()) => {
+                        self.reloads_applied += 1;
+                        tracing::info!(config = %path, gains = ?gains, "SIGHUP: live gains reloaded");
+                    }
+                    Err(e) => {
+                        self.reloads_refused += 1;
+                        tracing::error!(config = %path, error = %e, "SIGHUP: the engine refused the new gains");
+                    }
+                }
+                warn_restart(&restart_needed);
+            }
+        }
+        self.notifier.notify(&[NotifyState::Ready]);
+    }
+}
+
+fn warn_restart(keys: &[String]) {
+    if !keys.is_empty() {
+        tracing::warn!(
+            keys = %keys.join(", "),
+            "changed settings take effect only after a restart"
+        );
+    }
+}
+
+/// Runs the service until SIGTERM or SIGINT (see the module docs). `start` is the engine's
+/// non-real-time start-up.
+pub fn run<E, F>(
+    config: Config,
+    mut opts: ServiceOptions,
+    start: F,
+) -> Result<ServiceExit<E>, ServiceError>
+where
+    E: Cyclic + 'static,
+    F: FnOnce(EngineContext<'_>) -> Result<Started<E>, StartupError>,
+{
+    let mut signals = Signals::new([SIGTERM, SIGINT, SIGHUP]).map_err(ServiceError::Signals)?;
+    let settings = LoopSettings::from_config(&config, opts.pace)?;
+    tracing::info!(
+        config = %opts.config_path.display(),
+        cycle_rate_hz = config.cycle_rate_hz,
+        pace = opts.pace,
+        period_us = settings.period.as_micros() as u64,
+        "clampd starting"
+    );
+
+    // Candump log.
+    let interfaces: Vec<String> = config.bus.iter().map(|b| b.interface.clone()).collect();
+    let (frame_tap, candump) = match &config.logging.candump {
+        Some(path) => {
+            let (tap, source) = candump_channel(config.logging.candump_queue);
+            let w = CandumpWriter::spawn(path, interfaces.clone(), source).map_err(|source| {
+                ServiceError::Candump {
+                    path: path.clone(),
+                    source,
+                }
+            })?;
+            tracing::info!(path = %path.display(), "candump bus log enabled");
+            (Some(tap), Some(w))
+        }
+        None => (None, None),
+    };
+
+    // Engine start-up (NMT, SDO, CiA 402 enable, sensor bias): not real-time.
+    tracing::info!("engine start-up");
+    let t0 = Instant::now();
+    let started = start(EngineContext {
+        config: &config,
+        config_path: &opts.config_path,
+        frame_tap,
+        pace: opts.pace,
+    })
+    .map_err(ServiceError::Startup)?;
+    tracing::info!(
+        took_ms = t0.elapsed().as_millis() as u64,
+        "engine start-up done"
+    );
+
+    // The loop.
+    let rt::RtLoop {
+        commands,
+        mut events,
+        mut reports,
+        monitor,
+        setup,
+        stopper,
+    } = rt::spawn(started.engine, settings)?;
+    if setup.is_degraded() {
+        tracing::warn!(
+            problems = %setup.problems.join("; "),
+            "real-time set-up incomplete: running in degraded mode"
+        );
+    } else {
+        tracing::info!(
+            fifo_priority = setup.fifo_priority,
+            cpu = setup.cpu,
+            memory_locked = setup.memory_locked,
+            "real-time loop running"
+        );
+    }
+    match setup.initial_hold {
+        Some(Err(e)) => tracing::warn!(error = %e, "the engine refused the initial hold"),
+        _ => tracing::info!("holding position until told to clamp"),
+    }
+
+    let shared = Arc::new(Shared {
+        port: Mutex::new(commands),
+        latest: Mutex::new(None),
+        setup,
+        nodes: config.node_table(),
+        buses: config.bus.iter().map(|b| b.name.clone()).collect(),
+        ctl: config.ctl.clone(),
+        recorder: started.recorder,
+        accepting: AtomicBool::new(true),
+    });
+
+    // The operator socket.
+    let ctl_stop = Arc::new(AtomicBool::new(false));
+    let ctl_thread = match CtlServer::bind(&config.ctl) {
+        Ok(server) => {
+            let handler: Arc<dyn CtlHandler> = shared.clone();
+            let path = server.path().display().to_string();
+            match server.spawn(handler, Arc::clone(&ctl_stop)) {
+                Ok(j) => {
+                    tracing::info!(socket = %path, group = %config.ctl.group, "ctl socket open");
+                    Some(j)
+                }
+                Err(e) => {
+                    tracing::error!(error = %e, "cannot start the ctl thread");
+                    None
+                }
+            }
+        }
+        Err(e) => {
+            // Without the socket nobody can command the robot; stop cleanly.
+            tracing::error!(error = %e, "cannot open the ctl socket; stopping");
+            let _ = stopper.stop(Duration::from_secs_f64(config.rt.shutdown_timeout_s));
+            return Err(e.into());
+        }
+    };
+
+    if config.telemetry.record_on_start
+        && let Some(rec) = &shared.recorder
+    {
+        match rec.start() {
+            Ok(p) => {
+                let _ = shared.send(Command::RecordStart);
+                tracing::info!(path = %p.display(), "telemetry recording started");
+            }
+            Err(e) => tracing::error!(error = %e, "cannot start telemetry recording"),
+        }
+    }
+
+    let watchdog = opts.notifier.watchdog();
+    opts.notifier
+        .notify(&[NotifyState::Ready, NotifyState::Status("holding")]);
+    tracing::info!(
+        watchdog_ms = watchdog.map(|d| d.as_millis() as u64),
+        "ready"
+    );
+
+    let mut sup = Supervisor {
+        notifier: opts.notifier,
+        monitor: monitor.clone(),
+        shared: Arc::clone(&shared),
+        config: &config,
+        config_path: opts.config_path.clone(),
+        health_every: Duration::from_secs_f64(config.logging.health_interval_s),
+        watchdog,
+        last_pet: Instant::now(),
+        cycles_at_pet: 0,
+        stall_reported: false,
+        last_health: Instant::now(),
+        reloads_applied: 0,
+        reloads_refused: 0,
+        overruns_logged: Instant::now() - Duration::from_secs(2),
+        overruns_suppressed: 0,
+    };
+
+    let stop_signal = 'supervise: loop {
+        std::thread::sleep(SUPERVISOR_TICK);
+        sup.drain(&mut events, &mut reports);
+        for sig in signals.pending() {
+            match sig {
+                SIGHUP => sup.reload(),
+                s => break 'supervise s,
+            }
+        }
+        if stopper.is_finished() {
+            sup.drain(&mut events, &mut reports);
+            let cycles = monitor.cycles();
+            tracing::error!(cycle = cycles, "the real-time loop ended unexpectedly");
+            ctl_stop.store(true, Ordering::Release);
+            return Err(ServiceError::LoopDied { cycles });
+        }
+        sup.watchdog_and_health();
+    };
+
+    // Shutdown.
+    let t_stop = Instant::now();
+    let signame = if stop_signal == SIGINT {
+        "SIGINT"
+    } else {
+        "SIGTERM"
+    };
+    tracing::info!(signal = signame, "stopping: holding, then safe stop");
+    sup.notifier
+        .notify(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
+    shared.accepting.store(false, Ordering::Release);
+    ctl_stop.store(true, Ordering::Release);
+    let timeout = Duration::from_secs_f64(config.rt.shutdown_timeout_s);
+    let exit = stopper.stop(timeout);
+    sup.drain(&mut events, &mut reports);
+    let exit = exit?;
+    if let Some(j) = ctl_thread {
+        let _ = j.join();
+    }
+    if let Some(rec) = &shared.recorder {
+        match rec.shutdown() {
+            Ok(s) => tracing::info!(summary = %s, "telemetry closed"),
+            Err(e) => tracing::error!(error = %e, "telemetry shutdown failed"),
+        }
+    }
+    if let Some(w) = candump {
+        let path = w.path().display().to_string();
+        match w.finish() {
+            Ok(s) => tracing::info!(
+                path = %path,
+                frames = s.frames_written,
+                dropped = s.dropped,
+                "candump log closed"
+            ),
+            Err(e) => tracing::error!(path = %path, error = %e, "candump log failed"),
+        }
+    }
+    let summary = exit.stats.summary();
+    tracing::info!(stats = %summary, "stopped");
+    Ok(ServiceExit {
+        engine: exit.engine,
+        stats: exit.stats,
+        reloads_applied: sup.reloads_applied,
+        reloads_refused: sup.reloads_refused,
+        shutdown_time: t_stop.elapsed(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn angle_difference_wraps_around_pi() {
+        assert!((angle_diff(3.1, -3.1) - (std::f64::consts::TAU - 6.2)).abs() < 1e-12);
+        assert!((angle_diff(0.1, 0.3) - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn engine_errors_map_to_reply_kinds() {
+        let kind = |e| command_reply(Err(e)).error.map(|v| v.kind);
+        assert_eq!(kind(CommandError::QueueFull), Some(ErrorKind::Busy));
+        assert_eq!(kind(CommandError::NotRunning), Some(ErrorKind::Unavailable));
+        assert_eq!(
+            kind(CommandError::Faulted { command: "clamp" }),
+            Some(ErrorKind::Refused)
+        );
+        assert!(command_reply(Ok(())).ok);
+    }
+}

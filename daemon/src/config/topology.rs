@@ -5,6 +5,8 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
 
+use can_protocol::cia402::JointUnits;
+
 use super::{BITRATES, Config, Issues};
 
 /// The 14 joints in the project-wide order (indices 0..=13).
@@ -56,7 +58,7 @@ pub struct JointConfig {
     /// Rated motor current (0x6075) in mA: the unit of current actual 0x6078 is 1/1000 of it.
     /// Default 3000.
     #[serde(default = "default_rated_current")]
-    pub rated_current_ma: f64,
+    pub rated_current_ma: u32,
     /// Motor torque constant in N·m/A. Default 0.11.
     #[serde(default = "default_torque_constant")]
     pub torque_constant_nm_per_a: f64,
@@ -75,8 +77,8 @@ fn default_gear_ratio() -> f64 {
 fn default_direction() -> i8 {
     1
 }
-fn default_rated_current() -> f64 {
-    3000.0
+fn default_rated_current() -> u32 {
+    3000
 }
 fn default_torque_constant() -> f64 {
     0.11
@@ -86,20 +88,18 @@ fn default_efficiency() -> f64 {
 }
 
 impl JointConfig {
-    /// Joint angle in rad from a position in counts.
-    pub fn counts_to_rad(&self, counts: i32) -> f64 {
-        let per_rad = f64::from(self.counts_per_rev) * self.gear_ratio / std::f64::consts::TAU;
-        f64::from(self.direction) * f64::from(counts) / per_rad + self.offset_rad
-    }
-
-    /// Joint torque in N·m from current actual (0x6078, per mille of the rated current).
-    pub fn current_to_torque(&self, per_mille: i16) -> f64 {
-        let amps = f64::from(per_mille) / 1000.0 * self.rated_current_ma / 1000.0;
-        f64::from(self.direction)
-            * amps
-            * self.torque_constant_nm_per_a
-            * self.gear_ratio
-            * self.efficiency
+    /// The drive's unit conversion for `can_protocol`'s CiA 402 master (counts ↔ rad, per mille
+    /// of rated current → A → N·m).
+    pub fn units(&self) -> JointUnits {
+        JointUnits {
+            counts_per_rev: self.counts_per_rev,
+            gear_ratio: self.gear_ratio,
+            direction: self.direction,
+            offset_rad: self.offset_rad,
+            rated_current_ma: self.rated_current_ma,
+            torque_constant: self.torque_constant_nm_per_a,
+            efficiency: self.efficiency,
+        }
     }
 }
 
@@ -168,7 +168,7 @@ pub fn default_joints() -> Vec<JointConfig> {
                 gear_ratio: if wrist { 100.0 } else { 160.0 },
                 direction: 1,
                 offset_rad: 0.0,
-                rated_current_ma: if wrist { 1500.0 } else { 3000.0 },
+                rated_current_ma: if wrist { 1500 } else { 3000 },
                 torque_constant_nm_per_a: default_torque_constant(),
                 efficiency: default_efficiency(),
             }
@@ -276,7 +276,9 @@ pub(super) fn validate(c: &Config, is: &mut Issues) {
                 "must be finite with |offset| <= 2π",
             );
         }
-        is.positive(k("rated_current_ma"), j.rated_current_ma);
+        if j.rated_current_ma == 0 {
+            is.push(k("rated_current_ma"), j.rated_current_ma, "must be > 0 mA");
+        }
         is.positive(k("torque_constant_nm_per_a"), j.torque_constant_nm_per_a);
         if !(j.efficiency.is_finite() && j.efficiency > 0.0 && j.efficiency <= 1.0) {
             is.push(k("efficiency"), j.efficiency, "must be in (0, 1]");
@@ -412,20 +414,23 @@ mod tests {
         j.counts_per_rev = 1000;
         j.gear_ratio = 10.0;
         j.offset_rad = 0.5;
-        let full = j.counts_to_rad(10_000);
+        let full = j.units().counts_to_rad(10_000);
         assert!((full - (std::f64::consts::TAU + 0.5)).abs() < 1e-12);
         j.direction = -1;
-        assert!((j.counts_to_rad(10_000) - (0.5 - std::f64::consts::TAU)).abs() < 1e-12);
+        assert!((j.units().counts_to_rad(10_000) - (0.5 - std::f64::consts::TAU)).abs() < 1e-12);
     }
 
     #[test]
     fn rated_current_per_mille_becomes_joint_torque() {
         let mut j = default_joints().remove(0);
-        j.rated_current_ma = 2000.0;
+        j.rated_current_ma = 2000;
         j.torque_constant_nm_per_a = 0.1;
         j.gear_ratio = 100.0;
         j.efficiency = 0.5;
         // 500 ‰ of 2 A = 1 A → 0.1 N·m at the motor → ×100 ×0.5 = 5 N·m.
-        assert!((j.current_to_torque(500) - 5.0).abs() < 1e-12);
+        assert!((j.units().current_to_torque(500) - 5.0).abs() < 1e-12);
+        j.units()
+            .validate(&j.name)
+            .expect("can_protocol accepts the converted units");
     }
 }
