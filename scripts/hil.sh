@@ -35,6 +35,7 @@ guest_timeout=${CLAMPD_HIL_GUEST_TIMEOUT:-840}
 accel=${CLAMPD_HIL_ACCEL:-tcg}
 mem=${CLAMPD_HIL_MEM:-1024}
 smp=${CLAMPD_HIL_SMP:-2}
+if [ "$accel" = kvm ]; then cpu=${CLAMPD_HIL_CPU:-host}; else cpu=${CLAMPD_HIL_CPU:-max}; fi
 t_start=$(date +%s)
 
 say() { echo "hil: $*" >&2; }
@@ -107,18 +108,24 @@ ensure_tools candump can-utils canplayer can-utils cansend can-utils timeout cor
 
 # Python CANopen node for the interop test: use an installed `canopen`, otherwise install it (with
 # python-can) into target/hil/python, which the guest sees through the read-only host root too.
-python=$(command -v python3 || true)
+python=${CLAMPD_HIL_PYTHON:-$(command -v python3 || true)}
 pydeps=$hil/python
-if [ -n "$python" ]; then
-    python=$("$python" -c 'import sys; print(sys.executable)')
-    if ! PYTHONPATH=$pydeps "$python" -c 'import canopen, can' 2>/dev/null; then
-        say "installing canopen and python-can into $pydeps"
-        mkdir -p "$pydeps"
-        "$python" -m pip install --quiet --target "$pydeps" canopen python-can >&2 ||
-            die "pip install canopen python-can failed (the interop test needs them)"
+if [ -z "$python" ]; then
+    ensure_tools python3 python3
+    python=$(command -v python3)
+fi
+python=$("$python" -c 'import sys; print(sys.executable)') || die "$python does not run"
+if ! PYTHONPATH=$pydeps "$python" -c 'import canopen, can' 2>/dev/null; then
+    if ! "$python" -m pip --version >/dev/null 2>&1; then
+        if [ "$python" = /usr/bin/python3 ]; then
+            ensure_tools /usr/lib/python3/dist-packages/pip python3-pip
+        fi
+        "$python" -m pip --version >/dev/null 2>&1 || die "$python has no pip to install canopen and python-can"
     fi
-else
-    die "python3 is missing (the CANopen interop test runs python canopen)"
+    say "installing canopen and python-can into $pydeps"
+    mkdir -p "$pydeps"
+    "$python" -m pip install --quiet --disable-pip-version-check --target "$pydeps" canopen python-can >&2 ||
+        die "pip install canopen python-can failed (the CANopen interop tests need them)"
 fi
 
 mkdir -p "$hil/runs"
@@ -335,7 +342,7 @@ run_qemu() {
     say "booting the QEMU guest (kernel $ver as $(basename "$kernel"), accel $accel); serial log: $run/serial.log"
     set +e
     timeout --kill-after=10 "$guest_timeout" qemu-system-x86_64 \
-        -accel "$accel" -cpu max -m "$mem" -smp "$smp" \
+        -accel "$accel" -cpu "$cpu" -m "$mem" -smp "$smp" \
         -display none -monitor none -no-reboot -nic none \
         -chardev "stdio,id=con,signal=off,logfile=$run/serial.log" -serial chardev:con \
         "${firmware[@]}" -kernel "$kernel" -initrd "$initrd" \
