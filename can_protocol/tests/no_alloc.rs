@@ -82,7 +82,7 @@ fn a_thousand_cyclic_exchanges_with_two_enabled_drives_allocate_nothing() {
     }
     m.start(Instant::ZERO).unwrap();
     let mut t = Instant::ZERO;
-    let mut step =
+    let step =
         |m: &mut BusMaster<MemoryPort>, devs: &mut Vec<(MemoryPort, DriveDevice)>, t: Instant| {
             m.sync(t).unwrap();
             for (p, d) in devs.iter_mut() {
