@@ -289,10 +289,18 @@ impl Compensator {
         self.bias_source
     }
 
-    /// Sets the bias explicitly.
-    pub fn set_bias(&mut self, bias: Vector6<f64>) {
+    /// Sets the bias explicitly. A non-finite component is rejected (key `bias`), the bias unchanged.
+    pub fn set_bias(&mut self, bias: Vector6<f64>) -> Result<()> {
+        if let Some(value) = bias.iter().copied().find(|x| !x.is_finite()) {
+            return Err(Error::InvalidConfig {
+                key: "bias",
+                value,
+                reason: "must be finite",
+            });
+        }
         self.bias = bias;
         self.bias_source = BiasSource::Manual;
+        Ok(())
     }
 
     /// A device tare is averaging; `base_r_sensor` is the orientation of one of its samples.

@@ -37,6 +37,12 @@ pub enum Condition {
         /// The channel (bus name).
         channel: Channel,
     },
+    /// The sensor orientation passed for the cycle has a non-finite entry (forward kinematics fed
+    /// NaN). The sample is not used.
+    NonFiniteOrientation {
+        /// The sensor.
+        sensor: SensorId,
+    },
     /// One TPDO of the cycle's sample did not arrive (checked at the end of the cycle).
     MissingTpdo {
         /// The sensor.
@@ -85,6 +91,7 @@ impl Condition {
             Condition::Saturated { sensor, .. }
             | Condition::Stale { sensor, .. }
             | Condition::NonFinite { sensor, .. }
+            | Condition::NonFiniteOrientation { sensor }
             | Condition::MissingTpdo { sensor, .. }
             | Condition::CounterMismatch { sensor, .. }
             | Condition::SamplesSkipped { sensor, .. }
@@ -132,6 +139,9 @@ impl fmt::Display for Condition {
             Condition::NonFinite { sensor, channel } => {
                 write!(f, "{sensor}: {channel} is not finite after calibration")
             }
+            Condition::NonFiniteOrientation { sensor } => {
+                write!(f, "{sensor}: sensor orientation is not finite")
+            }
             Condition::MissingTpdo { sensor, pdo } => {
                 write!(f, "{sensor}: {pdo} missing this cycle")
             }
@@ -158,8 +168,9 @@ impl fmt::Display for Condition {
     }
 }
 
-/// Most conditions one cycle can produce: 6 saturated + 6 non-finite + 2 missing + 2 malformed +
-/// mismatch + skipped + stale + fault = 20.
+/// Capacity of [`Conditions`]. The most one cycle can produce is 19: a new sample gives at most
+/// 2 malformed + skipped + fault + 6 saturated + 6 non-finite + orientation = 17; a cycle without one
+/// at most 2 malformed + 2 missing (or 1 mismatch) + stale = 5.
 pub const MAX_CONDITIONS: usize = 20;
 
 /// The conditions of one cycle: a fixed-capacity list (no allocation).

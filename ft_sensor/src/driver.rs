@@ -119,9 +119,10 @@ pub struct Reading {
     /// W_o: the object's wrench on the pad (bias and tool weight removed), sensor frame, about the
     /// sensor origin, `[m; f]`, unfiltered. Held like `wrench`.
     pub contact_in_sensor: Vector6<f64>,
-    /// The calibrated reading W_s in SI, sensor frame, `[m; f]`, before bias and gravity.
+    /// The calibrated reading W_s in SI, sensor frame, `[m; f]`, before bias and gravity, of the
+    /// last usable sample.
     pub raw: Vector6<f64>,
-    /// Raw counts of the last complete sample.
+    /// Raw counts of the last new sample (usable or not).
     pub counts: RawCounts,
     /// Sample counter of the last new sample, `None` before the first.
     pub counter: Option<u8>,
@@ -386,6 +387,12 @@ impl FtDriver {
                 r.conditions.push(Condition::NonFinite { sensor, channel });
             }
         }
+        // The orientation comes from forward kinematics: a NaN there must not reach W_i or the bias.
+        if !base_r_sensor.matrix().iter().all(|x| x.is_finite()) {
+            usable = false;
+            r.conditions
+                .push(Condition::NonFiniteOrientation { sensor });
+        }
         self.track_device_bias(s.state, usable, base_r_sensor);
         if !usable {
             self.reading.valid = false;
@@ -462,9 +469,10 @@ impl FtDriver {
         self.compensator.bias_source()
     }
 
-    /// Sets the bias explicitly (e.g. restored from a previous run).
-    pub fn set_bias(&mut self, bias: Vector6<f64>) {
-        self.compensator.set_bias(bias);
+    /// Sets the bias explicitly (e.g. restored from a previous run). A non-finite component is
+    /// rejected (key `bias`), the bias unchanged.
+    pub fn set_bias(&mut self, bias: Vector6<f64>) -> Result<()> {
+        self.compensator.set_bias(bias)
     }
 
     /// The SI compensation stage.

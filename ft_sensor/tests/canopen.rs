@@ -141,7 +141,7 @@ fn sync_cycles_deliver_w_i_from_the_device_to_the_driver() {
     assert_eq!(rig.sensor.device().nmt_state(), NmtState::Operational);
     let cfg = config();
     let mut drv = FtDriver::new(cfg.clone(), cal.clone()).expect("driver");
-    drv.set_bias(offset());
+    drv.set_bias(offset()).expect("finite bias");
     let r = Rotation3::from_euler_angles(0.3, -0.6, 1.2);
     let push_back = Vector6::new(0.0, 0.0, 0.0, -15.0, 0.0, 0.0);
     let tol = pad_bound(&cfg, &quantization(&cal)) + Vector6::repeat(1e-12);

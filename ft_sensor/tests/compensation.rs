@@ -53,7 +53,8 @@ fn taring_on_the_raw_average_would_double_count_the_pad_weight() {
     let up = Rotation3::identity();
     let down = Rotation3::from_euler_angles(core::f64::consts::PI, 0.0, 0.0);
     let mut comp = compensator();
-    comp.set_bias(true_reading(&cfg, &up, &Vector6::zeros()));
+    comp.set_bias(true_reading(&cfg, &up, &Vector6::zeros()))
+        .expect("finite bias");
     let c = comp.process(&true_reading(&cfg, &down, &Vector6::zeros()), &down);
     let residual = c.contact_in_sensor.fixed_rows::<3>(3).norm();
     assert!((residual - 0.15 * 9.81).abs() < 1e-9, "residual {residual}");
@@ -79,7 +80,7 @@ fn object_pushing_back_along_pad_minus_x_gives_positive_normal_force_in_w_i() {
     let push_back = Vector6::new(0.0, 0.0, 0.0, -12.0, 0.0, 0.0);
     for r in orientations() {
         let mut comp = compensator();
-        comp.set_bias(offset());
+        comp.set_bias(offset()).expect("finite bias");
         let c = comp.process(&true_reading(&cfg, &r, &push_back), &r);
         let want = Vector6::new(0.0, 0.0, 0.0, 12.0, 0.0, 0.0);
         assert!((c.wrench - want).norm() < EXACT, "W_i = {:?}", c.wrench);
@@ -101,7 +102,7 @@ fn off_centre_contact_gives_the_centre_of_pressure_moment_about_the_pad_origin()
     let w_i = Vector6::new(m.x, m.y, m.z, f, 0.0, 0.0);
     let r = Rotation3::from_euler_angles(0.2, 0.9, -0.4);
     let mut comp = compensator();
-    comp.set_bias(offset());
+    comp.set_bias(offset()).expect("finite bias");
     let c = comp.process(&true_reading(&cfg, &r, &(-w_i)), &r);
     assert!((c.wrench - w_i).norm() < EXACT, "W_i = {:?}", c.wrench);
     assert!((c.wrench[1] - dz * f).abs() < EXACT && (c.wrench[2] + dy * f).abs() < EXACT);
@@ -210,4 +211,35 @@ fn clearing_the_device_bias_drops_the_bias_derived_from_it() {
     cycle(&mut dev, &mut drv, &w, &r);
     assert_eq!(drv.bias_source(), BiasSource::Manual);
     assert_eq!(drv.bias(), &Vector6::zeros());
+}
+
+#[test]
+fn tare_error_with_noise_shrinks_as_one_over_sqrt_n() {
+    // Uniform noise of ±a on every channel (σ = a/√3): the tare average's error stays within
+    // 4σ/√N per channel, and 400 samples beat 4 samples.
+    use rand::{Rng, SeedableRng, rngs::SmallRng};
+    let cfg = config();
+    let r = Rotation3::from_euler_angles(0.4, 0.2, -0.3);
+    let a = Vector6::new(0.004, 0.004, 0.004, 0.2, 0.2, 0.2);
+    let mut rng = SmallRng::seed_from_u64(0x5EED);
+    let mut errors = Vec::new();
+    for n in [4u32, 400] {
+        let mut comp = compensator();
+        comp.start_tare(left(), n).expect("tare");
+        for _ in 0..n {
+            let noise = Vector6::from_fn(|i, _| rng.gen_range(-a[i]..a[i]));
+            comp.process(&(true_reading(&cfg, &r, &Vector6::zeros()) + noise), &r);
+        }
+        let e = comp.bias() - offset();
+        for i in 0..6 {
+            let sigma = a[i] / 3f64.sqrt();
+            assert!(
+                e[i].abs() <= 4.0 * sigma / f64::from(n).sqrt(),
+                "N = {n}, channel {i}: {}",
+                e[i]
+            );
+        }
+        errors.push(e.fixed_rows::<3>(3).norm());
+    }
+    assert!(errors[1] < errors[0], "{errors:?}");
 }

@@ -287,3 +287,42 @@ fn conditions_name_the_sensor_side_and_node_in_their_message() {
     assert_eq!(c.channel(), Some(Channel::Fz));
     assert_eq!(c.sensor(), left());
 }
+
+#[test]
+fn nan_orientation_from_kinematics_is_reported_and_does_not_reach_the_output_or_the_tare() {
+    let (mut dev, mut drv) = pair();
+    let good_r = Rotation3::identity();
+    let w = Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 5.0);
+    let good = cycle(&mut dev, &mut drv, &w, &good_r);
+    drv.start_tare(1).expect("tare");
+    let mut m = nalgebra::Matrix3::identity();
+    m[(1, 2)] = f64::NAN;
+    let bad_r = Rotation3::from_matrix_unchecked(m);
+    let out = cycle(&mut dev, &mut drv, &w, &bad_r);
+    assert!(!out.valid);
+    assert_eq!(
+        out.conditions.iter().copied().collect::<Vec<_>>(),
+        vec![Condition::NonFiniteOrientation { sensor: left() }]
+    );
+    assert_eq!(out.wrench, good.wrench);
+    assert!(matches!(
+        drv.tare_state(),
+        ft_sensor::TareState::Collecting { collected: 0, .. }
+    ));
+    assert!(drv.bias().iter().all(|x| x.is_finite()));
+}
+
+#[test]
+fn non_finite_bias_is_rejected_and_the_old_one_kept() {
+    let (_, mut drv) = pair();
+    let b = Vector6::new(0.1, 0.0, 0.0, 0.0, 0.0, 0.0);
+    drv.set_bias(b).expect("finite");
+    let err = drv
+        .set_bias(Vector6::new(0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0))
+        .expect_err("NaN");
+    assert!(matches!(
+        err,
+        ft_sensor::Error::InvalidConfig { key: "bias", .. }
+    ));
+    assert_eq!(drv.bias(), &b);
+}

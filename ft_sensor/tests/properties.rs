@@ -4,6 +4,7 @@
 mod common;
 
 use common::*;
+use ft_sensor::profile::{FaultFlags, RawCounts, StateFlags, encode_sample};
 use ft_sensor::{Calibration, Channel, FtDriver, SensorDevice};
 use nalgebra::{Rotation3, UnitQuaternion, Vector3, Vector6};
 use proptest::prelude::*;
@@ -16,6 +17,29 @@ fn wrench_in(frac: f64, cal: &Calibration) -> impl Strategy<Value = Vector6<f64>
         prop::array::uniform3(-fmax..fmax),
     )
         .prop_map(|(m, f)| Vector6::new(m[0], m[1], m[2], f[0], f[1], f[2]))
+}
+
+#[derive(Debug, Clone)]
+enum Event {
+    /// A frame with any of a few ids (ours, another node's, SYNC, heartbeat) and any length.
+    Raw(u16, Vec<u8>),
+    /// A well-formed pair of TPDOs with arbitrary counts, counter, state and fault bytes.
+    Sample([i16; 6], u8, u8, u8),
+    /// `finish_cycle`.
+    EndCycle,
+}
+
+fn event() -> impl Strategy<Value = Event> {
+    prop_oneof![
+        (
+            prop::sample::select(vec![0x1A8u16, 0x2A8, 0x1A9, 0x080, 0x728]),
+            prop::collection::vec(any::<u8>(), 0..=12)
+        )
+            .prop_map(|(id, d)| Event::Raw(id, d)),
+        (any::<[i16; 6]>(), any::<u8>(), any::<u8>(), any::<u8>())
+            .prop_map(|(c, n, s, f)| Event::Sample(c, n, s, f)),
+        Just(Event::EndCycle),
+    ]
 }
 
 proptest! {
@@ -45,27 +69,39 @@ proptest! {
 
     #[test]
     fn any_frame_sequence_never_panics_and_never_outputs_non_finite_values(
-        frames in prop::collection::vec(
-            (prop::sample::select(vec![0x1A8u16, 0x2A8, 0x1A9, 0x080, 0x728]),
-             prop::collection::vec(any::<u8>(), 0..=12)),
-            0..24),
+        events in prop::collection::vec(event(), 0..32),
         axis in prop::array::uniform3(-1.0f64..1.0),
         angle in -10.0f64..10.0,
-        cuts in prop::collection::vec(0usize..24, 0..6),
         tare in any::<bool>(),
+        nan_orientation in any::<bool>(),
     ) {
         let mut cfg = config();
         cfg.filter_cutoff_hz = Some(30.0);
         let mut drv = FtDriver::new(cfg, coupled_calibration()).expect("valid");
         if tare { drv.start_tare(2).expect("tare"); }
-        let r: Rotation3<f64> = UnitQuaternion::from_scaled_axis(Vector3::from(axis) * angle).into();
-        for (k, (id, data)) in frames.iter().enumerate() {
-            let ours = drv.accept(*id, data);
-            prop_assert_eq!(ours, *id == 0x1A8 || *id == 0x2A8);
-            if cuts.contains(&k) {
-                let out = drv.finish_cycle(&r);
-                prop_assert!(out.wrench.iter().chain(out.contact_in_sensor.iter()).all(|x| x.is_finite()));
-                prop_assert!(!out.conditions.overflowed());
+        let mut r: Rotation3<f64> = UnitQuaternion::from_scaled_axis(Vector3::from(axis) * angle).into();
+        if nan_orientation {
+            let mut m = r.into_inner();
+            m[(2, 0)] = f64::NAN;
+            r = Rotation3::from_matrix_unchecked(m);
+        }
+        for ev in &events {
+            match ev {
+                Event::Raw(id, data) => {
+                    let ours = drv.accept(*id, data);
+                    prop_assert_eq!(ours, *id == 0x1A8 || *id == 0x2A8);
+                }
+                Event::Sample(counts, counter, state, faults) => {
+                    let (p1, p2) = encode_sample(&RawCounts(*counts), *counter, StateFlags(*state), FaultFlags(*faults));
+                    prop_assert!(drv.accept(0x1A8, &p1));
+                    prop_assert!(drv.accept(0x2A8, &p2));
+                }
+                Event::EndCycle => {
+                    let out = drv.finish_cycle(&r);
+                    prop_assert!(out.wrench.iter().chain(out.contact_in_sensor.iter()).all(|x| x.is_finite()));
+                    prop_assert!(!out.conditions.overflowed());
+                    if nan_orientation { prop_assert!(!out.valid); }
+                }
             }
         }
         let out = drv.finish_cycle(&r);
