@@ -194,6 +194,42 @@ impl<const N: usize> Model<N> {
         join(&w, &(lin(&v) + w.cross(&p)))
     }
 
+    /// Classical acceleration `[α; a]` of a frame in base-frame axes, `a` the acceleration of the
+    /// frame origin, for (q, q̇, q̈) after [`Model::update_kinematics`] with that q. Equals
+    /// `J q̈ + J̇ q̇` (e.g. for the inertial load of the pad on an F/T sensor in motion).
+    pub fn frame_acceleration(
+        &self,
+        data: &Data<N>,
+        frame: FrameId,
+        qd: &SVector<f64, N>,
+        qdd: &SVector<f64, N>,
+    ) -> Vec6 {
+        let (_, p) = self.frame_rot_pos(data, frame);
+        let body = self.frames[frame.0].body;
+        // Spatial velocity of the body.
+        let mut v = Vec6::zeros();
+        let mut b = body;
+        while let Some(i) = b {
+            v += data.s[i] * qd[i];
+            b = self.parent[i];
+        }
+        // Spatial acceleration Σ (Sₖ q̈ₖ + Ṡₖ q̇ₖ), Ṡₖ = v_parent(k) ×ₘ Sₖ; walking from the leaf,
+        // v_parent(k) = v − (sum of Sₘ q̇ₘ over k and the joints below it on the chain).
+        let mut acc = Vec6::zeros();
+        let mut below = Vec6::zeros();
+        let mut b = body;
+        while let Some(i) = b {
+            let sqd = data.s[i] * qd[i];
+            below += sqd;
+            acc += data.s[i] * qdd[i] + cross_motion(&(v - below), &sqd);
+            b = self.parent[i];
+        }
+        // Spatial to classical at the frame origin: a_p = a_o + α × p + ω × v_p.
+        let (w, alpha) = (ang(&v), ang(&acc));
+        let v_p = lin(&v) + w.cross(&p);
+        join(&alpha, &(lin(&acc) + alpha.cross(&p) + w.cross(&v_p)))
+    }
+
     /// Forward pass of the RNEA: body velocities and accelerations, body forces (without
     /// external wrenches). `base_acc` is the base acceleration, `[0; −g]` to include gravity.
     fn rnea_forward(

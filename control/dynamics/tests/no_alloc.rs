@@ -70,6 +70,7 @@ fn thousand_cycles_of_every_algorithm_allocate_nothing() {
             m.frame_jacobian(&d, f, &mut j);
             m.point_jacobian(&d, f, &point, &mut j);
             checksum += m.frame_pose(&d, f).translation.x + m.frame_velocity(&d, f, &qd)[0];
+            checksum += m.frame_acceleration(&d, f, &qd, &qd)[3];
         }
         m.mass_matrix(&mut d, &q, &mut mm);
         checksum += mm[(0, 0)];

@@ -1,5 +1,5 @@
 //! Cross-check against Pinocchio 4 (`tests/pinocchio/gen_vectors.py` wrote `vectors.json`):
-//! frame poses and Jacobians, RNEA, CRBA, G, C q̇ and Cᵀ q̇ at 20 seeded random states agree to
+//! frame poses, Jacobians, velocities and classical accelerations, RNEA, CRBA, G, C q̇ and Cᵀ q̇ at 20 seeded random states agree to
 //! 1e-9.
 
 mod common;
@@ -14,6 +14,8 @@ struct FrameRef {
     rotation: Vec<Vec<f64>>,
     translation: Vec<f64>,
     jacobian: Vec<Vec<f64>>,
+    velocity: Vec<f64>,
+    classical_acceleration: Vec<f64>,
 }
 
 #[derive(Deserialize)]
@@ -71,7 +73,7 @@ fn reference_uses_the_same_joint_order_and_gravity() {
 }
 
 #[test]
-fn frame_poses_and_jacobians_match_pinocchio() {
+fn frame_poses_jacobians_velocities_and_accelerations_match_pinocchio() {
     let v = vectors();
     let m = common::model();
     let mut d = m.new_data();
@@ -93,6 +95,17 @@ fn frame_poses_and_jacobians_match_pinocchio() {
             m.frame_jacobian(&d, f, &mut j);
             let j_ref = SMatrix::<f64, 6, 14>::from_fn(|i, c| r.jacobian[i][c]);
             close(&j, &j_ref, &format!("{name} Jacobian"), k);
+            let (qd, qdd) = (v14(&s.qd), v14(&s.qdd));
+            let vel = m.frame_velocity(&d, f, &qd);
+            close(
+                &vel,
+                &dynamics::Vec6::from_column_slice(&r.velocity),
+                &format!("{name} velocity"),
+                k,
+            );
+            let acc = m.frame_acceleration(&d, f, &qd, &qdd);
+            let acc_ref = dynamics::Vec6::from_column_slice(&r.classical_acceleration);
+            close(&acc, &acc_ref, &format!("{name} classical acceleration"), k);
         }
     }
 }

@@ -318,6 +318,31 @@ fn frame_velocity_equals_jacobian_times_qd() {
 }
 
 #[test]
+fn frame_acceleration_is_the_time_derivative_of_the_frame_velocity_along_a_trajectory() {
+    // q(t) = q + q̇ t + ½ q̈ t²; d/dt [ω; v] by a central difference in t.
+    let m = model();
+    let mut d = m.new_data();
+    let mut r = rng(16);
+    for _ in 0..10 {
+        let q = random_q(&m, &mut r);
+        let qd = random_vec(&mut r, 2.0);
+        let qdd = random_vec(&mut r, 5.0);
+        for name in FRAMES {
+            let f = m.frame(name).unwrap();
+            m.update_kinematics(&mut d, &q);
+            let acc = m.frame_acceleration(&d, f, &qd, &qdd);
+            let h = 1e-6;
+            let twist_at = |d: &mut dynamics::Data<14>, t: f64| {
+                m.update_kinematics(d, &(q + qd * t + qdd * (0.5 * t * t)));
+                m.frame_velocity(d, f, &(qd + qdd * t))
+            };
+            let fd = (twist_at(&mut d, h) - twist_at(&mut d, -h)) / (2.0 * h);
+            assert!((acc - fd).amax() < 1e-6, "{name}: {acc} vs {fd}");
+        }
+    }
+}
+
+#[test]
 fn arm_joints_move_only_their_own_pad() {
     let m = model();
     let mut d = m.new_data();

@@ -3,8 +3,8 @@
 
 Loads config/robot/dual_arm.urdf with a fixed base (no free-flyer), draws seeded random states
 (q uniform within the limits, q̇, q̈) and writes tests/pinocchio/vectors.json with, per state:
-poses and geometric Jacobians of the pad and sensor frames (LOCAL_WORLD_ALIGNED, rows reordered
-to [angular; linear]), RNEA, CRBA mass matrix, G, C q̇ (= nonLinearEffects − G) and Cᵀ q̇ (from
+poses, geometric Jacobians, velocities and classical accelerations of the pad and sensor frames
+(LOCAL_WORLD_ALIGNED, reordered to [angular; linear]), RNEA, CRBA mass matrix, G, C q̇ (= nonLinearEffects − G) and Cᵀ q̇ (from
 computeCoriolisMatrix). Joint vectors are in the crate's order (joint names listed in the file),
 which the script maps by name onto Pinocchio's.
 
@@ -57,7 +57,7 @@ def main():
         qdd = rng.uniform(-5.0, 5.0, len(JOINTS))
         qp, qdp, qddp = to_pin(q), to_pin(qd), to_pin(qdd)
 
-        pin.forwardKinematics(model, data, qp)
+        pin.forwardKinematics(model, data, qp, qdp, qddp)
         pin.updateFramePlacements(model, data)
         pin.computeJointJacobians(model, data, qp)
         frames = {}
@@ -66,10 +66,14 @@ def main():
             pose = data.oMf[fid]
             j = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)  # [linear; angular]
             j = np.vstack([j[3:6], j[0:3]])  # -> [angular; linear]
+            vel = pin.getFrameVelocity(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
+            acc = pin.getFrameClassicalAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
             frames[name] = {
                 "rotation": pose.rotation.tolist(),
                 "translation": pose.translation.tolist(),
                 "jacobian": from_pin_cols(j).tolist(),
+                "velocity": np.concatenate([vel.angular, vel.linear]).tolist(),
+                "classical_acceleration": np.concatenate([acc.angular, acc.linear]).tolist(),
             }
 
         tau = from_pin_vec(pin.rnea(model, data, qp, qdp, qddp))
