@@ -151,11 +151,11 @@ pub struct InternalForceConfig {
     /// Floor of the optimized squeeze target, N (default 4.0): with a light or supported object the
     /// optimum is near f_min; the floor keeps a grip that survives a sudden load while the loop reacts.
     pub min_target: f64,
-    /// Proportional gain k_p of eq. (10), dimensionless (default 0.5).
+    /// Proportional gain k_p of eq. (10), dimensionless (default 1.0).
     pub kp: f64,
-    /// Integral gain k_i of eq. (10), 1/s (default 2.0).
+    /// Integral gain k_i of eq. (10), 1/s (default 10).
     pub ki: f64,
-    /// Velocity-feedback gain k_d of eq. (10), N·s/m (default 1000).
+    /// Velocity-feedback gain k_d of eq. (10), N·s/m (default 500).
     pub kd: f64,
     /// Anti-windup bound of k_i ∫f̃ dt, N (default 10).
     pub integral_limit: f64,
@@ -192,8 +192,9 @@ pub struct InternalAdmittanceConfig {
     /// Stiffness K_r diagonal (default [50,50,50, 0,2000,2000]). K_r,x = 0: the normal direction is
     /// force-controlled, the pad separation is free.
     pub stiffness: [f64; 6],
-    /// Damping B_r diagonal (default [5,5,5, 3000,200,200]). B_r,x sets the force loop time constant
-    /// (B_r,x + k_d) / ((1 + k_p) k_contact) ≈ 50 ms for a 5·10⁴ N/m contact.
+    /// Damping B_r diagonal (default [5,5,5, 2000,200,200]). With k_p, k_i, k_d of eq. (10) the normal
+    /// force follows s² + a(1 + k_p)s + a k_i = 0, a = k_contact / (B_r,x + k_d): critically damped at
+    /// 0.1 s for k_contact = 2.5·10⁴ N/m (two 5·10⁴ N/m pads in series).
     pub damping: [f64; 6],
     /// Largest internal-motion speed |ẋ_r,c| linear part, m/s (default 0.05).
     pub max_speed: f64,
@@ -386,9 +387,9 @@ impl Default for InternalForceConfig {
             constant_force: 12.0,
             optimal_margin: 1.0,
             min_target: 4.0,
-            kp: 0.5,
-            ki: 2.0,
-            kd: 1000.0,
+            kp: 1.0,
+            ki: 10.0,
+            kd: 500.0,
             integral_limit: 10.0,
             target_filter_tau: 0.01,
         }
@@ -413,7 +414,7 @@ impl Default for InternalAdmittanceConfig {
     fn default() -> Self {
         Self {
             stiffness: [50.0, 50.0, 50.0, 0.0, 2000.0, 2000.0],
-            damping: [5.0, 5.0, 5.0, 3000.0, 200.0, 200.0],
+            damping: [5.0, 5.0, 5.0, 2000.0, 200.0, 200.0],
             max_speed: 0.05,
         }
     }

@@ -433,7 +433,6 @@ impl Controller {
         self.out.flags = Flags::empty();
         self.out.fault_joint = None;
         self.out.cycle = self.out.cycle.wrapping_add(1);
-        let q_prev_target = self.q_target;
         let Some(inp) = self.check_inputs(m) else {
             // Reaction: hold the last safe target, zero velocity; count towards Hold.
             self.serious_fault();
@@ -448,6 +447,7 @@ impl Controller {
             self.q_hold = self.q_target;
             self.qd_est = JointVec::zeros();
         }
+        let q_prev_target = self.q_target;
         let dt = inp.dt;
         let mut serious = false;
         let mut d = Diagnostics {
@@ -511,7 +511,10 @@ impl Controller {
             self.phase,
             Phase::Approach | Phase::Squeeze | Phase::Clamped | Phase::Release
         );
-        if force_phase && !(inp.wrench_ok[0] && inp.wrench_ok[1]) {
+        // Without both wrenches the force loops are blind: hold the last target (zero velocity) and
+        // count towards Hold.
+        let blind = force_phase && !(inp.wrench_ok[0] && inp.wrench_ok[1]);
+        if blind {
             serious = true;
         }
         if in_contact_phase && !grasp.is_valid() {
@@ -525,6 +528,7 @@ impl Controller {
         self.phase_time += dt;
         let local_fx = [inp.wrench[0][FX], inp.wrench[1][FX]];
         match self.phase {
+            _ if blind => {}
             Phase::Idle | Phase::Hold => {
                 self.entering = false;
             }
@@ -588,20 +592,21 @@ impl Controller {
                     self.settle = 0.0;
                 }
                 if self.settle >= self.cfg.squeeze.settle_time {
+                    // Entry into Clamped is initialized here, so commands issued right after the
+                    // transition (e.g. a new object pose) apply to the clamped state.
                     self.enter(Phase::Clamped);
-                } else if self.phase_time > self.cfg.squeeze.timeout {
-                    self.abort_to_hold(Flags::SQUEEZE_TIMEOUT);
-                }
-            }
-            Phase::Clamped => {
-                if self.entering {
                     self.entering = false;
                     self.setpoint = PoseSetpoint::at(d.x_a);
                     self.clamp_pose = d.x_a;
                     self.q_d = inp.q;
                     self.joint.reset();
                     self.object.latch_weight();
+                } else if self.phase_time > self.cfg.squeeze.timeout {
+                    self.abort_to_hold(Flags::SQUEEZE_TIMEOUT);
                 }
+            }
+            Phase::Clamped => {
+                self.entering = false;
                 self.object.track_weight(&w_a, dt);
                 if self.tare {
                     self.tare = false;
@@ -671,10 +676,6 @@ impl Controller {
         d.x_a_d = self.setpoint.current;
         d.qd_c = qd_c;
         d.weight = self.object.weight();
-        // Grasp faults do not concern the free-space opening motion.
-        if self.phase == Phase::Release && self.opening {
-            serious = serious && !(inp.wrench_ok[0] && inp.wrench_ok[1]);
-        }
 
         // Redundancy resolution (eq. 14–15 or a baseline) and integration.
         let bounds = JointBounds::compute(

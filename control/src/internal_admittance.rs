@@ -8,8 +8,9 @@
 //! squeeze (see [`crate::grasp`]), so that literal form would close the pads further when the squeeze
 //! is already too high. We use the reaction form, exactly as eq. (8) uses −W_a:
 //! **ẋ_r,c = ẋ_r,d + B_r⁻¹(−W̃_r − K_r x̃_r)**. Along x the loop is then
-//! (B_r,x + k_d) ẋ = (1 + k_p) f̃ + k_i ∫f̃ with Ḟ = k_contact ẋ: a first-order force response of time
-//! constant (B_r,x + k_d) / ((1 + k_p) k_contact) plus the integral for zero steady-state error.
+//! (B_r,x + k_d) ẋ = (1 + k_p) f̃ + k_i ∫f̃ with Ḟ = k_contact ẋ: the force error follows
+//! s² + a(1 + k_p) s + a k_i = 0 with a = k_contact / (B_r,x + k_d) (the integral removes the error a
+//! disturbance velocity would leave).
 //!
 //! x̃_r: the pose of pad 1 relative to pad 2, T_rel = T_2⁻¹ T_1, against its value at clamp time:
 //! x̃_r = [log R_e; p_e] of T_rel,d⁻¹ T_rel (Σ1 axes); its derivative is ẋ_r.

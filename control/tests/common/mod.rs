@@ -115,3 +115,161 @@ fn dls(
     }
     None
 }
+
+use control::{Controller, ControllerConfig, Measurements, Output};
+use nalgebra::Vector6;
+
+/// Ideal position-controlled robot (q ← q_target) clamping a box fixed in space, with contacts as
+/// springs on the pad penetration into the box faces (normal force k·δ along the face normal) plus,
+/// optionally, the box weight shared equally by the pads (as the F/T sensors would see it) and a
+/// disturbance torque on the arms. The measured joint torque is the quasi-static one,
+/// τ = G(q) + J_cᵀ W_c − τ_dist (the drives carry gravity and the contact reaction and resist the push).
+pub struct Rig {
+    pub ctl: Controller,
+    pub model: DualArmModel,
+    pub data: control::model::Data<NJ>,
+    pub pads: [FrameId; 2],
+    pub q: SVector<f64, NJ>,
+    pub centre: Vector3<f64>,
+    pub half_width: f64,
+    pub stiffness: f64,
+    pub weight_kg: f64,
+    pub tau_dist: SVector<f64, NJ>,
+    pub dt: f64,
+    pub wrench_valid: [bool; 2],
+    pub last: Option<Measurements>,
+}
+
+impl Rig {
+    /// Box centre `BOX_CENTRE`, faces at y = ±0.08 m, pads starting `gap` outside them.
+    pub fn new(cfg: ControllerConfig, gap: f64) -> Self {
+        let model = model();
+        let centre = Vector3::from(BOX_CENTRE);
+        let half_width = 0.08;
+        let q = clamp_posture(&model, centre, half_width + gap);
+        let ctl = Controller::new(model.clone(), cfg).expect("controller builds");
+        let pads = [
+            model.frame("left_pad").unwrap(),
+            model.frame("right_pad").unwrap(),
+        ];
+        let data = model.new_data();
+        Self {
+            ctl,
+            model,
+            data,
+            pads,
+            q,
+            centre,
+            half_width,
+            stiffness: 5e4,
+            weight_kg: 0.0,
+            tau_dist: SVector::zeros(),
+            dt: 1e-3,
+            wrench_valid: [true; 2],
+            last: None,
+        }
+    }
+
+    /// Pad poses at the current q.
+    pub fn pad_poses(&mut self) -> [Isometry3<f64>; 2] {
+        self.model.update_kinematics(&mut self.data, &self.q);
+        [
+            self.model.frame_pose(&self.data, self.pads[0]),
+            self.model.frame_pose(&self.data, self.pads[1]),
+        ]
+    }
+
+    /// Normal forces of the spring contacts (left, right), N.
+    pub fn normal_forces(&mut self) -> [f64; 2] {
+        let p = self.pad_poses();
+        let pen1 = (self.centre.y + self.half_width) - p[0].translation.vector.y;
+        let pen2 = p[1].translation.vector.y - (self.centre.y - self.half_width);
+        [
+            self.stiffness * pen1.max(0.0),
+            self.stiffness * pen2.max(0.0),
+        ]
+    }
+
+    /// The measurements for the current state, `qd` the velocity since the last cycle.
+    pub fn measure(&mut self, qd: SVector<f64, NJ>) -> Measurements {
+        let f = self.normal_forces();
+        let poses = self.pad_poses();
+        let mut w_base = [Vector6::zeros(); 2];
+        let normals = [-Vector3::y(), Vector3::y()];
+        let mut jc = SMatrix::<f64, 12, NJ>::zeros();
+        let mut j = SMatrix::<f64, 6, NJ>::zeros();
+        for i in 0..2 {
+            let mut force = normals[i] * f[i];
+            if f[i] > 0.0 {
+                force.z += 0.5 * self.weight_kg * 9.81;
+            }
+            w_base[i] = Vector6::new(0.0, 0.0, 0.0, force.x, force.y, force.z);
+            self.model.frame_jacobian(&self.data, self.pads[i], &mut j);
+            jc.fixed_view_mut::<6, NJ>(6 * i, 0).copy_from(&j);
+        }
+        let mut w12 = SVector::<f64, 12>::zeros();
+        w12.fixed_rows_mut::<6>(0).copy_from(&w_base[0]);
+        w12.fixed_rows_mut::<6>(6).copy_from(&w_base[1]);
+        let g = self.model.gravity_torque(&mut self.data, &self.q);
+        let tau = g + jc.transpose() * w12 - self.tau_dist;
+        let local = |i: usize| {
+            let rt = poses[i].rotation.to_rotation_matrix().matrix().transpose();
+            let m = rt * w_base[i].fixed_rows::<3>(0);
+            let fl = rt * w_base[i].fixed_rows::<3>(3);
+            Vector6::new(m.x, m.y, m.z, fl.x, fl.y, fl.z)
+        };
+        Measurements {
+            q: self.q,
+            qd: Some(qd),
+            tau,
+            wrench: [local(0), local(1)],
+            wrench_valid: self.wrench_valid,
+            dt: self.dt,
+        }
+    }
+
+    /// One cycle: measure, step the controller, apply the target (ideal position control).
+    pub fn step(&mut self) -> Output {
+        let qd = match self.last {
+            Some(_) => self.ctl.output().qd_cmd,
+            None => SVector::zeros(),
+        };
+        let m = self.measure(qd);
+        self.last = Some(m);
+        let out = *self.ctl.step(&m);
+        if out.q_target.iter().all(|v| v.is_finite()) {
+            self.q = out.q_target;
+        }
+        out
+    }
+
+    /// Steps until `pred` holds or `max` cycles pass; returns the cycles used (None on timeout).
+    pub fn run_until(
+        &mut self,
+        max: usize,
+        mut pred: impl FnMut(&Output) -> bool,
+    ) -> Option<usize> {
+        for k in 0..max {
+            let out = self.step();
+            assert_within_limits(&self.model, &out);
+            if pred(&out) {
+                return Some(k + 1);
+            }
+        }
+        None
+    }
+}
+
+/// The output respects the URDF position limits.
+pub fn assert_within_limits(model: &DualArmModel, out: &Output) {
+    let lim = model.limits();
+    for i in 0..NJ {
+        let v = out.q_target[i];
+        assert!(
+            v >= lim.lower[i] && v <= lim.upper[i],
+            "joint {i}: target {v} outside [{}, {}]",
+            lim.lower[i],
+            lim.upper[i]
+        );
+    }
+}
