@@ -67,11 +67,13 @@ impl<const N: usize> Model<N> {
         }
     }
 
-    /// Forward kinematics of every body for `q`; must be called before [`Model::frame_pose`], [`Model::frame_jacobian`],
-    /// [`Model::point_jacobian`] and [`Model::frame_velocity`]. A no-op when `q` equals the
-    /// cached configuration (of this model: a `Data` used with another model is recomputed).
-    /// The dynamics functions call it themselves.
+    /// Forward kinematics of every body for `q`; must be called before [`Model::frame_pose`],
+    /// [`Model::frame_jacobian`], [`Model::point_jacobian`], [`Model::frame_velocity`] and
+    /// [`Model::frame_acceleration`]. A no-op when `q` equals the cached configuration of this
+    /// model (a `Data` last used with another model is recomputed). The dynamics functions call
+    /// it themselves.
     pub fn update_kinematics(&self, data: &mut Data<N>, q: &SVector<f64, N>) {
+        // NaN never compares equal, so a NaN configuration is recomputed every time.
         if data.kin_valid && data.model_id == self.id && data.q == *q {
             return;
         }
@@ -90,7 +92,6 @@ impl<const N: usize> Model<N> {
         }
         data.q = *q;
         data.model_id = self.id;
-        // NaN never compares equal, so a NaN configuration is recomputed every time.
         data.kin_valid = true;
         data.inertia_valid = false;
     }
