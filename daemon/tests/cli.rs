@@ -1,0 +1,147 @@
+//! The `clampd` command line: check-config, run (not wired yet: fails clearly), ctl errors.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn clampd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_clampd"))
+        .args(args)
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("JOURNAL_STREAM")
+        .output()
+        .expect("run clampd")
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_owned()
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("clampd-cli-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+/// The example configuration with the repository's URDF and a socket in `dir`.
+fn local_config(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(repo_root().join("config/clampd.toml"))
+        .expect("example")
+        .replace(
+            "urdf = \"/etc/clampd/robot/dual_arm.urdf\"",
+            &format!(
+                "urdf = \"{}\"",
+                repo_root().join("config/robot/dual_arm.urdf").display()
+            ),
+        )
+        .replace(
+            "socket = \"/run/clampd/ctl.sock\"",
+            &format!("socket = \"{}\"", dir.join("ctl.sock").display()),
+        );
+    let p = dir.join("clampd.toml");
+    std::fs::write(&p, text).expect("write config");
+    p
+}
+
+#[test]
+fn check_config_accepts_the_example_and_prints_the_resolved_configuration() {
+    let dir = temp_dir("check-ok");
+    let cfg = local_config(&dir);
+    let out = clampd(&["check-config", "--config", cfg.to_str().expect("utf-8")]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("valid"), "{stdout}");
+    assert_eq!(stdout.matches("[[joint]]").count(), 14);
+    assert!(stdout.contains("heartbeat_timeout_ms = 100"));
+    // The example itself (URDF under /etc) passes with --skip-files.
+    let example = repo_root().join("config/clampd.toml");
+    let out = clampd(&[
+        "check-config",
+        "--config",
+        example.to_str().expect("utf-8"),
+        "--skip-files",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn check_config_exits_2_and_names_the_key_of_a_bad_value() {
+    let dir = temp_dir("check-bad");
+    let cfg = local_config(&dir);
+    let text =
+        std::fs::read_to_string(&cfg)
+            .expect("read")
+            .replacen("priority = 80", "priority = 0", 1);
+    std::fs::write(&cfg, text).expect("write");
+    let out = clampd(&["check-config", "--config", cfg.to_str().expect("utf-8")]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("rt.priority = 0"), "{stderr}");
+    let out = clampd(&["check-config", "--config", "/nonexistent/clampd.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/clampd.toml"));
+}
+
+#[test]
+fn run_refuses_clearly_while_the_engine_is_not_wired() {
+    let dir = temp_dir("run");
+    let cfg = local_config(&dir);
+    let t = Instant::now();
+    let out = clampd(&[
+        "run",
+        "--config",
+        cfg.to_str().expect("utf-8"),
+        "--pace",
+        "0.1",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("not wired"), "{stderr}");
+    assert!(t.elapsed() < Duration::from_secs(20));
+    // Nothing was left behind: no socket was opened.
+    assert!(!dir.join("ctl.sock").exists());
+}
+
+#[test]
+fn run_refuses_a_bad_pace_and_unknown_options() {
+    let dir = temp_dir("pace");
+    let cfg = local_config(&dir);
+    let out = clampd(&[
+        "run",
+        "--config",
+        cfg.to_str().expect("utf-8"),
+        "--pace",
+        "2",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--pace"));
+    let out = clampd(&["run", "--turbo"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--turbo"));
+}
+
+#[test]
+fn ctl_reports_usage_errors_and_an_absent_daemon() {
+    let out = clampd(&["ctl", "--socket", "/nonexistent/ctl.sock", "fly"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown ctl command"));
+    let out = clampd(&["ctl", "--socket", "/nonexistent/ctl.sock", "status"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("cannot connect to /nonexistent/ctl.sock"),
+        "{stderr}"
+    );
+}
