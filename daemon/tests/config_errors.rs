@@ -73,8 +73,10 @@ fn the_commented_example_is_exactly_the_default_configuration() {
 
 #[test]
 fn the_example_names_only_joints_that_exist_in_the_repository_urdf() {
-    let mut c = Config::default();
-    c.urdf = repo_root().join("config/robot/dual_arm.urdf");
+    let mut c = Config {
+        urdf: repo_root().join("config/robot/dual_arm.urdf"),
+        ..Config::default()
+    };
     c.check_files().expect("all 14 joints are in the URDF");
     c.joint[0].name = "left_j9".to_owned();
     let issues = c.check_files().expect_err("left_j9 is not in the URDF");
