@@ -73,7 +73,7 @@ impl ToolLoad {
     }
 }
 
-/// Skew-symmetric matrix [p]× with [p]× v = p × v.
+/// Skew-symmetric matrix `[p]×` with `[p]× v = p × v`.
 pub fn skew(p: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -p.z, p.y, p.z, 0.0, -p.x, -p.y, p.x, 0.0)
 }

@@ -125,7 +125,7 @@ pub const PDO_COB_ID_INVALID: u32 = 0x8000_0000;
 pub const OD_COUNTS_PER_NEWTON: u16 = 0x2000;
 /// 0x2001 counts per newton-metre (REAL32, ro): calibrated moment counts per N·m, > 0.
 pub const OD_COUNTS_PER_NEWTON_METRE: u16 = 0x2001;
-/// 0x2002 calibration matrix (ARRAY of 36 REAL32, ro): sub0 = 36, sub (6·i + j + 1) = C[i][j],
+/// 0x2002 calibration matrix (ARRAY of 36 REAL32, ro): sub0 = 36, sub (6·i + j + 1) = `C[i][j]`,
 /// row i = calibrated channel i, column j = raw channel j, both in bus order. Applied by the driver.
 pub const OD_CALIBRATION_MATRIX: u16 = 0x2002;
 /// Number of calibration entries in 0x2002.
