@@ -7,7 +7,13 @@ use vcan_tests::physics::{JointMode, World, WorldParams};
 
 fn servo_world(clearance: f64) -> World {
     let robot = load_robot(DEFAULT_URDF).expect("robot description");
-    let mut w = world_at_box(&robot, WorldParams::default(), &default_box_pose(), clearance).expect("world");
+    let mut w = world_at_box(
+        &robot,
+        WorldParams::default(),
+        &default_box_pose(),
+        clearance,
+    )
+    .expect("world");
     for i in 0..14 {
         w.set_joint_mode(i, JointMode::Servo).expect("joint index");
     }
@@ -22,7 +28,10 @@ fn bench(c: &mut Criterion) {
     for _ in 0..200 {
         clamped.step_cycle();
     }
-    assert!(clamped.truth().active_points.iter().all(|&n| n > 0), "pads must touch the box");
+    assert!(
+        clamped.truth().active_points.iter().all(|&n| n > 0),
+        "pads must touch the box"
+    );
     c.bench_function("physics_cycle_clamped", |b| b.iter(|| clamped.step_cycle()));
 }
 

@@ -3,10 +3,11 @@
 //!
 //! - [`physics`]: forward dynamics of both arms from the URDF, drive models, F/T sensors, the box, pad
 //!   contact patches with stick–slip friction, the table, ground truth, IK for the initial configuration.
-//! - the CANopen devices (14 drives, two F/T sensors on 8 buses) in lockstep with the physics follow.
+//! - [`emulator`]: the CANopen devices (14 drives, two F/T sensors on 8 buses) in lockstep with the physics.
 //!
 //! See `docs/emulator.md` for the models, their parameters and the lockstep protocol.
 
+pub mod emulator;
 pub mod error;
 pub mod physics;
 pub mod scenario;

@@ -22,11 +22,12 @@ const MAX_POINTS: usize = MAX_GRID * MAX_GRID;
 pub struct ContactParams {
     /// Normal stiffness of the whole patch (N/m). Default 1.5e5: a 50 N squeeze penetrates 0.33 mm.
     pub normal_stiffness: f64,
-    /// Normal damping of the whole patch (N·s/m). Default 250 (damping ratio ≈ 0.5 against the 0.4 kg box).
+    /// Normal damping of the whole patch (N·s/m). Default 600 (damping ratio ≈ 1.2 against the 0.4 kg box
+    /// alone, ≈ 0.4 for its rocking on the pad).
     pub normal_damping: f64,
     /// Tangential (stick) stiffness of the whole patch (N/m). Default 1.0e5.
     pub tangential_stiffness: f64,
-    /// Tangential damping of the whole patch (N·s/m). Default 150.
+    /// Tangential damping of the whole patch (N·s/m). Default 300.
     pub tangential_damping: f64,
     /// Coulomb friction coefficient μ between pad and box. Default 0.2 (the paper's true value).
     pub mu: f64,
@@ -44,9 +45,9 @@ impl Default for ContactParams {
     fn default() -> Self {
         Self {
             normal_stiffness: 1.5e5,
-            normal_damping: 250.0,
+            normal_damping: 600.0,
             tangential_stiffness: 1.0e5,
-            tangential_damping: 150.0,
+            tangential_damping: 300.0,
             mu: 0.2,
             torsion_lambda: 0.0133,
             grid: 3,

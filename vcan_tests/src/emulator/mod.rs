@@ -1,0 +1,693 @@
+//! The CANopen side of the emulated robot: 14 CiA 402 drives and two F/T sensors on the buses of
+//! docs/CONVENTIONS.md, in lockstep with [`crate::physics::World`].
+//!
+//! **Lockstep.** Physics advances by exactly one cycle per SYNC round: frames are read bus by bus; when a
+//! bus delivers its SYNC, later frames of that bus stay queued until the round completes. Once every bus
+//! with an operational device has delivered its SYNC, the emulator
+//! 1. steps the physics one cycle with the targets active since the previous SYNC,
+//! 2. samples every device (position actual, current actual, F/T counts) and sends its TPDOs (the state
+//!    at the new time),
+//! 3. applies the RPDOs received before this SYNC (new targets, controlwords: CiA 402 state machines run)
+//!    and makes the targets the physics uses in the next cycle.
+//!
+//! Results therefore depend only on the frames exchanged, not on machine speed.
+
+pub mod faults;
+pub mod topology;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use can_protocol::cia402::{DriveDevice, JointUnits};
+use can_protocol::device::{Device, DeviceConfig, DeviceEvent};
+use can_protocol::nmt::NmtState;
+use can_protocol::od::{Access, Entry, Value};
+use can_protocol::{CanBus, CanId, Clock, Frame, Instant, NodeId, Received};
+use ft_sensor::Calibration;
+use ft_sensor::device::{ObjectValue, SensorDevice, object_dictionary};
+use ft_sensor::profile::{
+    OD_BIAS_COMMAND, OD_CHANNEL_COUNTS, OD_SAMPLE_COUNTER, OD_STATUS, OD_TARE_SAMPLES,
+};
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+
+pub use faults::Fault;
+pub use topology::{BUS_COUNT, DeviceKind, Placement, Topology};
+
+use crate::error::{EmulatorError, Result};
+use crate::physics::{GroundTruth, JointMode, NJ, World};
+
+const SYNC_ID: u16 = 0x080;
+
+/// Configuration of the CANopen side.
+#[derive(Debug, Clone)]
+pub struct EmulatorConfig {
+    /// Devices, buses and node ids.
+    pub topology: Topology,
+    /// Encoder counts per motor revolution of every drive. Default 131072 (17 bit).
+    pub counts_per_rev: u32,
+    /// Sign between drive counts and joint direction, per joint. Default +1.
+    pub direction: [i8; NJ],
+    /// Joint angle at 0 counts (rad), per joint. Default 0.
+    pub offset_rad: [f64; NJ],
+    /// Heartbeat producer time 0x1017 (ms) of every device. Default 100.
+    pub heartbeat_ms: u16,
+    /// Calibration of both F/T sensors. Default [`Calibration::factory_default`].
+    pub ft_calibration: Calibration,
+    /// Scheduled faults.
+    pub faults: Vec<Fault>,
+    /// Seed of the current noise and frame fault generators.
+    pub seed: u64,
+}
+
+impl Default for EmulatorConfig {
+    fn default() -> Self {
+        Self {
+            topology: Topology::default(),
+            counts_per_rev: 131_072,
+            direction: [1; NJ],
+            offset_rad: [0.0; NJ],
+            heartbeat_ms: 100,
+            ft_calibration: Calibration::factory_default(),
+            faults: Vec::new(),
+            seed: 3,
+        }
+    }
+}
+
+/// Counters of what the emulator did to frames (faults) and what went wrong on its buses.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct EmulatorCounters {
+    /// SYNC rounds completed (= physics cycles).
+    pub rounds: u64,
+    /// Frames dropped by fault injection.
+    pub dropped: u64,
+    /// Frames corrupted by fault injection.
+    pub corrupted: u64,
+    /// Heartbeats suppressed by fault injection.
+    pub heartbeats_suppressed: u64,
+    /// Send errors reported by the bus.
+    pub send_errors: u64,
+    /// Receive errors reported by the bus.
+    pub recv_errors: u64,
+    /// Bus events (error states) received.
+    pub bus_events: u64,
+    /// F/T samples that could not be encoded (non-finite wrench).
+    pub ft_encode_errors: u64,
+}
+
+#[derive(Debug)]
+struct JointDevice {
+    dev: DriveDevice,
+    joint: usize,
+    bus: usize,
+    units: JointUnits,
+    fault_state: u8,
+}
+
+#[derive(Debug)]
+struct FtDevice {
+    dev: Device,
+    sensor: SensorDevice,
+    side: usize,
+    bus: usize,
+}
+
+/// The emulated robot on `B` buses (one endpoint per bus).
+#[derive(Debug)]
+pub struct Emulator<B: CanBus> {
+    world: World,
+    buses: Vec<B>,
+    joints: Vec<JointDevice>,
+    fts: Vec<FtDevice>,
+    config: EmulatorConfig,
+    sync_seen: Vec<bool>,
+    started: bool,
+    counters: EmulatorCounters,
+    rng: SmallRng,
+    unit_normal: Normal<f64>,
+}
+
+fn node_id(raw: u8) -> Result<NodeId> {
+    NodeId::new(raw).map_err(|_| EmulatorError::UnknownNode { node: raw })
+}
+
+fn ft_value(v: &ObjectValue) -> Value {
+    match *v {
+        ObjectValue::U8(x) => Value::U8(x),
+        ObjectValue::U16(x) => Value::U16(x),
+        ObjectValue::U32(x) => Value::U32(x),
+        ObjectValue::I16(x) => Value::I16(x),
+        ObjectValue::Real32(x) => Value::F32(x),
+        ObjectValue::Str(s) => Value::Str(s.to_string()),
+    }
+}
+
+fn ft_access(a: ft_sensor::device::Access) -> Access {
+    match a {
+        ft_sensor::device::Access::Ro => Access::Ro,
+        ft_sensor::device::Access::Wo => Access::Wo,
+        ft_sensor::device::Access::Rw => Access::Rw,
+        ft_sensor::device::Access::Const => Access::Const,
+    }
+}
+
+impl<B: CanBus> Emulator<B> {
+    /// Puts CANopen devices on `buses` (index = bus number of the topology) in front of `world`.
+    /// The devices boot (boot-up message) on the first [`poll`](Self::poll).
+    pub fn new(buses: Vec<B>, world: World, config: EmulatorConfig) -> Result<Self> {
+        config.topology.validate()?;
+        if buses.len() != config.topology.bus_count {
+            return Err(EmulatorError::UnknownBus {
+                bus: buses.len(),
+                count: config.topology.bus_count,
+            });
+        }
+        let dev_cfg = |name: String| DeviceConfig {
+            heartbeat_ms: config.heartbeat_ms,
+            name,
+            identity: [0x0000_0C1A, 0x0000_0402, 1, 0],
+            ..DeviceConfig::default()
+        };
+        let mut joints = Vec::with_capacity(NJ);
+        for j in 0..NJ {
+            let p = *config.topology.joint(j).ok_or(EmulatorError::JointIndex {
+                index: j,
+                count: NJ,
+            })?;
+            let d = world.drive(j)?;
+            let name = world.model().joint_names()[j].clone();
+            let units = JointUnits {
+                counts_per_rev: config.counts_per_rev,
+                gear_ratio: d.gear_ratio,
+                direction: config.direction[j],
+                offset_rad: config.offset_rad[j],
+                rated_current_ma: (d.rated_current * 1000.0).round().max(1.0) as u32,
+                torque_constant: d.torque_constant,
+                efficiency: d.efficiency,
+            };
+            units.validate(&name).map_err(|e| EmulatorError::Can {
+                bus: p.bus,
+                message: e.to_string(),
+            })?;
+            let dev = DriveDevice::new(
+                node_id(p.node)?,
+                dev_cfg(format!("emulated drive {name}")),
+                units.rated_current_ma,
+            );
+            joints.push(JointDevice {
+                dev,
+                joint: j,
+                bus: p.bus,
+                units,
+                fault_state: 0,
+            });
+        }
+        let mut fts = Vec::with_capacity(2);
+        for side in 0..2 {
+            let p = *config
+                .topology
+                .force_torque(side)
+                .ok_or(EmulatorError::UnknownNode { node: 0 })?;
+            let node = node_id(p.node)?;
+            let mut dev = Device::new(
+                node,
+                DeviceConfig {
+                    device_type: ft_sensor::profile::DEVICE_TYPE_VALUE,
+                    ..dev_cfg(ft_sensor::profile::DEVICE_NAME.to_string())
+                },
+            );
+            for e in object_dictionary(node, &config.ft_calibration) {
+                dev.od_mut().insert(
+                    e.addr.index,
+                    e.addr.sub,
+                    Entry {
+                        value: ft_value(&e.value),
+                        access: ft_access(e.access),
+                        pdo_mappable: e.pdo_mappable,
+                        range: None,
+                    },
+                );
+            }
+            dev.mark_defaults();
+            let sensor = SensorDevice::new(node, config.ft_calibration.clone());
+            fts.push(FtDevice {
+                dev,
+                sensor,
+                side,
+                bus: p.bus,
+            });
+        }
+        let nb = buses.len();
+        Ok(Self {
+            world,
+            buses,
+            joints,
+            fts,
+            sync_seen: vec![false; nb],
+            started: false,
+            counters: EmulatorCounters::default(),
+            rng: SmallRng::seed_from_u64(config.seed),
+            unit_normal: Normal::new(0.0, 1.0).map_err(|_| EmulatorError::InvalidParameter {
+                name: "noise".into(),
+                value: 1.0,
+                reason: "normal distribution",
+            })?,
+            config,
+        })
+    }
+
+    /// The physics.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// The physics, for scenario hooks (box wrench, loads, link forces, support removal, drive parameters).
+    pub fn world_mut(&mut self) -> &mut World {
+        &mut self.world
+    }
+
+    /// Ground truth of the last cycle.
+    pub fn truth(&self) -> &GroundTruth {
+        self.world.truth()
+    }
+
+    /// Counters.
+    pub fn counters(&self) -> EmulatorCounters {
+        self.counters
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EmulatorConfig {
+        &self.config
+    }
+
+    /// Adds a fault to the schedule.
+    pub fn add_fault(&mut self, f: Fault) {
+        self.config.faults.push(f);
+    }
+
+    /// The drive device of joint `j` (statusword, OD, NMT state).
+    pub fn drive(&self, j: usize) -> Option<&DriveDevice> {
+        self.joints.get(j).map(|d| &d.dev)
+    }
+
+    /// The CANopen device of F/T sensor `s`.
+    pub fn ft_device(&self, s: usize) -> Option<&Device> {
+        self.fts.get(s).map(|d| &d.dev)
+    }
+
+    /// The F/T sensor electronics model of sensor `s`.
+    pub fn ft_sensor(&self, s: usize) -> Option<&SensorDevice> {
+        self.fts.get(s).map(|d| &d.sensor)
+    }
+
+    /// Unit conversion of joint `j` as the emulated drive applies it.
+    pub fn joint_units(&self, j: usize) -> Option<&JointUnits> {
+        self.joints.get(j).map(|d| &d.units)
+    }
+
+    /// Gives the buses back.
+    pub fn into_parts(self) -> (World, Vec<B>) {
+        (self.world, self.buses)
+    }
+
+    /// Processes everything pending on every bus without blocking: received frames go to the devices,
+    /// complete SYNC rounds step the physics (possibly several), heartbeats are produced for `now`, and
+    /// queued frames are sent. Returns the number of SYNC rounds completed.
+    pub fn poll(&mut self, now: Instant) -> usize {
+        if !self.started {
+            for j in self.joints.iter_mut() {
+                j.dev.start(now);
+            }
+            for f in self.fts.iter_mut() {
+                f.dev.start(now);
+            }
+            self.started = true;
+        }
+        let mut rounds = 0;
+        loop {
+            for b in 0..self.buses.len() {
+                self.read_bus(b, now);
+            }
+            if !self.round_ready() {
+                break;
+            }
+            self.round();
+            rounds += 1;
+            self.flush();
+        }
+        for j in self.joints.iter_mut() {
+            j.dev.poll(now);
+        }
+        for f in self.fts.iter_mut() {
+            f.dev.poll(now);
+        }
+        self.flush();
+        rounds
+    }
+
+    fn bus_active(&self, b: usize) -> bool {
+        self.joints
+            .iter()
+            .any(|j| j.bus == b && j.dev.device().nmt_state() == NmtState::Operational)
+            || self
+                .fts
+                .iter()
+                .any(|f| f.bus == b && f.dev.nmt_state() == NmtState::Operational)
+    }
+
+    fn round_ready(&self) -> bool {
+        let mut any = false;
+        for b in 0..self.buses.len() {
+            if self.sync_seen[b] {
+                any = true;
+            } else if self.bus_active(b) {
+                return false;
+            }
+        }
+        any
+    }
+
+    fn time(&self) -> f64 {
+        self.world.time()
+    }
+
+    /// Applies a drop/corrupt fault of bus `b` to a frame; `None` = dropped.
+    fn frame_faults(&mut self, b: usize, f: Frame) -> Option<Frame> {
+        let t = self.time();
+        let mut f = f;
+        for i in 0..self.config.faults.len() {
+            let fault = self.config.faults[i];
+            if !fault.active(t) {
+                continue;
+            }
+            match fault {
+                Fault::DropFrames {
+                    bus, probability, ..
+                } if bus == b && self.rng.r#gen::<f64>() < probability => {
+                    self.counters.dropped += 1;
+                    return None;
+                }
+                Fault::CorruptFrames {
+                    bus, probability, ..
+                } if bus == b && self.rng.r#gen::<f64>() < probability => {
+                    self.counters.corrupted += 1;
+                    let mut data = [0u8; 8];
+                    let n = f.dlc();
+                    data[..n].copy_from_slice(f.data());
+                    let (data, len) = if n == 0 {
+                        (data, 1)
+                    } else {
+                        let byte = self.rng.gen_range(0..n);
+                        data[byte] ^= 1 << self.rng.gen_range(0..8);
+                        (data, n)
+                    };
+                    f = Frame::from_parts(f.id(), data, len).unwrap_or(f);
+                }
+                _ => {}
+            }
+        }
+        Some(f)
+    }
+
+    fn read_bus(&mut self, b: usize, now: Instant) {
+        while !self.sync_seen[b] {
+            let rx = match self.buses[b].try_recv() {
+                Ok(Some(rx)) => rx,
+                Ok(None) => return,
+                Err(_) => {
+                    self.counters.recv_errors += 1;
+                    return;
+                }
+            };
+            let frame = match rx {
+                Received::Frame(f) => f,
+                Received::Event(_) => {
+                    self.counters.bus_events += 1;
+                    continue;
+                }
+            };
+            let Some(frame) = self.frame_faults(b, frame) else {
+                continue;
+            };
+            let mut sync = false;
+            for j in self.joints.iter_mut().filter(|j| j.bus == b) {
+                if j.dev.on_frame(&frame, now) == Some(DeviceEvent::Sync) {
+                    sync = true;
+                }
+            }
+            for f in self.fts.iter_mut().filter(|f| f.bus == b) {
+                match f.dev.on_frame(&frame, now) {
+                    Some(DeviceEvent::Sync) => sync = true,
+                    Some(DeviceEvent::Written { index, sub }) => ft_written(f, index, sub),
+                    _ => {}
+                }
+            }
+            if frame.id().raw() == SYNC_ID && sync {
+                self.sync_seen[b] = true;
+            }
+        }
+    }
+
+    /// One SYNC round: step, sample and send, activate the new targets.
+    fn round(&mut self) {
+        self.apply_device_faults();
+        self.world.step_cycle();
+        let t = self.time();
+        let truth_q = self.world.truth().q;
+        let truth_qd = self.world.truth().qd;
+        let truth_current = self.world.truth().current;
+        for j in self.joints.iter_mut() {
+            let i = j.joint;
+            let name = "";
+            if let Ok(c) = j.units.rad_to_counts(name, truth_q[i]) {
+                j.dev.set_position_actual(c);
+            }
+            let cpr =
+                f64::from(j.units.counts_per_rev) * j.units.gear_ratio / std::f64::consts::TAU;
+            let v = (f64::from(j.units.direction) * truth_qd[i] * cpr).round();
+            j.dev
+                .set_velocity_actual(v.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32);
+            // 0x6078: per mille of the rated current the master configured in 0x6075, drive direction
+            let rated_ma = f64::from(j.dev.rated_current_ma().max(1));
+            let sigma = self
+                .world
+                .drive(i)
+                .map(|d| d.current_noise_permille)
+                .unwrap_or(0.0);
+            let amps = f64::from(j.units.direction) * truth_current[i];
+            let pm =
+                (amps * 1e6 / rated_ma + sigma * self.unit_normal.sample(&mut self.rng)).round();
+            let pm = if pm.is_nan() {
+                0.0
+            } else {
+                pm.clamp(f64::from(i16::MIN), f64::from(i16::MAX))
+            };
+            j.dev.set_current_actual(pm as i16);
+            j.dev.process_sync();
+        }
+        for k in 0..self.fts.len() {
+            let side = self.fts[k].side;
+            if self.fts[k].dev.nmt_state() != NmtState::Operational {
+                continue;
+            }
+            let mut w = self.world.measured_wrench(side);
+            let mut frozen = false;
+            for f in &self.config.faults {
+                match *f {
+                    Fault::FtSaturate { sensor, force, .. } if sensor == side && f.active(t) => {
+                        w[5] += force
+                    }
+                    Fault::FtStale { sensor, .. } if sensor == side && f.active(t) => frozen = true,
+                    _ => {}
+                }
+            }
+            let ft = &mut self.fts[k];
+            ft.sensor.set_frozen(frozen);
+            match ft.sensor.sample(&w) {
+                Ok(frames) => {
+                    write_ft_sample(&mut ft.dev, &frames.tpdo1.1, &frames.tpdo2.1);
+                    ft.dev.process_sync();
+                }
+                Err(_) => self.counters.ft_encode_errors += 1,
+            }
+        }
+        // targets and modes for the next cycle
+        self.world.begin_targets();
+        for j in &self.joints {
+            let mode = if j.dev.operation_enabled() {
+                JointMode::Servo
+            } else {
+                JointMode::Brake
+            };
+            let _ = self.world.set_joint_mode(j.joint, mode);
+            if mode == JointMode::Servo {
+                let q = j.units.counts_to_rad(j.dev.target_position());
+                self.world.set_target(j.joint, q);
+            }
+        }
+        for s in self.sync_seen.iter_mut() {
+            *s = false;
+        }
+        self.counters.rounds += 1;
+    }
+
+    fn apply_device_faults(&mut self) {
+        let t = self.time();
+        for f in &self.config.faults {
+            if let Fault::DriveFault {
+                node,
+                code,
+                at,
+                clears,
+            } = *f
+            {
+                for j in self
+                    .joints
+                    .iter_mut()
+                    .filter(|j| j.dev.device().node().raw() == node)
+                {
+                    if j.fault_state == 0 && t >= at {
+                        j.dev.raise_fault(code, [0; 5]);
+                        j.fault_state = 1;
+                    }
+                    if j.fault_state == 1 && t >= clears {
+                        j.dev.clear_fault();
+                        j.fault_state = 2;
+                    }
+                }
+            }
+        }
+    }
+
+    fn heartbeat_suppressed(&self, id: CanId) -> bool {
+        let raw = id.raw();
+        if !(0x701..=0x77F).contains(&raw) {
+            return false;
+        }
+        let node = (raw - 0x700) as u8;
+        let t = self.time();
+        self.config
+            .faults
+            .iter()
+            .any(|f| matches!(*f, Fault::HeartbeatStop { node: n, .. } if n == node && f.active(t)))
+    }
+
+    fn flush(&mut self) {
+        for k in 0..self.joints.len() {
+            while let Some(f) = self.joints[k].dev.poll_transmit() {
+                let b = self.joints[k].bus;
+                self.send(b, f);
+            }
+        }
+        for k in 0..self.fts.len() {
+            while let Some(f) = self.fts[k].dev.poll_transmit() {
+                let b = self.fts[k].bus;
+                self.send(b, f);
+            }
+        }
+    }
+
+    fn send(&mut self, b: usize, f: Frame) {
+        if self.heartbeat_suppressed(f.id()) {
+            self.counters.heartbeats_suppressed += 1;
+            return;
+        }
+        let Some(f) = self.frame_faults(b, f) else {
+            return;
+        };
+        if self.buses[b].send(&f).is_err() {
+            self.counters.send_errors += 1;
+        }
+    }
+}
+
+/// Forwards SDO writes of the tare objects to the sensor model.
+fn ft_written(f: &mut FtDevice, index: u16, _sub: u8) {
+    if index == OD_BIAS_COMMAND {
+        if let Some(v) = f.dev.od().get_u8(OD_BIAS_COMMAND, 0) {
+            let _ = f.sensor.write_bias_command(v);
+        }
+    } else if index == OD_TARE_SAMPLES
+        && let Some(n) = f.dev.od().get_u16(OD_TARE_SAMPLES, 0)
+    {
+        let _ = f.sensor.write_tare_samples(n);
+    }
+}
+
+/// Puts one sample (the profile's two payloads) into the dictionary objects the TPDOs map:
+/// 0x2010:1..6 counts Fx..Mz, 0x2011 counter, 0x2012:1 state byte, 0x2012:2 fault byte.
+fn write_ft_sample(dev: &mut Device, p1: &[u8; 8], p2: &[u8; 8]) {
+    let od = dev.od_mut();
+    for k in 0..3 {
+        let f = i16::from_le_bytes([p1[2 * k], p1[2 * k + 1]]);
+        let m = i16::from_le_bytes([p2[2 * k], p2[2 * k + 1]]);
+        let _ = od.set(OD_CHANNEL_COUNTS, k as u8 + 1, Value::I16(f));
+        let _ = od.set(OD_CHANNEL_COUNTS, k as u8 + 4, Value::I16(m));
+    }
+    let _ = od.set(OD_SAMPLE_COUNTER, 0, Value::U8(p1[6]));
+    let _ = od.set(OD_STATUS, 1, Value::U8(p1[7]));
+    let _ = od.set(OD_STATUS, 2, Value::U8(p2[7]));
+}
+
+/// A running emulator thread: stop it to get the emulator back.
+#[derive(Debug)]
+pub struct EmulatorThread<B: CanBus + Send + 'static> {
+    handle: Option<JoinHandle<Emulator<B>>>,
+    stop: Arc<AtomicBool>,
+    truth: Arc<Mutex<GroundTruth>>,
+}
+
+impl<B: CanBus + Send + 'static> EmulatorThread<B> {
+    /// The ground truth of the latest completed cycle.
+    pub fn truth(&self) -> Option<GroundTruth> {
+        self.truth.lock().ok().map(|t| t.clone())
+    }
+
+    /// Stops the thread and returns the emulator (`None` if the thread panicked).
+    pub fn stop(mut self) -> Option<Emulator<B>> {
+        self.stop.store(true, Ordering::SeqCst);
+        self.handle.take().and_then(|h| h.join().ok())
+    }
+}
+
+impl<B: CanBus + Send + 'static> Drop for EmulatorThread<B> {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+impl<B: CanBus + Send + 'static> Emulator<B> {
+    /// Runs [`poll`](Self::poll) in a thread of its own with time from `clock`, idling `idle` between
+    /// polls that found nothing to do.
+    pub fn spawn(mut self, clock: Arc<dyn Clock>, idle: Duration) -> EmulatorThread<B> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let truth = Arc::new(Mutex::new(self.world.truth().clone()));
+        let (s, t) = (stop.clone(), truth.clone());
+        let handle = std::thread::spawn(move || {
+            while !s.load(Ordering::SeqCst) {
+                let rounds = self.poll(clock.now());
+                if rounds > 0 {
+                    if let Ok(mut g) = t.lock() {
+                        g.clone_from(self.world.truth());
+                    }
+                } else {
+                    std::thread::sleep(idle);
+                }
+            }
+            self
+        });
+        EmulatorThread {
+            handle: Some(handle),
+            stop,
+            truth,
+        }
+    }
+}
