@@ -34,6 +34,13 @@ impl ToolLoad {
         com: Vector3::new(0.0, 0.0, 0.0),
     };
 
+    /// A validated tool load (as `control::model`'s `tool_inertial` returns mass and COM).
+    pub fn new(mass: f64, com: Vector3<f64>) -> Result<Self> {
+        let t = ToolLoad { mass, com };
+        t.validate()?;
+        Ok(t)
+    }
+
     /// Checks mass ≥ 0 and every value finite; errors name the key.
     pub fn validate(&self) -> Result<()> {
         if !(self.mass.is_finite() && self.mass >= 0.0) {

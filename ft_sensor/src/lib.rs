@@ -16,6 +16,8 @@
 //! - [`setup`]: the master's SDO start-up sequence (check identity, map the TPDOs, read scales and
 //!   calibration).
 
+#![deny(missing_docs)]
+
 pub mod calibration;
 pub mod canopen;
 pub mod compensation;

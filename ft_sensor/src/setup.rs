@@ -6,8 +6,10 @@
 //! 2. write the producer heartbeat time 0x1017;
 //! 3. remap TPDO1 and TPDO2 to the profile (COB-ID invalid, count 0, entries, count, transmission
 //!    type 1, COB-ID valid — `can_protocol`'s `PdoConfig::setup_sequence`);
-//! 4. read the mapping back (0x1A00/0x1A01:00..05) and compare;
-//! 5. read counts-per-N 0x2000, counts-per-N·m 0x2001 and the 36 calibration entries 0x2002.
+//! 4. clear any device bias (0x2020 = 2): one set before the master came up holds the tool weight
+//!    at an orientation the driver never saw, so it could not be compensated;
+//! 5. read the mapping back (0x1A00/0x1A01:00..05) and compare;
+//! 6. read counts-per-N 0x2000, counts-per-N·m 0x2001 and the 36 calibration entries 0x2002.
 //!
 //! [`setup_ops`] gives the operations for `can_protocol`'s non-blocking `SdoSequence`;
 //! [`calibration_from_reads`] turns the sequence's reads into a validated [`Calibration`];
@@ -47,6 +49,9 @@ pub fn setup_ops(sensor: SensorId, heartbeat_ms: u16) -> Vec<SdoOp> {
     for cfg in tpdo_configs(sensor) {
         ops.extend(cfg.setup_sequence());
     }
+    // A bias the device holds from before (tared at an orientation the master never saw) would
+    // leave an unknown tool weight in every reading: start from a cleared device bias.
+    ops.push(device_clear_bias_op());
     for map in [OD_TPDO1_MAP, OD_TPDO2_MAP] {
         for sub in 0..=5 {
             ops.push(SdoOp::Read { index: map, sub });
@@ -190,6 +195,7 @@ mod tests {
         assert!(writes.contains(&(0x1A01, 5, TPDO2_MAPPING[4].to_le_bytes().to_vec())));
         assert!(writes.contains(&(0x1800, 2, vec![1])));
         assert!(writes.contains(&(0x1017, 0, 100u16.to_le_bytes().to_vec())));
+        assert!(writes.contains(&(0x2020, 0, vec![BIAS_CMD_CLEAR])));
         let reads = ops
             .iter()
             .filter(|o| matches!(o, SdoOp::Read { index: 0x2002, .. }))

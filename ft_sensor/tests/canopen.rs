@@ -256,3 +256,20 @@ fn a_device_fault_raises_its_emcy_and_a_fault_condition() {
         vec![EMCY_TEMPERATURE]
     );
 }
+
+#[test]
+fn setup_clears_a_device_bias_left_from_before_the_master_started() {
+    let mut rig = Rig::new();
+    let m = rig.sensor.model_mut();
+    m.write_tare_samples(2).expect("in range");
+    m.write_bias_command(ft_sensor::profile::BIAS_CMD_TARE)
+        .expect("tare");
+    for _ in 0..3 {
+        rig.sensor
+            .sync(&Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, -1.47))
+            .expect("finite");
+    }
+    assert!(rig.sensor.model().bias_active());
+    rig.run_sdo(setup_ops(left(), 0)).expect("set-up");
+    assert!(!rig.sensor.model().bias_active());
+}
