@@ -738,6 +738,7 @@ impl Controller {
             self.fault_count = 0;
         }
         d.squeeze_target = self.ramp;
+        self.out.ready = true;
         self.out.q_target = q_new;
         self.out.qd_cmd = (q_new - q_prev_target) / self.period;
         self.out.phase = self.phase;

@@ -248,6 +248,9 @@ impl Default for Diagnostics {
 /// One cycle's result.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Output {
+    /// False until the first cycle with a usable q: until then `q_target` is meaningless and must
+    /// not be sent to the drives.
+    pub ready: bool,
     /// Joint position targets for the drives, rad. Always within the URDF limits.
     pub q_target: JointVec,
     /// Commanded joint velocity (q_target − previous target) / Δt, rad/s.

@@ -370,3 +370,112 @@ fn garbage_measurements_never_panic_and_targets_stay_within_limits_and_rates() {
         rig.q = out.q_target;
     }
 }
+
+/// The robot with the upper limit of `left_j3` moved to `upper` (a joint the arm compliance will push
+/// into).
+fn model_with_left_j3_upper(upper: f64) -> control::model::DualArmModel {
+    let xml = std::fs::read_to_string(common::URDF).unwrap();
+    let at = xml.find("<joint name=\"left_j3\"").unwrap();
+    let lim = at + xml[at..].find("upper=\"2.9\"").unwrap();
+    let edited = format!(
+        "{}upper=\"{upper}\"{}",
+        &xml[..lim],
+        &xml[lim + "upper=\"2.9\"".len()..]
+    );
+    control::model::DualArmModel::dual_arm_from_urdf_str(&edited).unwrap()
+}
+
+#[test]
+fn joint_limits_hold_against_arm_compliance_and_hqp_keeps_the_clamp_where_null_space_projection_cannot()
+ {
+    let mut pad_drift = [0.0; 2];
+    for (k, redundancy) in [Redundancy::Hqp, Redundancy::NullSpace]
+        .into_iter()
+        .enumerate()
+    {
+        let mut cfg = constant_cfg();
+        cfg.hqp.redundancy = redundancy;
+        let mut rig = Rig::new(cfg.clone(), 0.01);
+        let upper = rig.q[2] + 0.04;
+        rig.ctl = control::Controller::new(model_with_left_j3_upper(upper), cfg.clone()).unwrap();
+        clamp(&mut rig);
+        rig.run_until(200, |_| false);
+        let pads0 = rig.pad_poses();
+        // Push the left upper arm's twist joint towards its (now close) upper limit.
+        rig.tau_dist[2] = 8.0;
+        let mut flags = Flags::empty();
+        let mut max_q3 = f64::NEG_INFINITY;
+        for _ in 0..2000 {
+            let out = rig.step();
+            flags.insert(out.flags);
+            max_q3 = max_q3.max(out.q_target[2]);
+            assert!(
+                out.q_target[2] <= upper + 1e-12,
+                "{redundancy:?}: target {} beyond the limit {upper}",
+                out.q_target[2]
+            );
+        }
+        let pads1 = rig.pad_poses();
+        pad_drift[k] = (0..2)
+            .map(|i| (pads1[i].translation.vector - pads0[i].translation.vector).norm())
+            .fold(0.0, f64::max);
+        match redundancy {
+            Redundancy::Hqp => {
+                // The HQP stops the joint at the margin and keeps the pads in place.
+                assert!(
+                    max_q3 <= upper - cfg.hqp.position_margin + 1e-9,
+                    "stopped at the margin: {max_q3}"
+                );
+                assert!(
+                    max_q3 > upper - cfg.hqp.position_margin - 0.01,
+                    "the compliance reached the bound: {max_q3}"
+                );
+                assert!(
+                    !flags.intersects(Flags::VELOCITY_CLIPPED | Flags::LIMIT_CLAMP),
+                    "{flags:?}"
+                );
+                assert!(pad_drift[k] < 1e-3, "pads moved {}", pad_drift[k]);
+            }
+            _ => {
+                // The projection ignores the bound: it is saturated, and the saturation breaks the clamp task.
+                assert!(flags.contains(Flags::VELOCITY_CLIPPED), "{flags:?}");
+            }
+        }
+    }
+    assert!(
+        pad_drift[1] > 3.0 * pad_drift[0].max(1e-4),
+        "null-space baseline drifts more: {pad_drift:?}"
+    );
+}
+
+#[test]
+fn optimized_squeeze_follows_added_load_while_constant_mode_stays_at_12_n() {
+    let cfg = ControllerConfig::default();
+    let mut rig = Rig::new(cfg.clone(), 0.01);
+    rig.weight_kg = 0.4;
+    clamp(&mut rig);
+    rig.run_until(1000, |_| false);
+    let light = rig.ctl.output().diag.squeeze_force;
+    // +800 g (Fig. 5): the optimum rises with the measured weight, the loop follows.
+    rig.weight_kg = 1.2;
+    rig.run_until(1500, |_| false);
+    let heavy = rig.ctl.output().diag.squeeze_force;
+    let expect = 1.2 * 9.81 / (2.0 * cfg.contact.mu[0]) + cfg.internal_force.optimal_margin;
+    assert!(heavy > light + 20.0, "{light} → {heavy}");
+    assert!(
+        (heavy - expect).abs() < 0.03 * expect,
+        "{heavy} vs {expect}"
+    );
+    // The paper's constant-force comparison: 12 N whatever the load.
+    rig.ctl
+        .command(Command::SetForceMode(ForceMode::Constant))
+        .unwrap();
+    rig.run_until(2000, |_| false);
+    let out = rig.ctl.output();
+    assert!(
+        (out.diag.squeeze_force - 12.0).abs() < 0.3,
+        "{}",
+        out.diag.squeeze_force
+    );
+    assert_eq!(out.diag.force_mode, ForceMode::Constant);
+}
