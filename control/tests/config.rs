@@ -24,9 +24,16 @@ fn defaults_validate_and_carry_the_papers_numbers() {
     assert!((0.02..=0.03).contains(&d));
 }
 
+/// An edit of the defaults, the key it breaks and the value the error must quote.
+type Case = (
+    Box<dyn Fn(&mut ControllerConfig)>,
+    &'static str,
+    &'static str,
+);
+
 #[test]
 fn invalid_values_are_reported_with_their_key_and_value() {
-    let cases: Vec<(Box<dyn Fn(&mut ControllerConfig)>, &str, &str)> = vec![
+    let cases: Vec<Case> = vec![
         (
             Box::new(|c| c.contact.mu[1] = -0.1),
             "contact.mu[1]",
