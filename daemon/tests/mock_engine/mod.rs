@@ -8,9 +8,10 @@ use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use clampd::config::LiveGains;
+use clampd::logging::FrameTap;
 use clampd::rt::{
-    Command, CommandError, CycleOutcome, Cyclic, EngineState, Event, NmtState, NodeHealth,
-    NodeSlot, ObjectPose, StatusSnapshot,
+    BusIndex, Command, CommandError, CycleOutcome, Cyclic, EngineState, Event, NmtState,
+    NodeHealth, NodeSlot, ObjectPose, StatusSnapshot,
 };
 
 /// What the test can observe and steer while the engine runs on the RT thread.
@@ -65,6 +66,8 @@ pub struct MockEngine {
     pub on_cycle: Option<fn()>,
     /// Called in `safe_stop`.
     pub on_stop: Option<fn()>,
+    /// Where to log bus frames: a SYNC on bus 0 per cycle.
+    pub tap: Option<FrameTap>,
 }
 
 impl MockEngine {
@@ -87,6 +90,7 @@ impl MockEngine {
                 work: Duration::from_micros(20),
                 on_cycle: None,
                 on_stop: None,
+                tap: None,
             },
             probe,
         )
@@ -116,6 +120,9 @@ impl Cyclic for MockEngine {
             std::thread::sleep(Duration::from_millis(stall));
         }
         let mut out = CycleOutcome::default();
+        if let Some(tap) = &mut self.tap {
+            tap.record(BusIndex(0), 0x080, &[]);
+        }
         let slow_every = self.probe.slow_every.load(Ordering::Acquire);
         if slow_every > 0 && n.is_multiple_of(slow_every) {
             spin(Duration::from_micros(
