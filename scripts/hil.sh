@@ -364,6 +364,12 @@ run_qemu() {
             die "guest exit status disagrees: result file $file_status, isa-debug-exit $port_status"
         fi
         status=$port_status
+        case "$status" in
+            120) die "the guest could not load a kernel module (serial log: $run/serial.log)" ;;
+            121) die "the guest's kernel command line lacks clampd.job= or clampd.results=" ;;
+            122) die "the guest could not mount the host root over 9p (serial log: $run/serial.log)" ;;
+            123) die "the guest could not mount the results export (serial log: $run/serial.log)" ;;
+        esac
         return 0
     fi
     if [ -n "$file_status" ]; then
