@@ -16,7 +16,7 @@
 # Environment:
 #   CLAMPD_HIL_MODE=auto|native|qemu   (default auto: native when the kernel has vcan)
 #   CLAMPD_HIL_TEST_TIMEOUT=300        seconds per test command
-#   CLAMPD_HIL_GUEST_TIMEOUT=840       seconds for the whole guest run (boot + all tests)
+#   CLAMPD_HIL_GUEST_TIMEOUT=600       seconds for the whole guest run (boot + all tests)
 #   CLAMPD_HIL_ACCEL=tcg               QEMU accelerator (KVM was seen hanging during boot here)
 #   CLAMPD_HIL_KERNEL=<version>        e.g. 6.1.0-58-amd64 (default: what linux-image-amd64 depends on)
 #   CLAMPD_HIL_MEM=1024 CLAMPD_HIL_SMP=2
@@ -31,7 +31,7 @@ hil=$target/hil
 hil_src=$repo/vcan_tests/hil
 mode=${CLAMPD_HIL_MODE:-auto}
 test_timeout=${CLAMPD_HIL_TEST_TIMEOUT:-300}
-guest_timeout=${CLAMPD_HIL_GUEST_TIMEOUT:-840}
+guest_timeout=${CLAMPD_HIL_GUEST_TIMEOUT:-600}
 accel=${CLAMPD_HIL_ACCEL:-tcg}
 mem=${CLAMPD_HIL_MEM:-1024}
 smp=${CLAMPD_HIL_SMP:-2}
@@ -310,7 +310,7 @@ build_initrd() {
 
 run_qemu() {
     ensure_tools qemu-system-x86_64 qemu-system-x86 cpio cpio ip iproute2 dpkg-deb dpkg \
-        apt-get apt
+        apt-get apt flock util-linux
     # A static busybox (ldd fails on a static executable): the initramfs has no libc.
     if ! command -v busybox >/dev/null 2>&1 || ldd "$(command -v busybox)" >/dev/null 2>&1; then
         if is_root; then
@@ -324,11 +324,15 @@ run_qemu() {
     fi
     local ver
     ver=$(kernel_version)
+    # Concurrent runs share the cache: one at a time fetches and builds.
+    exec 9>"$hil/.cache.lock"
+    flock 9
     fetch_kernel "$ver"
     build_initrd "$ver"
-    case "$repo$run" in *' '*) die "the repository path must not contain spaces (it goes on the kernel command line)" ;; esac
     local kernel firmware=()
     kernel=$(pvh_kernel "$ver")
+    flock -u 9
+    case "$repo$run" in *' '*) die "the repository path must not contain spaces (it goes on the kernel command line)" ;; esac
     [ -n "$kernel" ] || kernel=$hil/kernel-$ver/vmlinuz
     # qboot (shipped with Debian's QEMU) starts in a fraction of SeaBIOS's time.
     for rom in /usr/share/qemu/qboot.rom /usr/share/seabios/qboot.rom; do
