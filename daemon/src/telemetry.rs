@@ -1,2 +1,33 @@
 //! Telemetry: one format for the simulation and the daemon (schema with units), written at the full
 //! cycle rate by a non-real-time thread from a preallocated queue.
+//!
+//! - [`Schema`] / [`Column`]: the ordered, named, unit-carrying columns of a run. The first column is
+//!   always `t[s]`. [`Schema::clampd`] builds the column-name contract the engine fills.
+//! - [`Metadata`] / [`Event`]: file metadata (format version, source, scenario, cycle rate, start
+//!   time, timed events such as `load +0.8 kg` or the window `push box x`).
+//! - [`CsvWriter`]: writes the format to any `io::Write` (the simulation can use it directly).
+//! - [`Recorder`] / [`TelemetryProducer`]: the daemon's path. The real-time thread pushes rows into a
+//!   preallocated lock-free SPSC queue (`rtrb`): a bounded copy, no allocation, never blocks; a full
+//!   queue drops the row and counts it. A writer thread formats the rows into buffered, size-bounded,
+//!   rotating files. Recording starts and stops at run time.
+//! - [`read_path`] / [`Telemetry`]: reads a file back, columns by name, with typed errors naming the
+//!   file, line and column.
+//!
+//! The file format is described in `docs/telemetry.md`.
+
+mod error;
+mod format;
+mod reader;
+mod recorder;
+mod schema;
+
+pub use error::{ParseErrorKind, Result, TelemetryError};
+pub use format::{
+    CsvWriter, Event, EventLabel, FORMAT_MAGIC, FORMAT_VERSION, MAX_VALUE_CHARS, Metadata, Source,
+    format_utc, parse_utc, write_value,
+};
+pub use reader::{Telemetry, read, read_path};
+pub use recorder::{
+    PushOutcome, Recorder, RecorderConfig, RecorderStats, RecordingSummary, TelemetryProducer,
+};
+pub use schema::{Column, JOINT_NAMES, Schema, joint_column};

@@ -1,0 +1,438 @@
+//! Reading a telemetry file back: metadata, events and columns by name.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use super::error::{ParseErrorKind, Result, TelemetryError};
+use super::format::{
+    Event, FORMAT_MAGIC, FORMAT_VERSION, Metadata, Source, is_reserved_key, parse_utc,
+};
+use super::schema::{Column, Schema};
+
+/// One telemetry file, read back: metadata (with the header's and the inline events, sorted by
+/// start time), the schema, and the values column by column.
+#[derive(Debug, Clone)]
+pub struct Telemetry {
+    file: PathBuf,
+    metadata: Metadata,
+    part: u32,
+    schema: Schema,
+    data: Vec<Vec<f64>>,
+    dropped_rows: u64,
+    complete: bool,
+}
+
+impl Telemetry {
+    /// The file this was read from (or the name given to [`read`]).
+    pub fn file(&self) -> &Path {
+        &self.file
+    }
+
+    /// Metadata; `events` holds the header's events and those written inline, sorted by start.
+    pub fn metadata(&self) -> &Metadata {
+        &self.metadata
+    }
+
+    /// The events, sorted by start time.
+    pub fn events(&self) -> &[Event] {
+        &self.metadata.events
+    }
+
+    /// Rotation index of this file within its recording (0 for the first file).
+    pub fn part(&self) -> u32 {
+        self.part
+    }
+
+    /// The columns.
+    pub fn schema(&self) -> &Schema {
+        &self.schema
+    }
+
+    /// Number of data rows.
+    pub fn rows(&self) -> usize {
+        self.data.first().map_or(0, Vec::len)
+    }
+
+    /// A column by bare name (`squeeze`) or header (`squeeze[N]`).
+    pub fn column(&self, name: &str) -> Option<&[f64]> {
+        self.schema.index_of(name).map(|i| self.data[i].as_slice())
+    }
+
+    /// A column by name, or [`TelemetryError::MissingColumn`] naming the file and the column.
+    pub fn require(&self, name: &str) -> Result<&[f64]> {
+        self.column(name)
+            .ok_or_else(|| TelemetryError::MissingColumn {
+                file: self.file.clone(),
+                column: name.to_owned(),
+            })
+    }
+
+    /// The time column `t[s]` (always the first).
+    pub fn time(&self) -> &[f64] {
+        &self.data[0]
+    }
+
+    /// Rows the recorder dropped because its queue was full (sum of the `# dropped:` notes).
+    pub fn dropped_rows(&self) -> u64 {
+        self.dropped_rows
+    }
+
+    /// Whether the file ends with the writer's `# end:` line (a cleanly closed file; a file still
+    /// being written or cut at a row boundary by a crash has none).
+    pub fn is_complete(&self) -> bool {
+        self.complete
+    }
+}
+
+/// Reads the telemetry file at `path`.
+pub fn read_path(path: impl AsRef<Path>) -> Result<Telemetry> {
+    let path = path.as_ref();
+    let file = std::fs::File::open(path).map_err(|source| TelemetryError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    read(file, path)
+}
+
+/// Reads telemetry from `input`; `name` names the source in errors.
+pub fn read(mut input: impl Read, name: impl Into<PathBuf>) -> Result<Telemetry> {
+    let file = name.into();
+    let mut bytes = Vec::new();
+    input
+        .read_to_end(&mut bytes)
+        .map_err(|source| TelemetryError::Io {
+            path: file.clone(),
+            source,
+        })?;
+    let text = match String::from_utf8(bytes) {
+        Ok(t) => t,
+        Err(e) => {
+            let at = e.utf8_error().valid_up_to();
+            let line = e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() + 1;
+            return Err(TelemetryError::Parse {
+                file,
+                line,
+                column: 1,
+                kind: ParseErrorKind::NotUtf8,
+            });
+        }
+    };
+    Parser::new(file).parse(&text)
+}
+
+#[derive(Default)]
+struct Pending {
+    version_seen: bool,
+    source: Option<Source>,
+    scenario: Option<String>,
+    cycle_rate_hz: Option<f64>,
+    start_time: Option<std::time::SystemTime>,
+    part: u32,
+    columns: Option<usize>,
+    events: Vec<Event>,
+    extra: Vec<(String, String)>,
+}
+
+struct Parser {
+    file: PathBuf,
+}
+
+impl Parser {
+    fn new(file: PathBuf) -> Self {
+        Self { file }
+    }
+
+    fn err(&self, line: usize, column: usize, kind: ParseErrorKind) -> TelemetryError {
+        TelemetryError::Parse {
+            file: self.file.clone(),
+            line,
+            column,
+            kind,
+        }
+    }
+
+    fn bad_meta(
+        &self,
+        line: usize,
+        key: &str,
+        value: &str,
+        reason: impl Into<String>,
+    ) -> TelemetryError {
+        self.err(
+            line,
+            1,
+            ParseErrorKind::BadMetadata {
+                key: key.to_owned(),
+                value: value.chars().take(80).collect(),
+                reason: reason.into(),
+            },
+        )
+    }
+
+    fn parse(self, text: &str) -> Result<Telemetry> {
+        let terminated = text.ends_with('\n');
+        let mut lines: Vec<&str> = text.split('\n').collect();
+        if terminated {
+            lines.pop();
+        }
+        let n_lines = lines.len();
+        let first = lines.first().map_or("", |l| l.trim_end_matches('\r'));
+        if first != format!("# format: {FORMAT_MAGIC}") {
+            return Err(self.err(
+                1,
+                1,
+                ParseErrorKind::NotTelemetry {
+                    found: first.chars().take(80).collect(),
+                },
+            ));
+        }
+        let truncated_at = |i: usize| !terminated && i + 1 == n_lines;
+
+        let mut meta = Pending::default();
+        let mut header: Option<(Schema, usize)> = None;
+        let mut data: Vec<Vec<f64>> = Vec::new();
+        let mut rows: u64 = 0;
+        let mut dropped: u64 = 0;
+        let mut complete = false;
+
+        for (i, raw) in lines.iter().enumerate().skip(1) {
+            let lineno = i + 1;
+            if truncated_at(i) {
+                return Err(self.err(lineno, 1, ParseErrorKind::TruncatedLine));
+            }
+            let line = raw.trim_end_matches('\r');
+            if let Some(comment) = line.strip_prefix('#') {
+                let Some((key, value)) = comment.trim_start().split_once(':') else {
+                    continue; // a free comment
+                };
+                let value = value.trim();
+                match (header.is_some(), key) {
+                    (_, "event") => {
+                        let e = Event::parse(value)
+                            .map_err(|r| self.bad_meta(lineno, key, value, r))?;
+                        meta.events.push(e);
+                    }
+                    (true, "dropped") => {
+                        dropped += value
+                            .parse::<u64>()
+                            .map_err(|_| self.bad_meta(lineno, key, value, "not a count"))?;
+                    }
+                    (true, "end") => {
+                        let announced = parse_end(value).ok_or_else(|| {
+                            self.bad_meta(lineno, key, value, "expected `rows=N dropped=M`")
+                        })?;
+                        if announced != rows {
+                            return Err(self.err(
+                                lineno,
+                                1,
+                                ParseErrorKind::RowCountMismatch {
+                                    announced,
+                                    found: rows,
+                                },
+                            ));
+                        }
+                        complete = true;
+                    }
+                    (true, _) => {} // other notes after the header are ignored
+                    (false, _) => self.meta_line(&mut meta, lineno, key, value)?,
+                }
+                continue;
+            }
+            if line.is_empty() {
+                continue;
+            }
+            match &header {
+                None => {
+                    let schema = self.header_line(&meta, lineno, line)?;
+                    data = (0..schema.len())
+                        .map(|_| Vec::with_capacity(1024))
+                        .collect();
+                    let width = schema.len();
+                    header = Some((schema, width));
+                }
+                Some((schema, width)) => {
+                    let mut found = 0;
+                    for (j, field) in line.split(',').enumerate() {
+                        found = j + 1;
+                        if j >= *width {
+                            continue;
+                        }
+                        let v = field.trim().parse::<f64>().map_err(|_| {
+                            self.err(
+                                lineno,
+                                j + 1,
+                                ParseErrorKind::BadNumber {
+                                    text: field.chars().take(40).collect(),
+                                    column: schema.columns()[j].header(),
+                                },
+                            )
+                        })?;
+                        data[j].push(v);
+                    }
+                    if found != *width {
+                        return Err(self.err(
+                            lineno,
+                            found.min(*width) + 1,
+                            ParseErrorKind::FieldCount {
+                                expected: *width,
+                                found,
+                            },
+                        ));
+                    }
+                    rows += 1;
+                }
+            }
+        }
+        let Some((schema, _)) = header else {
+            return Err(self.err(n_lines.max(1), 1, ParseErrorKind::NoHeader));
+        };
+        let mut events = meta.events;
+        events.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        let metadata = Metadata {
+            // Checked present by `header_line`.
+            source: meta.source.unwrap_or(Source::Sim),
+            scenario: meta.scenario.unwrap_or_default(),
+            cycle_rate_hz: meta.cycle_rate_hz.unwrap_or(f64::NAN),
+            start_time: meta.start_time.unwrap_or(std::time::UNIX_EPOCH),
+            events,
+            extra: meta.extra,
+        };
+        Ok(Telemetry {
+            file: self.file,
+            metadata,
+            part: meta.part,
+            schema,
+            data,
+            dropped_rows: dropped,
+            complete,
+        })
+    }
+
+    fn meta_line(&self, meta: &mut Pending, line: usize, key: &str, value: &str) -> Result<()> {
+        match key {
+            "format" => return Err(self.bad_meta(line, key, value, "repeated `format` line")),
+            "format_version" => {
+                if value.parse::<u32>().ok() != Some(FORMAT_VERSION) {
+                    return Err(self.err(
+                        line,
+                        1,
+                        ParseErrorKind::UnsupportedVersion {
+                            found: value.chars().take(20).collect(),
+                            supported: FORMAT_VERSION,
+                        },
+                    ));
+                }
+                meta.version_seen = true;
+            }
+            "source" => {
+                meta.source =
+                    Some(value.parse().map_err(|_| {
+                        self.bad_meta(line, key, value, "expected `sim` or `robot`")
+                    })?)
+            }
+            "scenario" => meta.scenario = Some(value.to_owned()),
+            "cycle_rate_hz" => {
+                let hz = value
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite() && *v > 0.0)
+                    .ok_or_else(|| {
+                        self.bad_meta(line, key, value, "expected a positive rate in Hz")
+                    })?;
+                meta.cycle_rate_hz = Some(hz);
+            }
+            "start_time" => {
+                meta.start_time =
+                    Some(parse_utc(value).map_err(|r| self.bad_meta(line, key, value, r))?)
+            }
+            "part" => {
+                meta.part = value
+                    .parse()
+                    .map_err(|_| self.bad_meta(line, key, value, "expected a file index"))?
+            }
+            "columns" => {
+                meta.columns = Some(
+                    value
+                        .parse()
+                        .map_err(|_| self.bad_meta(line, key, value, "expected a column count"))?,
+                )
+            }
+            "dropped" | "end" => {
+                return Err(self.bad_meta(line, key, value, "only allowed after the header row"));
+            }
+            _ => {
+                debug_assert!(!is_reserved_key(key) || key == "event");
+                meta.extra.push((key.to_owned(), value.to_owned()));
+            }
+        }
+        Ok(())
+    }
+
+    fn header_line(&self, meta: &Pending, line: usize, text: &str) -> Result<Schema> {
+        let missing = |key| Err(self.err(line, 1, ParseErrorKind::MissingMetadata { key }));
+        if !meta.version_seen {
+            return missing("format_version");
+        }
+        if meta.source.is_none() {
+            return missing("source");
+        }
+        if meta.scenario.is_none() {
+            return missing("scenario");
+        }
+        if meta.cycle_rate_hz.is_none() {
+            return missing("cycle_rate_hz");
+        }
+        if meta.start_time.is_none() {
+            return missing("start_time");
+        }
+        let columns = text
+            .split(',')
+            .enumerate()
+            .map(|(j, cell)| {
+                Column::parse_header(cell.trim()).map_err(|kind| self.err(line, j + 1, kind))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        if let Some(expected) = meta.columns
+            && expected != columns.len()
+        {
+            return Err(self.err(
+                line,
+                1,
+                ParseErrorKind::ColumnCount {
+                    expected,
+                    found: columns.len(),
+                },
+            ));
+        }
+        let first_cell = text.split(',').next().unwrap_or("").to_owned();
+        Schema::new(columns).map_err(|e| {
+            let column = match &e {
+                TelemetryError::DuplicateColumn { second, .. } => *second,
+                _ => 1,
+            };
+            self.err(
+                line,
+                column,
+                ParseErrorKind::BadHeader {
+                    cell: first_cell.chars().take(80).collect(),
+                    reason: e.to_string(),
+                },
+            )
+        })
+    }
+}
+
+/// Parses `rows=N dropped=M`, returning N.
+fn parse_end(value: &str) -> Option<u64> {
+    let mut rows = None;
+    for part in value.split_whitespace() {
+        match part.split_once('=') {
+            Some(("rows", n)) => rows = Some(n.parse().ok()?),
+            Some(("dropped", n)) => {
+                n.parse::<u64>().ok()?;
+            }
+            _ => return None,
+        }
+    }
+    rows
+}
