@@ -639,6 +639,13 @@ impl World {
         kin + pot
     }
 
+    /// Kinetic energy of the arms ½ q̇ᵀ M(q) q̇ (J).
+    pub fn arm_kinetic_energy(&mut self) -> f64 {
+        self.model
+            .mass_matrix(&mut self.data, &self.q, &mut self.mass);
+        0.5 * self.qd.dot(&(self.mass * self.qd))
+    }
+
     /// Measured F/T wrench of sensor `s` (0 left, 1 right): the true reading plus bias (with drift) plus
     /// Gaussian noise, `[m; f]` sensor frame.
     pub fn measured_wrench(&mut self, s: usize) -> Vec6 {
