@@ -171,6 +171,9 @@ pub fn describe_event(e: &Event, nodes: &[NodeRef], buses: &[String]) -> String 
         Event::FtStale { node: n, cycles } => {
             format!("F/T sensor stale for {cycles} cycles: {}", node(n))
         }
+        Event::FtSaturated { node: n } => {
+            format!("F/T sensor saturated or non-finite: {}", node(n))
+        }
         Event::FtRestored { node: n } => format!("F/T sensor fresh again: {}", node(n)),
         Event::JointNearLimit {
             joint,

@@ -38,6 +38,13 @@ use std::time::{Duration, Instant};
 
 use crate::config::LiveGains;
 
+/// Puts the calling thread under normal scheduling (SCHED_OTHER). The service calls it first on
+/// its main thread: systemd starts the process under SCHED_FIFO (`CPUSchedulingPolicy=fifo`), and
+/// only the cyclic thread should stay real-time; threads spawned afterwards inherit SCHED_OTHER.
+pub fn use_normal_scheduling() -> std::io::Result<()> {
+    sys::set_normal()
+}
+
 /// Most nodes (joints + sensors) the per-node counters track.
 pub const MAX_NODES: usize = 32;
 
@@ -269,6 +276,11 @@ pub enum Event {
         /// Consecutive cycles without a fresh sample.
         cycles: u32,
     },
+    /// The F/T sensor reports saturation or delivers non-finite values: force control is blind.
+    FtSaturated {
+        /// The sensor's node.
+        node: NodeSlot,
+    },
     /// The F/T sensor delivers fresh samples again.
     FtRestored {
         /// The sensor's node.
@@ -347,6 +359,7 @@ impl Event {
             Event::Emergency { .. } => "emergency",
             Event::DriveFault { .. } => "drive_fault",
             Event::FtStale { .. } => "ft_stale",
+            Event::FtSaturated { .. } => "ft_saturated",
             Event::FtRestored { .. } => "ft_restored",
             Event::JointNearLimit { .. } => "joint_near_limit",
             Event::ContactLost { .. } => "contact_lost",
@@ -380,6 +393,7 @@ impl Event {
             | Event::Emergency { .. }
             | Event::DriveFault { .. }
             | Event::FtStale { .. }
+            | Event::FtSaturated { .. }
             | Event::ContactLost { .. }
             | Event::GraspInvalid
             | Event::SolverFailed { .. } => Severity::Fault,

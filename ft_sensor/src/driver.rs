@@ -233,6 +233,12 @@ impl FtDriver {
         }
     }
 
+    /// Whether both TPDOs of a sample have arrived since the last [`FtDriver::finish_cycle`] (the
+    /// master's "this cycle's PDOs are complete" check).
+    pub fn has_complete_sample(&self) -> bool {
+        self.pair.is_some()
+    }
+
     /// [`FtDriver::accept`] for a `can_protocol` frame.
     pub fn accept_frame(&mut self, frame: &can_protocol::Frame) -> bool {
         self.accept(frame.id().raw(), frame.data())

@@ -1,4 +1,975 @@
 //! The cyclic engine: brings the drives and sensors to operation (NMT, SDO set-up of mappings and
 //! mode, CiA 402 enable, sensor bias), then each cycle sends SYNC, gathers the PDOs until the
 //! cycle's deadline, runs the controller step and sends the targets. The same code runs on the robot
-//! (SocketCAN) and in the simulation (in-memory bus).
+//! (SocketCAN) and in the simulation (in-memory bus): only the [`Pump`] differs — on the robot it
+//! waits for the bus, in simulation it advances the emulated robot.
+//!
+//! Fault reactions (the README's table): every fault latches [`EngineState::Fault`], in which the
+//! engine stops stepping the controller and keeps sending the last targets, so a clamped object
+//! stays clamped by position; the grip is never opened on the engine's own initiative. `reset-fault`
+//! is accepted only once the cause is gone; the controller then resumes in Hold from the held target
+//! (no jump).
+
+mod faults;
+
+use std::time::Duration;
+
+use can_protocol::cia402::DriveEvent;
+use can_protocol::master::Master;
+use can_protocol::master::{BusMaster, DriveSpec, MasterConfig, MasterEvent, NodeSpec};
+use can_protocol::nmt::NodeEvent;
+use can_protocol::{BusEvent, CanBus, Frame, Instant, NodeId};
+use control::model::{Data, DualArmModel, FrameId};
+use control::{Controller, ControllerConfig, Flags, Measurements, Output, Phase};
+use ft_sensor::{Calibration, DriverConfig, FtDriver, Reading, SensorId, Side, ToolLoad};
+use nalgebra::{Isometry3, SVector, Vector3};
+
+use crate::config::{Arm, Config};
+use crate::rt::{
+    BusIndex, Command, CommandError, CycleOutcome, EngineState, Event, JointIndex, NodeSlot,
+    StatusSnapshot,
+};
+
+pub use faults::FaultPolicy;
+
+/// Joints of the dual-arm robot.
+pub const NJ: usize = 14;
+
+/// Lets time pass while the engine waits for the bus: on the robot it sleeps (the devices run by
+/// themselves), in simulation it advances the emulated robot in lockstep.
+pub trait Pump {
+    /// The current time.
+    fn now(&mut self) -> Instant;
+    /// Waits (or simulates) until `until` at the latest, returning early if frames may have
+    /// arrived; returns the time afterwards.
+    fn wait_until(&mut self, until: Instant) -> Instant;
+}
+
+/// Something went wrong building the engine or bringing the robot up.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// The robot model could not be used.
+    #[error("robot model: {0}")]
+    Model(#[from] control::model::ModelError),
+    /// The controller rejected its configuration.
+    #[error("controller: {0}")]
+    Controller(#[from] control::ControlError),
+    /// A CANopen error (bus, SDO, drive) during set-up.
+    #[error("CANopen: {0}")]
+    Protocol(#[from] can_protocol::Error),
+    /// An F/T sensor driver error.
+    #[error("F/T sensor: {0}")]
+    Ft(#[from] ft_sensor::Error),
+    /// A configuration inconsistency found while building the engine.
+    #[error("configuration: key `{key}` = {value}: {reason}")]
+    Config {
+        /// The key.
+        key: String,
+        /// The value.
+        value: String,
+        /// Why.
+        reason: &'static str,
+    },
+    /// Start-up did not finish in time.
+    #[error("start-up: {what} did not complete within {timeout:?}; not ready: {pending}")]
+    StartupTimeout {
+        /// Which stage (`bring-up`, `enable`, `tare`).
+        what: &'static str,
+        /// The time allowed.
+        timeout: Duration,
+        /// The nodes or joints that were not ready.
+        pending: String,
+    },
+    /// A node failed during start-up.
+    #[error("start-up: {0}")]
+    Startup(String),
+}
+
+/// One F/T sensor as the engine sees it.
+#[derive(Debug)]
+struct FtSlot {
+    bus: usize,
+    slot: NodeSlot,
+    frame: FrameId,
+    driver: FtDriver,
+    stale: u32,
+}
+
+/// Tunables of the engine (from the configuration).
+#[derive(Debug, Clone)]
+pub struct EngineParams {
+    /// Cycle period.
+    pub cycle: Duration,
+    /// Time reserved at the end of the cycle for the controller step and the transmission.
+    pub step_reserve: Duration,
+    /// Poll interval while waiting for PDOs.
+    pub poll: Duration,
+    /// Samples averaged for the F/T tare at start-up.
+    pub tare_samples: u32,
+    /// Time allowed for NMT bring-up.
+    pub bringup_timeout: Duration,
+    /// Time allowed for the CiA 402 enable.
+    pub enable_timeout: Duration,
+    /// Fault thresholds.
+    pub faults: FaultPolicy,
+}
+
+impl EngineParams {
+    /// Parameters from the daemon configuration.
+    pub fn from_config(cfg: &Config) -> Self {
+        let cycle = cfg.period();
+        EngineParams {
+            cycle,
+            step_reserve: cycle.mul_f64((1.0 - cfg.rt.deadline_fraction).clamp(0.05, 0.9)),
+            poll: Duration::from_micros(20),
+            tare_samples: 200,
+            bringup_timeout: Duration::from_secs(5),
+            enable_timeout: Duration::from_secs(2),
+            faults: FaultPolicy::from_config(cfg),
+        }
+    }
+}
+
+/// The cyclic engine over buses of type `B`, waiting through pump `P`.
+pub struct Engine<B: CanBus, P: Pump> {
+    master: Master<B>,
+    pump: P,
+    params: EngineParams,
+    controller: Controller,
+    model: DualArmModel,
+    data: Data<NJ>,
+    sensors: [FtSlot; 2],
+    joint_slot: [NodeSlot; NJ],
+    joint_bus: [usize; NJ],
+    node_count: usize,
+    meas: Measurements,
+    q_hold: SVector<f64, NJ>,
+    targets_valid: bool,
+    state: EngineState,
+    fault: Option<Event>,
+    fault_count: u32,
+    faults: faults::FaultTracker,
+    outcome: CycleOutcome,
+    last_cycle: Option<Instant>,
+    cycle: u64,
+    epoch: std::time::Instant,
+}
+
+impl<B: CanBus, P: Pump> std::fmt::Debug for Engine<B, P> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Engine")
+            .field("state", &self.state)
+            .field("cycle", &self.cycle)
+            .field("fault", &self.fault)
+            .finish_non_exhaustive()
+    }
+}
+
+fn config_err(key: impl Into<String>, value: impl ToString, reason: &'static str) -> EngineError {
+    EngineError::Config {
+        key: key.into(),
+        value: value.to_string(),
+        reason,
+    }
+}
+
+impl<B: CanBus, P: Pump> Engine<B, P> {
+    /// Builds the engine: one bus master per configured bus (`buses` in the order of `cfg.bus`),
+    /// the 14 drives and two sensors on their nodes, the controller on `model`.
+    pub fn new(
+        cfg: &Config,
+        controller_cfg: ControllerConfig,
+        model: DualArmModel,
+        buses: Vec<B>,
+        pump: P,
+    ) -> Result<Self, EngineError> {
+        let params = EngineParams::from_config(cfg);
+        if buses.len() != cfg.bus.len() {
+            return Err(config_err(
+                "bus",
+                buses.len(),
+                "one transport per configured bus is needed",
+            ));
+        }
+        let mcfg = MasterConfig {
+            cycle: params.cycle,
+            heartbeat_period: Duration::from_millis(u64::from(cfg.faults.heartbeat_producer_ms)),
+            heartbeat_timeout: Duration::from_millis(u64::from(cfg.faults.heartbeat_timeout_ms)),
+            ..MasterConfig::default()
+        };
+        let mut master = Master::new();
+        for b in buses {
+            master.add_bus(BusMaster::new(b, mcfg.clone()));
+        }
+        let bus_index = |name: &str, key: String| -> Result<usize, EngineError> {
+            cfg.bus
+                .iter()
+                .position(|b| b.name == name)
+                .ok_or_else(|| config_err(key, name, "no [[bus]] with this name"))
+        };
+        // Node slots: the configuration's node table (joints in configuration order, then sensors).
+        let table = cfg.node_table();
+        let slot_of = |name: &str| -> Result<NodeSlot, EngineError> {
+            table
+                .iter()
+                .position(|n| n.name == name)
+                .and_then(NodeSlot::new)
+                .ok_or_else(|| config_err("joint/sensor", name, "not in the node table"))
+        };
+        // Drives in the model's joint order, so the master's global drive index is the joint index.
+        let mut joint_slot = [NodeSlot::new(0).unwrap_or_else(|| unreachable!()); NJ];
+        let mut joint_bus = [0usize; NJ];
+        for (j, name) in model.joint_names().iter().enumerate() {
+            let Some(ji) = cfg.joint.iter().position(|c| &c.name == name) else {
+                return Err(config_err(
+                    "joint",
+                    name,
+                    "the URDF joint has no [[joint]] entry",
+                ));
+            };
+            let jc = &cfg.joint[ji];
+            let bus = bus_index(&jc.bus, format!("joint[{ji}].bus"))?;
+            let node = NodeId::new(jc.node)?;
+            let index = master.add_drive(
+                bus,
+                DriveSpec {
+                    joint: name.clone(),
+                    node,
+                    units: jc.units(),
+                },
+            )?;
+            if index != j {
+                return Err(config_err(
+                    format!("joint[{ji}]"),
+                    name,
+                    "drive order does not match the URDF",
+                ));
+            }
+            joint_slot[j] = slot_of(name)?;
+            joint_bus[j] = bus;
+        }
+        let mut data = model.new_data();
+        model.update_kinematics(&mut data, &SVector::zeros());
+        let mut sensors = Vec::with_capacity(2);
+        for side in [Side::Left, Side::Right] {
+            let arm = if side == Side::Left {
+                Arm::Left
+            } else {
+                Arm::Right
+            };
+            let Some(si) = cfg.sensor.iter().position(|s| s.arm == arm) else {
+                return Err(config_err(
+                    "sensor",
+                    format!("{arm:?}"),
+                    "no [[sensor]] for this arm",
+                ));
+            };
+            let sc = &cfg.sensor[si];
+            let bus = bus_index(&sc.bus, format!("sensor[{si}].bus"))?;
+            let node = NodeId::new(sc.node)?;
+            let (sensor_frame, pad_frame) = match side {
+                Side::Left => ("left_ft_sensor", "left_pad"),
+                Side::Right => ("right_ft_sensor", "right_pad"),
+            };
+            let frame = model.frame(sensor_frame)?;
+            let pad = model.frame(pad_frame)?;
+            let (mass, com, _) = model.tool_inertial(frame);
+            let sensor_pose = model.frame_pose(&data, frame);
+            let pad_pose = model.frame_pose(&data, pad);
+            let mut dcfg =
+                DriverConfig::urdf_default(SensorId::new(side, ft_sensor::NodeId::new(sc.node)?));
+            dcfg.tool = ToolLoad { mass, com };
+            dcfg.sensor_to_pad = sensor_pose.inverse() * pad_pose;
+            dcfg.gravity = model.gravity();
+            dcfg.stale_after_cycles = params.faults.ft_stale_cycles.max(1);
+            dcfg.cycle_time = params.cycle.as_secs_f64();
+            let driver = FtDriver::new(dcfg, Calibration::factory_default())?;
+            let sensor_id = driver.sensor();
+            master.buses_mut()[bus].add_node(NodeSpec {
+                name: sc.name.clone(),
+                node,
+                setup: ft_sensor::setup::setup_ops(
+                    sensor_id,
+                    cfg.faults.heartbeat_producer_ms.min(u32::from(u16::MAX)) as u16,
+                ),
+            })?;
+            sensors.push(FtSlot {
+                bus,
+                slot: slot_of(&sc.name)?,
+                frame,
+                driver,
+                stale: 0,
+            });
+        }
+        let sensors: [FtSlot; 2] = match sensors.try_into() {
+            Ok(s) => s,
+            Err(_) => unreachable!("two sensors were pushed"),
+        };
+        let controller = Controller::new(model.clone(), controller_cfg)?;
+        let meas = Measurements {
+            q: SVector::zeros(),
+            qd: None,
+            tau: SVector::zeros(),
+            wrench: [nalgebra::Vector6::zeros(); 2],
+            wrench_valid: [false; 2],
+            dt: params.cycle.as_secs_f64(),
+        };
+        let faults = faults::FaultTracker::new(table.len(), params.faults);
+        Ok(Engine {
+            master,
+            pump,
+            params,
+            controller,
+            model,
+            data,
+            sensors,
+            joint_slot,
+            joint_bus,
+            node_count: table.len(),
+            meas,
+            q_hold: SVector::zeros(),
+            targets_valid: false,
+            state: EngineState::Starting,
+            fault: None,
+            fault_count: 0,
+            faults,
+            outcome: CycleOutcome::default(),
+            last_cycle: None,
+            cycle: 0,
+            epoch: std::time::Instant::now(),
+        })
+    }
+
+    /// The controller (read-only), e.g. for telemetry.
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// The controller's last output.
+    pub fn output(&self) -> &Output {
+        self.controller.output()
+    }
+
+    /// The last F/T readings (left, right).
+    pub fn ft_readings(&self) -> [&Reading; 2] {
+        [
+            self.sensors[0].driver.reading(),
+            self.sensors[1].driver.reading(),
+        ]
+    }
+
+    /// The last measurements handed to the controller.
+    pub fn measurements(&self) -> &Measurements {
+        &self.meas
+    }
+
+    /// The engine state.
+    pub fn state(&self) -> EngineState {
+        self.state
+    }
+
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<Event> {
+        self.fault
+    }
+
+    /// Cycles run since start-up.
+    pub fn cycles(&self) -> u64 {
+        self.cycle
+    }
+
+    /// The pump (e.g. the emulator in simulation).
+    pub fn pump(&self) -> &P {
+        &self.pump
+    }
+
+    /// The pump, mutable.
+    pub fn pump_mut(&mut self) -> &mut P {
+        &mut self.pump
+    }
+
+    /// The CANopen master (for diagnostics: counters, node states).
+    pub fn master(&self) -> &Master<B> {
+        &self.master
+    }
+
+    /// The time origin of the `std::time::Instant`s of [`Engine::cycle`].
+    pub fn epoch(&self) -> std::time::Instant {
+        self.epoch
+    }
+
+    /// Sets the time origin (the simulation uses it to map simulated time to `std::time::Instant`).
+    pub fn set_epoch(&mut self, epoch: std::time::Instant) {
+        self.epoch = epoch;
+    }
+
+    fn to_proto(&self, t: std::time::Instant) -> Instant {
+        let us = t.saturating_duration_since(self.epoch).as_micros();
+        Instant::from_micros(u64::try_from(us).unwrap_or(u64::MAX))
+    }
+
+    /// Start-up (not real-time; may take seconds): NMT bring-up with the SDO set-up of every node,
+    /// SYNC, CiA 402 enable of every drive (targets = actual positions first), then the F/T tare with
+    /// the arms at rest. Ends in [`EngineState::Hold`]. Every failure names the node or joint.
+    pub fn start_up(&mut self) -> Result<(), EngineError> {
+        let mut now = self.pump.now();
+        self.master.start(now)?;
+        let until = now + self.params.bringup_timeout;
+        while !self.master.all_operational() {
+            if now >= until {
+                return Err(EngineError::StartupTimeout {
+                    what: "NMT bring-up and SDO set-up",
+                    timeout: self.params.bringup_timeout,
+                    pending: self.pending_nodes(),
+                });
+            }
+            now = self.pump.wait_until(now + Duration::from_millis(1));
+            self.master.receive(now, &mut |_, _| {})?;
+            self.drain_startup_events()?;
+        }
+        // Cyclic exchange from here on: enable the drives in lockstep with SYNC.
+        self.master.enable_all();
+        let until = now + self.params.enable_timeout;
+        loop {
+            now = self.run_exchange(now)?;
+            self.drain_startup_events()?;
+            if self.master.all_enabled() {
+                break;
+            }
+            if now >= until {
+                let pending: Vec<String> = (0..NJ)
+                    .filter(|&j| !self.master.drive(j).is_some_and(|d| d.is_enabled()))
+                    .map(|j| {
+                        format!(
+                            "{} ({:?})",
+                            self.model.joint_names()[j],
+                            self.master.drive(j).map(|d| d.state())
+                        )
+                    })
+                    .collect();
+                return Err(EngineError::StartupTimeout {
+                    what: "CiA 402 enable",
+                    timeout: self.params.enable_timeout,
+                    pending: pending.join(", "),
+                });
+            }
+        }
+        // Tare both sensors with the arms at rest.
+        for s in &mut self.sensors {
+            s.driver.start_tare(self.params.tare_samples)?;
+        }
+        let until = now + self.params.cycle * (self.params.tare_samples * 4 + 100);
+        while self
+            .sensors
+            .iter()
+            .any(|s| !matches!(s.driver.tare_state(), ft_sensor::TareState::Done { .. }))
+        {
+            now = self.run_exchange(now)?;
+            self.drain_startup_events()?;
+            if now >= until {
+                return Err(EngineError::StartupTimeout {
+                    what: "F/T tare",
+                    timeout: until.saturating_duration_since(Instant::ZERO),
+                    pending: format!(
+                        "{:?}",
+                        self.sensors
+                            .iter()
+                            .map(|s| s.driver.tare_state())
+                            .collect::<Vec<_>>()
+                    ),
+                });
+            }
+        }
+        self.state = EngineState::Hold;
+        Ok(())
+    }
+
+    /// One start-up exchange: SYNC, gather, F/T processing, targets held at the actual positions.
+    fn run_exchange(&mut self, now: Instant) -> Result<Instant, EngineError> {
+        self.master.sync(now)?;
+        let t = self.gather(
+            now,
+            now + self.params.cycle.saturating_sub(self.params.step_reserve),
+        );
+        // Enabled drives hold where they are: the 402 master set target = actual on enable.
+        self.read_measurements();
+        self.master.transmit(t)?;
+        Ok(self.pump.wait_until(now + self.params.cycle))
+    }
+
+    fn pending_nodes(&self) -> String {
+        let mut out = Vec::new();
+        for b in self.master.buses() {
+            for (name, node) in b.node_names() {
+                if b.phase(node) != Some(can_protocol::master::NodePhase::Operational) {
+                    out.push(format!(
+                        "{name} (node {node} on {}: {:?})",
+                        b.name(),
+                        b.phase(node)
+                    ));
+                }
+            }
+        }
+        out.join(", ")
+    }
+
+    fn drain_startup_events(&mut self) -> Result<(), EngineError> {
+        while let Some((bus, ev)) = self.master.next_event() {
+            match ev {
+                MasterEvent::Error(e) => {
+                    return Err(EngineError::Startup(format!(
+                        "bus {}: {e}",
+                        self.master.buses()[bus].name()
+                    )));
+                }
+                MasterEvent::Drive {
+                    event: DriveEvent::Faulted { statusword },
+                    drive,
+                } => {
+                    return Err(EngineError::Startup(format!(
+                        "bus {}: drive {drive} went to Fault (statusword {statusword:#06x})",
+                        self.master.buses()[bus].name()
+                    )));
+                }
+                MasterEvent::Emcy(e) => {
+                    return Err(EngineError::Startup(format!(
+                        "bus {}: EMCY {e:?}",
+                        self.master.buses()[bus].name()
+                    )));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Drains the buses until every drive and sensor delivered this cycle's PDOs or `until`.
+    fn gather(&mut self, start: Instant, until: Instant) -> Instant {
+        let mut now = start;
+        loop {
+            let sensors = &mut self.sensors;
+            let res = self.master.receive(now, &mut |bus, f: &Frame| {
+                for s in sensors.iter_mut() {
+                    if s.bus == bus && s.driver.accept_frame(f) {
+                        return;
+                    }
+                }
+            });
+            if let Err(e) = res {
+                self.faults.protocol_error(&e);
+            }
+            if self.all_fresh() || now >= until {
+                return now;
+            }
+            now = self.pump.wait_until((now + self.params.poll).min(until));
+        }
+    }
+
+    fn all_fresh(&self) -> bool {
+        (0..NJ).all(|j| self.master.feedback(j).is_some_and(|(_, fresh)| fresh))
+            && self.sensors.iter().all(|s| s.driver.has_complete_sample())
+    }
+
+    /// Joint positions and torques from the drives, F/T readings compensated at the current pose.
+    fn read_measurements(&mut self) {
+        for j in 0..NJ {
+            if let Some(q) = self.master.position_rad(j) {
+                self.meas.q[j] = q;
+            }
+            if let Some(t) = self.master.torque_nm(j) {
+                self.meas.tau[j] = t;
+            }
+        }
+        self.model.update_kinematics(&mut self.data, &self.meas.q);
+        for (i, s) in self.sensors.iter_mut().enumerate() {
+            let r = self
+                .model
+                .frame_pose(&self.data, s.frame)
+                .rotation
+                .to_rotation_matrix();
+            let reading = s.driver.finish_cycle(&r);
+            self.meas.wrench[i] = reading.wrench;
+            self.meas.wrench_valid[i] = reading.valid && reading.fresh;
+            s.stale = if reading.fresh {
+                0
+            } else {
+                s.stale.saturating_add(1)
+            };
+        }
+    }
+
+    /// One control cycle (real-time, allocation-free): SYNC, gather the PDOs until the deadline
+    /// minus the step reserve, fault checks, controller step (unless faulted), targets out.
+    pub fn run_cycle(&mut self, now: Instant, deadline: Instant) -> &CycleOutcome {
+        self.outcome = CycleOutcome::default();
+        self.cycle += 1;
+        if let Err(e) = self.master.sync(now) {
+            self.faults.protocol_error(&e);
+        }
+        let gather_until = if deadline > now + self.params.step_reserve {
+            Instant::from_micros(deadline.as_micros() - self.params.step_reserve.as_micros() as u64)
+        } else {
+            now
+        };
+        let t = self.gather(now, gather_until);
+        let step_start = std::time::Instant::now();
+        // Which PDOs are missing this cycle.
+        for j in 0..NJ {
+            let fresh = self.master.feedback(j).is_some_and(|(_, f)| f);
+            if !fresh {
+                self.outcome.pdo_missing.insert(self.joint_slot[j]);
+            }
+            self.faults
+                .pdo(self.joint_slot[j], fresh, &mut self.outcome.events);
+        }
+        self.read_measurements();
+        for s in &self.sensors {
+            let fresh = s.stale == 0;
+            if !fresh {
+                self.outcome.pdo_missing.insert(s.slot);
+            }
+            self.faults.ft(
+                s.slot,
+                s.stale,
+                s.driver.reading(),
+                &mut self.outcome.events,
+            );
+        }
+        self.drain_events();
+        self.faults.flush_protocol_errors(&mut self.outcome.events);
+        self.meas.dt = match self.last_cycle {
+            Some(prev) => now.saturating_duration_since(prev).as_secs_f64(),
+            None => self.params.cycle.as_secs_f64(),
+        };
+        self.last_cycle = Some(now);
+
+        // Latch the first fault.
+        let mut new_fault = None;
+        for e in self.outcome.events.iter() {
+            if e.severity() == crate::rt::Severity::Fault && new_fault.is_none() {
+                new_fault = Some(*e);
+            }
+        }
+        if let Some(f) = new_fault {
+            self.enter_fault(f);
+        }
+
+        match self.state {
+            EngineState::Fault | EngineState::Stopped | EngineState::Starting => {
+                // Hold: keep sending the last targets (or, before any, the actual positions).
+                if !self.targets_valid {
+                    self.q_hold = self.meas.q;
+                    self.targets_valid = true;
+                }
+            }
+            _ => {
+                let before = self.controller.phase();
+                let out = self.controller.step(&self.meas);
+                let (ready, q_target, flags, fault_joint) =
+                    (out.ready, out.q_target, out.flags, out.fault_joint);
+                let phase = out.phase;
+                if ready {
+                    self.q_hold = q_target;
+                    self.targets_valid = true;
+                }
+                let solver = self.faults.solver(flags, &mut self.outcome.events);
+                let limits =
+                    self.faults
+                        .limits(&self.meas.q, &self.model, &mut self.outcome.events);
+                let _ = (limits, fault_joint);
+                if flags.contains(Flags::CONTACT_LOST) {
+                    self.outcome.events.push(Event::ContactLost { arm: 0 });
+                }
+                if flags.contains(Flags::GRASP_INVALID) && matches!(phase, Phase::Clamped) {
+                    self.outcome.events.push(Event::GraspInvalid);
+                }
+                if let Some(f) = solver {
+                    self.enter_fault(f);
+                } else if flags.contains(Flags::CONTACT_LOST) {
+                    self.enter_fault(Event::ContactLost { arm: 0 });
+                }
+                if self.state != EngineState::Fault {
+                    self.set_state(phase_state(phase), before != phase);
+                }
+            }
+        }
+        for j in 0..NJ {
+            if self.targets_valid && self.master.drive(j).is_some_and(|d| d.is_enabled()) {
+                let _ = self.master.set_target_rad(j, self.q_hold[j]);
+            }
+        }
+        if let Err(e) = self.master.transmit(t) {
+            self.faults.protocol_error(&e);
+            self.faults.flush_protocol_errors(&mut self.outcome.events);
+        }
+        self.outcome.step_time = step_start.elapsed();
+        self.outcome.targets_sent_at = Some(std::time::Instant::now());
+        &self.outcome
+    }
+
+    fn set_state(&mut self, to: EngineState, _changed: bool) {
+        if self.state != to {
+            self.outcome.events.push(Event::StateChanged {
+                from: self.state,
+                to,
+            });
+            self.state = to;
+        }
+    }
+
+    fn enter_fault(&mut self, f: Event) {
+        self.fault_count = self.fault_count.saturating_add(1);
+        if self.fault.is_none() {
+            self.fault = Some(f);
+        }
+        if self.state != EngineState::Fault && self.state != EngineState::Stopped {
+            // The controller holds its current target; the engine stops stepping it.
+            let _ = self.controller.command(control::Command::Hold);
+            self.set_state(EngineState::Fault, true);
+        }
+    }
+
+    /// Master events (heartbeats, EMCY, bus conditions, drive faults) into engine events.
+    fn drain_events(&mut self) {
+        while let Some((bus, ev)) = self.master.next_event() {
+            let bus_index = BusIndex(bus as u8);
+            let node_slot = |node: NodeId, this: &Self| -> Option<NodeSlot> {
+                (0..NJ)
+                    .find(|&j| {
+                        this.joint_bus[j] == bus
+                            && this.master.drive(j).is_some()
+                            && this.drive_node(j) == Some(node)
+                    })
+                    .map(|j| this.joint_slot[j])
+                    .or_else(|| {
+                        this.sensors
+                            .iter()
+                            .find(|s| s.bus == bus && s.driver.sensor().node.raw() == node.raw())
+                            .map(|s| s.slot)
+                    })
+            };
+            let e = match ev {
+                MasterEvent::Node(NodeEvent::HeartbeatLost { node, .. }) => {
+                    node_slot(node, self).map(|n| Event::HeartbeatLost { node: n })
+                }
+                MasterEvent::Node(NodeEvent::HeartbeatResumed { node, .. }) => {
+                    node_slot(node, self).map(|n| Event::HeartbeatRestored { node: n })
+                }
+                MasterEvent::Node(NodeEvent::BootUp { node }) => {
+                    node_slot(node, self).map(|n| Event::NodeRebooted { node: n })
+                }
+                MasterEvent::Emcy(em) => node_slot(em.node, self).map(|n| Event::Emergency {
+                    node: n,
+                    error_code: em.error_code,
+                    error_register: em.error_register,
+                }),
+                MasterEvent::Bus {
+                    event: BusEvent::BusOff,
+                } => Some(Event::BusOff { bus: bus_index }),
+                MasterEvent::Bus {
+                    event: BusEvent::ErrorPassive { .. },
+                } => Some(Event::BusErrorPassive { bus: bus_index }),
+                MasterEvent::Bus {
+                    event: BusEvent::ErrorActive | BusEvent::Restarted,
+                } => Some(Event::BusRecovered { bus: bus_index }),
+                MasterEvent::Bus {
+                    event: BusEvent::TxQueueFull,
+                } => Some(Event::TxQueueFull { bus: bus_index }),
+                MasterEvent::Drive {
+                    drive,
+                    event: DriveEvent::Faulted { statusword },
+                } => {
+                    let j = (0..NJ)
+                        .find(|&j| self.joint_bus[j] == bus && self.local_index(j) == Some(drive));
+                    j.and_then(JointIndex::new)
+                        .map(|joint| Event::DriveFault { joint, statusword })
+                }
+                _ => None,
+            };
+            if let Some(e) = e {
+                self.faults.note(&e);
+                if let Event::DriveFault { joint, .. } = e {
+                    self.faults.drive_fault(self.joint_slot[joint.index()]);
+                }
+                self.outcome.events.push(e);
+            }
+        }
+    }
+
+    fn drive_node(&self, j: usize) -> Option<NodeId> {
+        let bus = self.joint_bus[j];
+        let local = self.local_index(j)?;
+        self.master.buses()[bus].drive_node(local)
+    }
+
+    fn local_index(&self, j: usize) -> Option<usize> {
+        let bus = self.joint_bus[j];
+        Some((0..j).filter(|&k| self.joint_bus[k] == bus).count())
+    }
+
+    /// Applies an operator command (between cycles).
+    pub fn apply_command(&mut self, cmd: &Command) -> Result<(), CommandError> {
+        let name = cmd.name();
+        match (self.state, cmd) {
+            (EngineState::Starting, _) => Err(CommandError::NotAllowed {
+                command: name,
+                state: self.state,
+            }),
+            (EngineState::Stopped, _) => Err(CommandError::NotAllowed {
+                command: name,
+                state: self.state,
+            }),
+            (EngineState::Fault, Command::ResetFault) => {
+                if let Some(cause) = self.faults.active_cause(self.node_count) {
+                    return Err(CommandError::FaultPersists { cause });
+                }
+                // Re-enable drives that faulted (target = actual on enable: no jump).
+                for j in 0..NJ {
+                    if !self.master.drive(j).is_some_and(|d| d.is_enabled()) {
+                        let bus = self.joint_bus[j];
+                        if let Some(local) = self.local_index(j)
+                            && let Some(d) = self.master.buses_mut()[bus].drive_mut(local)
+                        {
+                            d.enable();
+                        }
+                    }
+                }
+                self.fault = None;
+                self.faults.reset();
+                self.outcome.events.push(Event::FaultCleared);
+                let _ = self.controller.command(control::Command::Hold);
+                self.state = EngineState::Hold;
+                Ok(())
+            }
+            (EngineState::Fault, Command::Hold) => Ok(()),
+            (EngineState::Fault, _) => Err(CommandError::Faulted { command: name }),
+            (_, Command::ResetFault) => Ok(()),
+            (_, c) => {
+                let ctl = match c {
+                    Command::Clamp => control::Command::Clamp,
+                    Command::Release => control::Command::Release,
+                    Command::Hold => control::Command::Hold,
+                    Command::MoveObject(p) => {
+                        let pose = Isometry3::from_parts(
+                            nalgebra::Translation3::new(
+                                p.position[0],
+                                p.position[1],
+                                p.position[2],
+                            ),
+                            nalgebra::UnitQuaternion::from_euler_angles(
+                                p.rpy[0], p.rpy[1], p.rpy[2],
+                            ),
+                        );
+                        control::Command::SetObjectPose(pose)
+                    }
+                    Command::RecordStart | Command::RecordStop => return Ok(()),
+                    Command::ReloadGains(_) => {
+                        return Err(CommandError::Unsupported { command: name });
+                    }
+                    Command::ResetFault => return Ok(()),
+                };
+                self.controller
+                    .command(ctl)
+                    .map_err(|_| CommandError::NotAllowed {
+                        command: name,
+                        state: self.state,
+                    })
+            }
+        }
+    }
+
+    /// Applies a controller command directly (simulation: force mode and baseline switches).
+    pub fn controller_command(
+        &mut self,
+        cmd: control::Command,
+    ) -> Result<(), control::CommandError> {
+        self.controller.command(cmd)
+    }
+
+    /// Fills an operator status snapshot.
+    pub fn fill_snapshot(&self, out: &mut StatusSnapshot) {
+        out.cycle = self.cycle;
+        out.state = self.state;
+        out.fault = self.fault;
+        out.fault_count = self.fault_count;
+        out.node_count = self.node_count.min(out.nodes.len()) as u8;
+        self.faults
+            .fill_health(&mut out.nodes[..usize::from(out.node_count)]);
+        let d = &self.controller.output().diag;
+        out.internal_force_n = d.squeeze_force;
+        out.internal_force_target_n = d.squeeze_target;
+        out.object_pose = pose_of(&d.x_a);
+        out.object_pose_desired = pose_of(&d.x_a_d);
+    }
+
+    /// Hold the current targets and quick-stop the drives with hold (shutdown).
+    pub fn stop(&mut self) {
+        let _ = self.controller.command(control::Command::Hold);
+        for b in self.master.buses_mut() {
+            b.quick_stop_all();
+        }
+        let now = self.pump.now();
+        let _ = self.master.transmit(now);
+        self.set_state(EngineState::Stopped, true);
+    }
+
+    /// Transport errors (TX queue full, bus-off, I/O) counted since start.
+    pub fn protocol_errors(&self) -> u64 {
+        self.faults.protocol_error_count()
+    }
+
+    /// Number of configured nodes.
+    pub fn node_count(&self) -> usize {
+        self.node_count
+    }
+
+    /// Sets `q` as the hold target of the fault state (tests).
+    pub fn held_targets(&self) -> &SVector<f64, NJ> {
+        &self.q_hold
+    }
+
+    /// Gravity of the model (m/s²).
+    pub fn gravity(&self) -> Vector3<f64> {
+        self.model.gravity()
+    }
+}
+
+fn pose_of(iso: &Isometry3<f64>) -> crate::rt::ObjectPose {
+    let (r, p, y) = iso.rotation.euler_angles();
+    crate::rt::ObjectPose {
+        position: [iso.translation.x, iso.translation.y, iso.translation.z],
+        rpy: [r, p, y],
+    }
+}
+
+fn phase_state(p: Phase) -> EngineState {
+    match p {
+        Phase::Idle | Phase::Hold => EngineState::Hold,
+        Phase::Approach => EngineState::Approach,
+        Phase::Squeeze => EngineState::Squeeze,
+        Phase::Clamped => EngineState::Clamped,
+        Phase::Release => EngineState::Release,
+    }
+}
+
+impl<B: CanBus + Send, P: Pump + Send> crate::rt::Cyclic for Engine<B, P> {
+    fn cycle(&mut self, now: std::time::Instant, deadline: std::time::Instant) -> CycleOutcome {
+        let (n, d) = (
+            Engine::to_proto(self, now),
+            Engine::to_proto(self, deadline),
+        );
+        *self.run_cycle(n, d)
+    }
+
+    fn apply(&mut self, cmd: &Command) -> Result<(), CommandError> {
+        self.apply_command(cmd)
+    }
+
+    fn snapshot(&self, out: &mut StatusSnapshot) {
+        Engine::fill_snapshot(self, out);
+    }
+
+    fn safe_stop(&mut self) {
+        self.stop();
+    }
+}

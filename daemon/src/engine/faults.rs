@@ -1,0 +1,301 @@
+//! Fault detection of the cyclic engine: counters and thresholds that turn per-cycle observations
+//! (PDO arrival, F/T sample freshness and conditions, solver flags, joint positions, transport
+//! errors) into [`Event`]s, and the health table behind `clampd ctl status`. Allocation-free.
+
+use crate::rt::NmtState;
+use control::Flags;
+use control::model::DualArmModel;
+use ft_sensor::{Condition, Reading};
+use nalgebra::SVector;
+
+use crate::config::Config;
+use crate::rt::{Event, EventBuf, JointIndex, MAX_NODES, NodeHealth, NodeSlot, SolverStage};
+
+use super::NJ;
+
+/// Fault thresholds (from `[faults]` of the configuration).
+#[derive(Debug, Clone, Copy)]
+pub struct FaultPolicy {
+    /// Consecutive cycles without a node's TPDO before [`Event::PdoMissing`] ("k").
+    pub pdo_missing_cycles: u32,
+    /// Consecutive cycles without a fresh F/T sample before [`Event::FtStale`].
+    pub ft_stale_cycles: u32,
+    /// Distance to a position limit that raises [`Event::JointNearLimit`] (rad).
+    pub joint_limit_margin: f64,
+    /// Consecutive cycles a solver may fail (the controller holds its last safe command meanwhile)
+    /// before it becomes a fault.
+    pub solver_fail_cycles: u32,
+}
+
+impl FaultPolicy {
+    /// The policy of a configuration.
+    pub fn from_config(cfg: &Config) -> Self {
+        FaultPolicy {
+            pdo_missing_cycles: cfg.faults.pdo_missing_cycles.max(1),
+            ft_stale_cycles: cfg.faults.ft_stale_cycles.max(1),
+            joint_limit_margin: cfg.faults.joint_limit_margin_rad,
+            solver_fail_cycles: 20,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct NodeState {
+    missing: u32,
+    missing_reported: bool,
+    heartbeat_lost: bool,
+    fault: bool,
+}
+
+/// Per-node and per-joint fault state.
+#[derive(Debug)]
+pub(super) struct FaultTracker {
+    policy: FaultPolicy,
+    nodes: [NodeState; MAX_NODES],
+    node_count: usize,
+    near_limit: [bool; NJ],
+    solver_streak: [u32; 3],
+    solver_reported: [bool; 3],
+    ft_flagged: [bool; MAX_NODES],
+    tx_full_pending: bool,
+    bus_off_pending: bool,
+    protocol_errors: u64,
+}
+
+impl FaultTracker {
+    pub(super) fn new(node_count: usize, policy: FaultPolicy) -> Self {
+        FaultTracker {
+            policy,
+            nodes: [NodeState::default(); MAX_NODES],
+            node_count: node_count.min(MAX_NODES),
+            near_limit: [false; NJ],
+            solver_streak: [0; 3],
+            solver_reported: [false; 3],
+            ft_flagged: [false; MAX_NODES],
+            tx_full_pending: false,
+            bus_off_pending: false,
+            protocol_errors: 0,
+        }
+    }
+
+    fn policy(&self) -> FaultPolicy {
+        self.policy
+    }
+
+    /// A drive's TPDO arrived (`fresh`) or not this cycle.
+    pub(super) fn pdo(&mut self, slot: NodeSlot, fresh: bool, events: &mut EventBuf) {
+        let k = self.policy().pdo_missing_cycles;
+        let n = &mut self.nodes[slot.index()];
+        if fresh {
+            if n.missing_reported {
+                events.push(Event::PdoRestored { node: slot });
+            }
+            n.missing = 0;
+            n.missing_reported = false;
+        } else {
+            n.missing = n.missing.saturating_add(1);
+            if n.missing >= k && !n.missing_reported {
+                n.missing_reported = true;
+                events.push(Event::PdoMissing {
+                    node: slot,
+                    cycles: n.missing,
+                });
+            }
+        }
+    }
+
+    /// An F/T sensor's freshness and conditions this cycle.
+    pub(super) fn ft(
+        &mut self,
+        slot: NodeSlot,
+        stale: u32,
+        reading: &Reading,
+        events: &mut EventBuf,
+    ) {
+        let k = self.policy().ft_stale_cycles;
+        let i = slot.index();
+        let bad_condition = reading.conditions.iter().any(|c| {
+            matches!(
+                c,
+                Condition::Saturated { .. }
+                    | Condition::NonFinite { .. }
+                    | Condition::NonFiniteOrientation { .. }
+            )
+        });
+        let n = &mut self.nodes[i];
+        if stale >= k {
+            n.missing = stale;
+            if !n.missing_reported {
+                n.missing_reported = true;
+                events.push(Event::FtStale {
+                    node: slot,
+                    cycles: stale,
+                });
+            }
+        } else if stale == 0 && n.missing_reported {
+            n.missing_reported = false;
+            n.missing = 0;
+            events.push(Event::FtRestored { node: slot });
+        }
+        if bad_condition && !self.ft_flagged[i] {
+            self.ft_flagged[i] = true;
+            self.nodes[i].fault = true;
+            events.push(Event::FtSaturated { node: slot });
+        } else if !bad_condition {
+            self.ft_flagged[i] = false;
+        }
+    }
+
+    /// A transport error from the master (TX queue full, bus-off, I/O).
+    pub(super) fn protocol_error(&mut self, e: &can_protocol::Error) {
+        self.protocol_errors = self.protocol_errors.saturating_add(1);
+        match e {
+            can_protocol::Error::TxQueueFull { .. } => self.tx_full_pending = true,
+            can_protocol::Error::BusOff { .. } => self.bus_off_pending = true,
+            _ => {}
+        }
+    }
+
+    /// Transport errors since the last flush as events (bus 0 stands for "a bus": the master's
+    /// own events carry the exact bus).
+    pub(super) fn flush_protocol_errors(&mut self, events: &mut EventBuf) {
+        if self.tx_full_pending {
+            events.push(Event::TxQueueFull {
+                bus: crate::rt::BusIndex(0),
+            });
+            self.tx_full_pending = false;
+        }
+        if self.bus_off_pending {
+            events.push(Event::BusOff {
+                bus: crate::rt::BusIndex(0),
+            });
+            self.bus_off_pending = false;
+        }
+    }
+
+    /// Solver failures: the controller already held its last safe command; a failure that lasts
+    /// `solver_fail_cycles` becomes a fault (returned).
+    pub(super) fn solver(&mut self, flags: Flags, events: &mut EventBuf) -> Option<Event> {
+        let limit = self.policy().solver_fail_cycles;
+        let stages = [
+            (Flags::QP_FORCE, SolverStage::InternalForce),
+            (Flags::QP_LEVEL1, SolverStage::HqpLevel1),
+            (Flags::QP_LEVEL2, SolverStage::HqpLevel2),
+        ];
+        let mut fault = None;
+        for (i, (flag, stage)) in stages.into_iter().enumerate() {
+            if flags.contains(flag) {
+                self.solver_streak[i] = self.solver_streak[i].saturating_add(1);
+                if self.solver_streak[i] >= limit && !self.solver_reported[i] {
+                    self.solver_reported[i] = true;
+                    let e = Event::SolverFailed { stage, status: 0 };
+                    events.push(e);
+                    fault = fault.or(Some(e));
+                }
+            } else {
+                self.solver_streak[i] = 0;
+                self.solver_reported[i] = false;
+            }
+        }
+        fault
+    }
+
+    /// Joints within the margin of a limit (a warning, raised once per approach).
+    pub(super) fn limits(
+        &mut self,
+        q: &SVector<f64, NJ>,
+        model: &DualArmModel,
+        events: &mut EventBuf,
+    ) -> bool {
+        let margin = self.policy().joint_limit_margin;
+        let lim = model.limits();
+        let mut any = false;
+        for j in 0..NJ {
+            let near_hi = q[j] > lim.upper[j] - margin;
+            let near_lo = q[j] < lim.lower[j] + margin;
+            let near = near_hi || near_lo;
+            if near
+                && !self.near_limit[j]
+                && let Some(joint) = JointIndex::new(j)
+            {
+                let limit = if near_hi { lim.upper[j] } else { lim.lower[j] };
+                events.push(Event::JointNearLimit {
+                    joint,
+                    position: q[j],
+                    limit,
+                });
+            }
+            // Hysteresis of a quarter margin so a joint resting at the limit does not chatter.
+            if near {
+                self.near_limit[j] = true;
+            } else if q[j] < lim.upper[j] - 1.25 * margin && q[j] > lim.lower[j] + 1.25 * margin {
+                self.near_limit[j] = false;
+            }
+            any |= near;
+        }
+        any
+    }
+
+    /// Notes heartbeat loss or recovery, EMCY and drive faults seen in events.
+    pub(super) fn note(&mut self, e: &Event) {
+        match *e {
+            Event::HeartbeatLost { node } => self.nodes[node.index()].heartbeat_lost = true,
+            Event::HeartbeatRestored { node } => self.nodes[node.index()].heartbeat_lost = false,
+            Event::Emergency { node, .. } => self.nodes[node.index()].fault = true,
+            Event::NodeRebooted { node } => self.nodes[node.index()].fault = true,
+            _ => {}
+        }
+    }
+
+    /// Marks a drive's node as faulted.
+    pub(super) fn drive_fault(&mut self, slot: NodeSlot) {
+        self.nodes[slot.index()].fault = true;
+    }
+
+    /// The name of a cause that is still present, if any (refuses `reset-fault`).
+    pub(super) fn active_cause(&self, node_count: usize) -> Option<&'static str> {
+        for n in &self.nodes[..node_count.min(MAX_NODES)] {
+            if n.heartbeat_lost {
+                return Some("heartbeat_lost");
+            }
+            if n.missing_reported {
+                return Some("pdo_missing");
+            }
+        }
+        for (i, f) in self.ft_flagged.iter().enumerate() {
+            if *f && i < node_count {
+                return Some("ft_saturated");
+            }
+        }
+        None
+    }
+
+    /// Clears the latched per-node fault flags after a successful `reset-fault`.
+    pub(super) fn reset(&mut self) {
+        for n in &mut self.nodes {
+            n.fault = false;
+        }
+        self.solver_streak = [0; 3];
+        self.solver_reported = [false; 3];
+    }
+
+    /// Health table for the status snapshot.
+    pub(super) fn fill_health(&self, out: &mut [NodeHealth]) {
+        for (h, n) in out.iter_mut().zip(self.nodes.iter()).take(self.node_count) {
+            h.nmt = if n.heartbeat_lost {
+                NmtState::Stopped
+            } else {
+                NmtState::Operational
+            };
+            h.heartbeat_ok = !n.heartbeat_lost;
+            h.pdo_ok = !n.missing_reported;
+            h.fault = n.fault;
+            h.missing_streak = n.missing;
+        }
+    }
+
+    /// Transport errors counted since start.
+    pub(super) fn protocol_error_count(&self) -> u64 {
+        self.protocol_errors
+    }
+}
