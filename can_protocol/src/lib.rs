@@ -14,6 +14,7 @@
 //! - [`busload`]: worst-case bus-load calculation for a topology.
 //!
 //! Time is injected everywhere ([`Instant`], [`Clock`]), so tests run in simulated time.
+#![warn(missing_docs)]
 
 pub mod bus;
 pub mod busload;

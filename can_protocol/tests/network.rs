@@ -618,3 +618,80 @@ fn a_node_that_never_boots_fails_with_a_timeout_naming_it() {
     assert!(seen);
     assert_eq!(m.phase(n(5)), Some(NodePhase::Failed));
 }
+
+#[test]
+fn enable_over_the_bus_reaches_operation_enabled_from_every_drive_start_state() {
+    for start in [
+        DriveState::NotReadyToSwitchOn,
+        DriveState::SwitchOnDisabled,
+        DriveState::ReadyToSwitchOn,
+        DriveState::SwitchedOn,
+        DriveState::OperationEnabled,
+        DriveState::QuickStopActive,
+        DriveState::FaultReactionActive,
+        DriveState::Fault,
+    ] {
+        let mut sim = Sim::default_topology();
+        sim.boot();
+        for _ in 0..300 {
+            sim.cycle();
+        }
+        assert!(sim.master.all_operational());
+        // Put every drive into the start state (fault cause already cleared).
+        for d in &mut sim.devs {
+            if let Dev::Drive(x) = &mut d.dev {
+                *x.drive_mut() = can_protocol::cia402::Cia402Drive::in_state(start);
+                x.drive_mut().clear_fault_condition();
+            }
+        }
+        sim.master.enable_all();
+        let mut cycles = None;
+        for c in 0..60 {
+            sim.cycle();
+            if sim.master.all_enabled() {
+                cycles = Some(c);
+                break;
+            }
+        }
+        let c = cycles.unwrap_or_else(|| panic!("not enabled from {start:?}"));
+        // Each transition costs two cycles (RPDO applied at the next SYNC, reported at the one
+        // after); Fault needs the reset edge plus four transitions.
+        assert!(c <= 14, "from {start:?}: {c} cycles");
+        for k in 0..14 {
+            assert_eq!(sim.drive_dev(k).drive().state(), DriveState::OperationEnabled);
+        }
+        let errs: Vec<_> = sim
+            .events()
+            .into_iter()
+            .filter(|(_, e)| matches!(e, MasterEvent::Error(_)))
+            .collect();
+        assert!(errs.is_empty(), "from {start:?}: {errs:?}");
+    }
+}
+
+#[test]
+fn blocking_sdo_to_an_absent_node_times_out_with_a_typed_error() {
+    let bus = MemoryBus::new("can0");
+    let mut port = bus.attach();
+    let _nobody = bus.attach();
+    let clock = MonotonicClock::new();
+    let mut sdo = BlockingSdo::new(
+        &mut port,
+        &clock,
+        SdoClient::new(n(9), Duration::from_millis(30)),
+    );
+    let t0 = std::time::Instant::now();
+    let e = sdo.upload(0x1000, 0).unwrap_err();
+    let waited = t0.elapsed();
+    assert_eq!(
+        e,
+        Error::SdoTimeout {
+            node: n(9),
+            index: 0x1000,
+            sub: 0,
+            timeout: Duration::from_millis(30)
+        }
+    );
+    assert!(waited >= Duration::from_millis(30), "{waited:?}");
+    assert!(waited < Duration::from_secs(2), "{waited:?}");
+}
