@@ -658,7 +658,10 @@ fn enable_over_the_bus_reaches_operation_enabled_from_every_drive_start_state() 
         // after); Fault needs the reset edge plus four transitions.
         assert!(c <= 14, "from {start:?}: {c} cycles");
         for k in 0..14 {
-            assert_eq!(sim.drive_dev(k).drive().state(), DriveState::OperationEnabled);
+            assert_eq!(
+                sim.drive_dev(k).drive().state(),
+                DriveState::OperationEnabled
+            );
         }
         let errs: Vec<_> = sim
             .events()
