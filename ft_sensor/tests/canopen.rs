@@ -273,3 +273,37 @@ fn setup_clears_a_device_bias_left_from_before_the_master_started() {
     rig.run_sdo(setup_ops(left(), 0)).expect("set-up");
     assert!(!rig.sensor.model().bias_active());
 }
+
+#[test]
+fn configure_blocking_against_a_device_thread_returns_the_calibration() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let bus = MemoryBus::new("can7");
+    let mut master = bus.attach();
+    let mut dev_port = bus.attach();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_dev = Arc::clone(&stop);
+    let device = std::thread::spawn(move || {
+        let clock = can_protocol::MonotonicClock::new();
+        use can_protocol::Clock;
+        let mut sensor = CanopenSensor::new(left().node, coupled_calibration(), 0);
+        sensor.start(clock.now());
+        while !stop_dev.load(Ordering::Relaxed) {
+            if let Ok(Some(Received::Frame(f))) = dev_port.recv(Duration::from_millis(5)) {
+                sensor.on_frame(&f, clock.now());
+            }
+            while let Some(f) = sensor.poll_transmit() {
+                let _ = dev_port.send(&f);
+            }
+        }
+        sensor
+    });
+    let clock = can_protocol::MonotonicClock::new();
+    let client = SdoClient::new(left().node, Duration::from_millis(500));
+    let mut sdo = can_protocol::sdo::BlockingSdo::new(&mut master, &clock, client);
+    let result = ft_sensor::setup::configure_blocking(&mut sdo, left(), 20);
+    stop.store(true, Ordering::Relaxed);
+    let sensor = device.join().expect("device thread");
+    assert_eq!(result.expect("set-up"), coupled_calibration());
+    assert_eq!(sensor.device().od().get_u16(0x1017, 0), Some(20));
+}
