@@ -49,8 +49,9 @@ impl Default for DeviceConfig {
 /// What happened on a received frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DeviceEvent {
-    /// A SYNC arrived: call [`Device::process_sync`] when the application has updated its
-    /// inputs (the emulator steps its physics first).
+    /// A SYNC arrived (in any NMT state): call [`Device::process_sync`] when the application
+    /// has updated its inputs (the emulator steps its physics first). PDOs are only exchanged
+    /// in Operational.
     Sync,
     /// The NMT state changed.
     NmtChanged {
@@ -527,7 +528,9 @@ impl Device {
                     bump(&mut self.counters.malformed_sync);
                     return None;
                 }
-                (self.nmt == NmtState::Operational).then_some(DeviceEvent::Sync)
+                // Reported in every NMT state: the emulator's lockstep counts SYNC rounds even
+                // before the nodes are operational; PDOs are gated in `process_sync`.
+                Some(DeviceEvent::Sync)
             }
             CobKind::SdoRequest(n) if n == self.node => {
                 if self.nmt == NmtState::Stopped {
