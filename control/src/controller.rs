@@ -79,6 +79,8 @@ pub struct Controller {
     opening: bool,
     fault_count: u32,
     tare: bool,
+    /// The previous cycle was skipped: no finite difference across it.
+    sample_gap: bool,
     out: Output,
 }
 
@@ -207,6 +209,7 @@ impl Controller {
             opening: false,
             fault_count: 0,
             tare: false,
+            sample_gap: false,
             out: Output::default(),
             pads: [left, right],
             model,
@@ -353,13 +356,14 @@ impl Controller {
             }
         }
         // Velocity estimate (kept up to date even when q̇ is measured, so a fallback is smooth).
-        if self.ready {
+        if self.ready && !self.sample_gap {
             let a = 1.0
                 - (-2.0 * std::f64::consts::PI * self.cfg.observer.velocity_cutoff_hz * dt).exp();
             let raw = (m.q - self.q_prev) / dt;
             self.qd_est += a * (raw - self.qd_est);
         }
         self.q_prev = m.q;
+        self.sample_gap = false;
         let qd = match m.qd {
             Some(v) if v.iter().all(|x| x.is_finite()) => v,
             Some(v) => {
@@ -436,6 +440,8 @@ impl Controller {
         let Some(inp) = self.check_inputs(m) else {
             // Reaction: hold the last safe target, zero velocity; count towards Hold.
             self.serious_fault();
+            self.observer.mark_gap();
+            self.sample_gap = true;
             self.out.qd_cmd = JointVec::zeros();
             self.out.q_target = self.q_target;
             self.out.phase = self.phase;
@@ -501,6 +507,8 @@ impl Controller {
         if inp.tau_ok {
             self.observer
                 .update(&self.model, &mut self.data, &inp.q, &inp.qd, &inp.tau, dt);
+        } else {
+            self.observer.mark_gap();
         }
         d.tau_ext = *self.observer.estimate();
         d.tau_l = arm_disturbance(&d.tau_ext, &self.jc, &w_c12);

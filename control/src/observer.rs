@@ -78,13 +78,19 @@ impl MomentumObserver {
         self.r.fill(0.0);
     }
 
+    /// Marks a gap in the samples (a skipped or invalid cycle): the estimate is kept, and the next
+    /// update only re-anchors the momentum instead of differencing across the gap.
+    pub fn mark_gap(&mut self) {
+        self.initialized = false;
+    }
+
     /// Current estimate τ̂_ext.
     pub fn estimate(&self) -> &JointVec {
         &self.r
     }
 
     /// One observer step for the sample (q, q̇, τ) taken Δt after the previous one. The first call
-    /// only initializes p(0) and returns zero.
+    /// (and the first after [`MomentumObserver::mark_gap`]) only anchors p and returns the held estimate.
     pub fn update(
         &mut self,
         model: &Model<NJ>,
@@ -106,7 +112,7 @@ impl MomentumObserver {
                 self.r[i] = gamma * self.r[i] + (1.0 - gamma) * tau_bar;
             }
         } else {
-            self.r.fill(0.0);
+            // First sample (r = 0 from construction or `reset`) or after a gap (r kept).
             self.initialized = true;
         }
         self.p_prev = p;
