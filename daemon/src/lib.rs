@@ -6,6 +6,7 @@ pub mod config;
 pub mod ctl;
 pub mod engine;
 pub mod logging;
+pub mod plot;
 pub mod rt;
 pub mod service;
 pub mod telemetry;
