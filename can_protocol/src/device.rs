@@ -49,9 +49,9 @@ impl Default for DeviceConfig {
 /// What happened on a received frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DeviceEvent {
-    /// A SYNC arrived (in any NMT state): call [`Device::process_sync`] when the application
-    /// has updated its inputs (the emulator steps its physics first). PDOs are only exchanged
-    /// in Operational.
+    /// A SYNC arrived while Operational (SYNC in other NMT states is ignored): call
+    /// [`Device::process_sync`] when the application has updated its inputs (the emulator
+    /// steps its physics first).
     Sync,
     /// The NMT state changed.
     NmtChanged {
@@ -528,9 +528,8 @@ impl Device {
                     bump(&mut self.counters.malformed_sync);
                     return None;
                 }
-                // Reported in every NMT state: the emulator's lockstep counts SYNC rounds even
-                // before the nodes are operational; PDOs are gated in `process_sync`.
-                Some(DeviceEvent::Sync)
+                // Only Operational nodes take part in the synchronous exchange.
+                (self.nmt == NmtState::Operational).then_some(DeviceEvent::Sync)
             }
             CobKind::SdoRequest(n) if n == self.node => {
                 if self.nmt == NmtState::Stopped {
