@@ -11,5 +11,6 @@ pub mod emulator;
 pub mod error;
 pub mod physics;
 pub mod scenario;
+pub mod sim;
 
 pub use error::{EmulatorError, Result};

@@ -918,6 +918,51 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         self.faults.protocol_error_count()
     }
 
+    /// Fills the controller part of a telemetry row in the column order of
+    /// [`crate::telemetry::Schema::clampd`] (everything before the ground-truth columns): time `t`
+    /// (s), phase code, squeeze, target, PID command, object pose and its setpoint, τ̂_ext, τ̂_l, q,
+    /// q_target, upper limits, step time. Returns the number of values written. Allocation-free.
+    pub fn telemetry_row(&self, row: &mut [f64], t: f64, step_us: f64) -> usize {
+        let out = self.controller.output();
+        let d = &out.diag;
+        let lim = self.model.limits();
+        let mut i = 0;
+        let mut put = |v: f64| {
+            if let Some(c) = row.get_mut(i) {
+                *c = v;
+            }
+            i += 1;
+        };
+        put(t);
+        put(phase_code(out.phase));
+        put(d.squeeze_force);
+        put(d.squeeze_target);
+        put(d.w_r_target[3]);
+        for k in 0..3 {
+            put(d.x_a.translation.vector[k]);
+        }
+        for k in 0..3 {
+            put(d.x_a_d.translation.vector[k]);
+        }
+        for j in 0..NJ {
+            put(d.tau_ext[j]);
+        }
+        for j in 0..NJ {
+            put(d.tau_l[j]);
+        }
+        for j in 0..NJ {
+            put(self.meas.q[j]);
+        }
+        for j in 0..NJ {
+            put(self.q_hold[j]);
+        }
+        for j in 0..NJ {
+            put(lim.upper[j]);
+        }
+        put(step_us);
+        i
+    }
+
     /// Number of configured nodes.
     pub fn node_count(&self) -> usize {
         self.node_count
@@ -939,6 +984,18 @@ fn pose_of(iso: &Isometry3<f64>) -> crate::rt::ObjectPose {
     crate::rt::ObjectPose {
         position: [iso.translation.x, iso.translation.y, iso.translation.z],
         rpy: [r, p, y],
+    }
+}
+
+/// Numeric phase code of the telemetry's `phase` column.
+pub fn phase_code(p: Phase) -> f64 {
+    match p {
+        Phase::Idle => 0.0,
+        Phase::Hold => 1.0,
+        Phase::Approach => 2.0,
+        Phase::Squeeze => 3.0,
+        Phase::Clamped => 4.0,
+        Phase::Release => 5.0,
     }
 }
 

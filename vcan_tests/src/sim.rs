@@ -1,0 +1,867 @@
+//! Closed-loop simulation: the daemon's own cyclic engine and CANopen master — the code that runs on
+//! the robot — against the emulated robot over the in-memory bus, in simulated time.
+//!
+//! The engine's [`Pump`] is the emulator: whenever the engine waits for the bus, the emulator
+//! processes the frames sent so far (SYNC → one physics cycle → TPDOs), so the loop is lockstep and
+//! deterministic and runs as fast as the machine allows. A run follows a [`Scenario`]: operator
+//! commands and physical events at their times; the result is a [`Report`] (the paper's outcome
+//! measures, JSON) and optionally a telemetry CSV with every controller quantity and the ground truth.
+
+use std::path::Path;
+use std::time::Duration;
+
+use can_protocol::{Instant, MemoryBus, MemoryPort};
+use clampd::config::Config;
+use clampd::engine::{Engine, EngineError, Pump};
+use clampd::rt::{Command, EngineState, Severity};
+use clampd::telemetry::{CsvWriter, Event as TelemetryEvent, Metadata, Schema, Source};
+use control::config::{ForceMode, Redundancy};
+use control::model::DualArmModel;
+use control::{ControllerConfig, Phase};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
+use serde::Serialize;
+
+use crate::emulator::{DeviceKind, Emulator, EmulatorConfig, Placement, Topology};
+use crate::physics::{BoxWrench, FtParams, LinkForce, LinkOffset, Load, World, WorldParams, setup};
+use crate::scenario::{EventKind, Scenario, SqueezeMode, Strategy};
+
+/// A simulation could not be set up or run.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The emulator rejected a parameter.
+    #[error("emulator: {0}")]
+    Emulator(#[from] crate::EmulatorError),
+    /// The engine failed (start-up or configuration).
+    #[error("engine: {0}")]
+    Engine(#[from] EngineError),
+    /// The robot model could not be loaded.
+    #[error("robot model: {0}")]
+    Model(#[from] control::model::ModelError),
+    /// The telemetry file could not be written.
+    #[error("telemetry: {0}")]
+    Telemetry(#[from] clampd::telemetry::TelemetryError),
+    /// A file could not be written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The scenario file is invalid.
+    #[error("{0}")]
+    ScenarioFile(#[from] crate::scenario::ScenarioError),
+    /// The scenario does not fit the robot (e.g. an unknown link).
+    #[error("scenario: key `{key}` = {value}: {reason}")]
+    Scenario {
+        /// The key.
+        key: String,
+        /// The value.
+        value: String,
+        /// Why.
+        reason: &'static str,
+    },
+}
+
+/// The engine's pump in simulation: the emulated robot, in simulated time.
+#[derive(Debug)]
+pub struct SimPump {
+    emulator: Emulator<MemoryPort>,
+    now: Instant,
+}
+
+impl SimPump {
+    /// The emulator.
+    pub fn emulator(&self) -> &Emulator<MemoryPort> {
+        &self.emulator
+    }
+    /// The emulator, mutable (scenario events).
+    pub fn emulator_mut(&mut self) -> &mut Emulator<MemoryPort> {
+        &mut self.emulator
+    }
+    /// Moves simulated time forward to `t` (never backwards).
+    pub fn advance_to(&mut self, t: Instant) {
+        if t > self.now {
+            self.now = t;
+        }
+    }
+}
+
+impl Pump for SimPump {
+    fn now(&mut self) -> Instant {
+        self.now
+    }
+
+    fn wait_until(&mut self, until: Instant) -> Instant {
+        // Frames may be pending: let the emulator answer at the current time first.
+        let before = self.emulator.counters();
+        self.emulator.poll(self.now);
+        if self.emulator.counters() != before {
+            return self.now;
+        }
+        self.advance_to(until);
+        self.emulator.poll(self.now);
+        self.now
+    }
+}
+
+/// Options of a run.
+#[derive(Debug, Clone, Default)]
+pub struct SimOptions {
+    /// Write the telemetry CSV here.
+    pub telemetry: Option<std::path::PathBuf>,
+    /// Record every n-th cycle in the telemetry (1 = every cycle; default 1).
+    pub telemetry_decimation: Option<u32>,
+    /// Pace the simulation to `pace` × real time (None: as fast as possible).
+    pub pace: Option<f64>,
+}
+
+/// Outcome measures of one run (the JSON `--report`).
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Scenario name.
+    pub scenario: String,
+    /// Redundancy resolution (`hqp`, `null_space`, `weighted_qp`).
+    pub strategy: String,
+    /// Squeeze mode (`optimized`, `constant`).
+    pub squeeze_mode: String,
+    /// Simulated seconds after start-up.
+    pub simulated_s: f64,
+    /// Control cycles run.
+    pub cycles: u64,
+    /// Wall-clock seconds of the cyclic part.
+    pub wall_s: f64,
+    /// Simulated time / wall time.
+    pub speed_vs_real_time: f64,
+    /// The object is held at the end: both pads in contact and it dropped less than 2 cm.
+    pub held: bool,
+    /// Largest slip of the box relative to either pad after the clamp was established (m).
+    pub max_slip_m: f64,
+    /// Largest fall of the box below its height at the clamp (m).
+    pub box_drop_m: f64,
+    /// Largest box displacement during windows with forces on the arms only (m).
+    pub max_box_displacement_arm_only_m: f64,
+    /// Largest box displacement during windows with a wrench on the box (m).
+    pub max_box_displacement_box_push_m: f64,
+    /// Largest excursion of any joint beyond its URDF position limit (rad; 0 if none).
+    pub max_joint_limit_violation_rad: f64,
+    /// Largest left joint 6 position (rad) — the paper's Fig. 9.
+    pub max_left_j6_rad: f64,
+    /// Internal (squeeze) force measured by the controller while clamped: min, max, final (N).
+    pub internal_force_min_n: f64,
+    /// See `internal_force_min_n`.
+    pub internal_force_max_n: f64,
+    /// See `internal_force_min_n`.
+    pub internal_force_final_n: f64,
+    /// True normal force (emulator), final, mean of the pads (N).
+    pub true_normal_force_final_n: f64,
+    /// RMSE of τ̂_ext against the ground truth, left and right arm (N·m), while clamped.
+    pub tau_ext_rmse_nm: [f64; 2],
+    /// Controller step time p50, p99, max (µs).
+    pub step_us_p50: f64,
+    /// See `step_us_p50`.
+    pub step_us_p99: f64,
+    /// See `step_us_p50`.
+    pub step_us_max: f64,
+    /// Faults raised (names, in order).
+    pub faults: Vec<String>,
+    /// Final engine state.
+    pub final_state: String,
+}
+
+impl Report {
+    /// A readable multi-line summary.
+    pub fn summary(&self) -> String {
+        format!(
+            "scenario {} ({}, {} squeeze): {:.1} s simulated in {:.1} s ({:.0}× real time), {} cycles\n  \
+             held: {}   max slip {:.2} mm   drop {:.2} mm   box displacement: arm-only {:.2} mm, box push {:.1} mm\n  \
+             internal force while clamped: min {:.1} N, max {:.1} N, final {:.1} N (true {:.1} N)\n  \
+             joint-limit violation {:.4} rad (left j6 max {:.3} rad)   τ̂_ext RMSE left {:.2} / right {:.2} N·m\n  \
+             step time p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs   faults: {}   final state: {}",
+            self.scenario,
+            self.strategy,
+            self.squeeze_mode,
+            self.simulated_s,
+            self.wall_s,
+            self.speed_vs_real_time,
+            self.cycles,
+            if self.held { "yes" } else { "NO" },
+            self.max_slip_m * 1e3,
+            self.box_drop_m * 1e3,
+            self.max_box_displacement_arm_only_m * 1e3,
+            self.max_box_displacement_box_push_m * 1e3,
+            self.internal_force_min_n,
+            self.internal_force_max_n,
+            self.internal_force_final_n,
+            self.true_normal_force_final_n,
+            self.max_joint_limit_violation_rad,
+            self.max_left_j6_rad,
+            self.tau_ext_rmse_nm[0],
+            self.tau_ext_rmse_nm[1],
+            self.step_us_p50,
+            self.step_us_p99,
+            self.step_us_max,
+            if self.faults.is_empty() {
+                "none".to_string()
+            } else {
+                self.faults.join(", ")
+            },
+            self.final_state,
+        )
+    }
+}
+
+/// The simulated system: engine (with the emulator as its pump) and the run's bookkeeping.
+pub struct Simulation {
+    engine: Engine<MemoryPort, SimPump>,
+    scenario: Scenario,
+    cycle: Duration,
+    t0: Instant,
+    current: Instant,
+}
+
+impl std::fmt::Debug for Simulation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Simulation")
+            .field("scenario", &self.scenario.name)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The controller configuration for a scenario's modes.
+pub fn controller_config(base: &ControllerConfig, scenario: &Scenario) -> ControllerConfig {
+    let mut c = base.clone();
+    c.internal_force.mode = match scenario.controller.squeeze {
+        SqueezeMode::Optimized => ForceMode::Optimized,
+        SqueezeMode::Constant => ForceMode::Constant,
+    };
+    c.internal_force.constant_force = scenario.controller.constant_squeeze;
+    c.hqp.redundancy = match scenario.controller.strategy {
+        Strategy::Hqp => Redundancy::Hqp,
+        Strategy::NullSpace => Redundancy::NullSpace,
+        Strategy::WeightedQp => Redundancy::WeightedQp,
+    };
+    c
+}
+
+fn topology_from_config(cfg: &Config, model: &DualArmModel) -> Result<Topology, SimError> {
+    let bus_of = |name: &str| cfg.bus.iter().position(|b| b.name == name);
+    let mut devices = Vec::with_capacity(16);
+    for (j, name) in model.joint_names().iter().enumerate() {
+        let jc = cfg
+            .joint
+            .iter()
+            .find(|c| &c.name == name)
+            .ok_or_else(|| SimError::Scenario {
+                key: "joint".into(),
+                value: name.clone(),
+                reason: "no [[joint]] in the configuration",
+            })?;
+        let bus = bus_of(&jc.bus).ok_or_else(|| SimError::Scenario {
+            key: format!("joint {name}.bus"),
+            value: jc.bus.clone(),
+            reason: "unknown bus",
+        })?;
+        devices.push(Placement {
+            kind: DeviceKind::Joint(j),
+            bus,
+            node: jc.node,
+        });
+    }
+    for s in &cfg.sensor {
+        let side = match s.arm {
+            clampd::config::Arm::Left => 0,
+            clampd::config::Arm::Right => 1,
+        };
+        let bus = bus_of(&s.bus).ok_or_else(|| SimError::Scenario {
+            key: format!("sensor {}.bus", s.name),
+            value: s.bus.clone(),
+            reason: "unknown bus",
+        })?;
+        devices.push(Placement {
+            kind: DeviceKind::ForceTorque(side),
+            bus,
+            node: s.node,
+        });
+    }
+    Ok(Topology {
+        bus_count: cfg.bus.len(),
+        devices,
+    })
+}
+
+impl Simulation {
+    /// Builds the emulated robot for `scenario` (box, mismatch, drives consistent with the daemon
+    /// configuration's units), the buses, and the engine; runs the engine's start-up.
+    pub fn new(cfg: &Config, scenario: &Scenario) -> Result<Self, SimError> {
+        let urdf_path = cfg.urdf.to_string_lossy().to_string();
+        let robot = setup::load_robot(&urdf_path)?;
+        let model = DualArmModel::dual_arm_from_robot(&robot)?;
+        let ctl_cfg = controller_config(&cfg.controller, scenario);
+
+        // The emulated world.
+        let mut params = WorldParams::default();
+        params.cycle = cfg.period().as_secs_f64();
+        params.object.size = scenario.object.size;
+        params.object.mass = scenario.object.mass;
+        params.contact.mu = scenario.object.mu;
+        let m = &scenario.mismatch;
+        if m.link_mass_scale != 1.0 {
+            params.mismatch.mass_scale = Some(m.link_mass_scale);
+        }
+        if m.com_offset != [0.0; 3] {
+            params.mismatch.com_offset = robot
+                .links
+                .iter()
+                .filter(|l| l.name.contains("_link"))
+                .map(|l| LinkOffset {
+                    link: l.name.clone(),
+                    offset: m.com_offset,
+                })
+                .collect();
+        }
+        let drift = m.ft_bias_drift;
+        params.ft = [FtParams {
+            bias_drift: [
+                drift * 0.01,
+                drift * 0.01,
+                drift * 0.01,
+                drift,
+                -drift,
+                drift,
+            ],
+            ..FtParams::default()
+        }; 2];
+        let box_pose = Isometry3::from_parts(
+            Translation3::new(
+                scenario.object.position[0],
+                scenario.object.position[1],
+                scenario.object.position[2],
+            ),
+            UnitQuaternion::identity(),
+        );
+        let mut world = setup::world_at_box(&robot, params, &box_pose, 0.004)?;
+        // Drives: the CAN-level units of the configuration; true torque constants and friction
+        // differ from the controller's values by the scenario's mismatch factors.
+        for (j, name) in model.joint_names().iter().enumerate() {
+            let Some(jc) = cfg.joint.iter().find(|c| &c.name == name) else {
+                continue;
+            };
+            let mut d = world.drive(j)?.clone();
+            d.gear_ratio = jc.gear_ratio;
+            d.efficiency = jc.efficiency;
+            d.rated_current = f64::from(jc.rated_current_ma) / 1000.0;
+            d.torque_constant = jc.torque_constant_nm_per_a * m.torque_constant_scale;
+            let per_amp = d.torque_constant * d.gear_ratio * d.efficiency;
+            d.peak_current = (d.torque_limit / per_amp).max(d.rated_current) * 1.05;
+            d.coulomb_friction = ctl_cfg.observer.coulomb[j] * m.friction_scale;
+            d.viscous_friction = ctl_cfg.observer.viscous[j] * m.friction_scale;
+            world.set_drive(j, d)?;
+        }
+
+        // Buses: one in-memory bus per configured interface, a port for the master and one for the robot.
+        let mut master_ports = Vec::with_capacity(cfg.bus.len());
+        let mut robot_ports = Vec::with_capacity(cfg.bus.len());
+        for b in &cfg.bus {
+            let bus = MemoryBus::new(&b.name);
+            master_ports.push(bus.attach());
+            robot_ports.push(bus.attach());
+        }
+        let mut ecfg = EmulatorConfig {
+            topology: topology_from_config(cfg, &model)?,
+            ..EmulatorConfig::default()
+        };
+        for (j, name) in model.joint_names().iter().enumerate() {
+            if let Some(jc) = cfg.joint.iter().find(|c| &c.name == name) {
+                ecfg.counts_per_rev = jc.counts_per_rev;
+                ecfg.direction[j] = jc.direction;
+                ecfg.offset_rad[j] = jc.offset_rad;
+            }
+        }
+        ecfg.heartbeat_ms = u16::try_from(cfg.faults.heartbeat_producer_ms).unwrap_or(u16::MAX);
+        let emulator = Emulator::new(robot_ports, world, ecfg)?;
+        let pump = SimPump {
+            emulator,
+            now: Instant::from_millis(1),
+        };
+        let mut engine = Engine::new(cfg, ctl_cfg, model, master_ports, pump)?;
+        engine.start_up()?;
+        let cycle = cfg.period();
+        let now = engine.pump_mut().now();
+        // Start the cyclic part on the next whole cycle.
+        let us = cycle.as_micros() as u64;
+        let t0 = Instant::from_micros(now.as_micros().div_ceil(us) * us);
+        Ok(Simulation {
+            engine,
+            scenario: scenario.clone(),
+            cycle,
+            t0,
+            current: t0,
+        })
+    }
+
+    /// The engine.
+    pub fn engine(&self) -> &Engine<MemoryPort, SimPump> {
+        &self.engine
+    }
+
+    /// The engine, mutable.
+    pub fn engine_mut(&mut self) -> &mut Engine<MemoryPort, SimPump> {
+        &mut self.engine
+    }
+
+    /// The emulator.
+    pub fn emulator(&self) -> &Emulator<MemoryPort> {
+        self.engine.pump().emulator()
+    }
+
+    fn world_mut(&mut self) -> &mut World {
+        self.engine.pump_mut().emulator_mut().world_mut()
+    }
+
+    fn apply_event(&mut self, kind: &EventKind, until: Option<f64>) -> Result<(), SimError> {
+        let now_world = self.emulator().world().time();
+        match kind {
+            EventKind::Clamp => {
+                let _ = self.engine.apply_command(&Command::Clamp);
+            }
+            EventKind::Release => {
+                let _ = self.engine.apply_command(&Command::Release);
+            }
+            EventKind::Hold => {
+                let _ = self.engine.apply_command(&Command::Hold);
+            }
+            EventKind::RemoveSupport => self.world_mut().set_support(false),
+            EventKind::AddLoad { mass } => {
+                let size = self.scenario.object.size;
+                // A 8 × 8 × 4 cm block standing on the top face.
+                let m = *mass;
+                let i = m * (0.08f64.powi(2) + 0.04f64.powi(2)) / 12.0;
+                let load = Load {
+                    mass: m,
+                    offset: [0.0, 0.0, size[2] / 2.0 + 0.02],
+                    inertia: [i, i, m * 2.0 * 0.08f64.powi(2) / 12.0],
+                };
+                self.world_mut().add_load(&load)?;
+            }
+            EventKind::BoxWrench { wrench } => {
+                let dur = until.unwrap_or(f64::INFINITY) - self.sim_time_now();
+                let w = BoxWrench {
+                    wrench: Vector6::from_column_slice(wrench),
+                    start: now_world,
+                    end: now_world + dur,
+                };
+                self.world_mut().add_box_wrench(w)?;
+            }
+            EventKind::LinkForce { link, point, force } => {
+                let frame = self.emulator().world().model().frame(link).map_err(|_| {
+                    SimError::Scenario {
+                        key: "event.link".into(),
+                        value: link.clone(),
+                        reason: "no such link in the URDF",
+                    }
+                })?;
+                let dur = until.unwrap_or(f64::INFINITY) - self.sim_time_now();
+                let f = LinkForce {
+                    frame,
+                    point: Vector3::from_column_slice(point),
+                    force: Vector3::from_column_slice(force),
+                    start: now_world,
+                    end: now_world + dur,
+                };
+                self.world_mut().add_link_force(f)?;
+            }
+            EventKind::SetSqueeze { mode } => {
+                let m = match mode {
+                    SqueezeMode::Optimized => ForceMode::Optimized,
+                    SqueezeMode::Constant => ForceMode::Constant,
+                };
+                let _ = self
+                    .engine
+                    .controller_command(control::Command::SetForceMode(m));
+            }
+            EventKind::MoveObject { offset } => {
+                let d = self.engine.output().diag.x_a_d;
+                let p = d.translation.vector + Vector3::from_column_slice(offset);
+                let (r, pi, y) = d.rotation.euler_angles();
+                let _ = self
+                    .engine
+                    .apply_command(&Command::MoveObject(clampd::rt::ObjectPose {
+                        position: [p.x, p.y, p.z],
+                        rpy: [r, pi, y],
+                    }));
+            }
+        }
+        Ok(())
+    }
+
+    fn sim_time_now(&self) -> f64 {
+        self.current.as_micros().saturating_sub(self.t0.as_micros()) as f64 * 1e-6
+    }
+
+    /// Runs the scenario to its end; writes telemetry if asked. Returns the report.
+    pub fn run(&mut self, opts: &SimOptions) -> Result<Report, SimError> {
+        let cycles = (self.scenario.duration / self.cycle.as_secs_f64()).round() as u64;
+        let schema = Schema::clampd(true);
+        let mut writer = match &opts.telemetry {
+            Some(path) => {
+                let file = std::fs::File::create(path).map_err(|source| SimError::Io {
+                    path: path.display().to_string(),
+                    source,
+                })?;
+                let mut meta = Metadata::new(
+                    Source::Sim,
+                    self.scenario.name.clone(),
+                    1.0 / self.cycle.as_secs_f64(),
+                    std::time::SystemTime::now(),
+                );
+                for e in &self.scenario.events {
+                    let label = e.label();
+                    let ev = match e.until {
+                        Some(u) => TelemetryEvent::window(e.at, u, &label),
+                        None => TelemetryEvent::at(e.at, &label),
+                    };
+                    if let Ok(ev) = ev {
+                        meta = meta.with_event(ev);
+                    }
+                }
+                meta.extra.push((
+                    "strategy".into(),
+                    format!("{:?}", self.scenario.controller.strategy).to_lowercase(),
+                ));
+                Some(CsvWriter::new(
+                    std::io::BufWriter::new(file),
+                    path.clone(),
+                    &schema,
+                    &meta,
+                )?)
+            }
+            None => None,
+        };
+        let decimate = u64::from(opts.telemetry_decimation.unwrap_or(1).max(1));
+        let mut row = vec![0.0; schema.len()];
+        let mut metrics = Metrics::new(&self.scenario, self.engine.controller().model());
+        let mut next_event = 0;
+        let wall = std::time::Instant::now();
+        for k in 0..cycles {
+            let now = self.t0 + self.cycle * (k as u32);
+            self.current = now;
+            let t = k as f64 * self.cycle.as_secs_f64();
+            while next_event < self.scenario.events.len()
+                && self.scenario.events[next_event].at <= t + 1e-9
+            {
+                let e = self.scenario.events[next_event].clone();
+                self.apply_event(&e.kind, e.until)?;
+                next_event += 1;
+            }
+            self.engine.pump_mut().advance_to(now);
+            let outcome = *self.engine.run_cycle(now, now + self.cycle);
+            let out = self.engine.output();
+            let truth = self.emulator().truth();
+            let step_us = outcome.step_time.as_secs_f64() * 1e6;
+            metrics.observe(t, out, truth, self.engine.state(), step_us, &outcome);
+            if let Some(w) = writer.as_mut()
+                && k % decimate == 0
+            {
+                let n = self.engine.telemetry_row(&mut row, t, step_us);
+                fill_truth(&mut row[n..], truth);
+                w.write_row(&row)?;
+            }
+            if let Some(p) = opts.pace {
+                let target = Duration::from_secs_f64(t / p.max(1e-6));
+                if let Some(sleep) = target.checked_sub(wall.elapsed()) {
+                    std::thread::sleep(sleep);
+                }
+            }
+        }
+        if let Some(w) = writer {
+            w.finish()?;
+        }
+        let wall_s = wall.elapsed().as_secs_f64();
+        Ok(metrics.report(&self.scenario, cycles, wall_s, self.engine.state()))
+    }
+}
+
+/// Ground-truth columns of the telemetry (after the controller's), in `Schema::clampd(true)` order.
+fn fill_truth(row: &mut [f64], truth: &crate::physics::GroundTruth) {
+    let p = truth.box_pose.translation.vector;
+    let mut i = 0;
+    for v in [
+        p.x,
+        p.y,
+        p.z,
+        truth.slip_distance[0],
+        truth.slip_distance[1],
+    ] {
+        if let Some(c) = row.get_mut(i) {
+            *c = v;
+        }
+        i += 1;
+    }
+    for j in 0..14 {
+        if let Some(c) = row.get_mut(i) {
+            *c = truth.tau_ext[j];
+        }
+        i += 1;
+    }
+    if let Some(c) = row.get_mut(i) {
+        *c = 0.5 * (truth.normal_force[0] + truth.normal_force[1]);
+    }
+}
+
+/// Outcome measures accumulated over a run.
+struct Metrics {
+    clamped_at: Option<f64>,
+    slip0: [f64; 2],
+    z0: f64,
+    min_z: f64,
+    max_slip: f64,
+    arm_windows: Vec<(f64, f64)>,
+    box_windows: Vec<(f64, f64)>,
+    window_start_pos: Option<(usize, Vector3<f64>)>,
+    box_window_start_pos: Option<(usize, Vector3<f64>)>,
+    max_arm_disp: f64,
+    max_box_disp: f64,
+    lower: [f64; 14],
+    upper: [f64; 14],
+    max_violation: f64,
+    max_left_j6: f64,
+    force_min: f64,
+    force_max: f64,
+    force_final: f64,
+    true_force_final: f64,
+    contact_final: bool,
+    sq_err: [f64; 2],
+    n_err: u64,
+    steps: Vec<f64>,
+    faults: Vec<String>,
+}
+
+impl Metrics {
+    fn new(s: &Scenario, model: &DualArmModel) -> Self {
+        let arm_only = |t0: f64, t1: f64| {
+            !s.events
+                .iter()
+                .any(|e| e.is_box_disturbance() && e.at < t1 && e.until.unwrap_or(e.at) > t0)
+        };
+        let arm_windows = s
+            .events
+            .iter()
+            .filter(|e| e.is_arm_disturbance())
+            .filter_map(|e| e.until.map(|u| (e.at, u)))
+            .filter(|&(a, b)| arm_only(a, b))
+            .collect();
+        let box_windows = s
+            .events
+            .iter()
+            .filter(|e| e.is_box_disturbance())
+            .filter_map(|e| e.until.map(|u| (e.at, u)))
+            .collect();
+        let lim = model.limits();
+        let mut lower = [0.0; 14];
+        let mut upper = [0.0; 14];
+        for j in 0..14 {
+            lower[j] = lim.lower[j];
+            upper[j] = lim.upper[j];
+        }
+        Metrics {
+            clamped_at: None,
+            slip0: [0.0; 2],
+            z0: 0.0,
+            min_z: f64::INFINITY,
+            max_slip: 0.0,
+            arm_windows,
+            box_windows,
+            window_start_pos: None,
+            box_window_start_pos: None,
+            max_arm_disp: 0.0,
+            max_box_disp: 0.0,
+            lower,
+            upper,
+            max_violation: 0.0,
+            max_left_j6: f64::NEG_INFINITY,
+            force_min: f64::INFINITY,
+            force_max: f64::NEG_INFINITY,
+            force_final: 0.0,
+            true_force_final: 0.0,
+            contact_final: false,
+            sq_err: [0.0; 2],
+            n_err: 0,
+            steps: Vec::with_capacity(1 << 16),
+            faults: Vec::new(),
+        }
+    }
+
+    fn observe(
+        &mut self,
+        t: f64,
+        out: &control::Output,
+        truth: &crate::physics::GroundTruth,
+        state: EngineState,
+        step_us: f64,
+        outcome: &clampd::rt::CycleOutcome,
+    ) {
+        for e in outcome.events.iter() {
+            if e.severity() == Severity::Fault {
+                self.faults.push(e.name().to_string());
+            }
+        }
+        if state != EngineState::Fault {
+            self.steps.push(step_us);
+        }
+        let p = truth.box_pose.translation.vector;
+        for j in 0..14 {
+            let v = (truth.q[j] - self.upper[j])
+                .max(self.lower[j] - truth.q[j])
+                .max(0.0);
+            self.max_violation = self.max_violation.max(v);
+        }
+        self.max_left_j6 = self.max_left_j6.max(truth.q[5]);
+        let clamped = out.phase == Phase::Clamped
+            || (self.clamped_at.is_some() && state == EngineState::Fault);
+        if out.phase == Phase::Clamped && self.clamped_at.is_none() {
+            self.clamped_at = Some(t);
+            self.slip0 = truth.slip_distance;
+            self.z0 = p.z;
+        }
+        if self.clamped_at.is_some() {
+            self.min_z = self.min_z.min(p.z);
+            for i in 0..2 {
+                self.max_slip = self.max_slip.max(truth.slip_distance[i] - self.slip0[i]);
+            }
+        }
+        if clamped {
+            let f = out.diag.squeeze_force;
+            self.force_min = self.force_min.min(f);
+            self.force_max = self.force_max.max(f);
+            for arm in 0..2 {
+                for k in 0..7 {
+                    let j = 7 * arm + k;
+                    let e = out.diag.tau_ext[j] - truth.tau_ext[j];
+                    self.sq_err[arm] += e * e;
+                }
+            }
+            self.n_err += 1;
+        }
+        self.force_final = out.diag.squeeze_force;
+        self.true_force_final = 0.5 * (truth.normal_force[0] + truth.normal_force[1]);
+        self.contact_final = truth.normal_force[0] > 0.5 && truth.normal_force[1] > 0.5;
+        // Box displacement within disturbance windows, relative to the window start.
+        let track =
+            |windows: &[(f64, f64)], start: &mut Option<(usize, Vector3<f64>)>, max: &mut f64| {
+                match windows.iter().position(|&(a, b)| t >= a && t < b) {
+                    Some(i) => {
+                        if start.map(|(w, _)| w) != Some(i) {
+                            *start = Some((i, p));
+                        }
+                        if let Some((_, p0)) = start {
+                            *max = max.max((p - *p0).norm());
+                        }
+                    }
+                    None => *start = None,
+                }
+            };
+        track(
+            &self.arm_windows,
+            &mut self.window_start_pos,
+            &mut self.max_arm_disp,
+        );
+        track(
+            &self.box_windows,
+            &mut self.box_window_start_pos,
+            &mut self.max_box_disp,
+        );
+    }
+
+    fn report(mut self, s: &Scenario, cycles: u64, wall_s: f64, state: EngineState) -> Report {
+        self.steps.sort_by(f64::total_cmp);
+        let pct = |q: f64| -> f64 {
+            if self.steps.is_empty() {
+                return 0.0;
+            }
+            let i = ((self.steps.len() - 1) as f64 * q).round() as usize;
+            self.steps[i]
+        };
+        let drop = if self.clamped_at.is_some() {
+            (self.z0 - self.min_z).max(0.0)
+        } else {
+            0.0
+        };
+        let simulated_s = cycles as f64 * s.duration / cycles.max(1) as f64;
+        let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+        let rmse = |arm: usize| {
+            if self.n_err > 0 {
+                (self.sq_err[arm] / (7.0 * self.n_err as f64)).sqrt()
+            } else {
+                0.0
+            }
+        };
+        Report {
+            scenario: s.name.clone(),
+            strategy: match s.controller.strategy {
+                Strategy::Hqp => "hqp",
+                Strategy::NullSpace => "null_space",
+                Strategy::WeightedQp => "weighted_qp",
+            }
+            .into(),
+            squeeze_mode: match s.controller.squeeze {
+                SqueezeMode::Optimized => "optimized",
+                SqueezeMode::Constant => "constant",
+            }
+            .into(),
+            simulated_s,
+            cycles,
+            wall_s,
+            speed_vs_real_time: if wall_s > 0.0 {
+                simulated_s / wall_s
+            } else {
+                0.0
+            },
+            held: self.clamped_at.is_some() && self.contact_final && drop < 0.02,
+            max_slip_m: self.max_slip,
+            box_drop_m: drop,
+            max_box_displacement_arm_only_m: self.max_arm_disp,
+            max_box_displacement_box_push_m: self.max_box_disp,
+            max_joint_limit_violation_rad: self.max_violation,
+            max_left_j6_rad: finite(self.max_left_j6),
+            internal_force_min_n: finite(self.force_min),
+            internal_force_max_n: finite(self.force_max),
+            internal_force_final_n: self.force_final,
+            true_normal_force_final_n: self.true_force_final,
+            tau_ext_rmse_nm: [rmse(0), rmse(1)],
+            step_us_p50: pct(0.5),
+            step_us_p99: pct(0.99),
+            step_us_max: pct(1.0),
+            faults: self.faults,
+            final_state: state.name().to_string(),
+        }
+    }
+}
+
+/// Runs one scenario file end to end: build, start up, run; writes the report JSON and telemetry.
+pub fn run_file(
+    cfg: &Config,
+    scenario: &Path,
+    report: Option<&Path>,
+    opts: &SimOptions,
+) -> Result<Report, SimError> {
+    let s = Scenario::from_file(scenario)?;
+    let mut sim = Simulation::new(cfg, &s)?;
+    let r = sim.run(opts)?;
+    if let Some(path) = report {
+        write_json(path, &r)?;
+    }
+    Ok(r)
+}
+
+/// Writes a report as pretty JSON.
+pub fn write_json(path: &Path, r: &Report) -> Result<(), SimError> {
+    let text = serde_json::to_string_pretty(r).map_err(|e| SimError::Io {
+        path: path.display().to_string(),
+        source: std::io::Error::other(e),
+    })?;
+    std::fs::write(path, text).map_err(|source| SimError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
