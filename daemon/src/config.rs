@@ -12,10 +12,10 @@
 mod controller;
 mod topology;
 
-pub use controller::{ControllerSection, LiveGains};
+pub use controller::{ControllerConfig, LiveGains, restart_only_changes};
 pub use topology::{
-    Arm, BusConfig, JOINT_NAMES, JointConfig, NodeRef, SensorConfig, default_buses, default_joints,
-    default_sensors,
+    Arm, BUS_LOAD_BUDGET, BusConfig, JOINT_NAMES, JointConfig, NodeRef, SensorConfig,
+    default_buses, default_joints, default_sensors, topology,
 };
 
 use std::fmt;
@@ -116,13 +116,6 @@ impl Issues {
             self.push(key, v, "must be a finite number > 0");
         }
     }
-
-    /// A finite number ≥ 0.
-    pub(crate) fn non_negative(&mut self, key: impl Into<String>, v: f64) {
-        if !(v.is_finite() && v >= 0.0) {
-            self.push(key, v, "must be a finite number >= 0");
-        }
-    }
 }
 
 /// The whole configuration file.
@@ -149,8 +142,10 @@ pub struct Config {
     pub telemetry: TelemetryConfig,
     /// Logging.
     pub logging: LoggingConfig,
-    /// The controller (gains, limits, pad sizes).
-    pub controller: ControllerSection,
+    /// The controller: `control::ControllerConfig` (gains, limits, friction, pad sizes, solver
+    /// settings; see `docs/controller.md`). `[controller.internal_force]`,
+    /// `[controller.object_admittance]` and `[controller.internal_admittance]` gains reload live.
+    pub controller: ControllerConfig,
 }
 
 impl Default for Config {
@@ -166,7 +161,7 @@ impl Default for Config {
             ctl: CtlConfig::default(),
             telemetry: TelemetryConfig::default(),
             logging: LoggingConfig::default(),
-            controller: ControllerSection::default(),
+            controller: ControllerConfig::default(),
         }
     }
 }
@@ -386,12 +381,23 @@ impl Config {
             );
         }
         self.validate_rt(&mut is);
+        let before = is.0.len();
         topology::validate(self, &mut is);
+        if is.0.len() == before {
+            topology::validate_bus_load(self, &mut is);
+        }
         self.validate_faults(&mut is);
         self.validate_ctl(&mut is);
         self.validate_telemetry(&mut is);
         self.validate_logging(&mut is);
-        self.controller.validate(&mut is);
+        controller::validate_into(&self.controller, &mut is);
+        if self.controller.rate_hz != self.cycle_rate_hz {
+            is.push(
+                "controller.rate_hz",
+                self.controller.rate_hz,
+                format!("must equal cycle_rate_hz = {}", self.cycle_rate_hz),
+            );
+        }
         if is.0.is_empty() { Ok(()) } else { Err(is.0) }
     }
 
@@ -627,6 +633,12 @@ impl Config {
         // Serializing plain structs of strings, numbers, paths and tables cannot fail, except a
         // path that is not UTF-8; show the error in that case rather than panic.
         toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot print: {e}\n"))
+    }
+
+    /// The bus-load table of the configured topology (`can_protocol`'s calculator: worst-case
+    /// bit-stuffed frames plus SYNC at `cycle_rate_hz`), as printed by `check-config`.
+    pub fn bus_load_table(&self) -> Result<String, can_protocol::Error> {
+        topology(self)?.table()
     }
 
     /// The node table in slot order: joints (in configuration order) then sensors. The slot index

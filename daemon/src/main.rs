@@ -201,7 +201,23 @@ fn cmd_check(args: &Args) -> ExitCode {
     }
     println!("# {}: valid. Resolved configuration:\n", path.display());
     print!("{}", config.to_toml_string());
-    ExitCode::SUCCESS
+    match config.bus_load_table() {
+        Ok(table) => {
+            println!(
+                "\n# Worst-case bus load at {} Hz (budget {:.0} %):",
+                config.cycle_rate_hz,
+                clampd::config::BUS_LOAD_BUDGET * 100.0
+            );
+            for line in table.lines() {
+                println!("# {line}");
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("clampd: {}: bus load: {e}", path.display());
+            ExitCode::from(2)
+        }
+    }
 }
 
 fn cmd_ctl(args: &Args) -> ExitCode {

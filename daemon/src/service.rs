@@ -30,7 +30,7 @@ use sd_notify::NotifyState;
 use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 
-use crate::config::{Config, ConfigError, CtlConfig, LiveGains, NodeRef};
+use crate::config::{Config, ConfigError, CtlConfig, LiveGains, NodeRef, restart_only_changes};
 use crate::ctl::{
     CtlError, CtlHandler, CtlServer, ErrorKind, RecordAction, Reply, Request, StatusView,
 };
@@ -331,8 +331,8 @@ impl CtlHandler for Shared {
 pub enum Reload {
     /// Valid; these live gains are to be sent, and these keys changed but need a restart.
     Apply {
-        /// The new gains.
-        gains: LiveGains,
+        /// The new gains (boxed: the other variants are small).
+        gains: Box<LiveGains>,
         /// Changed keys that are not live.
         restart_needed: Vec<String>,
     },
@@ -351,12 +351,7 @@ pub fn prepare_reload(running: &Config, path: &Path) -> Reload {
         Ok(c) => c,
         Err(e) => return Reload::Invalid(e),
     };
-    let mut restart_needed: Vec<String> = running
-        .controller
-        .restart_only_changes(&new.controller)
-        .into_iter()
-        .map(str::to_owned)
-        .collect();
+    let mut restart_needed = restart_only_changes(&running.controller, &new.controller);
     // Every other section is start-up only.
     let mut a = running.clone();
     let mut b = new.clone();
@@ -380,11 +375,15 @@ pub fn prepare_reload(running: &Config, path: &Path) -> Reload {
             }
         }
     }
-    if new.controller.gains == running.controller.gains {
+    let (old_gains, new_gains) = (
+        LiveGains::of(&running.controller),
+        LiveGains::of(&new.controller),
+    );
+    if new_gains == old_gains {
         Reload::Unchanged { restart_needed }
     } else {
         Reload::Apply {
-            gains: new.controller.gains,
+            gains: Box::new(new_gains),
             restart_needed,
         }
     }
@@ -501,7 +500,7 @@ impl Supervisor<'_> {
                 gains,
                 restart_needed,
             } => {
-                match self.shared.send(Command::ReloadGains(gains)) {
+                match self.shared.send(Command::ReloadGains(*gains)) {
                     Ok(()) => {
                         self.reloads_applied += 1;
                         tracing::info!(config = %path, gains = ?gains, "SIGHUP: live gains reloaded");
@@ -538,6 +537,10 @@ where
     E: Cyclic + 'static,
     F: FnOnce(EngineContext<'_>) -> Result<Started<E>, StartupError>,
 {
+    // Only the cyclic thread runs real-time; everything spawned from here inherits SCHED_OTHER.
+    if let Err(e) = rt::use_normal_scheduling() {
+        tracing::warn!(error = %e, "cannot move the service threads to normal scheduling");
+    }
     let mut signals = Signals::new([SIGTERM, SIGINT, SIGHUP]).map_err(ServiceError::Signals)?;
     let settings = LoopSettings::from_config(&config, opts.pace)?;
     tracing::info!(

@@ -61,6 +61,17 @@ fn check_config_accepts_the_example_and_prints_the_resolved_configuration() {
     assert!(stdout.contains("valid"), "{stdout}");
     assert_eq!(stdout.matches("[[joint]]").count(), 14);
     assert!(stdout.contains("heartbeat_timeout_ms = 100"));
+    // The bus-load table of can_protocol's calculator: all 8 buses, each under the budget.
+    assert!(
+        stdout.contains("Worst-case bus load at 1000 Hz (budget 70 %)"),
+        "{stdout}"
+    );
+    for i in 0..8 {
+        assert!(
+            stdout.contains(&format!("# | can{i} | 1000 kbit/s")),
+            "{stdout}"
+        );
+    }
     // The example itself (URDF under /etc) passes with --skip-files.
     let example = repo_root().join("config/clampd.toml");
     let out = clampd(&[

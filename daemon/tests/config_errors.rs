@@ -167,6 +167,11 @@ fn bad_files() -> Vec<(&'static str, String, Vec<&'static str>)> {
             ],
         ),
         (
+            "three drives on one 1 Mbit/s bus at 1 kHz",
+            set_in_block(&ex, "joint", 2, "bus", "\"can0\""),
+            vec!["bus[0] = \"can0\" at ", "exceeds the 70 % budget"],
+        ),
+        (
             "non-CiA bit rate",
             set_in_block(&ex, "bus", 2, "bitrate", "900000"),
             vec!["bus[2].bitrate = 900000", "CiA 301"],
@@ -219,30 +224,23 @@ fn bad_files() -> Vec<(&'static str, String, Vec<&'static str>)> {
         ),
         (
             "negative force gain",
-            set_key(&ex, "force_kp", "-0.1"),
-            vec!["controller.gains.force_kp = -0.1", ">= 0"],
+            set_key(&ex, "kp", "-0.1"),
+            vec!["controller.internal_force.kp = -0.1"],
         ),
         (
-            "squeeze above its bound",
-            set_key(&ex, "squeeze_force_n", "50.0"),
-            vec![
-                "controller.gains.squeeze_force_n = 50",
-                "max_squeeze_force_n = 40",
-            ],
+            "controller rate differs from the cycle rate",
+            set_key(&ex, "rate_hz", "500.0"),
+            vec!["controller.rate_hz = 500", "cycle_rate_hz = 1000"],
         ),
         (
-            "stiffness zero",
-            set_key(
-                &ex,
-                "object_stiffness",
-                "[20.0, 20.0, 20.0, 800.0, 0.0, 800.0]",
-            ),
-            vec!["controller.gains.object_stiffness[4] = 0"],
+            "negative object damping",
+            set_key(&ex, "damping", "[4.0, 4.0, 4.0, 80.0, -80.0, 80.0]"),
+            vec!["controller.object_admittance.damping[4] = -80"],
         ),
         (
             "flat pad",
-            set_key(&ex, "pad_size_m", "[0.045, 0.0]"),
-            vec!["controller.pad_size_m[1] = 0"],
+            set_key(&ex, "pad_dy", "[0.045, 0.0]"),
+            vec!["controller.contact.pad_dy[1] = 0"],
         ),
     ]
 }

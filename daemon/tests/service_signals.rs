@@ -116,7 +116,7 @@ fn the_service_serves_commands_reloads_valid_gains_and_stops_cleanly_on_sigterm(
 
     let log: Log = Arc::default();
     let recorder = Arc::new(FakeRecorder::default());
-    let (engine, probe) = MockEngine::new(config.controller.gains);
+    let (engine, probe) = MockEngine::new(LiveGains::of(&config.controller));
     let opts = ServiceOptions {
         config_path: config_path.clone(),
         pace: 1.0,
@@ -235,7 +235,7 @@ fn the_service_serves_commands_reloads_valid_gains_and_stops_cleanly_on_sigterm(
 
     // SIGHUP with an invalid gain: nothing changes.
     let mut bad = config.clone();
-    bad.controller.gains.force_kp = -1.0;
+    bad.controller.internal_force.kp = -1.0;
     write_config(&dir.join("clampd.toml"), &bad);
     signal_hook::low_level::raise(SIGHUP).expect("raise SIGHUP");
     wait_for("reload 1 done", Duration::from_secs(5), || {
@@ -246,7 +246,7 @@ fn the_service_serves_commands_reloads_valid_gains_and_stops_cleanly_on_sigterm(
 
     // SIGHUP with a valid new gain: the engine gets it.
     let mut good = config.clone();
-    good.controller.gains.force_kp = 0.9;
+    good.controller.internal_force.kp = 0.9;
     write_config(&dir.join("clampd.toml"), &good);
     signal_hook::low_level::raise(SIGHUP).expect("raise SIGHUP");
     wait_for("reload 2 done", Duration::from_secs(5), || {

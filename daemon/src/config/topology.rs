@@ -5,6 +5,8 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::{Deserialize, Serialize};
 
+use can_protocol::NodeId;
+use can_protocol::busload::{BusSpec, Topology, TopologyNode};
 use can_protocol::cia402::JointUnits;
 
 use super::{BITRATES, Config, Issues};
@@ -192,6 +194,56 @@ pub fn default_sensors() -> Vec<SensorConfig> {
             node: 41,
         },
     ]
+}
+
+/// The cyclic-traffic topology of a configuration for `can_protocol`'s bus-load calculator: per
+/// bus its drives (RPDO1 6 B + TPDO1 8 B) and F/T sensors (TPDO1 + TPDO2, 8 B each) and its SYNC,
+/// at `cycle_rate_hz`. Fails (naming the node) only for node ids outside 1..=127.
+pub fn topology(c: &Config) -> can_protocol::Result<Topology> {
+    let mut buses = Vec::with_capacity(c.bus.len());
+    for b in &c.bus {
+        let mut nodes = Vec::new();
+        for j in c.joint.iter().filter(|j| j.bus == b.name) {
+            nodes.push(TopologyNode::drive(&j.name, NodeId::new(j.node)?));
+        }
+        for s in c.sensor.iter().filter(|s| s.bus == b.name) {
+            nodes.push(TopologyNode::ft_sensor(&s.name, NodeId::new(s.node)?));
+        }
+        buses.push(BusSpec {
+            name: b.name.clone(),
+            bitrate: b.bitrate,
+            cycle_hz: c.cycle_rate_hz,
+            sync: true,
+            nodes,
+        });
+    }
+    Ok(Topology { buses })
+}
+
+/// The bus-load budget: the worst-case cyclic load of every bus must stay below 70 %.
+pub const BUS_LOAD_BUDGET: f64 = can_protocol::busload::DEFAULT_BUDGET;
+
+/// Checks each bus's worst-case load against [`BUS_LOAD_BUDGET`] (only called once the topology
+/// itself is valid).
+pub(super) fn validate_bus_load(c: &Config, is: &mut Issues) {
+    let Ok(loads) = topology(c).and_then(|t| t.loads()) else {
+        return;
+    };
+    for (i, l) in loads.iter().enumerate() {
+        if l.load > BUS_LOAD_BUDGET {
+            is.push(
+                format!("bus[{i}]"),
+                format!("{:?} at {:.1} % load", l.bus, l.load * 100.0),
+                format!(
+                    "worst-case cyclic load exceeds the {:.0} % budget ({:.0} µs of {:.0} µs per \
+                     cycle): move a node to another bus, raise the bitrate or lower cycle_rate_hz",
+                    BUS_LOAD_BUDGET * 100.0,
+                    l.busy_us,
+                    l.cycle_us
+                ),
+            );
+        }
+    }
 }
 
 /// Validates buses, joints and sensors, and that no two nodes share an id on one bus.
@@ -406,6 +458,33 @@ mod tests {
         let s = default_sensors();
         assert_eq!((s[0].bus.as_str(), s[0].node), ("can3", 40));
         assert_eq!((s[1].bus.as_str(), s[1].node), ("can7", 41));
+    }
+
+    #[test]
+    fn default_topology_fits_the_bus_load_budget_and_three_drives_on_a_bus_do_not() {
+        let c = Config::default();
+        let loads = topology(&c).and_then(|t| t.loads()).expect("loads");
+        assert_eq!(loads.len(), 8);
+        for l in &loads {
+            assert!(
+                l.load < BUS_LOAD_BUDGET,
+                "{} at {:.1} %",
+                l.bus,
+                l.load * 100.0
+            );
+        }
+        let mut is = Issues::default();
+        validate_bus_load(&c, &mut is);
+        assert!(is.0.is_empty());
+
+        // Move left_j3 (can1) onto can0 with left_j1 and left_j2 (node 3 is free there).
+        let mut c = Config::default();
+        c.joint[2].bus = "can0".to_owned();
+        let mut is = Issues::default();
+        validate_bus_load(&c, &mut is);
+        assert_eq!(is.0.len(), 1, "{:?}", is.0);
+        assert_eq!(is.0[0].key, "bus[0]");
+        assert!(is.0[0].value.starts_with("\"can0\" at "));
     }
 
     #[test]

@@ -65,6 +65,20 @@ pub(crate) fn set_fifo(priority: i32) -> io::Result<()> {
     }
 }
 
+/// Sets the calling thread to SCHED_OTHER (nice 0 static priority), e.g. when systemd started the
+/// process under SCHED_FIFO: threads created afterwards inherit it.
+pub(crate) fn set_normal() -> io::Result<()> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: as in `set_fifo`; SCHED_OTHER requires priority 0.
+    let rc =
+        unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::from_raw_os_error(rc))
+    }
+}
+
 /// Pins the calling thread to one CPU.
 pub(crate) fn pin_to_cpu(cpu: usize) -> io::Result<()> {
     if cpu >= libc::CPU_SETSIZE as usize {
@@ -120,6 +134,13 @@ mod tests {
         sleep_until_ns(target);
         let b = monotonic_ns();
         assert!(b >= target, "woke {} ns before the target", target - b);
+    }
+
+    #[test]
+    fn a_thread_can_always_return_to_normal_scheduling() {
+        std::thread::spawn(|| set_normal().expect("SCHED_OTHER needs no privilege"))
+            .join()
+            .expect("thread");
     }
 
     #[test]

@@ -211,7 +211,7 @@ impl Cyclic for MockEngine {
             };
         }
         out.internal_force_n = if self.probe.clamped.load(Ordering::Acquire) {
-            self.gains.squeeze_force_n
+            self.gains.constant_force
         } else {
             0.0
         };
