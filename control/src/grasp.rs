@@ -26,7 +26,7 @@ use crate::config::GraspConfig;
 /// 12-vector of stacked contact wrenches or twists.
 pub type Vec12 = SVector<f64, 12>;
 
-/// Skew-symmetric matrix [v]× with [v]× w = v × w.
+/// Skew-symmetric matrix `[v]×` with `[v]× w = v × w`.
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }

@@ -27,6 +27,7 @@
 
 // Index loops over joints and contacts mirror the equations; iterator chains would hide them.
 #![allow(clippy::needless_range_loop)]
+#![warn(missing_docs)]
 
 pub use dynamics as model;
 
