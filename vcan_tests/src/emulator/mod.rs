@@ -125,6 +125,7 @@ pub struct Emulator<B: CanBus> {
     fts: Vec<FtDevice>,
     config: EmulatorConfig,
     sync_seen: Vec<bool>,
+    sync_lost: Vec<bool>,
     started: bool,
     counters: EmulatorCounters,
     rng: SmallRng,
@@ -248,6 +249,7 @@ impl<B: CanBus> Emulator<B> {
             joints,
             fts,
             sync_seen: vec![false; nb],
+            sync_lost: vec![false; nb],
             started: false,
             counters: EmulatorCounters::default(),
             rng: SmallRng::seed_from_u64(config.seed),
@@ -432,6 +434,11 @@ impl<B: CanBus> Emulator<B> {
                 }
             };
             let Some(frame) = self.frame_faults(b, frame) else {
+                // an injected loss of this bus's SYNC: its devices miss the cycle, the others go on
+                if frame.id().raw() == SYNC_ID && self.bus_active(b) {
+                    self.sync_seen[b] = true;
+                    self.sync_lost[b] = true;
+                }
                 continue;
             };
             let mut sync = false;
@@ -462,6 +469,9 @@ impl<B: CanBus> Emulator<B> {
         let truth_qd = self.world.truth().qd;
         let truth_current = self.world.truth().current;
         for j in self.joints.iter_mut() {
+            if self.sync_lost[j.bus] {
+                continue;
+            }
             let i = j.joint;
             let name = "";
             if let Ok(c) = j.units.rad_to_counts(name, truth_q[i]) {
@@ -492,7 +502,9 @@ impl<B: CanBus> Emulator<B> {
         }
         for k in 0..self.fts.len() {
             let side = self.fts[k].side;
-            if self.fts[k].dev.nmt_state() != NmtState::Operational {
+            if self.fts[k].dev.nmt_state() != NmtState::Operational
+                || self.sync_lost[self.fts[k].bus]
+            {
                 continue;
             }
             let mut w = self.world.measured_wrench(side);
@@ -530,9 +542,8 @@ impl<B: CanBus> Emulator<B> {
                 self.world.set_target(j.joint, q);
             }
         }
-        for s in self.sync_seen.iter_mut() {
-            *s = false;
-        }
+        self.sync_seen.fill(false);
+        self.sync_lost.fill(false);
         self.counters.rounds += 1;
     }
 
