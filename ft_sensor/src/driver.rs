@@ -215,6 +215,18 @@ impl FtDriver {
         &self.calibration
     }
 
+    /// Replaces the calibration, e.g. with the one the set-up sequence read from the device
+    /// ([`crate::setup::calibration_from_reads`]) after the driver was built with the factory
+    /// default. Start-up only: a running tare and the bias refer to the old conversion, so the
+    /// tare is cancelled and the filter restarted; the bias (SI) is kept.
+    pub fn set_calibration(&mut self, calibration: Calibration) {
+        self.calibration = calibration;
+        self.compensator.cancel_tare();
+        if let Some(f) = self.filter.as_mut() {
+            f.reset();
+        }
+    }
+
     /// COB-IDs of TPDO1 and TPDO2 (for the bus receive filter).
     pub fn cob_ids(&self) -> [u16; 2] {
         let n = self.config.sensor.node;
@@ -233,8 +245,10 @@ impl FtDriver {
         }
     }
 
-    /// Whether both TPDOs of a sample have arrived since the last [`FtDriver::finish_cycle`] (the
-    /// master's "this cycle's PDOs are complete" check).
+    /// Whether both TPDOs of a sample (same counter) have arrived since the last
+    /// [`FtDriver::finish_cycle`] (the master's "this cycle's PDOs are complete" check). A frozen
+    /// device repeating its last sample also completes a pair; `finish_cycle` then reports it as
+    /// not fresh and, after k cycles, stale.
     pub fn has_complete_sample(&self) -> bool {
         self.pair.is_some()
     }
@@ -546,6 +560,54 @@ mod tests {
         let c = cfg();
         let x_in_sensor = c.sensor_to_pad.rotation * Vector3::x();
         assert!((x_in_sensor - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_pair_is_complete_only_when_both_halves_carry_the_same_counter() {
+        use crate::profile::{FaultFlags, RawCounts, StateFlags, encode_sample};
+        let mut d = FtDriver::new(cfg(), Calibration::factory_default()).expect("valid");
+        let [id1, id2] = d.cob_ids();
+        let (a1, _) = encode_sample(&RawCounts([1; 6]), 5, StateFlags(0), FaultFlags(0));
+        let (_, b2) = encode_sample(&RawCounts([1; 6]), 6, StateFlags(0), FaultFlags(0));
+        let (_, a2) = encode_sample(&RawCounts([1; 6]), 5, StateFlags(0), FaultFlags(0));
+        assert!(!d.has_complete_sample());
+        d.accept(id1, &a1);
+        assert!(!d.has_complete_sample());
+        d.accept(id2, &b2);
+        assert!(!d.has_complete_sample(), "counters 5 and 6 do not pair");
+        d.accept(id2, &a2);
+        assert!(d.has_complete_sample());
+        d.finish_cycle(&Rotation3::identity());
+        assert!(!d.has_complete_sample(), "finish_cycle consumes the pair");
+    }
+
+    #[test]
+    fn set_calibration_changes_the_conversion_of_the_next_sample() {
+        use crate::profile::{FaultFlags, RawCounts, StateFlags, encode_sample};
+        let mut c = cfg();
+        c.tool = ToolLoad::NONE;
+        let mut d = FtDriver::new(c, Calibration::factory_default()).expect("valid");
+        let [id1, id2] = d.cob_ids();
+        let send = |d: &mut FtDriver, n: u8| {
+            let (p1, p2) = encode_sample(
+                &RawCounts([100, 0, 0, 0, 0, 0]),
+                n,
+                StateFlags(0),
+                FaultFlags(0),
+            );
+            d.accept(id1, &p1);
+            d.accept(id2, &p2);
+            d.finish_cycle(&Rotation3::identity()).raw
+        };
+        assert!(
+            (send(&mut d, 0)[3] - 2.0).abs() < 1e-12,
+            "100 counts / 50 per N"
+        );
+        d.set_calibration(Calibration::ideal(25.0, 2000.0).expect("valid"));
+        assert!(
+            (send(&mut d, 1)[3] - 4.0).abs() < 1e-12,
+            "100 counts / 25 per N"
+        );
     }
 
     #[test]
