@@ -776,7 +776,7 @@ impl Controller {
                     if raw > c.f_max {
                         self.out.flags.insert(Flags::FORCE_LIMITED);
                     }
-                    let raw = raw.clamp(f.min_target, c.f_max);
+                    let raw = raw.max(f.min_target).min(c.f_max);
                     let a = if f.target_filter_tau > 0.0 {
                         1.0 - (-dt / f.target_filter_tau).exp()
                     } else {

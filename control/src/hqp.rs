@@ -73,17 +73,18 @@ impl JointBounds {
         b
     }
 
-    /// Clamps `v` into the bounds; returns the index of the joint with the largest correction and its size.
+    /// Clamps `v` into the bounds (NaN entries become the bound-clamped zero; never panics, even for
+    /// inverted bounds); returns the index of the joint with the largest correction and its size.
     pub fn clamp(&self, v: &mut JointVec) -> (usize, f64) {
         let mut worst = (0, 0.0);
         for i in 0..NJ {
-            let c = v[i].clamp(self.lower[i], self.upper[i]);
+            let c = v[i].max(self.lower[i]).min(self.upper[i]);
             let d = (c - v[i]).abs();
             if d > worst.1 || v[i].is_nan() {
                 worst = (i, if v[i].is_nan() { f64::INFINITY } else { d });
             }
             v[i] = if v[i].is_nan() {
-                0.0_f64.clamp(self.lower[i], self.upper[i])
+                0.0_f64.max(self.lower[i]).min(self.upper[i])
             } else {
                 c
             };

@@ -81,7 +81,9 @@ impl InternalForcePid {
         dt: f64,
     ) -> Vector6<f64> {
         let err = w_r_d[FX] - w_r_x;
-        self.integral = (self.integral + self.ki * err * dt).clamp(-self.limit, self.limit);
+        self.integral = (self.integral + self.ki * err * dt)
+            .max(-self.limit)
+            .min(self.limit);
         let mut out = *w_r_d;
         out[FX] += self.kp * err + self.integral - self.kd * xd_r_x;
         out

@@ -57,7 +57,7 @@ impl JointAdmittance {
             let acc = (t - self.stiffness[i] * (q[i] - q_d[i])) / self.inertia[i];
             let v = (self.qd_c[i] + dt * acc) / (1.0 + dt * self.damping[i] / self.inertia[i]);
             self.qd_c[i] = if v.is_finite() {
-                v.clamp(-self.max_velocity, self.max_velocity)
+                v.max(-self.max_velocity).min(self.max_velocity)
             } else {
                 0.0
             };

@@ -13,6 +13,7 @@
 //! | [`joint_admittance`] | eq. (13) |
 //! | [`hqp`] | eq. (14)–(15) and the baselines |
 //! | [`controller`] | phases, commands, the per-cycle step |
+//! | [`fast`] | dense allocation-free solvers for eq. (9), (14), (15) |
 //!
 //! ```no_run
 //! use control::{Controller, ControllerConfig, Measurements, Command};
@@ -34,6 +35,7 @@ pub use dynamics as model;
 pub mod config;
 pub mod controller;
 pub mod error;
+pub mod fast;
 pub mod grasp;
 pub mod hqp;
 pub mod internal_admittance;

@@ -260,3 +260,36 @@ fn non_finite_data_is_rejected_without_calling_the_solver() {
     assert_eq!(r.status, control::qp::QpStatus::BadData);
     assert_eq!(out, JointVec::from_element(3.0));
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn bounds_are_ordered_and_any_velocity_inside_them_keeps_the_next_target_in_the_box(
+            q in proptest::collection::vec(-4.0f64..4.0, 14),
+            pick in proptest::collection::vec(0.0f64..1.0, 14),
+            dt in 1e-4f64..1e-2,
+            vmax in 0.1f64..3.0,
+        ) {
+            let q = JointVec::from_column_slice(&q);
+            let (lo, hi) = (JointVec::from_element(-2.0), JointVec::from_element(1.5));
+            let b = JointBounds::compute(&q, &lo, &hi, &JointVec::from_element(vmax), dt);
+            for i in 0..14 {
+                prop_assert!(b.lower[i] <= b.upper[i]);
+                prop_assert!(b.lower[i] >= -vmax - 1e-12 && b.upper[i] <= vmax + 1e-12);
+                let v = b.lower[i] + pick[i] * (b.upper[i] - b.lower[i]);
+                let next = q[i] + v * dt;
+                if (lo[i]..=hi[i]).contains(&q[i]) {
+                    // Inside the box: it stays inside.
+                    prop_assert!(next >= lo[i] - 1e-12 && next <= hi[i] + 1e-12);
+                } else {
+                    // Outside: it gets no farther away.
+                    let dist = |x: f64| (lo[i] - x).max(x - hi[i]).max(0.0);
+                    prop_assert!(dist(next) <= dist(q[i]) + 1e-12);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,411 @@
+//! Fast path for eq. (9), the optimal internal wrench, without Clarabel on the cyclic path.
+//!
+//! The data are those of [`crate::internal_force`]: the local wrench of contact i is
+//! `w_i = l_i W_r + c_i`, every contact constraint is a linear row `α·w_i + β ≥ 0` or (exact cone) the
+//! second-order cone `‖(f_y, f_z)‖ ≤ μ_i f_x`. In the variable x = W_r a linear row is `gᵀx ≤ h` with
+//! `g = −l_iᵀα`, `h = α·c_i + β`, and a cone is `‖U_i x + u_i‖ ≤ t_iᵀx + τ_i`.
+//!
+//! * [`InternalComponents::NormalOnly`] (the paper): x = s e_x, so every constraint is a condition on
+//!   one scalar s. A linear row is a half-line; a cone `‖u₀ + u₁ s‖ ≤ t₀ + t₁ s` is the interval where
+//!   `(t₀ + t₁s)² − ‖u₀ + u₁s‖² ≥ 0` and `t₀ + t₁s ≥ 0` (roots of a quadratic, computed stably). The
+//!   feasible set is the intersection [s_lo, s_hi] and the optimum of ½ s² is the point of it closest
+//!   to 0: **closed form**, exact, no iterations.
+//! * [`InternalComponents::All`] (6 variables, objective ½ xᵀ diag(ε,ε,ε,1,ε,ε) x): a small SOCP solved
+//!   by a **primal log-barrier method** with fixed-size 6 × 6 Newton systems:
+//!   `min t·½xᵀPx − Σ log(h − gᵀx) − Σ log((t_iᵀx + τ_i)² − ‖U_i x + u_i‖²)`, damped Newton steps
+//!   `x ← x + Δx/(1 + λ)` (λ the Newton decrement; the barrier is self-concordant, so the damped step
+//!   stays strictly feasible), t multiplied by 20 after each centering, stopped when the duality-gap
+//!   bound ν/t (ν = rows + 2·cones) is below 1e-10 of the objective. The strictly feasible start is
+//!   the middle of the squeeze-only interval above (pure squeeze is always a valid internal wrench);
+//!   **warm start**: the previous cycle's central point at t = 10 is reused when it is strictly
+//!   feasible for the new data.
+//!
+//! When no strictly feasible squeeze-only start exists (the interval is empty or a single point —
+//! infeasible problems, or loads that only a tangential internal force can balance), the solver
+//! falls back to an embedded [`ClarabelInternalForce`] for that cycle (counted by
+//! [`FastInternalForce::fallbacks`]; Clarabel allocates once per solve, see docs/cycle_time.md).
+
+use nalgebra::{Matrix6, Vector6};
+
+use crate::config::{ConeModel, ContactConfig, InternalComponents};
+use crate::error::ControlError;
+use crate::internal_force::{
+    ClarabelInternalForce, FX, InternalForceProblem, InternalForceSolution, InternalForceSolver,
+};
+use crate::qp::{QpReport, QpStatus};
+
+/// Largest number of linear rows per contact (8 force and moment rows + 8 octagon faces).
+const MAX_ROWS: usize = 16;
+/// Barrier parameter growth per centering.
+const MU: f64 = 20.0;
+/// Barrier parameter at which the central point is kept for the next cycle's warm start.
+const T_WARM: f64 = 10.0;
+/// Stop when the duality-gap bound ν/t is below this fraction of max(1, objective).
+const GAP_TOL: f64 = 1e-10;
+/// Newton iterations per solve, over all centerings.
+const MAX_NEWTON: u32 = 200;
+
+/// One linear functional `α·w + β ≥ 0` of a local wrench w = [m; f].
+#[derive(Debug, Clone, Copy, Default)]
+struct LocalRow {
+    alpha: [f64; 6],
+    beta: f64,
+}
+
+/// A cone `‖U x + u‖ ≤ tᵀx + τ` in the variable x.
+#[derive(Debug, Clone, Copy, Default)]
+struct Cone {
+    t: Vector6<f64>,
+    tau: f64,
+    u: [Vector6<f64>; 2],
+    u0: [f64; 2],
+}
+
+impl Cone {
+    fn eval(&self, x: &Vector6<f64>) -> (f64, [f64; 2]) {
+        (
+            self.t.dot(x) + self.tau,
+            [self.u[0].dot(x) + self.u0[0], self.u[1].dot(x) + self.u0[1]],
+        )
+    }
+}
+
+/// Eq. (9) without Clarabel on the cyclic path; see the module documentation.
+#[derive(Debug)]
+pub struct FastInternalForce {
+    cfg: ContactConfig,
+    local: [[LocalRow; MAX_ROWS]; 2],
+    n_local: usize,
+    p: Vector6<f64>,
+    // Data of the current instance.
+    g: [Vector6<f64>; 2 * MAX_ROWS],
+    h: [f64; 2 * MAX_ROWS],
+    m: usize,
+    cones: [Cone; 2],
+    n_cones: usize,
+    warm: Option<Vector6<f64>>,
+    fallback: ClarabelInternalForce,
+    fallbacks: u64,
+}
+
+impl FastInternalForce {
+    /// Builds the solver for the contact model `cfg`; `max_iter` and `tol` configure the Clarabel
+    /// fallback.
+    pub fn new(cfg: &ContactConfig, max_iter: u32, tol: f64) -> Result<Self, ControlError> {
+        let fallback = ClarabelInternalForce::new(cfg, max_iter, tol)?;
+        let mut local = [[LocalRow::default(); MAX_ROWS]; 2];
+        let mut n_local = 0;
+        for i in 0..2 {
+            let (lam, hz, hy) = (cfg.lambda[i], 0.5 * cfg.pad_dz[i], 0.5 * cfg.pad_dy[i]);
+            let mut rows = vec![
+                ([0.0, 0.0, 0.0, 1.0, 0.0, 0.0], -cfg.f_min),
+                ([0.0, 0.0, 0.0, -1.0, 0.0, 0.0], cfg.f_max),
+                ([-1.0, 0.0, 0.0, lam, 0.0, 0.0], 0.0),
+                ([1.0, 0.0, 0.0, lam, 0.0, 0.0], 0.0),
+                ([0.0, -1.0, 0.0, hz, 0.0, 0.0], 0.0),
+                ([0.0, 1.0, 0.0, hz, 0.0, 0.0], 0.0),
+                ([0.0, 0.0, -1.0, hy, 0.0, 0.0], 0.0),
+                ([0.0, 0.0, 1.0, hy, 0.0, 0.0], 0.0),
+            ];
+            if cfg.cone == ConeModel::Octagon {
+                let face = cfg.mu[i] * (std::f64::consts::PI / 8.0).cos();
+                for k in 0..8 {
+                    let th = k as f64 * std::f64::consts::FRAC_PI_4;
+                    rows.push(([0.0, 0.0, 0.0, face, -th.cos(), -th.sin()], 0.0));
+                }
+            }
+            for (k, (alpha, beta)) in rows.iter().enumerate() {
+                local[i][k] = LocalRow {
+                    alpha: *alpha,
+                    beta: *beta,
+                };
+            }
+            n_local = rows.len();
+        }
+        let eps = cfg.regularization;
+        Ok(Self {
+            cfg: cfg.clone(),
+            local,
+            n_local,
+            p: Vector6::new(eps, eps, eps, 1.0, eps, eps),
+            g: [Vector6::zeros(); 2 * MAX_ROWS],
+            h: [0.0; 2 * MAX_ROWS],
+            m: 0,
+            cones: [Cone::default(); 2],
+            n_cones: 0,
+            warm: None,
+            fallback,
+            fallbacks: 0,
+        })
+    }
+
+    /// Number of solves that needed the Clarabel fallback since construction.
+    pub fn fallbacks(&self) -> u64 {
+        self.fallbacks
+    }
+
+    /// Writes the rows and cones of `pr` in the variable x = W_r.
+    fn load(&mut self, pr: &InternalForceProblem) {
+        let mut r = 0;
+        for i in 0..2 {
+            for k in 0..self.n_local {
+                let LocalRow { alpha, beta } = self.local[i][k];
+                let a = Vector6::from_column_slice(&alpha);
+                self.g[r] = -(pr.l[i].tr_mul(&a));
+                self.h[r] = a.dot(&pr.c[i]) + beta;
+                r += 1;
+            }
+        }
+        self.m = r;
+        self.n_cones = 0;
+        if self.cfg.cone == ConeModel::Exact {
+            for i in 0..2 {
+                let mu = self.cfg.mu[i];
+                let l = &pr.l[i];
+                self.cones[i] = Cone {
+                    t: l.row(FX).transpose() * mu,
+                    tau: mu * pr.c[i][FX],
+                    u: [l.row(4).transpose(), l.row(5).transpose()],
+                    u0: [pr.c[i][4], pr.c[i][5]],
+                };
+            }
+            self.n_cones = 2;
+        }
+    }
+
+    /// The squeeze-only feasible interval [s_lo, s_hi] of x = s e_x, or None if it is empty.
+    fn squeeze_interval(&self) -> Option<(f64, f64)> {
+        let mut lo = f64::NEG_INFINITY;
+        let mut hi = f64::INFINITY;
+        for r in 0..self.m {
+            let (a, b) = (self.g[r][FX], self.h[r]);
+            let scale = self.g[r].amax();
+            if a.abs() <= 1e-14 * scale.max(1e-300) || a == 0.0 {
+                if b < -1e-12 * (1.0 + b.abs()) {
+                    return None;
+                }
+            } else if a > 0.0 {
+                hi = hi.min(b / a);
+            } else {
+                lo = lo.max(b / a);
+            }
+        }
+        for c in &self.cones[..self.n_cones] {
+            let (clo, chi) = cone_interval(c.tau, c.t[FX], c.u0, [c.u[0][FX], c.u[1][FX]])?;
+            lo = lo.max(clo);
+            hi = hi.min(chi);
+        }
+        (lo <= hi + 1e-9 * (1.0 + lo.abs())).then_some((lo, hi.max(lo)))
+    }
+
+    /// Smallest slack over all barrier terms at x (> 0 iff strictly feasible).
+    fn strictly_feasible(&self, x: &Vector6<f64>) -> bool {
+        for r in 0..self.m {
+            if !(self.h[r] - self.g[r].dot(x) > 0.0) {
+                return false;
+            }
+        }
+        for c in &self.cones[..self.n_cones] {
+            let (t, u) = c.eval(x);
+            if !(t > 0.0 && t * t - u[0] * u[0] - u[1] * u[1] > 0.0) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Gradient and Hessian of `t f0 + φ` at x.
+    fn derivatives(&self, x: &Vector6<f64>, t: f64) -> (Vector6<f64>, Matrix6<f64>) {
+        let mut grad = self.p.component_mul(x) * t;
+        let mut hess = Matrix6::from_diagonal(&(self.p * t));
+        for r in 0..self.m {
+            let g = &self.g[r];
+            let inv = 1.0 / (self.h[r] - g.dot(x));
+            grad.axpy(inv, g, 1.0);
+            hess.ger(inv * inv, g, g, 1.0);
+        }
+        for c in &self.cones[..self.n_cones] {
+            let (tv, u) = c.eval(x);
+            let q = tv * tv - u[0] * u[0] - u[1] * u[1];
+            // ∇q = 2 t ∇t − 2 Σ u_j ∇u_j,  ∇²q = 2 ∇t∇tᵀ − 2 Σ ∇u_j∇u_jᵀ.
+            let dq = c.t * (2.0 * tv) - c.u[0] * (2.0 * u[0]) - c.u[1] * (2.0 * u[1]);
+            let iq = 1.0 / q;
+            grad.axpy(-iq, &dq, 1.0);
+            hess.ger(iq * iq, &dq, &dq, 1.0);
+            hess.ger(-2.0 * iq, &c.t, &c.t, 1.0);
+            hess.ger(2.0 * iq, &c.u[0], &c.u[0], 1.0);
+            hess.ger(2.0 * iq, &c.u[1], &c.u[1], 1.0);
+        }
+        (grad, hess)
+    }
+
+    fn objective(&self, x: &Vector6<f64>) -> f64 {
+        0.5 * x.dot(&self.p.component_mul(x))
+    }
+
+    /// The barrier method from the strictly feasible x at barrier parameter t.
+    fn barrier(&mut self, mut x: Vector6<f64>, mut t: f64) -> (QpStatus, u32, Vector6<f64>) {
+        let nu = (self.m + 2 * self.n_cones) as f64;
+        let mut newton = 0;
+        let mut stored_warm = false;
+        loop {
+            // Centering by damped Newton.
+            loop {
+                if newton >= MAX_NEWTON {
+                    return (QpStatus::MaxIterations, newton, x);
+                }
+                newton += 1;
+                let (grad, hess) = self.derivatives(&x, t);
+                let Some(chol) = hess.cholesky() else {
+                    return (QpStatus::NumericalError, newton, x);
+                };
+                let dx = -chol.solve(&grad);
+                let lambda2 = -grad.dot(&dx);
+                if !lambda2.is_finite() {
+                    return (QpStatus::NumericalError, newton, x);
+                }
+                let lambda = lambda2.max(0.0).sqrt();
+                let mut alpha = if lambda < 0.25 { 1.0 } else { 1.0 / (1.0 + lambda) };
+                let mut trial = x + dx * alpha;
+                let mut halvings = 0;
+                while !self.strictly_feasible(&trial) {
+                    halvings += 1;
+                    if halvings > 40 {
+                        return (QpStatus::NumericalError, newton, x);
+                    }
+                    alpha *= 0.5;
+                    trial = x + dx * alpha;
+                }
+                x = trial;
+                if lambda2 < 1e-12 {
+                    break;
+                }
+            }
+            if !stored_warm && t >= T_WARM {
+                self.warm = Some(x);
+                stored_warm = true;
+            }
+            if nu / t <= GAP_TOL * self.objective(&x).max(1.0) {
+                return (QpStatus::Solved, newton, x);
+            }
+            t *= MU;
+        }
+    }
+}
+
+/// The interval of s where `‖u₀ + u₁ s‖ ≤ t₀ + t₁ s`, or None if empty. Bounds may be infinite.
+fn cone_interval(t0: f64, t1: f64, u0: [f64; 2], u1: [f64; 2]) -> Option<(f64, f64)> {
+    let a = t1 * t1 - u1[0] * u1[0] - u1[1] * u1[1];
+    let b = 2.0 * (t0 * t1 - u0[0] * u1[0] - u0[1] * u1[1]);
+    let c = t0 * t0 - u0[0] * u0[0] - u0[1] * u0[1];
+    let scale = t1 * t1 + u1[0] * u1[0] + u1[1] * u1[1];
+    // t₀ + t₁ s ≥ 0.
+    let (mut lo, mut hi) = half_line(t1, t0)?;
+    if a.abs() <= 1e-12 * scale {
+        // q(s) = b s + c ≥ 0.
+        let (l2, h2) = half_line(b, c)?;
+        lo = lo.max(l2);
+        hi = hi.min(h2);
+        return (lo <= hi).then_some((lo, hi));
+    }
+    let disc = b * b - 4.0 * a * c;
+    if a < 0.0 && disc < 0.0 {
+        return None;
+    }
+    let sq = disc.max(0.0).sqrt();
+    let qq = -0.5 * (b + if b >= 0.0 { sq } else { -sq });
+    let (r1, r2) = if qq == 0.0 {
+        (0.0, 0.0)
+    } else {
+        let (x1, x2) = (qq / a, c / qq);
+        (x1.min(x2), x1.max(x2))
+    };
+    if a > 0.0 {
+        // q ≥ 0 outside [r1, r2]; the t ≥ 0 branch is the one on the side of growing t.
+        if t1 > 0.0 {
+            lo = lo.max(r2);
+        } else {
+            hi = hi.min(r1);
+        }
+    } else {
+        lo = lo.max(r1);
+        hi = hi.min(r2);
+        if t0 + t1 * 0.5 * (r1 + r2) < 0.0 {
+            return None;
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
+}
+
+/// The set `{s : k s + d ≥ 0}` as an interval, or None if empty.
+fn half_line(k: f64, d: f64) -> Option<(f64, f64)> {
+    if k > 0.0 {
+        Some((-d / k, f64::INFINITY))
+    } else if k < 0.0 {
+        Some((f64::NEG_INFINITY, -d / k))
+    } else if d >= 0.0 {
+        Some((f64::NEG_INFINITY, f64::INFINITY))
+    } else {
+        None
+    }
+}
+
+impl InternalForceSolver for FastInternalForce {
+    fn solve(
+        &mut self,
+        problem: &InternalForceProblem,
+        out: &mut InternalForceSolution,
+    ) -> QpReport {
+        if !problem.is_finite() {
+            out.report = QpReport::bad_data();
+            return out.report;
+        }
+        self.load(problem);
+        let interval = self.squeeze_interval();
+        let result = match self.cfg.components {
+            InternalComponents::NormalOnly => match interval {
+                Some((lo, hi)) => {
+                    let s = 0.0_f64.clamp(lo, hi);
+                    Some((QpStatus::Solved, 0, Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0)))
+                }
+                None => Some((QpStatus::Infeasible, 0, Vector6::zeros())),
+            },
+            InternalComponents::All => {
+                let warm = self.warm.filter(|w| self.strictly_feasible(w));
+                let start = match (warm, interval) {
+                    (Some(w), _) => Some((w, T_WARM)),
+                    (None, Some((lo, hi))) if hi - lo > 1e-9 * (1.0 + lo.abs()) => {
+                        let s = lo + 0.5 * (hi - lo).min(2.0 * (1.0 + lo.abs()));
+                        let x = Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0);
+                        let nu = (self.m + 2 * self.n_cones) as f64;
+                        self.strictly_feasible(&x)
+                            .then(|| (x, nu / self.objective(&x).max(1e-6)))
+                    }
+                    _ => None,
+                };
+                start.map(|(x, t)| self.barrier(x, t))
+            }
+        };
+        let Some((status, iterations, x)) = result.filter(|r| r.0.is_ok()) else {
+            // No strictly feasible start, or the barrier failed: Clarabel decides this instance.
+            self.warm = None;
+            self.fallbacks += 1;
+            return self.fallback.solve(problem, out);
+        };
+        let report = QpReport { status, iterations };
+        out.report = report;
+        out.w_r = x;
+        out.contacts_local = [problem.local_wrench(0, &x), problem.local_wrench(1, &x)];
+        out.max_violation = crate::internal_force::constraint_violation(
+            &self.cfg,
+            0,
+            &out.contacts_local[0],
+        )
+        .max(crate::internal_force::constraint_violation(
+            &self.cfg,
+            1,
+            &out.contacts_local[1],
+        ));
+        report
+    }
+}
