@@ -71,6 +71,104 @@ pub trait RecordingControl: Send + Sync {
     fn shutdown(&self) -> Result<String, String>;
 }
 
+/// [`RecordingControl`] over the telemetry [`Recorder`](crate::telemetry::Recorder): each
+/// `record start` opens a new recording (source `robot`, scenario `operator`) in
+/// `telemetry.dir`, rotated at `telemetry.max_file_bytes`, at most `telemetry.max_files` kept.
+pub struct TelemetryRecording {
+    recorder: Mutex<Option<crate::telemetry::Recorder>>,
+    cycle_rate_hz: f64,
+}
+
+impl std::fmt::Debug for TelemetryRecording {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TelemetryRecording")
+            .field("cycle_rate_hz", &self.cycle_rate_hz)
+            .finish_non_exhaustive()
+    }
+}
+
+impl TelemetryRecording {
+    /// Spawns the telemetry writer for `config.telemetry` with `schema`; returns the control (for
+    /// [`Started::recorder`]) and the producer the engine pushes its rows into on the real-time
+    /// thread.
+    pub fn spawn(
+        config: &Config,
+        schema: crate::telemetry::Schema,
+    ) -> crate::telemetry::Result<(TelemetryRecording, crate::telemetry::TelemetryProducer)> {
+        let t = &config.telemetry;
+        let rc = crate::telemetry::RecorderConfig {
+            dir: t.dir.clone(),
+            max_bytes_per_file: t.max_file_bytes,
+            max_files: t.max_files as usize,
+            queue_rows: t.queue_rows,
+            ..crate::telemetry::RecorderConfig::default()
+        };
+        let (recorder, producer) = crate::telemetry::Recorder::spawn(rc, schema)?;
+        Ok((
+            TelemetryRecording {
+                recorder: Mutex::new(Some(recorder)),
+                cycle_rate_hz: config.cycle_rate_hz,
+            },
+            producer,
+        ))
+    }
+}
+
+fn summary_text(s: &crate::telemetry::RecordingSummary) -> String {
+    format!(
+        "{} rows written, {} dropped, {} bytes in {} file(s){}",
+        s.rows_written,
+        s.rows_dropped,
+        s.bytes_written,
+        s.files.len(),
+        s.failure
+            .as_ref()
+            .map(|e| format!(", ended early: {e}"))
+            .unwrap_or_default()
+    )
+}
+
+impl RecordingControl for TelemetryRecording {
+    fn start(&self) -> Result<PathBuf, String> {
+        let guard = lock(&self.recorder);
+        let rec = guard.as_ref().ok_or("telemetry is shut down")?;
+        if rec.is_recording() {
+            return Err("a recording is already running".to_owned());
+        }
+        rec.start(crate::telemetry::Metadata {
+            source: crate::telemetry::Source::Robot,
+            scenario: "operator".to_owned(),
+            cycle_rate_hz: self.cycle_rate_hz,
+            start_time: std::time::SystemTime::now(),
+            events: Vec::new(),
+            extra: Vec::new(),
+        })
+        .map_err(|e| e.to_string())
+    }
+
+    fn stop(&self) -> Result<String, String> {
+        let guard = lock(&self.recorder);
+        let rec = guard.as_ref().ok_or("telemetry is shut down")?;
+        if !rec.is_recording() {
+            return Err("no recording is running".to_owned());
+        }
+        rec.stop()
+            .map(|s| summary_text(&s))
+            .map_err(|e| e.to_string())
+    }
+
+    fn shutdown(&self) -> Result<String, String> {
+        match lock(&self.recorder).take() {
+            None => Ok("already shut down".to_owned()),
+            Some(rec) => match rec.shutdown() {
+                Ok(Some(s)) => Ok(summary_text(&s)),
+                Ok(None) => Ok("no recording was running".to_owned()),
+                Err(e) => Err(e.to_string()),
+            },
+        }
+    }
+}
+
 /// What the engine's start-up returns.
 pub struct Started<E> {
     /// The engine, ready for its first cycle.
@@ -754,6 +852,35 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn operator_recordings_write_the_rows_pushed_between_start_and_stop() {
+        let dir = std::env::temp_dir().join(format!("clampd-rec-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut config = Config::default();
+        config.telemetry.dir = dir.clone();
+        let schema =
+            crate::telemetry::Schema::from_pairs([("t", "s"), ("squeeze", "N")]).expect("schema");
+        let (rec, mut producer) = TelemetryRecording::spawn(&config, schema).expect("spawn");
+        assert!(rec.stop().is_err(), "stop without a recording is refused");
+        let path = rec.start().expect("start");
+        assert!(rec.start().is_err(), "one recording at a time");
+        for i in 0..10 {
+            producer
+                .push_row(&[f64::from(i) * 1e-3, 12.0])
+                .expect("row");
+        }
+        let summary = rec.stop().expect("stop");
+        assert!(
+            summary.starts_with("10 rows written, 0 dropped"),
+            "{summary}"
+        );
+        let t = crate::telemetry::read_path(&path).expect("readable");
+        assert_eq!(t.column("squeeze[N]").map(<[f64]>::len), Some(10));
+        assert!(rec.shutdown().is_ok());
+        assert!(rec.start().is_err(), "no recording after shutdown");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn angle_difference_wraps_around_pi() {

@@ -156,3 +156,39 @@ fn ctl_reports_usage_errors_and_an_absent_daemon() {
         "{stderr}"
     );
 }
+
+#[test]
+fn logs_go_to_stderr_with_the_start_up_sequence_and_fall_back_from_an_absent_journal() {
+    use std::os::unix::fs::MetadataExt;
+    let dir = temp_dir("journal");
+    let cfg = local_config(&dir);
+    // Plain stderr: the start-up sequence is logged before the engine refuses.
+    let out = clampd(&["run", "--config", cfg.to_str().expect("utf-8")]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for line in ["clampd starting", "engine start-up"] {
+        assert!(stderr.contains(line), "{line:?} not in {stderr}");
+    }
+    // Under systemd (JOURNAL_STREAM names our stderr) without a journal: warn and use stderr.
+    let log = dir.join("stderr.log");
+    let file = std::fs::File::create(&log).expect("stderr file");
+    let m = file.metadata().expect("metadata");
+    let status = Command::new(env!("CARGO_BIN_EXE_clampd"))
+        .args(["run", "--config", cfg.to_str().expect("utf-8")])
+        .env("JOURNAL_STREAM", format!("{}:{}", m.dev(), m.ino()))
+        .env_remove("NOTIFY_SOCKET")
+        .stderr(file)
+        .status()
+        .expect("run clampd");
+    assert_eq!(status.code(), Some(1));
+    let text = std::fs::read_to_string(&log).expect("read stderr");
+    if Path::new("/run/systemd/journal/socket").exists() {
+        println!("journald present: the logs went to the journal");
+    } else {
+        assert!(
+            text.contains("logging to stderr instead of journald"),
+            "{text}"
+        );
+        assert!(text.contains("engine start-up"), "{text}");
+    }
+    assert!(text.contains("not wired"), "{text}");
+}
