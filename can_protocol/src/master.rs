@@ -218,7 +218,7 @@ impl<B: CanBus> BusMaster<B> {
         self.check_new(spec.node)?;
         let master = DriveMaster::new(&spec.joint, spec.units, self.config.enable_timeout)?;
         let mut ops = self.base_setup();
-        ops.extend(csp_setup_sequence(spec.node, self.config.cycle));
+        ops.extend(csp_setup_sequence(spec.node, self.config.cycle)?);
         let idx = self.drives.len();
         self.drives.push(DriveSlot {
             master,

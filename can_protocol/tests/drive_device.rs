@@ -47,7 +47,7 @@ fn drive_boots_is_remapped_to_csp_over_sdo_and_enables_without_a_jump() {
 
     // SDO set-up in pre-operational.
     let mut client = SdoClient::new(node, Duration::from_millis(100));
-    let mut seq = SdoSequence::new(csp_setup_sequence(node, Duration::from_millis(1)));
+    let mut seq = SdoSequence::new(csp_setup_sequence(node, Duration::from_millis(1)).unwrap());
     let status = loop {
         let st = seq.step(&mut client, t);
         if st != SequenceStatus::Running {

@@ -305,17 +305,36 @@ impl DriveFeedback {
     }
 }
 
-/// The SDO set-up of a drive for cyclic synchronous position mode: mode 8, interpolation period
-/// = `cycle` (as value × 10^exponent s with exponent −3 for whole ms, else −6), the default
-/// RPDO1/TPDO1 mapping. Run it in pre-operational.
-pub fn csp_setup_sequence(node: NodeId, cycle: std::time::Duration) -> Vec<crate::sdo::SdoOp> {
-    use crate::sdo::SdoOp;
+/// The interpolation period 0x60C2 for `cycle`: (value sub1, exponent sub2) with
+/// value × 10^exponent s = cycle exactly, choosing the coarsest unit whose value fits in a u8
+/// (1 ms → (1, −3), 500 µs → (5, −4), 250 µs → (25, −5)). An error names the cycle if none fits.
+pub fn interpolation_period(cycle: std::time::Duration) -> Result<(u8, i8)> {
     let us = cycle.as_micros();
-    let (value, exp) = if us.is_multiple_of(1000) && us / 1000 <= 255 {
-        ((us / 1000) as u8, -3i8)
-    } else {
-        (u8::try_from(us).unwrap_or(u8::MAX), -6i8)
-    };
+    for exp in (-6i8..=0).rev() {
+        let unit = 10u128.pow(u32::from((exp + 6) as u8));
+        if us > 0
+            && us.is_multiple_of(unit)
+            && let Ok(v) = u8::try_from(us / unit)
+        {
+            return Ok((v, exp));
+        }
+    }
+    Err(Error::InvalidConfig {
+        key: "cycle".into(),
+        value: format!("{cycle:?}"),
+        reason: "not representable as 0x60C2 value (u8) × 10^exponent s",
+    })
+}
+
+/// The SDO set-up of a drive for cyclic synchronous position mode: mode 8, interpolation period
+/// 0x60C2 = `cycle` ([`interpolation_period`]), the default RPDO1/TPDO1 mapping, then reads of
+/// 0x6061 (mode display) and 0x6075 (rated current). Run it in pre-operational.
+pub fn csp_setup_sequence(
+    node: NodeId,
+    cycle: std::time::Duration,
+) -> Result<Vec<crate::sdo::SdoOp>> {
+    use crate::sdo::SdoOp;
+    let (value, exp) = interpolation_period(cycle)?;
     let mut ops = vec![
         SdoOp::write_i8(obj::MODES_OF_OPERATION, 0, MODE_CSP),
         SdoOp::write_u8(obj::INTERPOLATION_PERIOD, 1, value),
@@ -331,7 +350,7 @@ pub fn csp_setup_sequence(node: NodeId, cycle: std::time::Duration) -> Vec<crate
         index: obj::RATED_CURRENT,
         sub: 0,
     });
-    ops
+    Ok(ops)
 }
 
 #[cfg(test)]
@@ -366,6 +385,33 @@ mod tests {
         ] {
             assert_eq!(DriveState::from_statusword(st.statusword_bits()), st);
         }
+    }
+
+    #[test]
+    fn interpolation_period_is_exact_and_uses_the_coarsest_unit_that_fits() {
+        use std::time::Duration;
+        assert_eq!(
+            interpolation_period(Duration::from_millis(1)).unwrap(),
+            (1, -3)
+        );
+        assert_eq!(
+            interpolation_period(Duration::from_micros(500)).unwrap(),
+            (5, -4)
+        );
+        assert_eq!(
+            interpolation_period(Duration::from_micros(250)).unwrap(),
+            (25, -5)
+        );
+        assert_eq!(
+            interpolation_period(Duration::from_millis(300)).unwrap(),
+            (3, -1)
+        );
+        assert_eq!(
+            interpolation_period(Duration::from_micros(200)).unwrap(),
+            (2, -4)
+        );
+        assert!(interpolation_period(Duration::from_micros(1001)).is_err());
+        assert!(interpolation_period(Duration::ZERO).is_err());
     }
 
     #[test]
