@@ -479,3 +479,37 @@ fn optimized_squeeze_follows_added_load_while_constant_mode_stays_at_12_n() {
     );
     assert_eq!(out.diag.force_mode, ForceMode::Constant);
 }
+
+#[test]
+fn squeeze_loop_stays_stable_with_servo_lag_over_a_range_of_contact_stiffness() {
+    // The drives are not ideal: q follows q_target through a first-order lag τ_s. The eq. (10)–(11)
+    // loop must settle for soft to stiff contacts (k per pad) without limit cycles.
+    for (tau_s, k) in [(0.01, 1e4), (0.02, 5e4), (0.01, 2e5)] {
+        let mut rig = Rig::new(constant_cfg(), 0.01);
+        rig.stiffness = k;
+        rig.ctl.command(Command::Clamp).unwrap();
+        let a = 1.0 - (-1e-3f64 / tau_s).exp();
+        let mut worst_late = 0.0f64;
+        let mut flags = Flags::empty();
+        for n in 0..6000 {
+            let qd = rig.ctl.output().qd_cmd;
+            let m = rig.measure(qd);
+            let out = *rig.ctl.step(&m);
+            common::assert_within_limits(&rig.model, &out);
+            flags.insert(out.flags);
+            rig.q += (out.q_target - rig.q) * a;
+            if n >= 4000 {
+                assert_eq!(out.phase, Phase::Clamped, "τ_s {tau_s}, k {k}");
+                worst_late = worst_late.max((out.diag.squeeze_force - 12.0).abs());
+            }
+        }
+        assert!(
+            worst_late < 0.2,
+            "τ_s {tau_s}, k {k}: squeeze error {worst_late} N in the last 2 s"
+        );
+        assert!(
+            !flags.intersects(Flags::FAULT_HOLD | Flags::QP_LEVEL1 | Flags::QP_LEVEL2),
+            "{flags:?}"
+        );
+    }
+}
