@@ -217,3 +217,57 @@ fn malformed_frames_are_counted_per_kind() {
     assert_eq!(c.malformed_sync, 1);
     assert_eq!(c.total(), 4);
 }
+
+fn arb_value() -> impl Strategy<Value = PdoValue> {
+    prop_oneof![
+        any::<u8>().prop_map(PdoValue::U8),
+        any::<i8>().prop_map(PdoValue::I8),
+        any::<u16>().prop_map(PdoValue::U16),
+        any::<i16>().prop_map(PdoValue::I16),
+        any::<u32>().prop_map(PdoValue::U32),
+        any::<i32>().prop_map(PdoValue::I32),
+    ]
+}
+
+proptest! {
+    #[test]
+    fn any_mapping_that_fits_round_trips_its_values(values in proptest::collection::vec(arb_value(), 0..=8)) {
+        // Keep the prefix that fits in 8 bytes.
+        let mut used = 0;
+        let vals: Vec<PdoValue> = values
+            .into_iter()
+            .take_while(|v| {
+                used += v.ty().bytes();
+                used <= 8
+            })
+            .collect();
+        let objs: Vec<MappedObject> = vals
+            .iter()
+            .enumerate()
+            .map(|(i, v)| MappedObject::new(0x2000, i as u8 + 1, v.ty()))
+            .collect();
+        let m = PdoMapping::new(&objs).unwrap();
+        let id = CanId::new(0x181).unwrap();
+        let f = m.encode(id, &vals).unwrap();
+        prop_assert_eq!(f.dlc(), m.byte_len());
+        let mut out = [PdoValue::U8(0); 8];
+        let n = m.decode(id, f.data(), &mut out).unwrap();
+        prop_assert_eq!(&out[..n], &vals[..]);
+    }
+
+    #[test]
+    fn joint_positions_round_trip_through_counts_within_one_count(
+        q in -10.0f64..10.0,
+        cpr in 1u32..(1 << 20),
+        gear in 1.0f64..200.0,
+        dir in prop_oneof![Just(1i8), Just(-1i8)],
+        offset in -3.2f64..3.2,
+    ) {
+        let u = JointUnits { counts_per_rev: cpr, gear_ratio: gear, direction: dir, offset_rad: offset, ..JointUnits::default() };
+        if let Ok(c) = u.rad_to_counts("j", q) {
+            let back = u.counts_to_rad(c);
+            let one_count = std::f64::consts::TAU / (f64::from(cpr) * gear);
+            prop_assert!((back - q).abs() <= 0.5 * one_count + 1e-9);
+        }
+    }
+}
