@@ -297,7 +297,9 @@ impl SdoClient {
             }
             return;
         }
-        self.deadline = now + self.timeout;
+        // The timeout restarts only when the transfer progresses (a request goes out), so a
+        // stream of malformed responses cannot keep it alive.
+        let progress_deadline = now + self.timeout;
         match self.state {
             State::Idle => {}
             State::DownloadInit { segmented } => {
@@ -306,6 +308,7 @@ impl SdoClient {
                     return;
                 }
                 if segmented {
+                    self.deadline = progress_deadline;
                     self.send_next_segment(false);
                 } else {
                     self.finish_ok(SdoDoneKind::Downloaded);
@@ -323,6 +326,7 @@ impl SdoClient {
                 if last {
                     self.finish_ok(SdoDoneKind::Downloaded);
                 } else {
+                    self.deadline = progress_deadline;
                     self.send_next_segment(!toggle);
                 }
             }
@@ -355,6 +359,7 @@ impl SdoClient {
                         None
                     };
                     self.buf.clear();
+                    self.deadline = progress_deadline;
                     self.outbox = Some(self.req([0x60, 0, 0, 0, 0, 0, 0, 0]));
                     self.state = State::UploadSegment {
                         toggle: false,
@@ -387,6 +392,7 @@ impl SdoClient {
                     self.finish_ok(SdoDoneKind::Uploaded { len });
                 } else {
                     let t = !toggle;
+                    self.deadline = progress_deadline;
                     self.outbox = Some(self.req([0x60 | (u8::from(t) << 4), 0, 0, 0, 0, 0, 0, 0]));
                     self.state = State::UploadSegment { toggle: t, size };
                 }

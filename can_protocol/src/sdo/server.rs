@@ -146,6 +146,7 @@ impl SdoServer {
             bump(&mut self.counters.malformed_sdo);
             return None;
         };
+        // Any 8-byte request on our id restarts the stall timeout of a segmented transfer.
         self.deadline = now + self.timeout;
         let cs = d[0];
         match cs >> 5 {

@@ -245,3 +245,22 @@ fn server_aborts_unknown_command_specifiers_and_block_transfers() {
     let r = s.poll_transmit().unwrap();
     assert_eq!(r.data(), &[0x80, 0, 0x10, 0, 1, 0, 4, 5]);
 }
+
+#[test]
+fn malformed_responses_do_not_keep_a_transfer_alive_past_its_timeout() {
+    let mut c = SdoClient::new(node(), Duration::from_millis(20));
+    c.start_upload(0x1008, 0, Instant::ZERO).unwrap();
+    c.poll_transmit();
+    let junk =
+        crate::Frame::new(crate::node::sdo_tx_id(node()), &[0xE0, 1, 2, 3, 4, 5, 6, 7]).unwrap();
+    for t in 0..20 {
+        c.on_frame(&junk, Instant::from_millis(t));
+        c.poll(Instant::from_millis(t));
+    }
+    c.poll(Instant::from_millis(20));
+    assert!(matches!(
+        c.take_result(),
+        Some(Err(Error::SdoTimeout { .. }))
+    ));
+    assert_eq!(c.counters().malformed_sdo, 20);
+}
