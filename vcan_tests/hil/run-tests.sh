@@ -26,7 +26,7 @@ while IFS= read -r cmd <&3; do
     echo "HIL: [$n] $cmd"
     start=$(date +%s)
     # The command's status goes through a file: a pipeline's status is tee's.
-    { timeout --kill-after=10 "$timeout_s" sh -c "$cmd" 2>&1; echo "$?" > "$results/rc-$n"; } | tee "$log"
+    { timeout --kill-after=10 "$timeout_s" sh -c "$cmd" </dev/null 2>&1; echo "$?" > "$results/rc-$n"; } | tee "$log"
     rc=$(cat "$results/rc-$n")
     secs=$(( $(date +%s) - start ))
     if [ "$rc" = 0 ]; then
