@@ -23,8 +23,8 @@ mod schema;
 
 pub use error::{ParseErrorKind, Result, TelemetryError};
 pub use format::{
-    CsvWriter, Event, EventLabel, FORMAT_MAGIC, FORMAT_VERSION, MAX_VALUE_CHARS, Metadata, Source,
-    format_utc, parse_utc, write_value,
+    CsvWriter, EVENT_LABEL_CAPACITY, Event, EventLabel, FORMAT_MAGIC, FORMAT_VERSION,
+    MAX_VALUE_CHARS, Metadata, Source, format_utc, parse_utc, write_value,
 };
 pub use reader::{Telemetry, read, read_path};
 pub use recorder::{

@@ -609,3 +609,41 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn the_writer_sustains_well_over_the_1khz_cycle_rate_with_the_full_sim_schema() {
+    // 102 columns of full-precision values, as the simulation records them. The queue holds the
+    // whole burst, so the time to `stop` measures the writer thread's formatting and writing.
+    let dir = scratch("throughput");
+    let schema = Schema::clampd(true);
+    let rows = 10_000;
+    let cfg = RecorderConfig {
+        queue_rows: rows,
+        ..config(&dir)
+    };
+    let (recorder, mut producer) = Recorder::spawn(cfg, schema.clone()).expect("spawn");
+    recorder.start(meta("throughput")).expect("start");
+    let mut row = vec![0.0; schema.len()];
+    let began = Instant::now();
+    for k in 0..rows {
+        row[0] = k as f64 * 1e-3;
+        for (j, v) in row.iter_mut().enumerate().skip(1) {
+            *v = awkward(k * 7 + j);
+        }
+        assert_eq!(producer.push_row(&row).expect("width"), PushOutcome::Queued);
+    }
+    let summary = recorder.stop().expect("stop");
+    let elapsed = began.elapsed();
+    assert_eq!(summary.rows_written, rows as u64);
+    let rate = rows as f64 / elapsed.as_secs_f64();
+    eprintln!(
+        "writer: {rows} rows × {} columns in {elapsed:?} = {rate:.0} rows/s, {} bytes",
+        schema.len(),
+        summary.bytes_written
+    );
+    assert!(
+        rate > 3000.0,
+        "the writer must keep up with a 1 kHz cycle with margin: {rate:.0} rows/s"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
