@@ -84,6 +84,7 @@ struct PdoRuntime {
     transmission_type: u8,
     mapping: PdoMapping,
     sync_count: u8,
+    event_timer_ms: u16,
 }
 
 const NO_PDO: PdoRuntime = PdoRuntime {
@@ -92,6 +93,7 @@ const NO_PDO: PdoRuntime = PdoRuntime {
     transmission_type: 0,
     mapping: PdoMapping::empty(),
     sync_count: 0,
+    event_timer_ms: 0,
 };
 
 fn pdo_type(t: DataType) -> Option<PdoType> {
@@ -144,6 +146,7 @@ pub struct Device {
     rpdo: [PdoRuntime; PDO_COUNT],
     pending_rpdo: [Option<Frame>; PDO_COUNT],
     last_heartbeat: Option<Instant>,
+    last_event_tx: [Option<Instant>; PDO_COUNT],
     outbox: VecDeque<Frame>,
     dropped_tx: u64,
     counters: RxCounters,
@@ -289,13 +292,16 @@ impl Device {
                 (0x1400 + n, 0x1600 + n, rpdo_id(n as u8 + 1, node)),
                 (0x1800 + n, 0x1A00 + n, tpdo_id(n as u8 + 1, node)),
             ] {
-                od.insert(comm, 0, Entry::constant(Value::U8(2)));
+                od.insert(comm, 0, Entry::constant(Value::U8(5)));
                 od.insert(
                     comm,
                     1,
                     Entry::rw(Value::U32(u32::from(id.raw()) | COB_ID_INVALID)),
                 );
                 od.insert(comm, 2, Entry::rw(Value::U8(1)));
+                // Inhibit time (100 µs units) and event timer (ms): sub 3 and 5 (CiA 301).
+                od.insert(comm, 3, Entry::rw(Value::U16(0)));
+                od.insert(comm, 5, Entry::rw(Value::U16(0)));
                 od.insert(map, 0, Entry::rw(Value::U8(0)));
                 for s in 1..=8 {
                     od.insert(map, s, Entry::rw(Value::U32(0)));
@@ -314,6 +320,7 @@ impl Device {
             rpdo: [NO_PDO; PDO_COUNT],
             pending_rpdo: [None; PDO_COUNT],
             last_heartbeat: None,
+            last_event_tx: [None; PDO_COUNT],
             outbox: VecDeque::with_capacity(OUTBOX_CAPACITY),
             dropped_tx: 0,
             counters: RxCounters::default(),
@@ -482,6 +489,7 @@ impl Device {
                 transmission_type: tt,
                 mapping,
                 sync_count: 0,
+                event_timer_ms: self.od.get_u16(comm, 5).unwrap_or(0),
             },
             _ => NO_PDO,
         }
@@ -635,6 +643,29 @@ impl Device {
         rt.mapping.encode(rt.cob_id, &vals[..objs.len()]).ok()
     }
 
+    /// Event-driven TPDOs (transmission type 254/255) with an event timer (sub 5, ms) are sent
+    /// every event-timer period while Operational.
+    fn event_driven_tpdos(&mut self, now: Instant) {
+        if self.nmt != NmtState::Operational {
+            self.last_event_tx = [None; PDO_COUNT];
+            return;
+        }
+        for n in 0..PDO_COUNT {
+            let rt = self.tpdo[n];
+            if !rt.valid || rt.transmission_type < 0xFE || rt.event_timer_ms == 0 {
+                continue;
+            }
+            let period = Duration::from_millis(u64::from(rt.event_timer_ms));
+            let due = self.last_event_tx[n].is_none_or(|t| now >= t + period);
+            if due {
+                self.last_event_tx[n] = Some(now);
+                if let Some(f) = self.encode_tpdo(n) {
+                    self.queue(f);
+                }
+            }
+        }
+    }
+
     /// Sends TPDO `number` (1..=4) now, whatever its transmission type (event-driven PDOs).
     pub fn transmit_tpdo(&mut self, number: u8) {
         let n = usize::from(number.clamp(1, 4)) - 1;
@@ -670,6 +701,7 @@ impl Device {
         {
             self.queue(f);
         }
+        self.event_driven_tpdos(now);
         let period = self.od.get_u16(0x1017, 0).unwrap_or(0);
         if period == 0 {
             return;
@@ -688,5 +720,112 @@ impl Device {
         self.od
             .entry(index, sub)
             .is_some_and(|e| matches!(e.access, Access::Rw | Access::Wo))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nmt::nmt_frame;
+    use crate::pdo::PdoDirection;
+    use crate::sync::sync_frame;
+
+    fn dev() -> Device {
+        let node = NodeId::new(9).unwrap();
+        let mut d = Device::new(node, DeviceConfig::default());
+        d.od_mut()
+            .insert(0x2000, 0, Entry::rw(Value::U16(0x1234)).mappable());
+        d.od_mut()
+            .insert(0x2001, 0, Entry::rw(Value::I32(0)).mappable());
+        let m = PdoMapping::new(&[MappedObject::new(0x2000, 0, PdoType::U16)]).unwrap();
+        d.set_default_pdo(PdoDirection::Tpdo, 1, 0xFE, &m);
+        let r = PdoMapping::new(&[MappedObject::new(0x2001, 0, PdoType::I32)]).unwrap();
+        d.set_default_pdo(PdoDirection::Rpdo, 1, 1, &r);
+        d.start(Instant::ZERO);
+        d.on_frame(&nmt_frame(NmtCommand::Start, None), Instant::ZERO);
+        while d.poll_transmit().is_some() {}
+        d
+    }
+
+    fn drain(d: &mut Device) -> Vec<Frame> {
+        std::iter::from_fn(|| d.poll_transmit()).collect()
+    }
+
+    #[test]
+    fn event_driven_tpdo_is_sent_every_event_timer_period() {
+        let mut d = dev();
+        let _ = d.od_mut().set(0x1800, 5, Value::U16(10));
+        d.rebuild_pdos();
+        let mut sent = 0;
+        for t in 0..=50 {
+            d.poll(Instant::from_millis(t));
+            sent += drain(&mut d)
+                .iter()
+                .filter(|f| f.id() == tpdo_id(1, d.node()))
+                .count();
+        }
+        // At 0, 10, 20, 30, 40, 50 ms.
+        assert_eq!(sent, 6);
+    }
+
+    #[test]
+    fn synchronous_rpdo_takes_effect_at_the_next_sync_not_on_receipt() {
+        let mut d = dev();
+        let f = Frame::new(rpdo_id(1, d.node()), &(-5i32).to_le_bytes()).unwrap();
+        d.on_frame(&f, Instant::ZERO);
+        assert_eq!(d.od().get_i32(0x2001, 0), Some(0));
+        assert_eq!(
+            d.on_frame(&sync_frame(), Instant::ZERO),
+            Some(DeviceEvent::Sync)
+        );
+        d.process_sync();
+        assert_eq!(d.od().get_i32(0x2001, 0), Some(-5));
+    }
+
+    #[test]
+    fn short_rpdo_is_not_applied_and_raises_emcy_8210() {
+        let mut d = dev();
+        let f = Frame::new(rpdo_id(1, d.node()), &[1, 2]).unwrap();
+        d.on_frame(&f, Instant::ZERO);
+        d.process_sync();
+        assert_eq!(d.od().get_i32(0x2001, 0), Some(0));
+        let out = drain(&mut d);
+        let mut c = RxCounters::default();
+        let e = out.iter().find_map(|f| Emcy::decode(f, &mut c)).unwrap();
+        assert_eq!(e.error_code, 0x8210);
+        assert_eq!(d.counters().malformed_pdo, 1);
+    }
+
+    #[test]
+    fn reset_communication_restores_pdo_parameters_and_boots_again() {
+        let mut d = dev();
+        let _ = d.od_mut().set(0x1800, 1, Value::U32(0x8000_0189));
+        d.on_frame(
+            &nmt_frame(NmtCommand::ResetCommunication, Some(d.node())),
+            Instant::ZERO,
+        );
+        assert_eq!(d.od().get_u32(0x1800, 1), Some(0x189));
+        assert_eq!(d.nmt_state(), NmtState::PreOperational);
+        let out = drain(&mut d);
+        assert_eq!(out, vec![heartbeat_frame(d.node(), NmtState::BootUp)]);
+    }
+
+    #[test]
+    fn stopped_nodes_ignore_sdo_and_pdos_but_keep_their_heartbeat() {
+        let mut d = dev();
+        d.on_frame(&nmt_frame(NmtCommand::Stop, None), Instant::ZERO);
+        let req = Frame::new(
+            crate::node::sdo_rx_id(d.node()),
+            &[0x40, 0, 0x10, 0, 0, 0, 0, 0],
+        )
+        .unwrap();
+        d.on_frame(&req, Instant::ZERO);
+        assert_eq!(d.on_frame(&sync_frame(), Instant::ZERO), None);
+        assert!(drain(&mut d).is_empty());
+        d.poll(Instant::from_millis(100));
+        assert_eq!(
+            drain(&mut d),
+            vec![heartbeat_frame(d.node(), NmtState::Stopped)]
+        );
     }
 }
