@@ -10,8 +10,8 @@
 //! ← {"ok":false,"error":{"kind":"out_of_range","message":"move of 0.212 m exceeds ctl.max_move_m = 0.05 m"}}
 //! ```
 //!
-//! Requests: `status`, `clamp`, `release`, `hold`, `move_object` (`position` [m], optional `rpy`
-//! [rad]), `reset_fault`, `record` (`action`: `start` | `stop`). A malformed, unknown, oversized or
+//! Requests: `status`, `clamp`, `release`, `hold`, `move_object` (`position` in m, optional `rpy`
+//! in rad), `reset_fault`, `record` (`action`: `start` | `stop`). A malformed, unknown, oversized or
 //! unauthorized request gets an error reply and changes nothing.
 //!
 //! Access control is twofold: the socket file is owned by the configured group with the configured
@@ -28,4 +28,6 @@ pub use protocol::{
     ErrorKind, ErrorView, LoopView, NodeView, PoseView, RecordAction, Reply, Request, RtView,
     StatusView,
 };
-pub use server::{AccessPolicy, CtlError, CtlHandler, CtlServer, PeerCred, Unauthorized};
+pub use server::{
+    AccessPolicy, CtlError, CtlHandler, CtlServer, MAX_CONNECTIONS, PeerCred, Unauthorized,
+};

@@ -541,13 +541,19 @@ impl Supervisor<'_> {
     fn watchdog_and_health(&mut self) {
         let now = Instant::now();
         let cycles = self.monitor.cycles();
-        if let Some(wd) = self.watchdog
-            && now.duration_since(self.last_pet) >= wd / 2
-        {
+        // Liveness is checked at half the watchdog interval (every 500 ms without a watchdog); the
+        // watchdog is petted only if the cycle counter advanced since the last pet. While it does
+        // not, the check repeats every tick, so a pet follows within a tick of the loop resuming.
+        let check_every = self
+            .watchdog
+            .map_or(Duration::from_millis(500), |wd| wd / 2);
+        if now.duration_since(self.last_pet) >= check_every {
             if cycles > self.cycles_at_pet {
-                self.notifier.notify(&[NotifyState::Watchdog]);
                 self.last_pet = now;
                 self.cycles_at_pet = cycles;
+                if self.watchdog.is_some() {
+                    self.notifier.notify(&[NotifyState::Watchdog]);
+                }
                 if self.stall_reported {
                     tracing::info!(cycle = cycles, "real-time loop advancing again");
                     self.stall_reported = false;

@@ -68,6 +68,11 @@ impl FrameTap {
         }
     }
 
+    /// Records a `can_protocol` frame seen now (wall clock).
+    pub fn record_frame(&mut self, bus: BusIndex, frame: &can_protocol::Frame) -> bool {
+        self.record(bus, frame.id().raw(), frame.data())
+    }
+
     /// Frames dropped so far because the writer fell behind.
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
@@ -225,6 +230,19 @@ mod tests {
         s.clear();
         format_candump_line(&sync, "can3", &mut s);
         assert_eq!(s, "(1436509052.249713) can3 080#\n");
+    }
+
+    #[test]
+    fn protocol_frames_are_tapped_with_their_id_and_data() {
+        let (mut tap, mut source) = candump_channel(4);
+        let id = can_protocol::CanId::new(0x181).expect("id");
+        let frame = can_protocol::Frame::new(id, &[0x37, 0x06, 1, 2, 3, 4, 5, 6]).expect("frame");
+        assert!(tap.record_frame(BusIndex(2), &frame));
+        let f = source.rx.pop().expect("queued");
+        assert_eq!((f.bus, f.id, f.len), (BusIndex(2), 0x181, 8));
+        let mut s = String::new();
+        format_candump_line(&f, "can2", &mut s);
+        assert!(s.ends_with(") can2 181#3706010203040506\n"), "{s}");
     }
 
     #[test]
