@@ -82,9 +82,10 @@ pub type Result<T, E = PlotError> = std::result::Result<T, E>;
 
 /// Usage of `clampd-plot` (and `clampd plot`).
 pub const USAGE: &str =
-    "usage: clampd-plot [TELEMETRY.csv] [REPORT.json ...] --out DIR [--size WxH]
-  TELEMETRY.csv  a clampd telemetry file: writes fig5_internal_force.png, fig7_disturbances.png,
-                 fig9_joint6_limit.png (a figure whose columns are missing is skipped and named)
+    "usage: clampd-plot [TELEMETRY.csv ...] [REPORT.json ...] --out DIR [--size WxH]
+  TELEMETRY.csv  a clampd telemetry file, or the parts of one rotated recording in order: writes
+                 fig5_internal_force.png, fig7_disturbances.png, fig9_joint6_limit.png
+                 (a figure whose columns are missing is skipped and named)
   REPORT.json    run reports (fields `strategy`, `held`, numeric metrics such as
                  `max_box_displacement_arm_only_m`, `max_joint_limit_violation_rad`):
                  writes comparison.png
@@ -179,6 +180,13 @@ fn create_dir(dir: &Path) -> Result<()> {
 /// Reads the telemetry file at `path` and writes its figures into `out_dir`.
 pub fn plot_file(path: &Path, out_dir: &Path, opts: &PlotOptions) -> Result<PlotReport> {
     let run = telemetry::read_path(path)?;
+    plot_run(&run, out_dir, opts)
+}
+
+/// Reads the parts of one rotated recording, in order (see [`telemetry::read_parts`]), and
+/// writes the figures of the whole run into `out_dir`.
+pub fn plot_parts(paths: &[PathBuf], out_dir: &Path, opts: &PlotOptions) -> Result<PlotReport> {
+    let run = telemetry::read_parts(paths)?;
     plot_run(&run, out_dir, opts)
 }
 
@@ -921,8 +929,8 @@ pub fn plot_comparison(reports: &[RunReport], path: &Path, opts: &PlotOptions) -
 /// A parsed `clampd-plot` command line.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PlotArgs {
-    /// The telemetry file, if given.
-    pub telemetry: Option<PathBuf>,
+    /// The telemetry file, or the parts of one rotated recording in order (may be empty).
+    pub telemetry: Vec<PathBuf>,
     /// Run reports (`*.json`).
     pub reports: Vec<PathBuf>,
     /// Output directory.
@@ -932,10 +940,10 @@ pub struct PlotArgs {
 }
 
 impl PlotArgs {
-    /// Parses the arguments after the program name. Files ending in `.json` are run reports, any
-    /// other positional argument is the telemetry file (at most one).
+    /// Parses the arguments after the program name. Files ending in `.json` are run reports, the
+    /// other positional arguments are telemetry files (the parts of one recording, in order).
     pub fn parse<I: IntoIterator<Item = String>>(args: I) -> Result<Self> {
-        let mut telemetry: Option<PathBuf> = None;
+        let mut telemetry: Vec<PathBuf> = Vec::new();
         let mut reports = Vec::new();
         let mut out = None;
         let mut options = PlotOptions::default();
@@ -958,19 +966,11 @@ impl PlotArgs {
                     return Err(PlotError::Usage(format!("unknown option `{s}`")));
                 }
                 s if s.to_ascii_lowercase().ends_with(".json") => reports.push(PathBuf::from(s)),
-                s => {
-                    if let Some(first) = &telemetry {
-                        return Err(PlotError::Usage(format!(
-                            "one telemetry file at a time: got {} and {s}",
-                            first.display()
-                        )));
-                    }
-                    telemetry = Some(PathBuf::from(s));
-                }
+                s => telemetry.push(PathBuf::from(s)),
             }
         }
         let out = out.ok_or_else(|| PlotError::Usage("--out DIR is required".into()))?;
-        if telemetry.is_none() && reports.is_empty() {
+        if telemetry.is_empty() && reports.is_empty() {
             return Err(PlotError::Usage(
                 "give a telemetry file, run reports, or both".into(),
             ));
@@ -1005,12 +1005,11 @@ fn parse_size(v: &str) -> Result<PlotOptions> {
 /// Runs a parsed command: the run's figures, then `comparison.png` if reports were given.
 pub fn run(args: &PlotArgs) -> Result<PlotReport> {
     register_fonts()?;
-    let mut report = match &args.telemetry {
-        Some(t) => plot_file(t, &args.out, &args.options)?,
-        None => {
-            create_dir(&args.out)?;
-            PlotReport::default()
-        }
+    let mut report = if args.telemetry.is_empty() {
+        create_dir(&args.out)?;
+        PlotReport::default()
+    } else {
+        plot_parts(&args.telemetry, &args.out, &args.options)?
     };
     if !args.reports.is_empty() {
         let reports = args

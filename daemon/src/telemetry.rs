@@ -26,7 +26,7 @@ pub use format::{
     CsvWriter, EVENT_LABEL_CAPACITY, Event, EventLabel, FORMAT_MAGIC, FORMAT_VERSION,
     MAX_VALUE_CHARS, Metadata, Source, format_utc, parse_utc, write_value,
 };
-pub use reader::{Telemetry, read, read_path};
+pub use reader::{Telemetry, read, read_parts, read_path};
 pub use recorder::{
     PushOutcome, Recorder, RecorderConfig, RecorderStats, RecordingSummary, TelemetryProducer,
 };

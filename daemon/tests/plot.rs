@@ -385,7 +385,7 @@ fn command_line_arguments_are_classified_and_checked() {
         .map(String::from),
     )
     .expect("valid");
-    assert_eq!(args.telemetry, Some(PathBuf::from("run.csv")));
+    assert_eq!(args.telemetry, [PathBuf::from("run.csv")]);
     assert_eq!(
         args.reports,
         [PathBuf::from("a.json"), PathBuf::from("b.JSON")]
@@ -394,7 +394,6 @@ fn command_line_arguments_are_classified_and_checked() {
     for bad in [
         vec!["run.csv"],
         vec!["--out", "figs"],
-        vec!["a.csv", "b.csv", "--out", "x"],
         vec!["run.csv", "--out", "x", "--size", "10x10"],
         vec!["run.csv", "--out", "x", "--bogus"],
     ] {

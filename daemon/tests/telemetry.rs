@@ -6,8 +6,8 @@ use std::time::{Duration, Instant, UNIX_EPOCH};
 
 use clampd::telemetry::{
     CsvWriter, Event, EventLabel, MAX_VALUE_CHARS, Metadata, ParseErrorKind, PushOutcome, Recorder,
-    RecorderConfig, Schema, Source, TelemetryError, format_utc, parse_utc, read, read_path,
-    write_value,
+    RecorderConfig, Schema, Source, TelemetryError, format_utc, parse_utc, read, read_parts,
+    read_path, write_value,
 };
 use proptest::prelude::*;
 
@@ -199,6 +199,36 @@ fn rotation_keeps_every_file_within_max_bytes_and_at_most_max_files() {
     }
     assert!(parts.windows(2).all(|w| w[1] == w[0] + 1));
     assert_eq!(expected_t, Some(rows as f64 * 1e-3), "the last row is kept");
+    // The kept parts read as one run: rows concatenated, the repeated schedule counted once.
+    let whole = read_parts(&summary.files).expect("parts");
+    let per_part: usize = summary
+        .files
+        .iter()
+        .map(|f| read_path(f).expect("part").rows())
+        .sum();
+    assert_eq!(whole.rows(), per_part);
+    assert!(whole.time().windows(2).all(|w| w[1] > w[0]));
+    assert_eq!(whole.events().len(), 2);
+    assert!(whole.is_complete());
+    let foreign = dir.join("other.csv");
+    let mut w = CsvWriter::new(
+        std::fs::File::create(&foreign).expect("create"),
+        &foreign,
+        &small_schema(),
+        &meta("other"),
+    )
+    .expect("header");
+    w.write_row(&[0.0; 5]).expect("row");
+    w.finish().expect("finish");
+    let mixed = [summary.files[0].clone(), foreign.clone()];
+    match read_parts(&mixed) {
+        Err(TelemetryError::Parse {
+            file,
+            kind: ParseErrorKind::BadHeader { .. },
+            ..
+        }) => assert_eq!(file, foreign),
+        other => panic!("parts with different columns must be refused, got {other:?}"),
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -84,6 +84,57 @@ impl Telemetry {
     }
 }
 
+/// Reads the parts of one rotated recording (`<prefix>-<start>-0000.csv`, `-0001.csv`, … in
+/// order; a bounded recorder may have deleted the first ones) as one run: the schemas must be
+/// equal, the rows are concatenated, the events merged (the schedule repeated in every part's
+/// header counted once), the drops summed; complete if the last part is. A part with another
+/// schema is a [`ParseErrorKind::BadHeader`] error naming that part.
+pub fn read_parts<P: AsRef<Path>>(paths: &[P]) -> Result<Telemetry> {
+    let mut iter = paths.iter();
+    let Some(first) = iter.next() else {
+        return Err(TelemetryError::Parse {
+            file: PathBuf::from("<no file>"),
+            line: 1,
+            column: 1,
+            kind: ParseErrorKind::NoHeader,
+        });
+    };
+    let mut run = read_path(first)?;
+    for path in iter {
+        let part = read_path(path)?;
+        if part.schema != run.schema {
+            let header = part.schema.header_line();
+            return Err(TelemetryError::Parse {
+                file: part.file,
+                line: 1,
+                column: 1,
+                kind: ParseErrorKind::BadHeader {
+                    cell: header.chars().take(80).collect(),
+                    reason: format!("the columns differ from those of {}", run.file.display()),
+                },
+            });
+        }
+        for (all, more) in run.data.iter_mut().zip(&part.data) {
+            all.extend_from_slice(more);
+        }
+        run.metadata.events.extend_from_slice(&part.metadata.events);
+        run.dropped_rows += part.dropped_rows;
+        run.complete = part.complete;
+    }
+    run.metadata.events.sort_by(|a, b| {
+        a.start_s
+            .total_cmp(&b.start_s)
+            .then(
+                a.end_s
+                    .unwrap_or(f64::NEG_INFINITY)
+                    .total_cmp(&b.end_s.unwrap_or(f64::NEG_INFINITY)),
+            )
+            .then(a.label.as_str().cmp(b.label.as_str()))
+    });
+    run.metadata.events.dedup();
+    Ok(run)
+}
+
 /// Reads the telemetry file at `path`.
 pub fn read_path(path: impl AsRef<Path>) -> Result<Telemetry> {
     let path = path.as_ref();
