@@ -426,10 +426,10 @@ fn default_topology_of_fourteen_drives_and_two_sensors_runs_cyclic_position_over
         );
         c.unexpected_sdo = 0;
         assert_eq!(c.total(), 0, "{}: unusable frames {c:?}", b.name());
-        for i in 0..b.drive_count() {
+        for (i, before) in missed_before[bus].iter().enumerate() {
             assert_eq!(
                 b.missed_feedback(i),
-                missed_before[bus][i],
+                *before,
                 "{}: drive {i} missed feedback in a waited cycle",
                 b.name()
             );
