@@ -585,6 +585,45 @@ fn the_clampd_schema_holds_the_engine_column_contract() {
     // 11 scalars + 5 × 14 joint columns + step time; ground truth adds 5 + 14 + 1.
     assert_eq!(robot.len(), 11 + 70 + 1);
     assert_eq!(sim.len(), robot.len() + 20);
+    // The engine fills rows by position (`Engine::telemetry_row`): the order is part of the
+    // contract. Blocks of 14 joints in the project's joint order, left arm first.
+    let header: Vec<String> = sim.columns().iter().map(|c| c.header()).collect();
+    assert_eq!(
+        header[..11],
+        [
+            "t[s]",
+            "phase[-]",
+            "squeeze[N]",
+            "squeeze_target[N]",
+            "squeeze_cmd[N]",
+            "obj_x[m]",
+            "obj_y[m]",
+            "obj_z[m]",
+            "obj_d_x[m]",
+            "obj_d_y[m]",
+            "obj_d_z[m]"
+        ]
+    );
+    for (block, prefix) in ["tau_ext", "tau_l", "q", "q_target", "qlim_hi"]
+        .iter()
+        .enumerate()
+    {
+        for (j, joint) in clampd::telemetry::JOINT_NAMES.iter().enumerate() {
+            assert_eq!(
+                sim.index_of(&format!("{prefix}_{joint}")),
+                Some(11 + 14 * block + j)
+            );
+        }
+    }
+    assert_eq!(robot.index_of("step_us"), Some(81));
+    assert_eq!(sim.index_of("gt_box_x"), Some(82));
+    assert_eq!(sim.index_of("gt_tau_ext_left_j1"), Some(87));
+    assert_eq!(sim.index_of("gt_squeeze"), Some(101));
+    assert_eq!(
+        robot.columns(),
+        &sim.columns()[..82],
+        "the robot schema is a prefix"
+    );
 }
 
 #[test]
