@@ -303,6 +303,91 @@ mod tests {
         assert!(describe_event(&Event::PdoRestored { node: far }, &nodes, &buses).contains('?'));
     }
 
+    #[derive(Clone, Default)]
+    struct Buf(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+    impl std::io::Write for Buf {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0
+                .lock()
+                .map_err(|_| std::io::Error::other("poisoned"))?
+                .extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn logged_events_carry_cycle_fault_bus_node_and_joint_fields() {
+        let c = Config::default();
+        let nodes = c.node_table();
+        let buses: Vec<String> = c.bus.iter().map(|b| b.name.clone()).collect();
+        let buf = Buf::default();
+        let writer = buf.clone();
+        let subscriber = tracing_subscriber::fmt()
+            .with_writer(move || writer.clone())
+            .with_ansi(false)
+            .without_time()
+            .finish();
+        tracing::subscriber::with_default(subscriber, || {
+            let rec = |cycle, event| EventRecord { cycle, event };
+            log_event(
+                &rec(
+                    17,
+                    Event::HeartbeatLost {
+                        node: NodeSlot::new(2).expect("slot"),
+                    },
+                ),
+                &nodes,
+                &buses,
+            );
+            log_event(&rec(18, Event::BusOff { bus: BusIndex(5) }), &nodes, &buses);
+            log_event(
+                &rec(
+                    19,
+                    Event::DriveFault {
+                        joint: JointIndex::new(12).expect("joint"),
+                        statusword: 0x0218,
+                    },
+                ),
+                &nodes,
+                &buses,
+            );
+            log_event(
+                &rec(
+                    20,
+                    Event::HeartbeatRestored {
+                        node: NodeSlot::new(2).expect("slot"),
+                    },
+                ),
+                &nodes,
+                &buses,
+            );
+        });
+        let text = String::from_utf8(buf.0.lock().expect("lock").clone()).expect("utf-8");
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 4, "{text}");
+        assert!(lines[0].starts_with("ERROR"), "{}", lines[0]);
+        for f in [
+            "cycle=17",
+            "fault=\"heartbeat_lost\"",
+            "bus=\"can1\"",
+            "node=3",
+            "joint=\"left_j3\"",
+        ] {
+            assert!(lines[0].contains(f), "{f} not in {}", lines[0]);
+        }
+        assert!(lines[1].contains("bus=\"can5\"") && lines[1].contains("fault=\"bus_off\""));
+        assert!(lines[2].contains("joint=\"right_j6\"") && lines[2].contains("statusword 0x0218"));
+        assert!(
+            lines[3].starts_with(" INFO") || lines[3].starts_with("INFO"),
+            "{}",
+            lines[3]
+        );
+    }
+
     #[test]
     fn a_foreign_journal_stream_is_not_our_stderr() {
         // The test's stderr is not a journal stream with inode 1 on device 1.

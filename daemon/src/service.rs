@@ -889,6 +889,45 @@ mod tests {
     }
 
     #[test]
+    fn a_reload_sends_changed_live_gains_and_names_what_needs_a_restart() {
+        let dir = std::env::temp_dir().join(format!("clampd-reload-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("clampd.toml");
+        let running = Config::default();
+
+        let mut new = running.clone();
+        new.controller.internal_force.ki = 20.0;
+        new.controller.hqp.max_iter = 80;
+        new.ctl.max_move_m = 0.02;
+        std::fs::write(&path, new.to_toml_string()).expect("write");
+        match prepare_reload(&running, &path) {
+            Reload::Apply {
+                gains,
+                restart_needed,
+            } => {
+                assert_eq!(gains.force_ki, 20.0);
+                assert_eq!(restart_needed, vec!["controller.hqp", "ctl"]);
+            }
+            other => panic!("expected Apply, got {other:?}"),
+        }
+
+        std::fs::write(&path, running.to_toml_string()).expect("write");
+        assert!(matches!(
+            prepare_reload(&running, &path),
+            Reload::Unchanged { restart_needed } if restart_needed.is_empty()
+        ));
+
+        std::fs::write(&path, "[controller.internal_force]\nkd = -5.0\n").expect("write");
+        match prepare_reload(&running, &path) {
+            Reload::Invalid(e) => {
+                assert_eq!(e.issues()[0].key, "controller.internal_force.kd");
+            }
+            other => panic!("expected Invalid, got {other:?}"),
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn angle_difference_wraps_around_pi() {
         assert!((angle_diff(3.1, -3.1) - (std::f64::consts::TAU - 6.2)).abs() < 1e-12);
         assert!((angle_diff(0.1, 0.3) - 0.2).abs() < 1e-12);
