@@ -698,3 +698,23 @@ fn blocking_sdo_to_an_absent_node_times_out_with_a_typed_error() {
     assert!(waited >= Duration::from_millis(30), "{waited:?}");
     assert!(waited < Duration::from_secs(2), "{waited:?}");
 }
+
+#[test]
+fn blocking_sdo_with_a_clock_that_never_moves_still_returns_a_timeout() {
+    let bus = MemoryBus::new("can0");
+    let mut port = bus.attach();
+    let _nobody = bus.attach();
+    let frozen = can_protocol::ManualClock::new(Instant::ZERO);
+    let mut sdo = BlockingSdo::new(
+        &mut port,
+        &frozen,
+        SdoClient::new(n(9), Duration::from_millis(10)),
+    );
+    let t0 = std::time::Instant::now();
+    let e = sdo.download(0x6060, 0, &[8]).unwrap_err();
+    assert!(
+        matches!(e, Error::SdoTimeout { index: 0x6060, .. }),
+        "{e:?}"
+    );
+    assert!(t0.elapsed() < Duration::from_secs(3));
+}

@@ -10,12 +10,16 @@ use std::time::Duration;
 
 /// Blocking SDO transfers to one node over a bus. Frames that arrive for others while waiting
 /// are dropped (counted in [`BlockingSdo::dropped`]); use it before cyclic traffic starts.
+/// The clock must advance by itself (e.g. [`MonotonicClock`](crate::MonotonicClock)); as a guard
+/// a transfer also gives up after ten timeouts of wall time.
 #[derive(Debug)]
 pub struct BlockingSdo<'a, B: CanBus> {
     bus: &'a mut B,
     clock: &'a dyn Clock,
     client: SdoClient,
     dropped: u64,
+    index: u16,
+    sub: u8,
 }
 
 impl std::fmt::Debug for dyn Clock + '_ {
@@ -32,6 +36,8 @@ impl<'a, B: CanBus> BlockingSdo<'a, B> {
             clock,
             client,
             dropped: 0,
+            index: 0,
+            sub: 0,
         }
     }
 
@@ -46,7 +52,24 @@ impl<'a, B: CanBus> BlockingSdo<'a, B> {
     }
 
     fn run(&mut self) -> Result<()> {
+        // Guard against a clock that does not advance on its own (e.g. a `ManualClock` nobody
+        // moves): give up after ten timeouts of wall time plus a second.
+        let wall_start = std::time::Instant::now();
+        let wall_limit = self.client.timeout() * 10 + Duration::from_secs(1);
         loop {
+            if wall_start.elapsed() > wall_limit {
+                self.client.abort(super::AbortCode::TIMEOUT);
+                while let Some(f) = self.client.poll_transmit() {
+                    self.bus.send(&f)?;
+                }
+                let _ = self.client.take_result();
+                return Err(Error::SdoTimeout {
+                    node: self.client.node(),
+                    index: self.index,
+                    sub: self.sub,
+                    timeout: self.client.timeout(),
+                });
+            }
             while let Some(f) = self.client.poll_transmit() {
                 self.bus.send(&f)?;
             }
@@ -69,6 +92,7 @@ impl<'a, B: CanBus> BlockingSdo<'a, B> {
 
     /// Reads `index:sub`.
     pub fn upload(&mut self, index: u16, sub: u8) -> Result<Vec<u8>> {
+        (self.index, self.sub) = (index, sub);
         self.client.start_upload(index, sub, self.clock.now())?;
         self.run()?;
         Ok(self.client.data().to_vec())
@@ -76,6 +100,7 @@ impl<'a, B: CanBus> BlockingSdo<'a, B> {
 
     /// Writes `data` to `index:sub`.
     pub fn download(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<()> {
+        (self.index, self.sub) = (index, sub);
         self.client
             .start_download(index, sub, data, self.clock.now())?;
         self.run()
