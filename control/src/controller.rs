@@ -465,6 +465,14 @@ impl Controller {
         d.qp_level1 = QpReport::default();
         d.qp_level2 = QpReport::default();
         d.qp_force = QpReport::default();
+        // Quantities only some phases compute are zero when not computed this cycle.
+        d.x_a_err = Vector6::zeros();
+        d.x_r_err = Vector6::zeros();
+        d.xd_a_c = Vector6::zeros();
+        d.xd_r_c = Vector6::zeros();
+        d.w_r_target = Vector6::zeros();
+        d.force_violation = 0.0;
+        d.opening = false;
 
         // Kinematics and grasp maps (eq. 3–6).
         self.model.update_kinematics(&mut self.data, &inp.q);
