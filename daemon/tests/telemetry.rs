@@ -716,3 +716,58 @@ fn the_writer_sustains_well_over_the_1khz_cycle_rate_with_the_full_sim_schema() 
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_size_bound_holds_for_event_lines_in_a_narrow_schema() {
+    // One column: an event line (up to 124 bytes) is longer than a row, and must still fit.
+    let dir = scratch("narrow");
+    let max_bytes = 1024;
+    let cfg = RecorderConfig {
+        max_bytes_per_file: max_bytes,
+        max_files: 10_000,
+        ..config(&dir)
+    };
+    let schema = Schema::from_pairs([("t", "s")]).expect("schema");
+    let quiet = Metadata::new(Source::Robot, "narrow", 1000.0, UNIX_EPOCH);
+    // Room for the header, one row and the end line, but not for an event line: refused.
+    let header = quiet.header_text(&schema, u32::MAX).expect("header").len() as u64;
+    let tight = RecorderConfig {
+        max_bytes_per_file: header + 25 + 64 + 20,
+        ..cfg.clone()
+    };
+    let (tight, _p) = Recorder::spawn(tight, schema.clone()).expect("spawn");
+    assert!(matches!(
+        tight.start(quiet.clone()),
+        Err(TelemetryError::FileBoundTooSmall { .. })
+    ));
+    let (recorder, mut producer) = Recorder::spawn(cfg, schema).expect("spawn");
+    recorder.start(quiet).expect("start");
+    let label = EventLabel::new(&"e".repeat(63)).expect("longest label");
+    for k in 0..2000u32 {
+        let t = -f64::from(k) * 1.234_567_890_123_456_7e-300;
+        assert_eq!(producer.push_row(&[t]).expect("width"), PushOutcome::Queued);
+        if k.is_multiple_of(10) {
+            let e = Event::checked(t, Some(-t), label).expect("event");
+            assert_eq!(producer.push_event(e), PushOutcome::Queued);
+        }
+        if k.is_multiple_of(100) {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    let summary = recorder.stop().expect("stop");
+    assert_eq!(summary.rows_written, 2000);
+    assert_eq!(summary.events_written, 200);
+    assert!(summary.deleted.is_empty());
+    let mut rows = 0;
+    for f in &summary.files {
+        let len = std::fs::metadata(f).expect("file").len();
+        assert!(
+            len <= max_bytes,
+            "{} is {len} bytes > {max_bytes}",
+            f.display()
+        );
+        rows += read_path(f).expect("part").rows();
+    }
+    assert_eq!(rows, 2000);
+    let _ = std::fs::remove_dir_all(&dir);
+}

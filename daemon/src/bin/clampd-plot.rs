@@ -6,6 +6,10 @@ use std::process::ExitCode;
 use clampd::plot::{self, PlotArgs, PlotError};
 
 fn main() -> ExitCode {
+    if std::env::args().skip(1).any(|a| a == "-h" || a == "--help") {
+        println!("{}", plot::USAGE);
+        return ExitCode::SUCCESS;
+    }
     let args = match PlotArgs::parse(std::env::args().skip(1)) {
         Ok(a) => a,
         Err(e @ PlotError::Usage(_)) => {

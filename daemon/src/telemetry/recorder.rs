@@ -624,12 +624,14 @@ impl Writer {
         }
         // Worst case of the header: the largest part number.
         let header_bytes = meta.header_text(&self.schema, u32::MAX)?.len() as u64;
-        let needed = header_bytes + self.row_bytes_max + MAX_END_LINE_BYTES;
+        // A fresh part must take the header, the largest line (a row or an event/drop note) and
+        // the end line; `ensure_room` relies on it after rotating.
+        let needed = header_bytes + self.row_bytes_max.max(MAX_AUX_LINE_BYTES) + MAX_END_LINE_BYTES;
         if needed > self.config.max_bytes_per_file {
             return Err(TelemetryError::FileBoundTooSmall {
                 max_bytes: self.config.max_bytes_per_file,
                 header_bytes,
-                row_bytes: self.row_bytes_max,
+                row_bytes: self.row_bytes_max.max(MAX_AUX_LINE_BYTES),
             });
         }
         std::fs::create_dir_all(&self.config.dir).map_err(|source| TelemetryError::Io {
