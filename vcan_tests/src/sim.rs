@@ -218,7 +218,13 @@ pub struct Simulation {
     cycle: Duration,
     t0: Instant,
     current: Instant,
+    pending_loads: Vec<(f64, f64)>,
 }
+
+/// Pieces a load is placed in (a hand sets a load down over a moment, not in one instant).
+const LOAD_STEPS: usize = 3;
+/// Time over which a load is placed (s).
+const LOAD_PLACING_S: f64 = 1.0;
 
 impl std::fmt::Debug for Simulation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -397,6 +403,7 @@ impl Simulation {
             cycle,
             t0,
             current: t0,
+            pending_loads: Vec::new(),
         })
     }
 
@@ -433,16 +440,12 @@ impl Simulation {
             }
             EventKind::RemoveSupport => self.world_mut().set_support(false),
             EventKind::AddLoad { mass } => {
-                let size = self.scenario.object.size;
-                // A 8 × 8 × 4 cm block standing on the top face.
-                let m = *mass;
-                let i = m * (0.08f64.powi(2) + 0.04f64.powi(2)) / 12.0;
-                let load = Load {
-                    mass: m,
-                    offset: [0.0, 0.0, size[2] / 2.0 + 0.02],
-                    inertia: [i, i, m * 2.0 * 0.08f64.powi(2) / 12.0],
-                };
-                self.world_mut().add_load(&load)?;
+                // Placed by hand: the weight arrives in LOAD_STEPS increments over LOAD_PLACING_S.
+                let t = self.sim_time_now();
+                for k in 0..LOAD_STEPS {
+                    let at = t + LOAD_PLACING_S * k as f64 / (LOAD_STEPS - 1) as f64;
+                    self.pending_loads.push((at, mass / LOAD_STEPS as f64));
+                }
             }
             EventKind::BoxWrench { wrench } => {
                 let dur = until.unwrap_or(f64::INFINITY) - self.sim_time_now();
@@ -495,8 +498,100 @@ impl Simulation {
         Ok(())
     }
 
+    fn place_load_piece(&mut self, mass: f64) -> Result<(), SimError> {
+        let size = self.scenario.object.size;
+        // A 8 × 8 × 4 cm block standing on the top face.
+        let m = mass;
+        let i = m * (0.08f64.powi(2) + 0.04f64.powi(2)) / 12.0;
+        let load = Load {
+            mass: m,
+            offset: [0.0, 0.0, size[2] / 2.0 + 0.02],
+            inertia: [i, i, m * 2.0 * 0.08f64.powi(2) / 12.0],
+        };
+        self.world_mut().add_load(&load)?;
+        Ok(())
+    }
+
+    fn place_due_loads(&mut self, t: f64) -> Result<(), SimError> {
+        while let Some(i) = self
+            .pending_loads
+            .iter()
+            .position(|&(at, _)| at <= t + 1e-9)
+        {
+            let (_, m) = self.pending_loads.swap_remove(i);
+            self.place_load_piece(m)?;
+        }
+        Ok(())
+    }
+
     fn sim_time_now(&self) -> f64 {
         self.current.as_micros().saturating_sub(self.t0.as_micros()) as f64 * 1e-6
+    }
+
+    /// Debugging aid: runs the scenario and prints controller internals between `from` and `to` (s).
+    #[doc(hidden)]
+    pub fn step_debug(&mut self, from: f64, to: f64, every: usize) {
+        let cycles = (to / self.cycle.as_secs_f64()).round() as u64;
+        let mut next_event = 0;
+        for k in 0..cycles {
+            let now = self.t0 + self.cycle * (k as u32);
+            self.current = now;
+            let t = k as f64 * self.cycle.as_secs_f64();
+            while next_event < self.scenario.events.len()
+                && self.scenario.events[next_event].at <= t + 1e-9
+            {
+                let e = self.scenario.events[next_event].clone();
+                let _ = self.apply_event(&e.kind, e.until);
+                next_event += 1;
+            }
+            let _ = self.place_due_loads(t);
+            self.engine.pump_mut().advance_to(now);
+            let oc = *self.engine.run_cycle(now, now + self.cycle);
+            if t >= from && (k as usize) % every.max(1) == 0 {
+                let o = self.engine.output();
+                let d = &o.diag;
+                let tr = self.emulator().truth();
+                println!(
+                    "t={t:.3} ph={:?} st={:?} fl={:#x} sq={:.2} tgt={:.2} cmd={:.2} wa=[{:.2} {:.2} {:.2} | {:.2} {:.2} {:.2}] wr=[{:.2} {:.2} {:.2} | {:.2} {:.2} {:.2}] wropt=[{:.2} {:.2} {:.2} | {:.2} {:.2} {:.2}] w1f=[{:.2} {:.2} {:.2}] gtN=[{:.2} {:.2}] xdr3={:.4} box_z={:.4} ev={}",
+                    o.phase,
+                    self.engine.state(),
+                    o.flags.0,
+                    d.squeeze_force,
+                    d.squeeze_target,
+                    d.w_r_target[3],
+                    d.w_a[0],
+                    d.w_a[1],
+                    d.w_a[2],
+                    d.w_a[3],
+                    d.w_a[4],
+                    d.w_a[5],
+                    d.w_r[0],
+                    d.w_r[1],
+                    d.w_r[2],
+                    d.w_r[3],
+                    d.w_r[4],
+                    d.w_r[5],
+                    d.w_r_opt[0],
+                    d.w_r_opt[1],
+                    d.w_r_opt[2],
+                    d.w_r_opt[3],
+                    d.w_r_opt[4],
+                    d.w_r_opt[5],
+                    self.engine.measurements().wrench[0][3],
+                    self.engine.measurements().wrench[0][4],
+                    self.engine.measurements().wrench[0][5],
+                    tr.normal_force[0],
+                    tr.normal_force[1],
+                    d.xd_r_c[3],
+                    tr.box_pose.translation.z,
+                    oc.events
+                        .iter()
+                        .map(|e| e.name())
+                        .collect::<Vec<_>>()
+                        .join(","),
+                );
+            }
+        }
     }
 
     /// Runs the scenario to its end; writes telemetry if asked. Returns the report.
@@ -554,6 +649,7 @@ impl Simulation {
                 self.apply_event(&e.kind, e.until)?;
                 next_event += 1;
             }
+            self.place_due_loads(t)?;
             self.engine.pump_mut().advance_to(now);
             let outcome = *self.engine.run_cycle(now, now + self.cycle);
             let out = self.engine.output();

@@ -1,0 +1,295 @@
+//! `clampd-sim`: the daemon's control loop and CANopen master against the emulated robot over the
+//! in-memory bus, in simulated time.
+//!
+//! ```text
+//! clampd-sim                         # the paper's experiments → out/ (reports, telemetry, figures)
+//! clampd-sim SCENARIO.toml [--report R.json] [--telemetry T.csv] [--pace X]
+//! options: --config FILE (default config/clampd.toml)   --urdf FILE   --out DIR   --decimate N
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clampd::config::Config;
+use vcan_tests::sim::{self, Report, SimOptions};
+
+const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+
+/// The paper's experiments, in the order of the paper.
+const PAPER: &[&str] = &[
+    "stacked_loads_constant",
+    "stacked_loads_optimized",
+    "push_box",
+    "pull_arms",
+    "push_and_pull",
+    "joint_limit",
+];
+
+/// Scenarios run once per strategy for the HQP vs baselines comparison.
+const COMPARISON: &[&str] = &["pull_arms", "joint_limit"];
+
+struct Args {
+    scenarios: Vec<PathBuf>,
+    config: PathBuf,
+    urdf: Option<PathBuf>,
+    report: Option<PathBuf>,
+    telemetry: Option<PathBuf>,
+    out: PathBuf,
+    pace: Option<f64>,
+    decimate: Option<u32>,
+    no_plots: bool,
+}
+
+fn usage() -> &'static str {
+    "usage: clampd-sim [SCENARIO.toml ...] [--config FILE] [--urdf FILE] [--report FILE] \
+     [--telemetry FILE] [--out DIR] [--pace X] [--decimate N] [--no-plots]\n\
+     With no scenario: runs the paper's experiments and the HQP-vs-baselines comparison into --out (default out/)."
+}
+
+fn parse_args() -> Result<Args, String> {
+    let mut a = Args {
+        scenarios: Vec::new(),
+        config: Path::new(REPO).join("config/clampd.toml"),
+        urdf: None,
+        report: None,
+        telemetry: None,
+        out: PathBuf::from("out"),
+        pace: None,
+        decimate: None,
+        no_plots: false,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(arg) = it.next() {
+        let mut value = |name: &str| {
+            it.next()
+                .ok_or_else(|| format!("{name} needs a value\n{}", usage()))
+        };
+        match arg.as_str() {
+            "--config" => a.config = PathBuf::from(value("--config")?),
+            "--urdf" => a.urdf = Some(PathBuf::from(value("--urdf")?)),
+            "--report" => a.report = Some(PathBuf::from(value("--report")?)),
+            "--telemetry" => a.telemetry = Some(PathBuf::from(value("--telemetry")?)),
+            "--out" => a.out = PathBuf::from(value("--out")?),
+            "--pace" => {
+                let v = value("--pace")?;
+                let x: f64 = v
+                    .parse()
+                    .map_err(|_| format!("--pace: `{v}` is not a number"))?;
+                if !(x.is_finite() && x > 0.0) {
+                    return Err(format!(
+                        "--pace: `{v}` must be a positive number (1 = real time)"
+                    ));
+                }
+                a.pace = Some(x);
+            }
+            "--decimate" => {
+                let v = value("--decimate")?;
+                a.decimate = Some(
+                    v.parse()
+                        .map_err(|_| format!("--decimate: `{v}` is not a positive integer"))?,
+                );
+            }
+            "--no-plots" => a.no_plots = true,
+            "-h" | "--help" => return Err(usage().to_string()),
+            s if s.starts_with("--") => return Err(format!("unknown option `{s}`\n{}", usage())),
+            s => a.scenarios.push(PathBuf::from(s)),
+        }
+    }
+    Ok(a)
+}
+
+fn load_config(a: &Args) -> Result<Config, String> {
+    let mut cfg = Config::load(&a.config).map_err(|e| e.to_string())?;
+    cfg.urdf = match &a.urdf {
+        Some(u) => u.clone(),
+        // The shipped configuration names the installed path; in the repository use the repo's URDF.
+        None if !cfg.urdf.exists() => Path::new(REPO).join("config/robot/dual_arm.urdf"),
+        None => cfg.urdf.clone(),
+    };
+    Ok(cfg)
+}
+
+fn run_one(
+    cfg: &Config,
+    scenario: &Path,
+    report: Option<&Path>,
+    opts: &SimOptions,
+) -> Result<Report, String> {
+    let r = sim::run_file(cfg, scenario, report, opts)
+        .map_err(|e| format!("{}: {e}", scenario.display()))?;
+    println!("{}", r.summary());
+    Ok(r)
+}
+
+fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let dir = Path::new(REPO).join("config/scenarios");
+    let mut failures = Vec::new();
+    let mut reports = Vec::new();
+    for name in PAPER {
+        let run_dir = a.out.join(name);
+        std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+        let opts = SimOptions {
+            telemetry: Some(run_dir.join("telemetry.csv")),
+            telemetry_decimation: a.decimate,
+            pace: a.pace,
+        };
+        let report_path = run_dir.join("report.json");
+        let r = run_one(
+            cfg,
+            &dir.join(format!("{name}.toml")),
+            Some(&report_path),
+            &opts,
+        )?;
+        if !a.no_plots {
+            plot(&run_dir.join("telemetry.csv"), &run_dir)?;
+        }
+        reports.push((name.to_string(), r, report_path));
+    }
+    // HQP vs baselines on the same scenarios.
+    let mut comparison = Vec::new();
+    for name in COMPARISON {
+        let base = vcan_tests::scenario::Scenario::from_file(dir.join(format!("{name}.toml")))
+            .map_err(|e| e.to_string())?;
+        for strategy in [
+            vcan_tests::scenario::Strategy::Hqp,
+            vcan_tests::scenario::Strategy::NullSpace,
+            vcan_tests::scenario::Strategy::WeightedQp,
+        ] {
+            let mut s = base.clone();
+            s.controller.strategy = strategy;
+            let tag = format!("{name}_{}", format!("{strategy:?}").to_lowercase());
+            let run_dir = a.out.join("comparison");
+            std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+            let mut simulation =
+                sim::Simulation::new(cfg, &s).map_err(|e| format!("{tag}: {e}"))?;
+            let opts = SimOptions {
+                telemetry: None,
+                telemetry_decimation: None,
+                pace: a.pace,
+            };
+            let r = simulation.run(&opts).map_err(|e| format!("{tag}: {e}"))?;
+            println!("{}", r.summary());
+            let path = run_dir.join(format!("{tag}.json"));
+            sim::write_json(&path, &r).map_err(|e| e.to_string())?;
+            comparison.push((tag, r, path));
+        }
+    }
+    if !a.no_plots {
+        let paths: Vec<PathBuf> = comparison.iter().map(|c| c.2.clone()).collect();
+        plot_comparison(&paths, &a.out.join("comparison"))?;
+    }
+    println!(
+        "\n{:<28} {:>6} {:>10} {:>10} {:>12} {:>12} {:>10}",
+        "scenario", "held", "slip mm", "drop mm", "arm-disp mm", "limit rad", "F_fin N"
+    );
+    for (name, r, _) in reports.iter().chain(comparison.iter()) {
+        println!(
+            "{:<28} {:>6} {:>10.2} {:>10.2} {:>12.2} {:>12.4} {:>10.1}",
+            name,
+            if r.held { "yes" } else { "no" },
+            r.max_slip_m * 1e3,
+            r.box_drop_m * 1e3,
+            r.max_box_displacement_arm_only_m * 1e3,
+            r.max_joint_limit_violation_rad,
+            r.internal_force_final_n
+        );
+    }
+    // The paper's outcomes, checked.
+    let get = |n: &str| {
+        reports
+            .iter()
+            .find(|(name, _, _)| name == n)
+            .map(|(_, r, _)| r)
+    };
+    if let Some(r) = get("stacked_loads_constant")
+        && r.held
+        && r.max_slip_m < 0.005
+    {
+        failures.push("stacked_loads_constant: the 12 N squeeze was expected to let the box slip (paper Fig. 5a)".to_string());
+    }
+    for n in [
+        "stacked_loads_optimized",
+        "push_box",
+        "pull_arms",
+        "push_and_pull",
+        "joint_limit",
+    ] {
+        if let Some(r) = get(n)
+            && !r.held
+        {
+            failures.push(format!("{n}: the box was not held"));
+        }
+    }
+    if let Some(r) = get("joint_limit")
+        && r.max_joint_limit_violation_rad > 1e-3
+    {
+        failures.push(format!(
+            "joint_limit: a joint exceeded its limit by {:.4} rad",
+            r.max_joint_limit_violation_rad
+        ));
+    }
+    println!("\noutputs in {}", a.out.display());
+    if failures.is_empty() {
+        println!("the paper's outcomes were reproduced");
+        Ok(())
+    } else {
+        Err(format!(
+            "outcomes differ from the paper:\n  {}",
+            failures.join("\n  ")
+        ))
+    }
+}
+
+fn plot(telemetry: &Path, out: &Path) -> Result<(), String> {
+    let opts = clampd::plot::PlotOptions::default();
+    clampd::plot::plot_file(telemetry, out, &opts)
+        .map(|_| ())
+        .map_err(|e| format!("plot {}: {e}", telemetry.display()))
+}
+
+fn plot_comparison(reports: &[PathBuf], out: &Path) -> Result<(), String> {
+    let mut rs = Vec::new();
+    for p in reports {
+        rs.push(clampd::plot::read_report(p).map_err(|e| format!("{}: {e}", p.display()))?);
+    }
+    let opts = clampd::plot::PlotOptions::default();
+    clampd::plot::plot_comparison(&rs, &out.join("comparison.png"), &opts)
+        .map_err(|e| format!("comparison plot: {e}"))
+}
+
+fn main() -> ExitCode {
+    let a = match parse_args() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("clampd-sim: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let cfg = match load_config(&a) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("clampd-sim: configuration: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let result = if a.scenarios.is_empty() {
+        paper(&cfg, &a)
+    } else {
+        let opts = SimOptions {
+            telemetry: a.telemetry.clone(),
+            telemetry_decimation: a.decimate,
+            pace: a.pace,
+        };
+        a.scenarios
+            .iter()
+            .try_for_each(|s| run_one(&cfg, s, a.report.as_deref(), &opts).map(|_| ()))
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("clampd-sim: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
