@@ -13,7 +13,7 @@ pub(crate) fn cholesky_in_place<const N: usize>(a: &mut SMatrix<f64, N, N>, n: u
             d -= a[(j, k)] * a[(j, k)];
         }
         // A pivot must be positive and not lost in rounding against the original diagonal.
-        if !(d > 0.0) || !d.is_finite() {
+        if d.is_nan() || d <= 0.0 || !d.is_finite() {
             return false;
         }
         let d = d.sqrt();
@@ -91,7 +91,7 @@ pub(crate) fn null_space_basis<const M: usize, const N: usize>(
         if k == 0 {
             first = norm;
         }
-        if !(norm > rel_tol * first) || norm == 0.0 {
+        if norm.is_nan() || norm <= rel_tol * first || norm == 0.0 {
             break;
         }
         if best != k {

@@ -201,13 +201,15 @@ impl FastInternalForce {
     /// Smallest slack over all barrier terms at x (> 0 iff strictly feasible).
     fn strictly_feasible(&self, x: &Vector6<f64>) -> bool {
         for r in 0..self.m {
-            if !(self.h[r] - self.g[r].dot(x) > 0.0) {
+            let slack = self.h[r] - self.g[r].dot(x);
+            if slack.is_nan() || slack <= 0.0 {
                 return false;
             }
         }
         for c in &self.cones[..self.n_cones] {
             let (t, u) = c.eval(x);
-            if !(t > 0.0 && t * t - u[0] * u[0] - u[1] * u[1] > 0.0) {
+            let q = t * t - u[0] * u[0] - u[1] * u[1];
+            if t.is_nan() || q.is_nan() || t <= 0.0 || q <= 0.0 {
                 return false;
             }
         }
@@ -265,7 +267,11 @@ impl FastInternalForce {
                     return (QpStatus::NumericalError, newton, x);
                 }
                 let lambda = lambda2.max(0.0).sqrt();
-                let mut alpha = if lambda < 0.25 { 1.0 } else { 1.0 / (1.0 + lambda) };
+                let mut alpha = if lambda < 0.25 {
+                    1.0
+                } else {
+                    1.0 / (1.0 + lambda)
+                };
                 let mut trial = x + dx * alpha;
                 let mut halvings = 0;
                 while !self.strictly_feasible(&trial) {
@@ -366,7 +372,11 @@ impl InternalForceSolver for FastInternalForce {
             InternalComponents::NormalOnly => match interval {
                 Some((lo, hi)) => {
                     let s = 0.0_f64.clamp(lo, hi);
-                    Some((QpStatus::Solved, 0, Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0)))
+                    Some((
+                        QpStatus::Solved,
+                        0,
+                        Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0),
+                    ))
                 }
                 None => Some((QpStatus::Infeasible, 0, Vector6::zeros())),
             },
@@ -396,16 +406,10 @@ impl InternalForceSolver for FastInternalForce {
         out.report = report;
         out.w_r = x;
         out.contacts_local = [problem.local_wrench(0, &x), problem.local_wrench(1, &x)];
-        out.max_violation = crate::internal_force::constraint_violation(
-            &self.cfg,
-            0,
-            &out.contacts_local[0],
-        )
-        .max(crate::internal_force::constraint_violation(
-            &self.cfg,
-            1,
-            &out.contacts_local[1],
-        ));
+        out.max_violation =
+            crate::internal_force::constraint_violation(&self.cfg, 0, &out.contacts_local[0]).max(
+                crate::internal_force::constraint_violation(&self.cfg, 1, &out.contacts_local[1]),
+            );
         report
     }
 }

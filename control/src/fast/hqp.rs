@@ -194,7 +194,7 @@ impl<const N: usize, const M: usize> DenseHqp<N, M> {
             }
             if !cholesky_in_place(&mut self.work, nf) {
                 // Singular free block (w = 0 and J rank deficient): damp it slightly and retry.
-                let delta = 1e-12 * (1.0 + h_max);
+                let delta = 1e-9 * (1.0 + h_max);
                 for a in 0..nf {
                     for b in 0..=a {
                         self.work[(a, b)] = self.h[(idx[a], idx[b])];
@@ -341,17 +341,17 @@ impl<const N: usize, const M: usize> DenseHqp<N, M> {
         for a in 0..k {
             s += self.z_basis[(i, a)] * z[a];
         }
-        if id % 2 == 0 { s } else { -s }
+        if id.is_multiple_of(2) { s } else { -s }
     }
 
     fn row_rhs(id: usize, lo: &SVector<f64, N>, hi: &SVector<f64, N>) -> f64 {
         let i = id / 2;
-        if id % 2 == 0 { hi[i] } else { -lo[i] }
+        if id.is_multiple_of(2) { hi[i] } else { -lo[i] }
     }
 
     fn row_coeff(&self, id: usize, a: usize) -> f64 {
         let v = self.z_basis[(id / 2, a)];
-        if id % 2 == 0 { v } else { -v }
+        if id.is_multiple_of(2) { v } else { -v }
     }
 
     /// Solves the equality-constrained projection on the current working set: ẑ = z₀ − A_Wᵀλ with
@@ -406,16 +406,19 @@ impl<const N: usize, const M: usize> DenseHqp<N, M> {
         let tol = 1e-12 * scale;
         let mut iterations = 1;
         // Warm start: the previous working set, if it is still valid and optimal here.
-        if self.working2_len > 0 && self.working2_len <= k {
-            if self.eqp(k, z0, lo, hi, &mut zhat, &mut lambda)
-                && (0..self.working2_len).all(|p| lambda[p] >= -tol)
-                && (0..2 * N).all(|id| self.row_dot(id, k, &zhat) <= Self::row_rhs(id, lo, hi) + tol)
-            {
-                return (QpStatus::Solved, iterations, zhat);
-            }
+        if self.working2_len <= k
+            && self.eqp(k, z0, lo, hi, &mut zhat, &mut lambda)
+            && (0..self.working2_len).all(|p| lambda[p] >= -tol)
+            && (0..2 * N).all(|id| self.row_dot(id, k, &zhat) <= Self::row_rhs(id, lo, hi) + tol)
+        {
+            return (QpStatus::Solved, iterations, zhat);
         }
         // Cold start from z = 0.
         self.working2_len = 0;
+        let mut row_norm = [0.0; N];
+        for i in 0..N {
+            row_norm[i] = self.z_basis.row(i).columns(0, k).norm();
+        }
         let mut z = SVector::<f64, N>::zeros();
         loop {
             if iterations > self.max_iter {
@@ -426,14 +429,23 @@ impl<const N: usize, const M: usize> DenseHqp<N, M> {
                 return (QpStatus::NumericalError, iterations, z);
             }
             let p = zhat - z;
+            let p_norm = p.norm();
             let mut alpha = 1.0;
             let mut block = None;
+            // A step at rounding level is no step: go straight to the multipliers.
+            // With k independent rows in the working set z already is its vertex (any p is rounding).
+            let moving = self.working2_len < k && p_norm > 1e-14 * (1.0 + z.amax() + z0.amax());
             for id in 0..2 * N {
+                if !moving {
+                    break;
+                }
                 if self.working2[..self.working2_len].contains(&id) {
                     continue;
                 }
                 let ap = self.row_dot(id, k, &p);
-                if ap > 1e-14 * (1.0 + p.amax()) {
+                // A row (numerically) parallel to the working set has a·p at rounding level; only a
+                // row at a real angle to the step can block it.
+                if ap > 1e-9 * row_norm[id / 2] * p_norm {
                     let slack = Self::row_rhs(id, lo, hi) - self.row_dot(id, k, &z);
                     let t = slack.max(0.0) / ap;
                     if t < alpha {
@@ -491,15 +503,7 @@ impl HqpSolver for DenseHqp<NJ, 12> {
         bounds: &JointBounds,
         out: &mut JointVec,
     ) -> QpReport {
-        self.solve_level1(
-            j,
-            xd_cmd,
-            weight,
-            qd_ref,
-            &bounds.lower,
-            &bounds.upper,
-            out,
-        )
+        self.solve_level1(j, xd_cmd, weight, qd_ref, &bounds.lower, &bounds.upper, out)
     }
 
     fn level2(

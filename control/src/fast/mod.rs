@@ -18,11 +18,11 @@ pub mod hqp;
 pub use force::FastInternalForce;
 pub use hqp::{BoundState, DenseHqp, DenseHqp14};
 
+use crate::ControllerConfig;
 use crate::config::NJ;
 use crate::error::ControlError;
 use crate::hqp::HqpSolver;
 use crate::internal_force::InternalForceSolver;
-use crate::ControllerConfig;
 
 /// Active-set iteration limit of the dense HQP levels (each iteration adds or drops one bound; 4N is
 /// far above what a cycle needs, see docs/cycle_time.md).
@@ -34,7 +34,13 @@ pub const DENSE_MAX_ITER: u32 = 4 * NJ as u32 + 8;
 #[allow(clippy::type_complexity)]
 pub fn fast_solvers(
     cfg: &ControllerConfig,
-) -> Result<(Box<dyn HqpSolver + Send>, Box<dyn InternalForceSolver + Send>), ControlError> {
+) -> Result<
+    (
+        Box<dyn HqpSolver + Send>,
+        Box<dyn InternalForceSolver + Send>,
+    ),
+    ControlError,
+> {
     let hqp = Box::new(DenseHqp14::new(DENSE_MAX_ITER));
     let force = Box::new(FastInternalForce::new(
         &cfg.contact,
