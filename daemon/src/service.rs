@@ -621,6 +621,22 @@ impl Supervisor<'_> {
     }
 }
 
+/// Flushes and closes the candump log, logging the outcome.
+fn close_candump(w: Option<CandumpWriter>) {
+    if let Some(w) = w {
+        let path = w.path().display().to_string();
+        match w.finish() {
+            Ok(s) => tracing::info!(
+                path = %path,
+                frames = s.frames_written,
+                dropped = s.dropped,
+                "candump log closed"
+            ),
+            Err(e) => tracing::error!(path = %path, error = %e, "candump log failed"),
+        }
+    }
+}
+
 fn warn_restart(keys: &[String]) {
     if !keys.is_empty() {
         tracing::warn!(
@@ -675,13 +691,18 @@ where
     // Engine start-up (NMT, SDO, CiA 402 enable, sensor bias): not real-time.
     tracing::info!("engine start-up");
     let t0 = Instant::now();
-    let started = start(EngineContext {
+    let started = match start(EngineContext {
         config: &config,
         config_path: &opts.config_path,
         frame_tap,
         pace: opts.pace,
-    })
-    .map_err(ServiceError::Startup)?;
+    }) {
+        Ok(s) => s,
+        Err(e) => {
+            close_candump(candump);
+            return Err(ServiceError::Startup(e));
+        }
+    };
     tracing::info!(
         took_ms = t0.elapsed().as_millis() as u64,
         "engine start-up done"
@@ -695,7 +716,13 @@ where
         monitor,
         setup,
         stopper,
-    } = rt::spawn(started.engine, settings)?;
+    } = match rt::spawn(started.engine, settings) {
+        Ok(l) => l,
+        Err(e) => {
+            close_candump(candump);
+            return Err(e.into());
+        }
+    };
     if setup.is_degraded() {
         tracing::warn!(
             problems = %setup.problems.join("; "),
@@ -746,6 +773,7 @@ where
             // Without the socket nobody can command the robot; stop cleanly.
             tracing::error!(error = %e, "cannot open the ctl socket; stopping");
             let _ = stopper.stop(Duration::from_secs_f64(config.rt.shutdown_timeout_s));
+            close_candump(candump);
             return Err(e.into());
         }
     };
@@ -802,6 +830,7 @@ where
             let cycles = monitor.cycles();
             tracing::error!(cycle = cycles, "the real-time loop ended unexpectedly");
             ctl_stop.store(true, Ordering::Release);
+            close_candump(candump);
             return Err(ServiceError::LoopDied { cycles });
         }
         sup.watchdog_and_health();
@@ -832,18 +861,7 @@ where
             Err(e) => tracing::error!(error = %e, "telemetry shutdown failed"),
         }
     }
-    if let Some(w) = candump {
-        let path = w.path().display().to_string();
-        match w.finish() {
-            Ok(s) => tracing::info!(
-                path = %path,
-                frames = s.frames_written,
-                dropped = s.dropped,
-                "candump log closed"
-            ),
-            Err(e) => tracing::error!(path = %path, error = %e, "candump log failed"),
-        }
-    }
+    close_candump(candump);
     let summary = exit.stats.summary();
     tracing::info!(stats = %summary, "stopped");
     Ok(ServiceExit {
