@@ -565,9 +565,9 @@ impl<B: CanBus> BusMaster<B> {
     }
 
     /// End of the cycle's receive phase: runs each drive's state machine on its feedback and
-    /// sends the RPDOs (only once every node is Operational). Allocation-free except on errors.
+    /// sends the RPDOs of the drives whose node is Operational (a node being reconfigured after
+    /// an unexpected reboot does not stop the others). Allocation-free except on errors.
     pub fn transmit(&mut self, now: Instant) -> Result<()> {
-        let operational = self.all_operational();
         for i in 0..self.drives.len() {
             let d = &mut self.drives[i];
             let Some(fb) = d.feedback else { continue };
@@ -587,6 +587,11 @@ impl<B: CanBus> BusMaster<B> {
                 }
             }
             let d = &self.drives[i];
+            let node = d.node;
+            let operational = self
+                .nodes
+                .iter()
+                .any(|n| n.node == node && n.phase == NodePhase::Operational);
             if operational {
                 let f = d.command.encode(d.rpdo)?;
                 self.bus.send(&f)?;

@@ -718,3 +718,73 @@ fn blocking_sdo_with_a_clock_that_never_moves_still_returns_a_timeout() {
     );
     assert!(t0.elapsed() < Duration::from_secs(3));
 }
+
+#[test]
+fn a_drive_that_reboots_in_operation_is_reconfigured_restarted_and_reported_without_stopping_its_bus_neighbour()
+ {
+    let mut sim = Sim::default_topology();
+    sim.boot();
+    for _ in 0..300 {
+        sim.cycle();
+    }
+    sim.master.enable_all();
+    for _ in 0..30 {
+        sim.cycle();
+    }
+    assert!(sim.master.all_enabled());
+    sim.events();
+    // left_j3 (node 3, can1) power-cycles: boot-up, default mapping, drive state machine reset.
+    let t = sim.t;
+    if let Dev::Drive(d) = &mut sim.devs[2].dev {
+        d.start(t);
+    }
+    let neighbour_before = sim.drive_dev(3).target_position();
+    let mut lost = false;
+    let mut rebooted = false;
+    for k in 0..300 {
+        // Keep commanding left_j4 (same bus).
+        let q = sim.master.position_rad(3).unwrap();
+        if k < 100 {
+            sim.master.set_target_rad(3, q + 1e-5).unwrap();
+        }
+        sim.cycle();
+        for (bus, e) in sim.events() {
+            match e {
+                MasterEvent::Node(NodeEvent::BootUp { node }) => {
+                    assert_eq!((bus, node), (1, n(3)));
+                    rebooted = true;
+                }
+                MasterEvent::Drive {
+                    drive: 0,
+                    event: DriveEvent::EnableLost { .. },
+                } => {
+                    assert_eq!(bus, 1);
+                    lost = true;
+                }
+                MasterEvent::Error(e) => panic!("{e}"),
+                _ => {}
+            }
+        }
+    }
+    assert!(rebooted, "boot-up seen");
+    assert!(lost, "enable loss reported");
+    assert_eq!(
+        sim.master.buses()[1].phase(n(3)),
+        Some(NodePhase::Operational)
+    );
+    // Reconfigured: the compact TPDO1 mapping is back.
+    assert_eq!(
+        sim.drive_dev(2).device().od().get_u32(0x1A00, 3),
+        Some(0x6078_0010)
+    );
+    // Not re-enabled behind the caller's back; the neighbour kept following its targets.
+    assert_ne!(
+        sim.drive_dev(2).drive().state(),
+        DriveState::OperationEnabled
+    );
+    assert!(sim.drive_dev(3).target_position() > neighbour_before + 50);
+    assert_eq!(
+        sim.drive_dev(3).drive().state(),
+        DriveState::OperationEnabled
+    );
+}

@@ -36,6 +36,12 @@ pub enum DriveEvent {
         /// The target (= actual position) at enable, counts.
         position: i32,
     },
+    /// The drive left Operation enabled by itself, not in Fault (e.g. it rebooted, or was
+    /// disabled locally); the goal falls back to Disabled.
+    EnableLost {
+        /// The statusword seen.
+        statusword: u16,
+    },
     /// Reached Switch on disabled.
     Disabled,
     /// Reached Quick stop active.
@@ -231,12 +237,19 @@ impl DriveMaster {
             self.timed_out = false;
         }
         let faulty = matches!(s, DriveState::Fault | DriveState::FaultReactionActive);
-        if faulty && self.reached && self.goal == DriveGoal::Enabled {
-            // Fault during operation: report once, fall back to Disabled.
+        if self.reached && self.goal == DriveGoal::Enabled && s != DriveState::OperationEnabled {
+            // The drive left Operation enabled without being told to (fault, reboot, local
+            // disable): report once and fall back to Disabled; re-enabling is the caller's call.
             self.goal = DriveGoal::Disabled;
             self.reached = false;
-            event = Some(DriveEvent::Faulted {
-                statusword: fb.statusword,
+            event = Some(if faulty {
+                DriveEvent::Faulted {
+                    statusword: fb.statusword,
+                }
+            } else {
+                DriveEvent::EnableLost {
+                    statusword: fb.statusword,
+                }
             });
         }
         if s != DriveState::OperationEnabled || !self.reached || self.goal != DriveGoal::Enabled {
@@ -383,6 +396,28 @@ mod tests {
         assert_eq!(c.command.target, 1400);
         m.set_target_counts(9999);
         assert_eq!(m.target_counts(), 1400);
+    }
+
+    #[test]
+    fn a_drive_that_drops_out_of_operation_enabled_by_itself_is_reported_and_not_re_enabled() {
+        let (_, mut m, _) = run_to_enabled(DriveState::SwitchOnDisabled);
+        // The drive rebooted: back in Switch on disabled.
+        let d = Cia402Drive::in_state(DriveState::SwitchOnDisabled);
+        let fb = DriveFeedback {
+            statusword: d.statusword(),
+            position: 2000,
+            current: 0,
+        };
+        let c = m.cycle(&fb, Instant::from_millis(100)).unwrap();
+        assert_eq!(
+            c.event,
+            Some(DriveEvent::EnableLost {
+                statusword: d.statusword()
+            })
+        );
+        assert_eq!(m.goal(), DriveGoal::Disabled);
+        assert_eq!(c.command.controlword, cw::DISABLE_VOLTAGE);
+        assert_eq!(c.command.target, 2000);
     }
 
     #[test]
