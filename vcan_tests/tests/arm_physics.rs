@@ -39,12 +39,13 @@ fn run(w: &mut World, cycles: usize) {
 
 /// Runs the unactuated, frictionless, contact-free arms for 0.25 s from the IK posture with some initial
 /// velocity; returns (largest |E(t) − E(0)|, largest kinetic energy) in J.
-fn free_swing_energy_error(substeps: usize) -> (f64, f64) {
+fn free_swing_energy_error(substeps: usize, mass_matrix_every_substep: bool) -> (f64, f64) {
     let robot = robot();
     let model = DualArmModel::dual_arm_from_robot(&robot).expect("model");
     let params = WorldParams {
         drives: Some(frictionless_drives(&model)),
         substeps,
+        mass_matrix_every_substep,
         ..WorldParams::default()
     };
     let q0 = initial_configuration(&robot, &params, &default_box_pose(), 0.05).expect("ik");
@@ -79,13 +80,16 @@ fn free_swing_energy_error(substeps: usize) -> (f64, f64) {
 
 #[test]
 fn unactuated_frictionless_arms_conserve_energy_to_first_order_in_the_step() {
-    // the arms fall and swing (the wrists whip up to tens of rad/s); symplectic Euler keeps the energy
-    // error bounded and proportional to the step: the bound is 0.5 % of the peak kinetic energy at
-    // 10 kHz, and halving the step must shrink the error by at least a third
-    let (dev10, ke10) = free_swing_energy_error(10);
-    let (dev20, _) = free_swing_energy_error(20);
+    // the arms fall and swing (the wrists whip up to tens of rad/s). With M(q) evaluated every
+    // substep the integrator is symplectic Euler: the energy error stays bounded and proportional to
+    // the step — below 0.5 % of the peak kinetic energy at 10 kHz, and halving the step shrinks it by
+    // at least a third. The default (M once per 1 ms cycle) adds the error of a mass matrix up to one
+    // cycle old: below 2 % of the peak kinetic energy even in this violent swing.
+    let (dev10, ke10) = free_swing_energy_error(10, true);
+    let (dev20, _) = free_swing_energy_error(20, true);
+    let (dev_default, _) = free_swing_energy_error(10, false);
     eprintln!(
-        "energy error {dev10:.3e} J (10 kHz), {dev20:.3e} J (20 kHz), peak kinetic energy {ke10:.3} J"
+        "energy error {dev10:.3e} J (10 kHz), {dev20:.3e} J (20 kHz), {dev_default:.3e} J (default: M per cycle), peak kinetic energy {ke10:.3} J"
     );
     assert!(
         ke10 > 1.0,
@@ -98,6 +102,10 @@ fn unactuated_frictionless_arms_conserve_energy_to_first_order_in_the_step() {
     assert!(
         dev20 < 0.67 * dev10,
         "energy error {dev20} J at 20 kHz vs {dev10} J at 10 kHz: not first order"
+    );
+    assert!(
+        dev_default < 2e-2 * ke10,
+        "energy error {dev_default} J with M per cycle, peak kinetic energy {ke10} J"
     );
 }
 

@@ -90,6 +90,9 @@ pub struct WorldParams {
     pub seed: u64,
     /// Brake holding torque as a multiple of the joint torque limit. Default 2.
     pub brake_torque_factor: f64,
+    /// Recompute the mass matrix M(q) at every substep (true) or once per cycle (false, default: q
+    /// moves by less than a milliradian per cycle, and CRBA is a third of the substep cost).
+    pub mass_matrix_every_substep: bool,
 }
 
 impl Default for WorldParams {
@@ -105,6 +108,7 @@ impl Default for WorldParams {
             mismatch: ModelMismatch::default(),
             seed: 1,
             brake_torque_factor: 2.0,
+            mass_matrix_every_substep: false,
         }
     }
 }
@@ -679,7 +683,7 @@ impl World {
         self.motor_torque_sum = JVec::zeros();
         for s in 0..n {
             let alpha = (s + 1) as f64 / n as f64;
-            self.integrate(dt, alpha);
+            self.integrate(dt, alpha, s == 0);
             self.time += dt;
             self.evaluate(false);
             self.motor_torque_sum += self.motor_torque_last;
@@ -777,11 +781,13 @@ impl World {
     /// One substep: linearly-implicit Euler on the arms (servo stiffness and damping, friction and end
     /// stops implicit in the joint velocity; contact and external forces explicit), semi-implicit Euler on
     /// the box.
-    fn integrate(&mut self, dt: f64, alpha: f64) {
+    fn integrate(&mut self, dt: f64, alpha: f64, first: bool) {
         let zero = JVec::zeros();
         let bias = self.model.rnea(&mut self.data, &self.q, &self.qd, &zero);
-        self.model
-            .mass_matrix(&mut self.data, &self.q, &mut self.mass);
+        if first || self.params.mass_matrix_every_substep {
+            self.model
+                .mass_matrix(&mut self.data, &self.q, &mut self.mass);
+        }
         let mut a = self.mass;
         let mut tau_const = JVec::zeros();
         let mut kd = JVec::zeros();
@@ -833,10 +839,16 @@ impl World {
         }
         let mut rhs = self.mass * self.qd;
         rhs += (tau_const + self.tau_ext - bias) * dt;
-        let qd_new = match a.cholesky() {
-            Some(ch) => ch.solve(&rhs),
-            None => self.qd,
-        };
+        // the arms do not share a body: M is block diagonal, one 7 × 7 Cholesky per arm
+        let mut qd_new = self.qd;
+        for arm in 0..2 {
+            let o = 7 * arm;
+            let block: SMatrix<f64, 7, 7> = a.fixed_view::<7, 7>(o, o).into_owned();
+            if let Some(ch) = block.cholesky() {
+                let r: SVector<f64, 7> = rhs.fixed_rows::<7>(o).into_owned();
+                qd_new.fixed_rows_mut::<7>(o).copy_from(&ch.solve(&r));
+            }
+        }
         for i in 0..NJ {
             let motor = match self.mode[i] {
                 JointMode::Servo => {
