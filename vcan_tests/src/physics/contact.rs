@@ -102,7 +102,7 @@ struct PointForce {
 /// Penalty normal force plus stick–slip tangential spring between a point on body A and body B.
 ///
 /// `n` is B's outward surface normal (towards A), `pen` > 0 the penetration depth, `v_rel` the velocity of
-/// the A point relative to the B material point, `anchor` the B-fixed anchor in the base frame (updated
+/// the A point relative to the B material point, `anchor` the B-fixed anchor (all in one frame; updated
 /// when the point slides).
 fn frictional_point(
     p: &Vector3<f64>,
@@ -275,12 +275,23 @@ impl PadContact {
         }
         let mut n_b = Vector3::zeros();
         n_b[k] = s;
-        let n_w = box_pose.rotation * n_b;
+        // everything per point in box coordinates (one rotation per patch, not per point)
+        let r_b = box_pose.rotation.to_rotation_matrix();
+        let r_bt = r_b.transpose();
+        let r_pb = r_bt * pad.rotation.to_rotation_matrix();
+        let o_pb = r_bt * (o_pad - box_pose.translation.vector);
+        let w_pb = r_bt * w_pad;
+        let v_pb = r_bt * v_pad;
+        let c_b = body.com_local();
+        let w_bb = r_bt * body.angular_velocity();
+        let v_cb = r_bt * body.com_velocity();
+        let mut f_box = Vector3::zeros();
+        let mut t_box = Vector3::zeros();
+        let mut m_pad = Vector3::zeros();
+        let mut f_pad = Vector3::zeros();
         let mut slip_sum = 0.0;
         for i in 0..self.n_points {
-            let p_w = pad * nalgebra::Point3::from(self.points[i]);
-            let p_w = p_w.coords;
-            let p_b = box_pose.inverse_transform_point(&p_w.into()).coords;
+            let p_b = r_pb * self.points[i] + o_pb;
             let pen = half[k] - s * p_b[k];
             let inside_face = (0..3).all(|j| j == k || p_b[j].abs() <= half[j]);
             if pen <= 0.0 || pen > half[k] || !inside_face {
@@ -292,20 +303,22 @@ impl PadContact {
                 a[k] = s * half[k];
                 a
             });
-            let mut anchor_w = box_pose * nalgebra::Point3::from(*anchor_b);
-            let v_pp = v_pad + w_pad.cross(&(p_w - o_pad));
-            let v_rel = v_pp - body.point_velocity(&p_w);
-            let pf = frictional_point(&p_w, &mut anchor_w.coords, &n_w, pen, &v_rel, &self.gains);
-            *anchor_b = box_pose.inverse_transform_point(&anchor_w).coords;
+            let v_pp = v_pb + w_pb.cross(&(p_b - o_pb));
+            let v_rel = v_pp - (v_cb + w_bb.cross(&(p_b - c_b)));
+            let pf = frictional_point(&p_b, anchor_b, &n_b, pen, &v_rel, &self.gains);
             anchor_b[k] = s * half[k];
             // pf.on_a is the force on the pad point; the box gets the opposite
-            body.apply_force_at(&p_w, &(-pf.on_a));
-            let m = (p_w - o_pad).cross(&pf.on_a);
-            out.on_pad += Vector6::new(m.x, m.y, m.z, pf.on_a.x, pf.on_a.y, pf.on_a.z);
+            f_box -= pf.on_a;
+            t_box -= (p_b - c_b).cross(&pf.on_a);
+            m_pad += (p_b - o_pb).cross(&pf.on_a);
+            f_pad += pf.on_a;
             out.normal_force += pf.normal;
             out.active_points += 1;
             slip_sum += pf.slip;
         }
+        body.apply_force_and_com_moment(&(r_b * f_box), &(r_b * t_box));
+        let (m, f) = (r_b * m_pad, r_b * f_pad);
+        out.on_pad = Vector6::new(m.x, m.y, m.z, f.x, f.y, f.z);
         if out.active_points > 0 {
             self.slip_distance += slip_sum / out.active_points as f64;
             self.torsion(pad, &w_pad, &box_pose, &n_pad_w, body, &mut out);

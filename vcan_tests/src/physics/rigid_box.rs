@@ -264,6 +264,12 @@ impl RigidBox {
         self.torque += (p - self.p_com).cross(f);
     }
 
+    /// Adds a force through the centre of mass and a moment (both base frame).
+    pub fn apply_force_and_com_moment(&mut self, f: &Vector3<f64>, m: &Vector3<f64>) {
+        self.force += f;
+        self.torque += m;
+    }
+
     /// Adds a pure moment (base frame, N·m).
     pub fn apply_moment(&mut self, m: &Vector3<f64>) {
         self.torque += m;
