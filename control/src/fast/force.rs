@@ -13,8 +13,9 @@
 //! * [`InternalComponents::All`] (6 variables, objective ½ xᵀ diag(ε,ε,ε,1,ε,ε) x): a small SOCP solved
 //!   by a **primal log-barrier method** with fixed-size 6 × 6 Newton systems:
 //!   `min t·½xᵀPx − Σ log(h − gᵀx) − Σ log((t_iᵀx + τ_i)² − ‖U_i x + u_i‖²)`, damped Newton steps
-//!   `x ← x + Δx/(1 + λ)` (λ the Newton decrement; the barrier is self-concordant, so the damped step
-//!   stays strictly feasible), t multiplied by 20 after each centering, stopped when the duality-gap
+//!   (full step when the Newton decrement λ < 1/4, the region of quadratic convergence of a
+//!   self-concordant function; otherwise Armijo backtracking on the barrier value, always keeping
+//!   strict feasibility), t multiplied by 50 after each centering, stopped when the duality-gap
 //!   bound ν/t (ν = rows + 2·cones) is below 1e-10 of the objective. The strictly feasible start is
 //!   the middle of the squeeze-only interval above (pure squeeze is always a valid internal wrench);
 //!   **warm start**: the previous cycle's central point at t = 10 is reused when it is strictly
@@ -37,7 +38,7 @@ use crate::qp::{QpReport, QpStatus};
 /// Largest number of linear rows per contact (8 force and moment rows + 8 octagon faces).
 const MAX_ROWS: usize = 16;
 /// Barrier parameter growth per centering.
-const MU: f64 = 20.0;
+const MU: f64 = 50.0;
 /// Barrier parameter at which the central point is kept for the next cycle's warm start.
 const T_WARM: f64 = 10.0;
 /// Stop when the duality-gap bound ν/t is below this fraction of max(1, objective).
@@ -241,17 +242,32 @@ impl FastInternalForce {
         (grad, hess)
     }
 
+    /// `t f0(x) + φ(x)` at a strictly feasible x.
+    fn barrier_value(&self, x: &Vector6<f64>, t: f64) -> f64 {
+        let mut v = t * self.objective(x);
+        for r in 0..self.m {
+            v -= (self.h[r] - self.g[r].dot(x)).ln();
+        }
+        for c in &self.cones[..self.n_cones] {
+            let (tv, u) = c.eval(x);
+            v -= (tv * tv - u[0] * u[0] - u[1] * u[1]).ln();
+        }
+        v
+    }
+
     fn objective(&self, x: &Vector6<f64>) -> f64 {
         0.5 * x.dot(&self.p.component_mul(x))
     }
 
-    /// The barrier method from the strictly feasible x at barrier parameter t.
+    /// The barrier method from the strictly feasible x at barrier parameter t (damped Newton with
+    /// backtracking).
     fn barrier(&mut self, mut x: Vector6<f64>, mut t: f64) -> (QpStatus, u32, Vector6<f64>) {
         let nu = (self.m + 2 * self.n_cones) as f64;
         let mut newton = 0;
         let mut stored_warm = false;
         loop {
             // Centering by damped Newton.
+            let mut prev_lambda2 = f64::INFINITY;
             loop {
                 if newton >= MAX_NEWTON {
                     return (QpStatus::MaxIterations, newton, x);
@@ -267,25 +283,37 @@ impl FastInternalForce {
                     return (QpStatus::NumericalError, newton, x);
                 }
                 let lambda = lambda2.max(0.0).sqrt();
-                let mut alpha = if lambda < 0.25 {
-                    1.0
+                // Inside the region of quadratic convergence take the full step; outside, backtrack
+                // on the barrier function (Armijo) from the full step.
+                let mut alpha = 1.0;
+                let mut trial = x + dx;
+                let f_x = if lambda >= 0.25 {
+                    self.barrier_value(&x, t)
                 } else {
-                    1.0 / (1.0 + lambda)
+                    0.0
                 };
-                let mut trial = x + dx * alpha;
                 let mut halvings = 0;
-                while !self.strictly_feasible(&trial) {
+                loop {
+                    let ok = self.strictly_feasible(&trial)
+                        && (lambda < 0.25
+                            || self.barrier_value(&trial, t) <= f_x - 0.01 * alpha * lambda2);
+                    if ok {
+                        break;
+                    }
                     halvings += 1;
-                    if halvings > 40 {
+                    if halvings > 60 {
                         return (QpStatus::NumericalError, newton, x);
                     }
                     alpha *= 0.5;
                     trial = x + dx * alpha;
                 }
                 x = trial;
-                if lambda2 < 1e-12 {
+                // Centered: λ²/2 bounds the distance to the central point in barrier units. At large t
+                // rounding floors λ² near 1e-11, so stop at 1e-9 or when it stops decreasing.
+                if lambda2 < 1e-9 || (lambda2 < 1e-6 && lambda2 > 0.5 * prev_lambda2) {
                     break;
                 }
+                prev_lambda2 = lambda2;
             }
             if !stored_warm && t >= T_WARM {
                 self.warm = Some(x);

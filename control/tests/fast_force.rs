@@ -1,0 +1,230 @@
+//! The fast eq. (9) path against Clarabel: random grasps and loads for all four contact models, the
+//! instances of a recorded clamping run, and the closed-form squeeze-only case.
+#![allow(clippy::needless_range_loop)]
+
+mod common;
+mod fast_support;
+
+use control::config::{ConeModel, ContactConfig, GraspConfig, InternalComponents};
+use control::fast::{DENSE_MAX_ITER, DenseHqp14, FastInternalForce};
+use control::grasp::GraspMaps;
+use control::internal_force::{
+    ClarabelInternalForce, FX, InternalForceProblem, InternalForceSolution, InternalForceSolver,
+    constraint_violation,
+};
+use control::qp::QpStatus;
+use nalgebra::{Vector3, Vector6};
+use rand::{Rng, SeedableRng, rngs::SmallRng};
+
+fn configs() -> Vec<ContactConfig> {
+    let mut v = Vec::new();
+    for cone in [ConeModel::Exact, ConeModel::Octagon] {
+        for components in [InternalComponents::All, InternalComponents::NormalOnly] {
+            v.push(ContactConfig {
+                cone,
+                components,
+                ..ContactConfig::default()
+            });
+        }
+    }
+    v
+}
+
+/// A random clamp: box centre and clamp axis near the reference, width 0.1–0.3 m, pads rolled, and
+/// a random held load (weight up to 2 kg with an offset centre of mass, pushes, torques).
+fn random_instance(rng: &mut SmallRng) -> InternalForceProblem {
+    let c = Vector3::new(
+        rng.gen_range(0.3..0.5),
+        rng.gen_range(-0.1..0.1),
+        rng.gen_range(0.1..0.3),
+    );
+    let axis = Vector3::new(rng.gen_range(-0.3..0.3), 1.0, rng.gen_range(-0.3..0.3)).normalize();
+    let w = rng.gen_range(0.1..0.3);
+    let pads = common::facing_pads(
+        c,
+        axis,
+        w,
+        [rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0)],
+    );
+    let mut g = GraspMaps::new();
+    g.update(&pads[0], &pads[1], &GraspConfig::default());
+    let m = rng.gen_range(0.0..2.0);
+    let f = Vector3::new(rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0), m * 9.81);
+    let com = Vector3::new(
+        rng.gen_range(-0.03..0.03),
+        rng.gen_range(-0.03..0.03),
+        rng.gen_range(-0.03..0.03),
+    );
+    let mom = com.cross(&f)
+        + Vector3::new(
+            rng.gen_range(-0.1..0.1),
+            rng.gen_range(-0.1..0.1),
+            rng.gen_range(-0.1..0.1),
+        );
+    InternalForceProblem::from_grasp(&g, &Vector6::new(mom.x, mom.y, mom.z, f.x, f.y, f.z))
+}
+
+/// Agreement of one instance: same status class, squeeze within 1e-6 (relative to 1 + |s|), objective
+/// not above Clarabel's by more than `tol_all` (relative), and the fast answer feasible to 1e-8 (Clarabel's own accuracy: the
+/// fallback answers come from it).
+#[allow(clippy::too_many_arguments)]
+fn check(
+    cfg: &ContactConfig,
+    p: &InternalForceProblem,
+    fast: &InternalForceSolution,
+    rf: QpStatus,
+    reference: &InternalForceSolution,
+    rc: QpStatus,
+    tol_all: f64,
+    what: &str,
+) -> f64 {
+    assert_eq!(
+        rf.is_ok(),
+        rc.is_ok(),
+        "{what}: status {rf:?} vs Clarabel {rc:?}"
+    );
+    if !rf.is_ok() {
+        assert_eq!(rf, QpStatus::Infeasible, "{what}");
+        return 0.0;
+    }
+    let s = reference.w_r[FX];
+    let ds = (fast.w_r[FX] - s).abs();
+    assert!(
+        ds <= 1e-6 * (1.0 + s.abs()),
+        "{what}: squeeze {} vs {s}",
+        fast.w_r[FX]
+    );
+    // The other components carry only the ε = 1e-3 regularization: they are determined by the
+    // objective to the solvers' gap tolerance, so compare objective values there: the fast answer
+    // (strictly feasible, checked below) is never worse than Clarabel's.
+    let eps = cfg.regularization;
+    let f = |w: &Vector6<f64>| {
+        0.5 * w[FX] * w[FX]
+            + 0.5
+                * eps
+                * (0..6)
+                    .filter(|&i| i != FX)
+                    .map(|i| w[i] * w[i])
+                    .sum::<f64>()
+    };
+    let (ff, fc) = (f(&fast.w_r), f(&reference.w_r));
+    assert!(
+        ff <= fc + tol_all * (1.0 + fc),
+        "{what}: objective {ff} vs {fc}: {} vs {}",
+        fast.w_r,
+        reference.w_r
+    );
+    for i in 0..2 {
+        let v = constraint_violation(cfg, i, &p.local_wrench(i, &fast.w_r));
+        assert!(v <= 1e-8, "{what}: contact {i} violated by {v}");
+    }
+    ds
+}
+
+#[test]
+fn fast_eq9_matches_clarabel_for_every_contact_model_on_random_grasps_and_loads() {
+    for cfg in configs() {
+        let mut rng = SmallRng::seed_from_u64(9);
+        let mut fast = FastInternalForce::new(&cfg, 100, 1e-10).unwrap();
+        let mut clar = ClarabelInternalForce::new(&cfg, 200, 1e-10).unwrap();
+        let (mut worst, mut infeasible) = (0.0_f64, 0);
+        for n in 0..2000 {
+            let p = random_instance(&mut rng);
+            let mut a = InternalForceSolution::default();
+            let mut b = InternalForceSolution::default();
+            let rf = fast.solve(&p, &mut a).status;
+            let rc = clar.solve(&p, &mut b).status;
+            infeasible += usize::from(!rc.is_ok());
+            let what = format!("{:?}/{:?} instance {n}", cfg.cone, cfg.components);
+            worst = worst.max(check(&cfg, &p, &a, rf, &b, rc, 1e-8, &what));
+        }
+        println!(
+            "{:?}/{:?}: max |Δs| = {worst:.2e}, {infeasible} infeasible, {} Clarabel fallbacks",
+            cfg.cone,
+            cfg.components,
+            fast.fallbacks()
+        );
+        assert!(infeasible < 1000, "mostly feasible instances");
+    }
+}
+
+#[test]
+fn squeeze_only_mode_is_closed_form_and_needs_no_fallback() {
+    let mut rng = SmallRng::seed_from_u64(10);
+    for cone in [ConeModel::Exact, ConeModel::Octagon] {
+        let cfg = ContactConfig {
+            cone,
+            components: InternalComponents::NormalOnly,
+            ..ContactConfig::default()
+        };
+        let mut fast = FastInternalForce::new(&cfg, 100, 1e-10).unwrap();
+        for _ in 0..500 {
+            let p = random_instance(&mut rng);
+            let mut a = InternalForceSolution::default();
+            let r = fast.solve(&p, &mut a);
+            assert_eq!(r.iterations, 0, "closed form");
+            if r.status.is_ok() && cone == ConeModel::Exact {
+                // (The octagon is stricter than the exact cone `constraint_violation` checks.) Optimal: the squeeze is the smallest feasible one — any smaller violates a constraint.
+                let s = a.w_r[FX];
+                let mut less = a.w_r;
+                less[FX] = s - 1e-6;
+                let v = (0..2)
+                    .map(|i| constraint_violation(&cfg, i, &p.local_wrench(i, &less)))
+                    .fold(f64::NEG_INFINITY, f64::max);
+                assert!(v > 0.0, "a squeeze below {s} is infeasible");
+                assert_eq!(a.w_r.iter().filter(|v| **v != 0.0).count(), 1, "only W_r,x");
+            }
+        }
+        assert_eq!(fast.fallbacks(), 0);
+    }
+}
+
+#[test]
+fn recorded_clamping_run_eq9_instances_agree_with_clarabel_without_fallback() {
+    let cfg = fast_support::scenario_config();
+    let rec = fast_support::record(
+        DenseHqp14::new(DENSE_MAX_ITER),
+        ClarabelInternalForce::new(&cfg.contact, 200, 1e-10).unwrap(),
+        6000,
+    );
+    assert!(rec.force.len() >= 6000);
+    let mut fast = FastInternalForce::new(&cfg.contact, 100, 1e-10).unwrap();
+    let mut worst = 0.0_f64;
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0_f64);
+    let mut newton = Vec::new();
+    for (k, f) in rec.force.iter().enumerate() {
+        let mut a = InternalForceSolution::default();
+        let r = fast.solve(&f.problem, &mut a);
+        let what = format!("cycle {k}");
+        worst = worst.max(check(
+            &cfg.contact,
+            &f.problem,
+            &a,
+            r.status,
+            &f.answer,
+            f.report.status,
+            1e-8,
+            &what,
+        ));
+        lo = lo.min(f.answer.w_r[FX]);
+        hi = hi.max(f.answer.w_r[FX]);
+        newton.push(r.iterations);
+    }
+    newton.sort_unstable();
+    println!(
+        "recorded eq. (9): {} instances, squeeze {lo:.2}..{hi:.2} N, max |Δs| = {worst:.2e}, \
+         Newton steps median {} max {}",
+        rec.force.len(),
+        newton[newton.len() / 2],
+        newton[newton.len() - 1]
+    );
+    assert!(
+        hi - lo > 1.0,
+        "the load changes move the optimum: {lo}..{hi}"
+    );
+    assert_eq!(
+        fast.fallbacks(),
+        0,
+        "no Clarabel on the cyclic path in the recorded run"
+    );
+}
