@@ -208,9 +208,23 @@ fn an_oversized_request_is_refused_and_the_connection_closed() {
     assert_eq!(s.handler.count(), 0);
 }
 
+/// A copy of the `clampd` binary that any user can execute (the build directory may sit below a
+/// directory other users cannot traverse).
+fn public_clampd(dir: &std::path::Path) -> PathBuf {
+    let p = dir.join("clampd");
+    std::fs::copy(env!("CARGO_BIN_EXE_clampd"), &p).expect("copy clampd");
+    std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    p
+}
+
 /// Runs `clampd ctl status` against the socket as another user.
-fn ctl_as(socket: &std::path::Path, uid: u32, gid: u32) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_clampd"))
+fn ctl_as(
+    bin: &std::path::Path,
+    socket: &std::path::Path,
+    uid: u32,
+    gid: u32,
+) -> std::process::Output {
+    std::process::Command::new(bin)
         .args(["ctl", "--socket", socket.to_str().expect("utf-8"), "status"])
         .uid(uid)
         .gid(gid)
@@ -225,17 +239,18 @@ fn peers_outside_the_group_are_refused_by_file_mode_and_by_peer_credentials() {
         return;
     }
     let s = Server::start("peer");
+    let bin = public_clampd(&s.dir);
     const NOBODY: u32 = 65534;
 
     // 1. Mode 0660, owner root, group `daemon`: nobody cannot even connect.
-    let out = ctl_as(&s.socket, NOBODY, NOBODY);
+    let out = ctl_as(&bin, &s.socket, NOBODY, NOBODY);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("Permission denied"), "{stderr}");
 
     // 2. A misconfigured, world-writable socket: nobody connects, but SO_PEERCRED refuses it.
     std::fs::set_permissions(&s.socket, std::fs::Permissions::from_mode(0o666)).expect("chmod");
-    let out = ctl_as(&s.socket, NOBODY, NOBODY);
+    let out = ctl_as(&bin, &s.socket, NOBODY, NOBODY);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("Unauthorized"), "{stderr}");
@@ -247,7 +262,7 @@ fn peers_outside_the_group_are_refused_by_file_mode_and_by_peer_credentials() {
     );
 
     // 3. A member of the group (primary gid) is served.
-    let out = ctl_as(&s.socket, NOBODY, s.gid);
+    let out = ctl_as(&bin, &s.socket, NOBODY, s.gid);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
