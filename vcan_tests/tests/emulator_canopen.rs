@@ -402,3 +402,31 @@ fn emulator_runs_in_its_own_thread() {
     assert!(emu.counters().rounds >= truth.cycle);
     drop(_buses);
 }
+
+#[test]
+fn corrupted_frames_reach_the_master_with_flipped_bits() {
+    let mut r = rig(vec![Fault::CorruptFrames {
+        bus: 0,
+        probability: 1.0,
+        at: 0.3,
+        until: 0.32,
+    }]);
+    r.bring_up_and_enable();
+    r.run_until(2000, |r| r.emu.world().time() >= 0.29);
+    let count = 2.0 * std::f64::consts::PI / (131_072.0 * 100.0);
+    let mut wrong = 0;
+    for _ in 0..40 {
+        r.step();
+        let t = r.emu.truth().q;
+        let read = r.master.position_rad(0).expect("position");
+        if (read - t[0]).abs() > count {
+            wrong += 1;
+        }
+    }
+    assert!(r.emu.counters().corrupted > 0, "nothing corrupted");
+    assert!(wrong > 0, "no corrupted position reached the master");
+    // can1 was never touched, and after the window can0 is clean again
+    let t = r.emu.truth().q;
+    assert!((r.master.position_rad(2).expect("position") - t[2]).abs() <= count);
+    assert!((r.master.position_rad(0).expect("position") - t[0]).abs() <= count);
+}
