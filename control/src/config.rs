@@ -159,7 +159,9 @@ pub struct InternalForceConfig {
     pub kd: f64,
     /// Anti-windup bound of k_i ∫f̃ dt, N (default 10).
     pub integral_limit: f64,
-    /// First-order filter time constant on the optimal target, s (default 0.01).
+    /// Decay time constant of the optimized target, s (default 0.2). The target rises at once to a
+    /// higher optimum (slip protection) and decays through this filter, so sensor noise on W_a does
+    /// not make the squeeze target jitter.
     pub target_filter_tau: f64,
 }
 
@@ -278,6 +280,11 @@ pub struct SqueezeConfig {
     pub settle_time: f64,
     /// Abort (to Hold, flagged) if Clamped is not reached within this time, s (default 5).
     pub timeout: f64,
+    /// Squeeze reached before Clamped in the optimized mode, N (default 15). While the object still
+    /// rests on a support, the measured W_a holds the support's friction, not the object's load, and
+    /// feeding it to eq. (9) during the ramp makes the target chase its own drag; the optimizer takes
+    /// over in Clamped, starting from this pre-load.
+    pub preload: f64,
 }
 
 /// Release phase: ramp the squeeze down, then open.
@@ -391,7 +398,7 @@ impl Default for InternalForceConfig {
             ki: 10.0,
             kd: 500.0,
             integral_limit: 10.0,
-            target_filter_tau: 0.01,
+            target_filter_tau: 0.2,
         }
     }
 }
@@ -475,6 +482,7 @@ impl Default for SqueezeConfig {
             tolerance: 1.0,
             settle_time: 0.1,
             timeout: 5.0,
+            preload: 15.0,
         }
     }
 }
@@ -694,6 +702,7 @@ impl ControllerConfig {
         Check::positive("squeeze.tolerance", self.squeeze.tolerance)?;
         Check::non_negative("squeeze.settle_time", self.squeeze.settle_time)?;
         Check::positive("squeeze.timeout", self.squeeze.timeout)?;
+        Check::positive("squeeze.preload", self.squeeze.preload)?;
         Check::positive("release.ramp_rate", self.release.ramp_rate)?;
         Check::non_negative("release.open_force", self.release.open_force)?;
         Check::non_negative("release.open_distance", self.release.open_distance)?;

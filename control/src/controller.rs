@@ -596,13 +596,30 @@ impl Controller {
                         .max(self.cfg.internal_force.min_target);
                 }
                 self.object.track_weight(&w_a, dt);
-                let goal = self.squeeze_goal(&w_a, &mut d, dt);
+                // The ramp goes to the pre-load (optimized mode) or the constant force; eq. (9)
+                // takes over in Clamped (see `SqueezeConfig::preload`).
+                let goal = match self.force_mode {
+                    ForceMode::Optimized => {
+                        let g = self
+                            .cfg
+                            .squeeze
+                            .preload
+                            .max(self.cfg.internal_force.min_target);
+                        d.w_r_opt = Vector6::new(0.0, 0.0, 0.0, g, 0.0, 0.0);
+                        self.force_target = g;
+                        g
+                    }
+                    ForceMode::Constant => self.squeeze_goal(&w_a, &mut d, dt),
+                };
                 self.ramp = (self.ramp + self.cfg.squeeze.ramp_rate * dt).min(goal);
                 let xd_r_c = self.internal_loop(self.ramp, &w_r, &xd_r, &pose, &mut d, dt);
                 d.x_a_err = pose_error(&d.x_a, &self.setpoint.current);
                 let xd_a_c = self.object.hold(&d.x_a_err, &Vector6::zeros());
                 xd_cmd = Some(self.task_command(&xd_a_c, &xd_r_c, &mut d));
-                if self.ramp >= goal && (w_r[FX] - goal).abs() < self.cfg.squeeze.tolerance {
+                // Settled: the ramp has reached the goal and the squeeze tracks it, both within the
+                // tolerance (an optimized goal moves with the measured load, so "equal" never lasts).
+                let tol = self.cfg.squeeze.tolerance;
+                if goal - self.ramp < tol && (w_r[FX] - goal).abs() < tol {
                     self.settle += dt;
                 } else {
                     self.settle = 0.0;

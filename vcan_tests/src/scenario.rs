@@ -234,6 +234,9 @@ pub enum EventKind {
         /// The new mode.
         mode: SqueezeMode,
     },
+    /// Operator command: re-latch the object-weight feed-forward (e.g. once the object is lifted
+    /// off its support).
+    TareObject,
     /// Move the object's desired pose by an offset (m), rate-limited by the controller.
     MoveObject {
         /// Offset in the base frame (m).
@@ -288,6 +291,7 @@ impl Event {
             }
             EventKind::SetSqueeze { mode } => format!("squeeze {mode:?}"),
             EventKind::MoveObject { offset } => format!("move object {offset:?} m"),
+            EventKind::TareObject => "tare object weight".into(),
         }
     }
 }
@@ -474,6 +478,7 @@ impl Scenario {
                 "release" => EventKind::Release,
                 "hold" => EventKind::Hold,
                 "remove_support" => EventKind::RemoveSupport,
+                "tare_object" => EventKind::TareObject,
                 "add_load" => {
                     need("mass", e.mass.is_some())?;
                     let mass = e.mass.unwrap_or_default();
@@ -522,7 +527,7 @@ impl Scenario {
                     return Err(bad(
                         key("kind"),
                         format!("{other:?}"),
-                        "unknown kind (clamp, release, hold, remove_support, add_load, box_wrench, link_force, set_squeeze, move_object)",
+                        "unknown kind (clamp, release, hold, remove_support, tare_object, add_load, box_wrench, link_force, set_squeeze, move_object)",
                     ));
                 }
             };

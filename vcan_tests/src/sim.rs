@@ -133,11 +133,13 @@ pub struct Report {
     pub wall_s: f64,
     /// Simulated time / wall time.
     pub speed_vs_real_time: f64,
-    /// The object is held at the end: both pads in contact and it dropped less than 2 cm.
+    /// The object is held: clamped, both pads in contact at the end, and it slipped less than
+    /// [`HELD_MAX_SLIP_M`] relative to the pads.
     pub held: bool,
     /// Largest slip of the box relative to either pad after the clamp was established (m).
     pub max_slip_m: f64,
-    /// Largest fall of the box below its height at the clamp (m).
+    /// Largest fall of the box below its height at the clamp (m), capped at 1 m (the emulator has
+    /// no floor: a box that falls out keeps falling).
     pub box_drop_m: f64,
     /// Largest box displacement during windows with forces on the arms only (m).
     pub max_box_displacement_arm_only_m: f64,
@@ -223,6 +225,10 @@ pub struct Simulation {
 
 /// Pieces a load is placed in (a hand sets a load down over a moment, not in one instant).
 const LOAD_STEPS: usize = 3;
+/// Slip of the box relative to the pads up to which it counts as held (m).
+pub const HELD_MAX_SLIP_M: f64 = 0.005;
+/// Rise and fall time of a push or pull (s).
+const PUSH_RAMP_S: f64 = 0.25;
 /// Time over which a load is placed (s).
 const LOAD_PLACING_S: f64 = 1.0;
 
@@ -447,32 +453,10 @@ impl Simulation {
                     self.pending_loads.push((at, mass / LOAD_STEPS as f64));
                 }
             }
-            EventKind::BoxWrench { wrench } => {
-                let dur = until.unwrap_or(f64::INFINITY) - self.sim_time_now();
-                let w = BoxWrench {
-                    wrench: Vector6::from_column_slice(wrench),
-                    start: now_world,
-                    end: now_world + dur,
-                };
-                self.world_mut().add_box_wrench(w)?;
-            }
-            EventKind::LinkForce { link, point, force } => {
-                let frame = self.emulator().world().model().frame(link).map_err(|_| {
-                    SimError::Scenario {
-                        key: "event.link".into(),
-                        value: link.clone(),
-                        reason: "no such link in the URDF",
-                    }
-                })?;
-                let dur = until.unwrap_or(f64::INFINITY) - self.sim_time_now();
-                let f = LinkForce {
-                    frame,
-                    point: Vector3::from_column_slice(point),
-                    force: Vector3::from_column_slice(force),
-                    start: now_world,
-                    end: now_world + dur,
-                };
-                self.world_mut().add_link_force(f)?;
+            // Windowed disturbances are applied every cycle with smooth ramps (`apply_disturbances`).
+            EventKind::BoxWrench { .. } | EventKind::LinkForce { .. } => {}
+            EventKind::TareObject => {
+                let _ = self.engine.controller_command(control::Command::TareObject);
             }
             EventKind::SetSqueeze { mode } => {
                 let m = match mode {
@@ -512,6 +496,60 @@ impl Simulation {
         Ok(())
     }
 
+    /// Box wrenches and link forces active at `t`, each with a trapezoidal profile (a person's push
+    /// rises and falls over [`PUSH_RAMP_S`]), applied for the coming cycle.
+    fn apply_disturbances(&mut self, t: f64) -> Result<(), SimError> {
+        let now_world = self.emulator().world().time();
+        let dt = self.cycle.as_secs_f64();
+        let events = std::mem::take(&mut self.scenario.events);
+        let mut result = Ok(());
+        self.world_mut().clear_box_wrenches();
+        self.world_mut().clear_link_forces();
+        for e in &events {
+            let Some(until) = e.until else { continue };
+            if !(t >= e.at && t < until) {
+                continue;
+            }
+            let ramp = PUSH_RAMP_S.min(0.5 * (until - e.at));
+            let k = ((t - e.at) / ramp).min((until - t) / ramp).clamp(0.0, 1.0);
+            let r = match &e.kind {
+                EventKind::BoxWrench { wrench } => {
+                    let w = Vector6::from_column_slice(wrench) * k;
+                    self.world_mut().add_box_wrench(BoxWrench {
+                        wrench: w,
+                        start: now_world,
+                        end: now_world + dt,
+                    })
+                }
+                EventKind::LinkForce { link, point, force } => {
+                    match self.emulator().world().model().frame(link) {
+                        Ok(frame) => self.world_mut().add_link_force(LinkForce {
+                            frame,
+                            point: Vector3::from_column_slice(point),
+                            force: Vector3::from_column_slice(force) * k,
+                            start: now_world,
+                            end: now_world + dt,
+                        }),
+                        Err(_) => {
+                            result = Err(SimError::Scenario {
+                                key: "event.link".into(),
+                                value: link.clone(),
+                                reason: "no such link in the URDF",
+                            });
+                            Ok(())
+                        }
+                    }
+                }
+                _ => Ok(()),
+            };
+            if let Err(e) = r {
+                result = Err(e.into());
+            }
+        }
+        self.scenario.events = events;
+        result
+    }
+
     fn place_due_loads(&mut self, t: f64) -> Result<(), SimError> {
         while let Some(i) = self
             .pending_loads
@@ -545,6 +583,7 @@ impl Simulation {
                 next_event += 1;
             }
             let _ = self.place_due_loads(t);
+            let _ = self.apply_disturbances(t);
             self.engine.pump_mut().advance_to(now);
             let oc = *self.engine.run_cycle(now, now + self.cycle);
             if t >= from && (k as usize) % every.max(1) == 0 {
@@ -589,6 +628,14 @@ impl Simulation {
                         .map(|e| e.name())
                         .collect::<Vec<_>>()
                         .join(","),
+                );
+                let n0 = tr.pad_pose[0].rotation * Vector3::x();
+                let n1 = tr.pad_pose[1].rotation * Vector3::x();
+                let p0 = tr.pad_pose[0].translation.vector;
+                let p1 = tr.pad_pose[1].translation.vector;
+                let b = tr.box_pose.translation.vector;
+                println!(
+                    "   n_left={n0:.3?} n_right={n1:.3?} p_left={p0:.4?} p_right={p1:.4?} box={b:.4?}"
                 );
             }
         }
@@ -650,6 +697,7 @@ impl Simulation {
                 next_event += 1;
             }
             self.place_due_loads(t)?;
+            self.apply_disturbances(t)?;
             self.engine.pump_mut().advance_to(now);
             let outcome = *self.engine.run_cycle(now, now + self.cycle);
             let out = self.engine.output();
@@ -913,9 +961,11 @@ impl Metrics {
             } else {
                 0.0
             },
-            held: self.clamped_at.is_some() && self.contact_final && drop < 0.02,
+            held: self.clamped_at.is_some()
+                && self.contact_final
+                && self.max_slip < HELD_MAX_SLIP_M,
             max_slip_m: self.max_slip,
-            box_drop_m: drop,
+            box_drop_m: drop.min(1.0),
             max_box_displacement_arm_only_m: self.max_arm_disp,
             max_box_displacement_box_push_m: self.max_box_disp,
             max_joint_limit_violation_rad: self.max_violation,

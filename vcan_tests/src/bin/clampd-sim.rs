@@ -22,11 +22,11 @@ const PAPER: &[&str] = &[
     "push_box",
     "pull_arms",
     "push_and_pull",
-    "joint_limit",
+    "left_arm_push",
 ];
 
 /// Scenarios run once per strategy for the HQP vs baselines comparison.
-const COMPARISON: &[&str] = &["pull_arms", "joint_limit"];
+const COMPARISON: &[&str] = &["pull_arms", "left_arm_push"];
 
 struct Args {
     scenarios: Vec<PathBuf>,
@@ -213,7 +213,7 @@ fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
         "push_box",
         "pull_arms",
         "push_and_pull",
-        "joint_limit",
+        "left_arm_push",
     ] {
         if let Some(r) = get(n)
             && !r.held
@@ -221,13 +221,23 @@ fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
             failures.push(format!("{n}: the box was not held"));
         }
     }
-    if let Some(r) = get("joint_limit")
-        && r.max_joint_limit_violation_rad > 1e-3
-    {
-        failures.push(format!(
-            "joint_limit: a joint exceeded its limit by {:.4} rad",
-            r.max_joint_limit_violation_rad
-        ));
+    for (name, r, _) in &reports {
+        if r.max_joint_limit_violation_rad > 1e-3 {
+            failures.push(format!(
+                "{name}: a joint exceeded its limit by {:.4} rad",
+                r.max_joint_limit_violation_rad
+            ));
+        }
+    }
+    for n in ["pull_arms", "left_arm_push"] {
+        if let Some(r) = get(n)
+            && r.max_box_displacement_arm_only_m > 0.005
+        {
+            failures.push(format!(
+                "{n}: the box moved {:.1} mm under forces on the arms only (bound 5 mm)",
+                r.max_box_displacement_arm_only_m * 1e3
+            ));
+        }
     }
     println!("\noutputs in {}", a.out.display());
     if failures.is_empty() {
