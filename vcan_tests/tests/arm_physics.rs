@@ -469,3 +469,54 @@ fn mismatched_link_mass_changes_the_gravity_load() {
     let err = world_at_box(&robot, bad, &default_box_pose(), 0.05).expect_err("unknown link");
     assert!(err.to_string().contains("left_link99"), "{err}");
 }
+
+#[test]
+fn sensor_on_an_accelerating_pad_reads_weight_minus_mass_times_acceleration() {
+    // Newton–Euler on the pad: with no contact the sensor feels m (g − a_c). Swing the left shoulder
+    // (0.3 rad at 2 Hz, pad ~0.5 m from the axis: tens of m/s²) and compare with a_c from a central
+    // difference of the pad's centre of mass over cycles (independent of the emulator's own estimate).
+    let robot = robot();
+    let mut w =
+        world_at_box(&robot, WorldParams::default(), &default_box_pose(), 0.08).expect("world");
+    w.set_pad_contact(0, false);
+    w.set_pad_contact(1, false);
+    servo_all(&mut w);
+    let model = DualArmModel::dual_arm_from_robot(&robot).expect("model");
+    let sensor = model.frame("left_ft_sensor").expect("frame");
+    let (m, c_s, _) = model.tool_inertial(sensor);
+    let mut data = model.new_data();
+    let q0 = *w.targets();
+    let mut com = Vec::new();
+    let mut force_world = Vec::new();
+    let dt = 1e-3;
+    for k in 0..600 {
+        let mut t = q0;
+        t[0] += 0.3 * (2.0 * std::f64::consts::PI * 2.0 * k as f64 * dt).sin();
+        w.set_targets(&t);
+        w.step_cycle();
+        let truth = w.truth();
+        model.update_kinematics(&mut data, &truth.q);
+        let pose = model.frame_pose(&data, sensor);
+        com.push((pose * nalgebra::Point3::from(c_s)).coords);
+        let f_s = truth.sensor_wrench[0].fixed_rows::<3>(3).into_owned();
+        force_world.push(pose.rotation * f_s);
+    }
+    let g = model.gravity();
+    let mut max_err: f64 = 0.0;
+    let mut max_inertial: f64 = 0.0;
+    for k in 300..599 {
+        let a = (com[k + 1] - 2.0 * com[k] + com[k - 1]) / (dt * dt);
+        let expected = (g - a) * m;
+        max_err = max_err.max((force_world[k] - expected).norm());
+        max_inertial = max_inertial.max((a * m).norm());
+    }
+    eprintln!("inertial {max_inertial} N, error {max_err} N");
+    assert!(
+        max_inertial > 1.0,
+        "the pad should accelerate (m a up to {max_inertial} N)"
+    );
+    assert!(
+        max_err < 0.05 * max_inertial,
+        "sensor force off by {max_err} N, inertial force up to {max_inertial} N"
+    );
+}
