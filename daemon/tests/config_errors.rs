@@ -56,10 +56,19 @@ fn set_key(text: &str, key: &str, value: &str) -> String {
 }
 
 #[test]
-fn the_commented_example_is_exactly_the_default_configuration() {
+fn the_commented_example_is_valid_and_has_the_default_topology_and_service_settings() {
     let c = Config::parse_and_validate(&example_text(), Path::new("config/clampd.toml"))
         .expect("the example is valid");
-    assert_eq!(c, Config::default());
+    // Everything but the controller's tuning is the built-in default (the `[controller]` section
+    // may carry tuned gains; it is validated above).
+    let d = Config::default();
+    assert_eq!(
+        Config {
+            controller: d.controller.clone(),
+            ..c.clone()
+        },
+        d
+    );
     // And it is the topology of CONVENTIONS.md: every joint once, two per bus, left on can0..3.
     let names: Vec<&str> = c.joint.iter().map(|j| j.name.as_str()).collect();
     assert_eq!(names, JOINT_NAMES);
