@@ -242,15 +242,23 @@ impl FastInternalForce {
         (grad, hess)
     }
 
-    /// `t f0(x) + φ(x)` at a strictly feasible x.
-    fn barrier_value(&self, x: &Vector6<f64>, t: f64) -> f64 {
-        let mut v = t * self.objective(x);
+    /// `F(x + α dx) − F(x)` for `F = t f0 + φ`, computed as a difference (quadratic increment and
+    /// logarithms of slack ratios) so that it stays accurate when t f0 is large.
+    fn barrier_change(&self, x: &Vector6<f64>, dx: &Vector6<f64>, alpha: f64, t: f64) -> f64 {
+        let pdx = self.p.component_mul(dx);
+        let mut v = t * (alpha * x.dot(&pdx) + 0.5 * alpha * alpha * dx.dot(&pdx));
+        let y = x + dx * alpha;
         for r in 0..self.m {
-            v -= (self.h[r] - self.g[r].dot(x)).ln();
+            let before = self.h[r] - self.g[r].dot(x);
+            let after = before - alpha * self.g[r].dot(dx);
+            v -= (after / before).ln();
         }
         for c in &self.cones[..self.n_cones] {
-            let (tv, u) = c.eval(x);
-            v -= (tv * tv - u[0] * u[0] - u[1] * u[1]).ln();
+            let q = |z: &Vector6<f64>| {
+                let (tv, u) = c.eval(z);
+                tv * tv - u[0] * u[0] - u[1] * u[1]
+            };
+            v -= (q(&y) / q(x)).ln();
         }
         v
     }
@@ -268,6 +276,7 @@ impl FastInternalForce {
         loop {
             // Centering by damped Newton.
             let mut prev_lambda2 = f64::INFINITY;
+            let mut steps = 0;
             loop {
                 if newton >= MAX_NEWTON {
                     return (QpStatus::MaxIterations, newton, x);
@@ -287,30 +296,35 @@ impl FastInternalForce {
                 // on the barrier function (Armijo) from the full step.
                 let mut alpha = 1.0;
                 let mut trial = x + dx;
-                let f_x = if lambda >= 0.25 {
-                    self.barrier_value(&x, t)
-                } else {
-                    0.0
-                };
                 let mut halvings = 0;
                 loop {
                     let ok = self.strictly_feasible(&trial)
                         && (lambda < 0.25
-                            || self.barrier_value(&trial, t) <= f_x - 0.01 * alpha * lambda2);
+                            || self.barrier_change(&x, &dx, alpha, t) <= -0.01 * alpha * lambda2);
                     if ok {
                         break;
                     }
                     halvings += 1;
-                    if halvings > 60 {
-                        return (QpStatus::NumericalError, newton, x);
+                    if halvings > 30 {
+                        // The damped step 1/(1 + λ) of a self-concordant function always decreases
+                        // it and stays feasible; use it if the line search is lost in rounding.
+                        alpha = 1.0 / (1.0 + lambda);
+                        trial = x + dx * alpha;
+                        if !self.strictly_feasible(&trial) {
+                            return (QpStatus::NumericalError, newton, x);
+                        }
+                        break;
                     }
                     alpha *= 0.5;
                     trial = x + dx * alpha;
                 }
                 x = trial;
                 // Centered: λ²/2 bounds the distance to the central point in barrier units. At large t
-                // rounding floors λ² near 1e-11, so stop at 1e-9 or when it stops decreasing.
-                if lambda2 < 1e-9 || (lambda2 < 1e-6 && lambda2 > 0.5 * prev_lambda2) {
+                // rounding floors λ² (near 1e-11, sometimes far higher when a cone is nearly
+                // active), so stop at 1e-9, or when it stops decreasing, or after 30 steps.
+                steps += 1;
+                if lambda2 < 1e-9 || (lambda2 < 1e-3 && lambda2 > 0.5 * prev_lambda2) || steps >= 30
+                {
                     break;
                 }
                 prev_lambda2 = lambda2;
@@ -410,9 +424,8 @@ impl InternalForceSolver for FastInternalForce {
             },
             InternalComponents::All => {
                 let warm = self.warm.filter(|w| self.strictly_feasible(w));
-                let start = match (warm, interval) {
-                    (Some(w), _) => Some((w, T_WARM)),
-                    (None, Some((lo, hi))) if hi - lo > 1e-9 * (1.0 + lo.abs()) => {
+                let cold = match interval {
+                    Some((lo, hi)) if hi - lo > 1e-9 * (1.0 + lo.abs()) => {
                         let s = lo + 0.5 * (hi - lo).min(2.0 * (1.0 + lo.abs()));
                         let x = Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0);
                         let nu = (self.m + 2 * self.n_cones) as f64;
@@ -421,7 +434,17 @@ impl InternalForceSolver for FastInternalForce {
                     }
                     _ => None,
                 };
-                start.map(|(x, t)| self.barrier(x, t))
+                // Warm start first; after a jump in the load the previous central point can sit
+                // next to the new boundary and stall: then start cold from the squeeze-only point.
+                let mut r = warm.map(|w| self.barrier(w, T_WARM));
+                if !r.is_some_and(|r| r.0.is_ok()) {
+                    let used = r.map_or(0, |r| r.1);
+                    r = cold.map(|(x, t)| {
+                        let (st, it, x) = self.barrier(x, t);
+                        (st, it + used, x)
+                    });
+                }
+                r
             }
         };
         let Some((status, iterations, x)) = result.filter(|r| r.0.is_ok()) else {
