@@ -312,8 +312,10 @@ impl Simulation {
         let ctl_cfg = controller_config(&cfg.controller, scenario);
 
         // The emulated world.
-        let mut params = WorldParams::default();
-        params.cycle = cfg.period().as_secs_f64();
+        let mut params = WorldParams {
+            cycle: cfg.period().as_secs_f64(),
+            ..WorldParams::default()
+        };
         params.object.size = scenario.object.size;
         params.object.mass = scenario.object.mass;
         params.contact.mu = scenario.object.mu;
@@ -359,7 +361,7 @@ impl Simulation {
             let Some(jc) = cfg.joint.iter().find(|c| &c.name == name) else {
                 continue;
             };
-            let mut d = world.drive(j)?.clone();
+            let mut d = *world.drive(j)?;
             d.gear_ratio = jc.gear_ratio;
             d.efficiency = jc.efficiency;
             d.rated_current = f64::from(jc.rated_current_ma) / 1000.0;
@@ -432,8 +434,7 @@ impl Simulation {
         self.engine.pump_mut().emulator_mut().world_mut()
     }
 
-    fn apply_event(&mut self, kind: &EventKind, until: Option<f64>) -> Result<(), SimError> {
-        let now_world = self.emulator().world().time();
+    fn apply_event(&mut self, kind: &EventKind) -> Result<(), SimError> {
         match kind {
             EventKind::Clamp => {
                 let _ = self.engine.apply_command(&Command::Clamp);
@@ -579,14 +580,14 @@ impl Simulation {
                 && self.scenario.events[next_event].at <= t + 1e-9
             {
                 let e = self.scenario.events[next_event].clone();
-                let _ = self.apply_event(&e.kind, e.until);
+                let _ = self.apply_event(&e.kind);
                 next_event += 1;
             }
             let _ = self.place_due_loads(t);
             let _ = self.apply_disturbances(t);
             self.engine.pump_mut().advance_to(now);
             let oc = *self.engine.run_cycle(now, now + self.cycle);
-            if t >= from && (k as usize) % every.max(1) == 0 {
+            if t >= from && (k as usize).is_multiple_of(every.max(1)) {
                 let o = self.engine.output();
                 let d = &o.diag;
                 let tr = self.emulator().truth();
@@ -693,7 +694,7 @@ impl Simulation {
                 && self.scenario.events[next_event].at <= t + 1e-9
             {
                 let e = self.scenario.events[next_event].clone();
-                self.apply_event(&e.kind, e.until)?;
+                self.apply_event(&e.kind)?;
                 next_event += 1;
             }
             self.place_due_loads(t)?;
