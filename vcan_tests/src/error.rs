@@ -58,6 +58,14 @@ pub enum EmulatorError {
         /// Iterations spent.
         iterations: usize,
     },
+    /// The emulator was given a different number of bus endpoints than the topology has buses.
+    #[error("{given} bus endpoints given, the topology has {expected} buses")]
+    BusCount {
+        /// Endpoints given.
+        given: usize,
+        /// Buses of the topology.
+        expected: usize,
+    },
     /// A CANopen node id that is not part of the emulated topology.
     #[error("unknown node {node}")]
     UnknownNode {

@@ -108,5 +108,11 @@ fn topology_errors_name_the_bus_and_node() {
     let bus = MemoryBus::new("can0");
     let e =
         Emulator::new(vec![bus.attach()], world, EmulatorConfig::default()).expect_err("one bus");
-    assert!(matches!(e, EmulatorError::UnknownBus { bus: 1, count: 8 }));
+    assert!(matches!(
+        e,
+        EmulatorError::BusCount {
+            given: 1,
+            expected: 8
+        }
+    ));
 }

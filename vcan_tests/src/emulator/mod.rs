@@ -162,9 +162,9 @@ impl<B: CanBus> Emulator<B> {
     pub fn new(buses: Vec<B>, world: World, config: EmulatorConfig) -> Result<Self> {
         config.topology.validate()?;
         if buses.len() != config.topology.bus_count {
-            return Err(EmulatorError::UnknownBus {
-                bus: buses.len(),
-                count: config.topology.bus_count,
+            return Err(EmulatorError::BusCount {
+                given: buses.len(),
+                expected: config.topology.bus_count,
             });
         }
         let dev_cfg = |name: String| DeviceConfig {
