@@ -155,7 +155,7 @@ pub struct InternalForceConfig {
     pub kp: f64,
     /// Integral gain k_i of eq. (10), 1/s (default 10).
     pub ki: f64,
-    /// Velocity-feedback gain k_d of eq. (10), N·s/m (default 500).
+    /// Velocity-feedback gain k_d of eq. (10), N·s/m (default 200).
     pub kd: f64,
     /// Anti-windup bound of k_i ∫f̃ dt, N (default 10).
     pub integral_limit: f64,
@@ -172,7 +172,9 @@ pub struct ObjectAdmittanceConfig {
     /// Stiffness K_a diagonal [N·m/rad ×3; N/m ×3] (default [20,20,20, 400,400,400]: a 10 N push moves
     /// the object 2.5 cm, 1 N·m turns it 0.05 rad).
     pub stiffness: [f64; 6],
-    /// Damping B_a diagonal [N·m·s/rad ×3; N·s/m ×3] (default [4,4,4, 80,80,80]: τ = B/K = 0.2 s).
+    /// Damping B_a diagonal [N·m·s/rad ×3; N·s/m ×3] (default [20,20,20, 400,400,400]: τ = B/K = 1 s).
+    /// Much lower damping destabilizes the admittance against stiff surroundings (the box on a table:
+    /// loop gain k_env Δt / B_a) and against the object's own inertia seen through the servo lag.
     pub damping: [f64; 6],
     /// Feed the object weight, estimated while squeezing, forward (beyond the paper; default true):
     /// removes the sag m g / K_a,z without reducing the compliance to real disturbances.
@@ -194,9 +196,9 @@ pub struct InternalAdmittanceConfig {
     /// Stiffness K_r diagonal (default [50,50,50, 0,2000,2000]). K_r,x = 0: the normal direction is
     /// force-controlled, the pad separation is free.
     pub stiffness: [f64; 6],
-    /// Damping B_r diagonal (default [5,5,5, 2000,200,200]). With k_p, k_i, k_d of eq. (10) the normal
-    /// force follows s² + a(1 + k_p)s + a k_i = 0, a = k_contact / (B_r,x + k_d): critically damped at
-    /// 0.1 s for k_contact = 2.5·10⁴ N/m (two 5·10⁴ N/m pads in series).
+    /// Damping B_r diagonal (default [5,5,5, 800,1000,1000]). With k_p, k_i, k_d of eq. (10) the normal
+    /// force follows s² + a(1 + k_p)s + a k_i = 0, a = k_contact / (B_r,x + k_d): for k_contact =
+    /// 2.5·10⁴ N/m (two 5·10⁴ N/m pads in series) a = 25 s⁻¹, poles at −6 and −44 s⁻¹.
     pub damping: [f64; 6],
     /// Largest internal-motion speed |ẋ_r,c| linear part, m/s (default 0.05).
     pub max_speed: f64,
@@ -396,7 +398,7 @@ impl Default for InternalForceConfig {
             min_target: 4.0,
             kp: 1.0,
             ki: 10.0,
-            kd: 500.0,
+            kd: 200.0,
             integral_limit: 10.0,
             target_filter_tau: 0.2,
         }
@@ -407,7 +409,7 @@ impl Default for ObjectAdmittanceConfig {
     fn default() -> Self {
         Self {
             stiffness: [20.0, 20.0, 20.0, 400.0, 400.0, 400.0],
-            damping: [4.0, 4.0, 4.0, 80.0, 80.0, 80.0],
+            damping: [20.0, 20.0, 20.0, 400.0, 400.0, 400.0],
             weight_feedforward: true,
             weight_filter_tau: 0.05,
             max_pose_speed: 0.05,
@@ -421,7 +423,7 @@ impl Default for InternalAdmittanceConfig {
     fn default() -> Self {
         Self {
             stiffness: [50.0, 50.0, 50.0, 0.0, 2000.0, 2000.0],
-            damping: [5.0, 5.0, 5.0, 2000.0, 200.0, 200.0],
+            damping: [5.0, 5.0, 5.0, 800.0, 1000.0, 1000.0],
             max_speed: 0.05,
         }
     }

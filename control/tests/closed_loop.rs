@@ -114,7 +114,8 @@ fn object_weight_feedforward_removes_the_sag_m_g_over_k_a() {
         rig.weight_kg = 0.4;
         clamp(&mut rig);
         let z0 = rig.ctl.output().diag.x_a.translation.vector.z;
-        rig.run_until(2000, |_| false);
+        // 6 time constants B_a/K_a.
+        rig.run_until(6000, |_| false);
         sag[k] = z0 - rig.ctl.output().diag.x_a.translation.vector.z;
     }
     let expected = 0.4 * 9.81 / 400.0;
@@ -138,7 +139,8 @@ fn object_admittance_yields_to_a_push_with_stiffness_k_a() {
     // A 10 N push along +x seen by the F/T sensors: the pads apply −10 N to the object in steady state.
     // Emulate it as a tangential load shared by the pads (reuse the weight channel along x instead of z).
     let extra = 10.0;
-    for _ in 0..3000 {
+    // 6 time constants B_a/K_a.
+    for _ in 0..6000 {
         let qd = rig.ctl.output().qd_cmd;
         let mut m = rig.measure(qd);
         for i in 0..2 {
@@ -171,7 +173,7 @@ fn desired_object_pose_is_reached_at_the_rate_limit() {
     rig.run_until(300, |_| false);
     let mid = rig.ctl.output().diag.x_a_d.translation.vector.z - start.translation.vector.z;
     assert!((mid - 0.015).abs() < 0.001, "x_a,d moves at 5 cm/s: {mid}");
-    rig.run_until(2000, |_| false);
+    rig.run_until(6000, |_| false);
     let z = rig.ctl.output().diag.x_a.translation.vector.z - start.translation.vector.z;
     assert!((z - 0.03).abs() < 1e-3, "reached {z}");
     assert!((rig.ctl.output().diag.squeeze_force - 12.0).abs() < 0.5);
