@@ -13,10 +13,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+use can_protocol::{SocketCanBus, bus::SocketCanConfig};
 use clampd::config::{Config, DEFAULT_CONFIG_PATH};
 use clampd::ctl::{self, Request};
-use clampd::rt::{Command, CommandError, CycleOutcome, Cyclic, StatusSnapshot};
+use clampd::engine::{Engine, WallPump};
 use clampd::service::{self, EngineContext, SdNotifier, ServiceOptions, Started, StartupError};
+use control::model::DualArmModel;
 
 const USAGE: &str = "\
 usage:
@@ -31,35 +33,36 @@ usage:
                | reset-fault | record start | record stop
 The default configuration file is /etc/clampd/clampd.toml.";
 
-/// The real engine is not wired into `clampd run` yet: this type has no values, so the service
-/// can never run it. When the engine lands, `start_engine` returns it instead.
-#[derive(Debug)]
-enum NotWired {}
+/// The robot's engine: SocketCAN on every configured interface, sleeping while it waits.
+type RobotEngine = Engine<SocketCanBus, WallPump>;
 
-impl Cyclic for NotWired {
-    fn cycle(&mut self, _: std::time::Instant, _: std::time::Instant) -> CycleOutcome {
-        match *self {}
+/// `clampd run` builds the real engine here (robot: SocketCAN buses, NMT bring-up and SDO set-up,
+/// CiA 402 enable with target = actual, F/T tare with the arms at rest; see `clampd::engine`). It runs
+/// on the main thread before the real-time loop starts; every failure names the bus, node or joint.
+fn start_engine(ctx: EngineContext<'_>) -> Result<Started<RobotEngine>, StartupError> {
+    let cfg = ctx.config;
+    let model = DualArmModel::dual_arm_from_urdf_file(&cfg.urdf)
+        .map_err(|e| format!("robot model {}: {e}", cfg.urdf.display()))?;
+    let mut buses = Vec::with_capacity(cfg.bus.len());
+    for b in &cfg.bus {
+        let bus = SocketCanBus::open(&SocketCanConfig::new(&b.interface))
+            .map_err(|e| format!("bus {} (interface {}): {e}", b.name, b.interface))?;
+        buses.push(bus);
     }
-    fn apply(&mut self, _: &Command) -> Result<(), CommandError> {
-        match *self {}
-    }
-    fn snapshot(&self, _: &mut StatusSnapshot) {
-        match *self {}
-    }
-    fn safe_stop(&mut self) {
-        match *self {}
-    }
-}
-
-/// THE place where `clampd run` builds the real engine (robot: SocketCAN buses, CiA 402 start-up,
-/// F/T bias; see `clampd::engine`). It runs on the main thread before the real-time loop starts.
-fn start_engine(ctx: EngineContext<'_>) -> Result<Started<NotWired>, StartupError> {
-    let _ = ctx;
-    Err(
-        "the cyclic engine (clampd::engine) is not wired into `clampd run` yet; \
-         nothing was started and no drive was enabled"
-            .into(),
-    )
+    let epoch = std::time::Instant::now();
+    let mut engine = Engine::new(
+        cfg,
+        cfg.controller.clone(),
+        model,
+        buses,
+        WallPump::new(epoch),
+    )?;
+    engine.set_epoch(epoch);
+    engine.start_up()?;
+    Ok(Started {
+        engine,
+        recorder: None,
+    })
 }
 
 struct Args {

@@ -41,7 +41,8 @@ fn local_config(dir: &Path) -> PathBuf {
         .replace(
             "socket = \"/run/clampd/ctl.sock\"",
             &format!("socket = \"{}\"", dir.join("ctl.sock").display()),
-        );
+        )
+        .replacen("interface = \"can0\"", "interface = \"can9\"", 1);
     let p = dir.join("clampd.toml");
     std::fs::write(&p, text).expect("write config");
     p
@@ -106,7 +107,7 @@ fn check_config_exits_2_and_names_the_key_of_a_bad_value() {
 }
 
 #[test]
-fn run_refuses_clearly_while_the_engine_is_not_wired() {
+fn run_fails_clearly_naming_the_bus_when_a_can_interface_is_missing() {
     let dir = temp_dir("run");
     let cfg = local_config(&dir);
     let t = Instant::now();
@@ -119,7 +120,8 @@ fn run_refuses_clearly_while_the_engine_is_not_wired() {
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
-    assert!(stderr.contains("not wired"), "{stderr}");
+    // No interface `can9` exists on any test machine: start-up stops at the first bus and names it.
+    assert!(stderr.contains("bus can0 (interface can9)"), "{stderr}");
     assert!(t.elapsed() < Duration::from_secs(20));
     // Nothing was left behind: no socket was opened.
     assert!(!dir.join("ctl.sock").exists());
@@ -190,5 +192,5 @@ fn logs_go_to_stderr_with_the_start_up_sequence_and_fall_back_from_an_absent_jou
         );
         assert!(text.contains("engine start-up"), "{text}");
     }
-    assert!(text.contains("not wired"), "{text}");
+    assert!(text.contains("interface can9"), "{text}");
 }

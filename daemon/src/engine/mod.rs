@@ -45,6 +45,35 @@ pub trait Pump {
     fn wait_until(&mut self, until: Instant) -> Instant;
 }
 
+/// The robot's pump: the devices run by themselves, so waiting is sleeping on the monotonic clock.
+/// Time is microseconds since `epoch` (give the engine the same epoch with [`Engine::set_epoch`]).
+#[derive(Debug, Clone, Copy)]
+pub struct WallPump {
+    epoch: std::time::Instant,
+}
+
+impl WallPump {
+    /// A pump whose time origin is `epoch`.
+    pub fn new(epoch: std::time::Instant) -> Self {
+        WallPump { epoch }
+    }
+}
+
+impl Pump for WallPump {
+    fn now(&mut self) -> Instant {
+        let us = self.epoch.elapsed().as_micros();
+        Instant::from_micros(u64::try_from(us).unwrap_or(u64::MAX))
+    }
+
+    fn wait_until(&mut self, until: Instant) -> Instant {
+        let now = self.now();
+        if until > now {
+            std::thread::sleep(until.saturating_duration_since(now));
+        }
+        self.now()
+    }
+}
+
 /// Something went wrong building the engine or bringing the robot up.
 #[derive(Debug, thiserror::Error)]
 pub enum EngineError {
