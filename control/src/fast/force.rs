@@ -15,10 +15,10 @@
 //!   `min t·½xᵀPx − Σ log(h − gᵀx) − Σ log((t_iᵀx + τ_i)² − ‖U_i x + u_i‖²)`, damped Newton steps
 //!   (full step when the Newton decrement λ < 1/4, the region of quadratic convergence of a
 //!   self-concordant function; otherwise Armijo backtracking on the barrier value, always keeping
-//!   strict feasibility), t multiplied by 50 after each centering, stopped when the duality-gap
-//!   bound ν/t (ν = rows + 2·cones) is below 1e-10 of the objective. The strictly feasible start is
+//!   strict feasibility), t multiplied by 200 after each centering, stopped when the duality-gap
+//!   bound ν/t (ν = rows + 2·cones) is below 1e-8 of the objective. The strictly feasible start is
 //!   the middle of the squeeze-only interval above (pure squeeze is always a valid internal wrench);
-//!   **warm start**: the previous cycle's central point at t = 10 is reused when it is strictly
+//!   **warm start**: the previous cycle's central point at t = 1000 is reused when it is strictly
 //!   feasible for the new data.
 //!
 //! When no strictly feasible squeeze-only start exists (the interval is empty or a single point —
@@ -38,11 +38,11 @@ use crate::qp::{QpReport, QpStatus};
 /// Largest number of linear rows per contact (8 force and moment rows + 8 octagon faces).
 const MAX_ROWS: usize = 16;
 /// Barrier parameter growth per centering.
-const MU: f64 = 50.0;
+const MU: f64 = 200.0;
 /// Barrier parameter at which the central point is kept for the next cycle's warm start.
-const T_WARM: f64 = 10.0;
+const T_WARM: f64 = 1000.0;
 /// Stop when the duality-gap bound ν/t is below this fraction of max(1, objective).
-const GAP_TOL: f64 = 1e-10;
+const GAP_TOL: f64 = 1e-8;
 /// Newton iterations per solve, over all centerings.
 const MAX_NEWTON: u32 = 200;
 
