@@ -17,7 +17,10 @@ use can_protocol::{SocketCanBus, bus::SocketCanConfig};
 use clampd::config::{Config, DEFAULT_CONFIG_PATH};
 use clampd::ctl::{self, Request};
 use clampd::engine::{Engine, WallPump};
-use clampd::service::{self, EngineContext, SdNotifier, ServiceOptions, Started, StartupError};
+use clampd::service::{
+    self, EngineContext, SdNotifier, ServiceOptions, Started, StartupError, TelemetryRecording,
+};
+use clampd::telemetry::Schema;
 use control::model::DualArmModel;
 
 const USAGE: &str = "\
@@ -58,10 +61,13 @@ fn start_engine(ctx: EngineContext<'_>) -> Result<Started<RobotEngine>, StartupE
         WallPump::new(epoch),
     )?;
     engine.set_epoch(epoch);
+    let (recording, producer) = TelemetryRecording::spawn(cfg, Schema::clampd(false))
+        .map_err(|e| format!("telemetry: {e}"))?;
+    engine.set_telemetry(producer);
     engine.start_up()?;
     Ok(Started {
         engine,
-        recorder: None,
+        recorder: Some(Box::new(recording)),
     })
 }
 

@@ -182,6 +182,7 @@ pub struct Engine<B: CanBus, P: Pump> {
     last_cycle: Option<Instant>,
     cycle: u64,
     epoch: std::time::Instant,
+    telemetry: Option<(crate::telemetry::TelemetryProducer, Vec<f64>)>,
 }
 
 impl<B: CanBus, P: Pump> std::fmt::Debug for Engine<B, P> {
@@ -366,7 +367,16 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             last_cycle: None,
             cycle: 0,
             epoch: std::time::Instant::now(),
+            telemetry: None,
         })
+    }
+
+    /// Records a telemetry row (the columns of `Schema::clampd(false)`) every cycle into `producer`
+    /// while a recording runs (`clampd ctl record start`): a bounded copy into a preallocated queue,
+    /// dropped and counted when the queue is full; the file is written by another thread.
+    pub fn set_telemetry(&mut self, producer: crate::telemetry::TelemetryProducer) {
+        let width = crate::telemetry::Schema::clampd(false).len();
+        self.telemetry = Some((producer, vec![0.0; width]));
     }
 
     /// The controller (read-only), e.g. for telemetry.
@@ -733,6 +743,14 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
         self.outcome.step_time = step_start.elapsed();
         self.outcome.targets_sent_at = Some(std::time::Instant::now());
+        if let Some((mut producer, mut row)) = self.telemetry.take() {
+            let t = now.as_micros() as f64 * 1e-6;
+            let step_us = self.outcome.step_time.as_secs_f64() * 1e6;
+            self.telemetry_row(&mut row, t, step_us);
+            // Only a row of the wrong width errors, which `set_telemetry` rules out.
+            let _ = producer.push_row(&row);
+            self.telemetry = Some((producer, row));
+        }
         &self.outcome
     }
 
