@@ -56,8 +56,8 @@ fn step_times(
         Box<dyn InternalForceSolver + Send>,
     )>,
     steps: usize,
+    cfg: control::ControllerConfig,
 ) -> Vec<u64> {
-    let cfg = fast_support::scenario_config();
     let (hqp, force): (
         Box<dyn HqpSolver + Send>,
         Box<dyn InternalForceSolver + Send>,
@@ -183,8 +183,8 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(100_000);
     let clar_steps = (steps / 5).max(1000);
-    let mut sc = step_times(None, clar_steps);
-    let mut sf = step_times(Some(fast_solvers(&cfg).unwrap()), steps);
+    let mut sc = step_times(None, clar_steps, cfg.clone());
+    let mut sf = step_times(Some(fast_solvers(&cfg).unwrap()), steps, cfg.clone());
     let (scp, sfp) = (pct(&mut sc), pct(&mut sf));
     row(
         "full controller step (closed loop)",
@@ -192,10 +192,21 @@ fn main() {
         sfp,
         (clar_steps, steps),
     );
+    let mut cfg_n = cfg.clone();
+    cfg_n.contact.components = control::config::InternalComponents::NormalOnly;
+    let mut sc = step_times(None, clar_steps, cfg_n.clone());
+    let mut sn = step_times(Some(fast_solvers(&cfg_n).unwrap()), steps, cfg_n);
+    let snp = pct(&mut sn);
+    row(
+        "full step, eq. (9) normal only (the paper's)",
+        pct(&mut sc),
+        snp,
+        (clar_steps, steps),
+    );
     let worst = sf.last().copied().unwrap_or(0) as f64 / 1000.0;
     println!(
-        "\nfast path: both HQP levels p50 {:.2} µs (target ≤ 10), full step p99 {:.2} µs over {steps} steps (target ≤ 30), max {worst:.1} µs; Clarabel fallbacks in eq. (9): {}\n",
-        d12p.0, sfp.1, fallbacks
+        "\nfast path: both HQP levels p50 {:.2} µs (target ≤ 10), full step p99 {:.2} µs over {steps} steps (target ≤ 30), max {worst:.1} µs; Clarabel fallbacks in eq. (9): {}; with eq. (9) normal only: full step p99 {:.2} µs\n",
+        d12p.0, sfp.1, fallbacks, snp.1
     );
 
     println!("| joints N | null-space dim | both HQP levels p50 µs | p99 µs |");

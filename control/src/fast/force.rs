@@ -243,24 +243,47 @@ impl FastInternalForce {
     }
 
     /// `F(x + α dx) − F(x)` for `F = t f0 + φ`, computed as a difference (quadratic increment and
-    /// logarithms of slack ratios) so that it stays accurate when t f0 is large.
-    fn barrier_change(&self, x: &Vector6<f64>, dx: &Vector6<f64>, alpha: f64, t: f64) -> f64 {
+    /// logarithms of slack ratios) so that it stays accurate when t f0 is large; None if x + α dx is
+    /// not strictly feasible. The ratios are multiplied and their product's logarithm taken once
+    /// (rescaled before it could under- or overflow): `ln` dominates the cost otherwise.
+    fn barrier_change(
+        &self,
+        x: &Vector6<f64>,
+        dx: &Vector6<f64>,
+        alpha: f64,
+        t: f64,
+    ) -> Option<f64> {
         let pdx = self.p.component_mul(dx);
         let mut v = t * (alpha * x.dot(&pdx) + 0.5 * alpha * alpha * dx.dot(&pdx));
         let y = x + dx * alpha;
+        let mut prod = 1.0_f64;
+        let mut logs = 0.0;
+        let mut push = |ratio: f64| {
+            prod *= ratio;
+            if !(1e-100..=1e100).contains(&prod) {
+                logs += prod.ln();
+                prod = 1.0;
+            }
+        };
         for r in 0..self.m {
             let before = self.h[r] - self.g[r].dot(x);
             let after = before - alpha * self.g[r].dot(dx);
-            v -= (after / before).ln();
+            if after.is_nan() || after <= 0.0 {
+                return None;
+            }
+            push(after / before);
         }
         for c in &self.cones[..self.n_cones] {
-            let q = |z: &Vector6<f64>| {
-                let (tv, u) = c.eval(z);
-                tv * tv - u[0] * u[0] - u[1] * u[1]
-            };
-            v -= (q(&y) / q(x)).ln();
+            let (ty, uy) = c.eval(&y);
+            let qy = ty * ty - uy[0] * uy[0] - uy[1] * uy[1];
+            if ty.is_nan() || qy.is_nan() || ty <= 0.0 || qy <= 0.0 {
+                return None;
+            }
+            let (tx, ux) = c.eval(x);
+            push(qy / (tx * tx - ux[0] * ux[0] - ux[1] * ux[1]));
         }
-        v
+        v -= logs + prod.ln();
+        Some(v)
     }
 
     fn objective(&self, x: &Vector6<f64>) -> f64 {
@@ -298,9 +321,12 @@ impl FastInternalForce {
                 let mut trial = x + dx;
                 let mut halvings = 0;
                 loop {
-                    let ok = self.strictly_feasible(&trial)
-                        && (lambda < 0.25
-                            || self.barrier_change(&x, &dx, alpha, t) <= -0.01 * alpha * lambda2);
+                    let ok = if lambda < 0.25 {
+                        self.strictly_feasible(&trial)
+                    } else {
+                        self.barrier_change(&x, &dx, alpha, t)
+                            .is_some_and(|d| d <= -0.01 * alpha * lambda2)
+                    };
                     if ok {
                         break;
                     }
