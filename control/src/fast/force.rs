@@ -300,6 +300,10 @@ impl FastInternalForce {
             // Centering by damped Newton.
             let mut prev_lambda2 = f64::INFINITY;
             let mut steps = 0;
+            // Intermediate centerings only need to be approximate (λ² < 0.01: well inside the
+            // region where the next t-update converges fast); the last one is done to 1e-9.
+            let last = nu / t <= GAP_TOL * self.objective(&x).max(1.0);
+            let tol = if last { 1e-9 } else { 1e-2 };
             loop {
                 if newton >= MAX_NEWTON {
                     return (QpStatus::MaxIterations, newton, x);
@@ -349,7 +353,7 @@ impl FastInternalForce {
                 // rounding floors λ² (near 1e-11, sometimes far higher when a cone is nearly
                 // active), so stop at 1e-9, or when it stops decreasing, or after 30 steps.
                 steps += 1;
-                if lambda2 < 1e-9 || (lambda2 < 1e-3 && lambda2 > 0.5 * prev_lambda2) || steps >= 30
+                if lambda2 < tol || (lambda2 < 1e-3 && lambda2 > 0.5 * prev_lambda2) || steps >= 30
                 {
                     break;
                 }
