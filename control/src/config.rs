@@ -256,6 +256,20 @@ pub struct HqpConfig {
     pub max_iter: u32,
     /// Clarabel gap and feasibility tolerances (default 1e-8).
     pub tolerance: f64,
+    /// Which solvers run eq. (9), (14), (15) (default `dense`: `control::fast`, checked against
+    /// Clarabel in `control/tests/fast_*.rs`; `clarabel`: the reference interior-point path).
+    pub solver: SolverChoice,
+}
+
+/// The QP solvers of the cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SolverChoice {
+    /// Dense active-set HQP and the fast eq. (9) solver (`control::fast`), allocation-free.
+    #[default]
+    Dense,
+    /// Clarabel for all three problems (one internal allocation per solve).
+    Clarabel,
 }
 
 /// Approach phase: pads move along their normals until both touch.
@@ -463,6 +477,7 @@ impl Default for HqpConfig {
             position_margin: 0.02,
             max_iter: 50,
             tolerance: 1e-8,
+            solver: SolverChoice::Dense,
         }
     }
 }

@@ -105,9 +105,14 @@ struct Inputs {
 }
 
 impl Controller {
-    /// Builds the controller with the Clarabel solvers.
+    /// Builds the controller with the solvers of `cfg.hqp.solver` (dense by default, Clarabel as
+    /// the reference).
     pub fn new(model: Model<NJ>, cfg: ControllerConfig) -> Result<Self, ControlError> {
         cfg.validate()?;
+        if cfg.hqp.solver == crate::config::SolverChoice::Dense {
+            let (hqp, force) = crate::fast::fast_solvers(&cfg)?;
+            return Self::with_solvers(model, cfg, hqp, force);
+        }
         let hqp = Box::new(ClarabelHqp::new(cfg.hqp.max_iter, cfg.hqp.tolerance)?);
         let force = Box::new(ClarabelInternalForce::new(
             &cfg.contact,
