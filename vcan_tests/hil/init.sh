@@ -55,17 +55,36 @@ if ! mount -t 9p -o trans=virtio,version=9p2000.L,ro,msize=262144,cache=loose ho
     say "cannot mount the host root over 9p"
     exit_with 122
 fi
-if ! mount -t 9p -o trans=virtio,version=9p2000.L,rw,msize=262144 results "/host$results"; then
-    say "cannot mount the results export on $results"
-    exit_with 123
-fi
 mount -t proc proc /host/proc
 mount -t sysfs sysfs /host/sys
 mount -t devtmpfs devtmpfs /host/dev
 mkdir -p /dev/pts 2>/dev/null
 mount -t devpts devpts /host/dev/pts 2>/dev/null
+# A writable /tmp for the tests. The checkout (and so the job and the results folder) may itself live
+# under /tmp (CI clones do): keep those trees visible by binding them back over the fresh tmpfs.
+keep=""
+for p in "$job" "$results"; do
+    case "$p" in
+        /tmp/?*) top=/tmp/$(echo "${p#/tmp/}" | cut -d/ -f1); case " $keep " in *" $top "*) ;; *) keep="$keep $top" ;; esac ;;
+    esac
+done
+if [ -n "$keep" ]; then
+    mkdir -p /keep-tmp
+    mount -o bind /host/tmp /keep-tmp
+fi
 mount -t tmpfs -o mode=1777 tmpfs /host/tmp
+for top in $keep; do
+    mkdir -p "/host$top"
+    if ! mount -o bind "/keep-tmp${top#/tmp}" "/host$top"; then
+        say "cannot keep $top visible over the guest's /tmp"
+        exit_with 123
+    fi
+done
 mount -t tmpfs tmpfs /host/run 2>/dev/null
+if ! mount -t 9p -o trans=virtio,version=9p2000.L,rw,msize=262144 results "/host$results"; then
+    say "cannot mount the results export on $results"
+    exit_with 123
+fi
 
 say "modules loaded, host root mounted, running $job"
 chroot /host /bin/sh "$job" "$results"
