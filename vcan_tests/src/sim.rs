@@ -256,7 +256,102 @@ pub fn controller_config(base: &ControllerConfig, scenario: &Scenario) -> Contro
     c
 }
 
-fn topology_from_config(cfg: &Config, model: &DualArmModel) -> Result<Topology, SimError> {
+/// Builds the emulated robot of `scenario` on `buses` (one per configured bus, in the order of
+/// `cfg.bus`): the box at the scenario's position with the pads 4 mm from its faces and the table
+/// under it, the model mismatch, drives with the configuration's CAN-level units (counts per rev,
+/// direction, offset, gear ratio, rated current) and torque constants and friction scaled by the
+/// mismatch factors, the heartbeat period of `cfg.faults.heartbeat_producer_ms`, and the device
+/// placement of the configuration ([`topology_from_config`]). Used by [`Simulation::new`] (in-memory
+/// bus) and by `clampd-emu` (SocketCAN).
+pub fn build_emulator<B: can_protocol::CanBus>(
+    cfg: &Config,
+    scenario: &Scenario,
+    buses: Vec<B>,
+) -> Result<Emulator<B>, SimError> {
+    let urdf_path = cfg.urdf.to_string_lossy().to_string();
+    let robot = setup::load_robot(&urdf_path)?;
+    let model = DualArmModel::dual_arm_from_robot(&robot)?;
+    let ctl_cfg = controller_config(&cfg.controller, scenario);
+    // The emulated world.
+    let mut params = WorldParams {
+        cycle: cfg.period().as_secs_f64(),
+        ..WorldParams::default()
+    };
+    params.object.size = scenario.object.size;
+    params.object.mass = scenario.object.mass;
+    params.contact.mu = scenario.object.mu;
+    let m = &scenario.mismatch;
+    if m.link_mass_scale != 1.0 {
+        params.mismatch.mass_scale = Some(m.link_mass_scale);
+    }
+    if m.com_offset != [0.0; 3] {
+        params.mismatch.com_offset = robot
+            .links
+            .iter()
+            .filter(|l| l.name.contains("_link"))
+            .map(|l| LinkOffset {
+                link: l.name.clone(),
+                offset: m.com_offset,
+            })
+            .collect();
+    }
+    let drift = m.ft_bias_drift;
+    params.ft = [FtParams {
+        bias_drift: [
+            drift * 0.01,
+            drift * 0.01,
+            drift * 0.01,
+            drift,
+            -drift,
+            drift,
+        ],
+        ..FtParams::default()
+    }; 2];
+    let box_pose = Isometry3::from_parts(
+        Translation3::new(
+            scenario.object.position[0],
+            scenario.object.position[1],
+            scenario.object.position[2],
+        ),
+        UnitQuaternion::identity(),
+    );
+    let mut world = setup::world_at_box(&robot, params, &box_pose, 0.004)?;
+    // Drives: the CAN-level units of the configuration; true torque constants and friction
+    // differ from the controller's values by the scenario's mismatch factors.
+    for (j, name) in model.joint_names().iter().enumerate() {
+        let Some(jc) = cfg.joint.iter().find(|c| &c.name == name) else {
+            continue;
+        };
+        let mut d = *world.drive(j)?;
+        d.gear_ratio = jc.gear_ratio;
+        d.efficiency = jc.efficiency;
+        d.rated_current = f64::from(jc.rated_current_ma) / 1000.0;
+        d.torque_constant = jc.torque_constant_nm_per_a * m.torque_constant_scale;
+        let per_amp = d.torque_constant * d.gear_ratio * d.efficiency;
+        d.peak_current = (d.torque_limit / per_amp).max(d.rated_current) * 1.05;
+        d.coulomb_friction = ctl_cfg.observer.coulomb[j] * m.friction_scale;
+        d.viscous_friction = ctl_cfg.observer.viscous[j] * m.friction_scale;
+        world.set_drive(j, d)?;
+    }
+
+    let mut ecfg = EmulatorConfig {
+        topology: topology_from_config(cfg, &model)?,
+        ..EmulatorConfig::default()
+    };
+    for (j, name) in model.joint_names().iter().enumerate() {
+        if let Some(jc) = cfg.joint.iter().find(|c| &c.name == name) {
+            ecfg.counts_per_rev = jc.counts_per_rev;
+            ecfg.direction[j] = jc.direction;
+            ecfg.offset_rad[j] = jc.offset_rad;
+        }
+    }
+    ecfg.heartbeat_ms = u16::try_from(cfg.faults.heartbeat_producer_ms).unwrap_or(u16::MAX);
+    Ok(Emulator::new(buses, world, ecfg)?)
+}
+
+/// The device placement (bus index, node id) of the 14 drives and 2 F/T sensors of `cfg`, with
+/// joints in the model's order; an unknown bus or a missing joint is a typed error naming it.
+pub fn topology_from_config(cfg: &Config, model: &DualArmModel) -> Result<Topology, SimError> {
     let bus_of = |name: &str| cfg.bus.iter().position(|b| b.name == name);
     let mut devices = Vec::with_capacity(16);
     for (j, name) in model.joint_names().iter().enumerate() {
@@ -311,68 +406,6 @@ impl Simulation {
         let model = DualArmModel::dual_arm_from_robot(&robot)?;
         let ctl_cfg = controller_config(&cfg.controller, scenario);
 
-        // The emulated world.
-        let mut params = WorldParams {
-            cycle: cfg.period().as_secs_f64(),
-            ..WorldParams::default()
-        };
-        params.object.size = scenario.object.size;
-        params.object.mass = scenario.object.mass;
-        params.contact.mu = scenario.object.mu;
-        let m = &scenario.mismatch;
-        if m.link_mass_scale != 1.0 {
-            params.mismatch.mass_scale = Some(m.link_mass_scale);
-        }
-        if m.com_offset != [0.0; 3] {
-            params.mismatch.com_offset = robot
-                .links
-                .iter()
-                .filter(|l| l.name.contains("_link"))
-                .map(|l| LinkOffset {
-                    link: l.name.clone(),
-                    offset: m.com_offset,
-                })
-                .collect();
-        }
-        let drift = m.ft_bias_drift;
-        params.ft = [FtParams {
-            bias_drift: [
-                drift * 0.01,
-                drift * 0.01,
-                drift * 0.01,
-                drift,
-                -drift,
-                drift,
-            ],
-            ..FtParams::default()
-        }; 2];
-        let box_pose = Isometry3::from_parts(
-            Translation3::new(
-                scenario.object.position[0],
-                scenario.object.position[1],
-                scenario.object.position[2],
-            ),
-            UnitQuaternion::identity(),
-        );
-        let mut world = setup::world_at_box(&robot, params, &box_pose, 0.004)?;
-        // Drives: the CAN-level units of the configuration; true torque constants and friction
-        // differ from the controller's values by the scenario's mismatch factors.
-        for (j, name) in model.joint_names().iter().enumerate() {
-            let Some(jc) = cfg.joint.iter().find(|c| &c.name == name) else {
-                continue;
-            };
-            let mut d = *world.drive(j)?;
-            d.gear_ratio = jc.gear_ratio;
-            d.efficiency = jc.efficiency;
-            d.rated_current = f64::from(jc.rated_current_ma) / 1000.0;
-            d.torque_constant = jc.torque_constant_nm_per_a * m.torque_constant_scale;
-            let per_amp = d.torque_constant * d.gear_ratio * d.efficiency;
-            d.peak_current = (d.torque_limit / per_amp).max(d.rated_current) * 1.05;
-            d.coulomb_friction = ctl_cfg.observer.coulomb[j] * m.friction_scale;
-            d.viscous_friction = ctl_cfg.observer.viscous[j] * m.friction_scale;
-            world.set_drive(j, d)?;
-        }
-
         // Buses: one in-memory bus per configured interface, a port for the master and one for the robot.
         let mut master_ports = Vec::with_capacity(cfg.bus.len());
         let mut robot_ports = Vec::with_capacity(cfg.bus.len());
@@ -381,19 +414,7 @@ impl Simulation {
             master_ports.push(bus.attach());
             robot_ports.push(bus.attach());
         }
-        let mut ecfg = EmulatorConfig {
-            topology: topology_from_config(cfg, &model)?,
-            ..EmulatorConfig::default()
-        };
-        for (j, name) in model.joint_names().iter().enumerate() {
-            if let Some(jc) = cfg.joint.iter().find(|c| &c.name == name) {
-                ecfg.counts_per_rev = jc.counts_per_rev;
-                ecfg.direction[j] = jc.direction;
-                ecfg.offset_rad[j] = jc.offset_rad;
-            }
-        }
-        ecfg.heartbeat_ms = u16::try_from(cfg.faults.heartbeat_producer_ms).unwrap_or(u16::MAX);
-        let emulator = Emulator::new(robot_ports, world, ecfg)?;
+        let emulator = build_emulator(cfg, scenario, robot_ports)?;
         let pump = SimPump {
             emulator,
             now: Instant::from_millis(1),
@@ -639,6 +660,18 @@ impl Simulation {
                     "   n_left={n0:.3?} n_right={n1:.3?} p_left={p0:.4?} p_right={p1:.4?} box={b:.4?}"
                 );
             }
+        }
+    }
+
+    /// Runs `n` bare cycles (scenario events and metrics aside): the daemon's cyclic path — SYNC,
+    /// PDO gathering, fault checks, controller step, RPDOs — with the emulator answering in lockstep.
+    /// For the allocation test of the cyclic path.
+    pub fn run_bare_cycles(&mut self, n: u32) {
+        for _ in 0..n {
+            let now = self.current + self.cycle;
+            self.current = now;
+            self.engine.pump_mut().advance_to(now);
+            self.engine.run_cycle(now, now + self.cycle);
         }
     }
 
