@@ -20,7 +20,15 @@
 //! let model = control::model::DualArmModel::dual_arm_from_urdf_file("config/robot/dual_arm.urdf")?;
 //! let mut ctl = Controller::new(model, ControllerConfig::default())?;
 //! ctl.command(Command::Clamp)?;
-//! # let m: Measurements = unimplemented!();
+//! // One cycle's measurements (from the drives and the F/T driver on the robot).
+//! let m = Measurements {
+//!     q: nalgebra::SVector::zeros(),
+//!     qd: None,
+//!     tau: nalgebra::SVector::zeros(),
+//!     wrench: [nalgebra::Vector6::zeros(); 2],
+//!     wrench_valid: [true; 2],
+//!     dt: 0.001,
+//! };
 //! let out = ctl.step(&m);
 //! let _targets = out.q_target;
 //! # Ok::<(), Box<dyn std::error::Error>>(())
