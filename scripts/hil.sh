@@ -97,6 +97,11 @@ else
         grep -E '"name":"hil[^"]*"' |
         sed -n 's/.*"executable":"\([^"]*\)".*/\1/p')
     [ ${#exes[@]} -gt 0 ] || die "cargo built no HIL test executables (vcan_tests/tests/hil*.rs)"
+    # hil_daemon runs the real daemon, target/debug/clampd (next to the tests' deps/), against
+    # clampd-emu. `cargo test` built clampd-emu with the dev profile (workspace crates unoptimised:
+    # too slow for a TCG guest); rebuild both with the test profile (same directory, opt-level 1).
+    cargo build -p clampd --bin clampd --profile test >&2 || die "cargo could not build clampd"
+    cargo build -p vcan_tests --bin clampd-emu --profile test >&2 || die "cargo could not build clampd-emu"
     for exe in "${exes[@]}"; do
         commands+=("$exe --test-threads=1")
     done

@@ -183,6 +183,7 @@ pub struct Engine<B: CanBus, P: Pump> {
     cycle: u64,
     epoch: std::time::Instant,
     telemetry: Option<(crate::telemetry::TelemetryProducer, Vec<f64>)>,
+    startup_pace: f64,
 }
 
 impl<B: CanBus, P: Pump> std::fmt::Debug for Engine<B, P> {
@@ -225,6 +226,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             cycle: params.cycle,
             heartbeat_period: Duration::from_millis(u64::from(cfg.faults.heartbeat_producer_ms)),
             heartbeat_timeout: Duration::from_millis(u64::from(cfg.faults.heartbeat_timeout_ms)),
+            // Per drive the same bound as the engine's start-up for all drives (the master's own
+            // default, 200 ms, is too short for a loaded machine or a slow test guest).
+            enable_timeout: params.enable_timeout,
             ..MasterConfig::default()
         };
         let mut master = Master::new();
@@ -368,7 +372,19 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             cycle: 0,
             epoch: std::time::Instant::now(),
             telemetry: None,
+            startup_pace: 1.0,
         })
+    }
+
+    /// Runs [`Engine::start_up`] at `pace` × the cycle rate (`clampd run --pace`, 0 < pace ≤ 1): its
+    /// exchange period and its bring-up, enable and tare bounds are divided by `pace`. Other values
+    /// are ignored (pace 1).
+    pub fn set_start_up_pace(&mut self, pace: f64) {
+        self.startup_pace = if pace.is_finite() && pace > 0.0 && pace <= 1.0 {
+            pace
+        } else {
+            1.0
+        };
     }
 
     /// Records a telemetry row (the columns of `Schema::clampd(false)`) every cycle into `producer`
@@ -453,12 +469,13 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     pub fn start_up(&mut self) -> Result<(), EngineError> {
         let mut now = self.pump.now();
         self.master.start(now)?;
-        let until = now + self.params.bringup_timeout;
+        let bringup_timeout = self.params.bringup_timeout.div_f64(self.startup_pace);
+        let until = now + bringup_timeout;
         while !self.master.all_operational() {
             if now >= until {
                 return Err(EngineError::StartupTimeout {
                     what: "NMT bring-up and SDO set-up",
-                    timeout: self.params.bringup_timeout,
+                    timeout: bringup_timeout,
                     pending: self.pending_nodes(),
                 });
             }
@@ -468,7 +485,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
         // Cyclic exchange from here on: enable the drives in lockstep with SYNC.
         self.master.enable_all();
-        let until = now + self.params.enable_timeout;
+        let enable_timeout = self.params.enable_timeout.div_f64(self.startup_pace);
+        let until = now + enable_timeout;
         loop {
             now = self.run_exchange(now)?;
             self.drain_startup_events()?;
@@ -488,7 +506,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     .collect();
                 return Err(EngineError::StartupTimeout {
                     what: "CiA 402 enable",
-                    timeout: self.params.enable_timeout,
+                    timeout: enable_timeout,
                     pending: pending.join(", "),
                 });
             }
@@ -497,7 +515,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         for s in &mut self.sensors {
             s.driver.start_tare(self.params.tare_samples)?;
         }
-        let until = now + self.params.cycle * (self.params.tare_samples * 4 + 100);
+        let period = self.params.cycle.div_f64(self.startup_pace);
+        let until = now + period * (self.params.tare_samples * 4 + 100);
         while self
             .sensors
             .iter()
@@ -525,15 +544,14 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
 
     /// One start-up exchange: SYNC, gather, F/T processing, targets held at the actual positions.
     fn run_exchange(&mut self, now: Instant) -> Result<Instant, EngineError> {
+        let period = self.params.cycle.div_f64(self.startup_pace);
+        let reserve = self.params.step_reserve.div_f64(self.startup_pace);
         self.master.sync(now)?;
-        let t = self.gather(
-            now,
-            now + self.params.cycle.saturating_sub(self.params.step_reserve),
-        );
+        let t = self.gather(now, now + period.saturating_sub(reserve));
         // Enabled drives hold where they are: the 402 master set target = actual on enable.
         self.read_measurements();
         self.master.transmit(t)?;
-        Ok(self.pump.wait_until(now + self.params.cycle))
+        Ok(self.pump.wait_until(now + period))
     }
 
     fn pending_nodes(&self) -> String {
