@@ -410,9 +410,6 @@ fn clampd_on_vcan_reaches_hold_with_all_sixteen_nodes_operational_and_exits_zero
 }
 
 #[test]
-#[ignore = "fails in the guest: after `clampd ctl clamp` (reply ok) the daemon stays in `hold` for \
-            240 s; the cause (ctl → engine command path or the controller refusing Clamp under \
-            --pace) is not found yet, see docs/hil.md"]
 fn clampd_ctl_clamp_on_vcan_reaches_clamped_and_the_pads_keep_the_box_after_sigterm() {
     let mut rig = Rig::start("clamp");
     let (ok, out, err) = ctl(&rig.clampd, &rig.socket, &["clamp"]);

@@ -376,8 +376,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         })
     }
 
-    /// Runs [`Engine::start_up`] at `pace` × the cycle rate (`clampd run --pace`, 0 < pace ≤ 1): its
-    /// exchange period and its bring-up, enable and tare bounds are divided by `pace`. Other values
+    /// The loop runs at `pace` × the cycle rate (`clampd run --pace`, 0 < pace ≤ 1): the start-up's
+    /// exchange period and its bring-up, enable and tare bounds are divided by `pace`, and the
+    /// cyclic part's measured cycle period is multiplied by it (the controller's dt). Other values
     /// are ignored (pace 1).
     pub fn set_start_up_pace(&mut self, pace: f64) {
         self.startup_pace = if pace.is_finite() && pace > 0.0 && pace <= 1.0 {
@@ -694,8 +695,11 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
         self.drain_events();
         self.faults.flush_protocol_errors(&mut self.outcome.events);
+        // Under `--pace` the loop runs `pace` × slower than configured while the robot (the
+        // lockstep emulator) still advances one configured period per SYNC: scale the measured
+        // period back, so the controller sees the configured dt (and its `max_dt` check holds).
         self.meas.dt = match self.last_cycle {
-            Some(prev) => now.saturating_duration_since(prev).as_secs_f64(),
+            Some(prev) => now.saturating_duration_since(prev).as_secs_f64() * self.startup_pace,
             None => self.params.cycle.as_secs_f64(),
         };
         self.last_cycle = Some(now);
