@@ -4,7 +4,7 @@
 //! held between the pads (the emulator's ground truth).
 //!
 //! Speed independence: the emulator is lockstep (one physics cycle per SYNC round); the daemon runs
-//! at `--pace 0.1` (the TCG guest is ~10× slower); every wait is an upper bound after which the test
+//! at `--pace 0.02` (see `PACE`); every wait is an upper bound after which the test
 //! fails, never a delay the test needs. Run with `scripts/hil.sh`, which also builds `clampd`
 //! (`target/<profile>/clampd`, found next to this test's `deps/` directory).
 
@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 /// Start-up (NMT, SDO set-up, CiA 402 enable, F/T tare) to state `hold`: bound for a TCG guest.
 const STARTUP_DEADLINE: Duration = Duration::from_secs(180);
-/// `clamp` to state `clamped` (approach, squeeze ramp): bound for a TCG guest at pace 0.1.
+/// `clamp` to state `clamped` (approach, squeeze ramp): bound for a TCG guest at pace 0.02.
 const CLAMP_DEADLINE: Duration = Duration::from_secs(240);
 /// SIGTERM to exit (hold, safe stop, telemetry flush; the config's shutdown_timeout_s is 5 s).
 const EXIT_DEADLINE: Duration = Duration::from_secs(60);
