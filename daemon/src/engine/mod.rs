@@ -1010,8 +1010,15 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         for k in 0..3 {
             put(d.x_a.translation.vector[k]);
         }
+        // Before the clamp there is no object setpoint (the controller reports the identity): record
+        // the estimate itself, so plots are not scaled by a meaningless zero.
+        let x_d = if d.x_a_d.translation.vector.norm() > 0.0 {
+            &d.x_a_d
+        } else {
+            &d.x_a
+        };
         for k in 0..3 {
-            put(d.x_a_d.translation.vector[k]);
+            put(x_d.translation.vector[k]);
         }
         for j in 0..NJ {
             put(d.tau_ext[j]);
