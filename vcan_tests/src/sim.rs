@@ -13,7 +13,7 @@ use std::time::Duration;
 use can_protocol::{Instant, MemoryBus, MemoryPort};
 use clampd::config::Config;
 use clampd::engine::{Engine, EngineError, Pump};
-use clampd::rt::{Command, EngineState, Severity};
+use clampd::rt::{Command, CycleOutcome, EngineState, Severity};
 use clampd::telemetry::{CsvWriter, Event as TelemetryEvent, Metadata, Schema, Source};
 use control::config::{ForceMode, Redundancy};
 use control::model::DualArmModel;
@@ -588,26 +588,43 @@ impl Simulation {
         self.current.as_micros().saturating_sub(self.t0.as_micros()) as f64 * 1e-6
     }
 
+    /// Scenario cycle `k`: applies the events due (from `next_event` on), the loads being placed and
+    /// the disturbance profiles, then runs one engine cycle in lockstep with the emulator. Returns
+    /// the scenario time of the cycle and its outcome.
+    fn scenario_cycle(
+        &mut self,
+        k: u64,
+        next_event: &mut usize,
+    ) -> Result<(f64, CycleOutcome), SimError> {
+        let now = self.t0 + self.cycle * (k as u32);
+        self.current = now;
+        let t = k as f64 * self.cycle.as_secs_f64();
+        while *next_event < self.scenario.events.len()
+            && self.scenario.events[*next_event].at <= t + 1e-9
+        {
+            let e = self.scenario.events[*next_event].clone();
+            self.apply_event(&e.kind)?;
+            *next_event += 1;
+        }
+        self.place_due_loads(t)?;
+        self.apply_disturbances(t)?;
+        self.engine.pump_mut().advance_to(now);
+        Ok((t, *self.engine.run_cycle(now, now + self.cycle)))
+    }
+
     /// Debugging aid: runs the scenario and prints controller internals between `from` and `to` (s).
     #[doc(hidden)]
     pub fn step_debug(&mut self, from: f64, to: f64, every: usize) {
         let cycles = (to / self.cycle.as_secs_f64()).round() as u64;
         let mut next_event = 0;
         for k in 0..cycles {
-            let now = self.t0 + self.cycle * (k as u32);
-            self.current = now;
-            let t = k as f64 * self.cycle.as_secs_f64();
-            while next_event < self.scenario.events.len()
-                && self.scenario.events[next_event].at <= t + 1e-9
-            {
-                let e = self.scenario.events[next_event].clone();
-                let _ = self.apply_event(&e.kind);
-                next_event += 1;
-            }
-            let _ = self.place_due_loads(t);
-            let _ = self.apply_disturbances(t);
-            self.engine.pump_mut().advance_to(now);
-            let oc = *self.engine.run_cycle(now, now + self.cycle);
+            let (t, oc) = match self.scenario_cycle(k, &mut next_event) {
+                Ok(r) => r,
+                Err(e) => {
+                    println!("stopped at cycle {k}: {e}");
+                    return;
+                }
+            };
             if t >= from && (k as usize).is_multiple_of(every.max(1)) {
                 let o = self.engine.output();
                 let d = &o.diag;
@@ -720,20 +737,7 @@ impl Simulation {
         let mut next_event = 0;
         let wall = std::time::Instant::now();
         for k in 0..cycles {
-            let now = self.t0 + self.cycle * (k as u32);
-            self.current = now;
-            let t = k as f64 * self.cycle.as_secs_f64();
-            while next_event < self.scenario.events.len()
-                && self.scenario.events[next_event].at <= t + 1e-9
-            {
-                let e = self.scenario.events[next_event].clone();
-                self.apply_event(&e.kind)?;
-                next_event += 1;
-            }
-            self.place_due_loads(t)?;
-            self.apply_disturbances(t)?;
-            self.engine.pump_mut().advance_to(now);
-            let outcome = *self.engine.run_cycle(now, now + self.cycle);
+            let (t, outcome) = self.scenario_cycle(k, &mut next_event)?;
             let out = self.engine.output();
             let truth = self.emulator().truth();
             let step_us = outcome.step_time.as_secs_f64() * 1e6;
