@@ -724,7 +724,6 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 }
             }
             _ => {
-                let before = self.controller.phase();
                 let out = self.controller.step(&self.meas);
                 let (ready, q_target, flags, fault_joint) =
                     (out.ready, out.q_target, out.flags, out.fault_joint);
@@ -750,7 +749,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     self.enter_fault(Event::ContactLost { arm: 0 });
                 }
                 if self.state != EngineState::Fault {
-                    self.set_state(phase_state(phase), before != phase);
+                    self.set_state(phase_state(phase));
                 }
             }
         }
@@ -776,7 +775,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         &self.outcome
     }
 
-    fn set_state(&mut self, to: EngineState, _changed: bool) {
+    fn set_state(&mut self, to: EngineState) {
         if self.state != to {
             self.outcome.events.push(Event::StateChanged {
                 from: self.state,
@@ -794,7 +793,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         if self.state != EngineState::Fault && self.state != EngineState::Stopped {
             // The controller holds its current target; the engine stops stepping it.
             let _ = self.controller.command(control::Command::Hold);
-            self.set_state(EngineState::Fault, true);
+            self.set_state(EngineState::Fault);
         }
     }
 
@@ -979,7 +978,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
         let now = self.pump.now();
         let _ = self.master.transmit(now);
-        self.set_state(EngineState::Stopped, true);
+        self.set_state(EngineState::Stopped);
     }
 
     /// Transport errors (TX queue full, bus-off, I/O) counted since start.
