@@ -73,11 +73,11 @@ fn a_lost_heartbeat_latches_a_fault_and_the_box_stays_clamped() {
     assert_held_in_fault(&r, "heartbeat_lost");
 }
 
-/// Detection and the latched state only. The box is *not* asserted to stay clamped here: with the
-/// right shoulder-roll drive (node 12) faulted and braked, the emulated box currently falls out —
-/// an open problem (README, "Known gaps").
+/// The right shoulder-roll drive (node 12) faults while clamped: its holding brake closes and keeps
+/// the joint's torque (the drivetrain stays wound up), the other 13 drives hold their last targets
+/// (squeeze offsets included), and the box stays clamped.
 #[test]
-fn a_drive_emcy_is_named_and_latches_a_fault() {
+fn a_drive_emcy_is_named_latches_a_fault_and_the_box_stays_clamped() {
     let r = run_with(|at| Fault::DriveFault {
         node: 12,
         code: 0x2310,
@@ -85,13 +85,16 @@ fn a_drive_emcy_is_named_and_latches_a_fault() {
         clears: f64::INFINITY,
     });
     assert!(
-        r.faults
-            .iter()
-            .any(|f| f == "emergency" || f == "drive_fault"),
-        "expected the EMCY or the drive fault in {:?}",
+        r.faults.iter().any(|f| f == "emergency"),
+        "expected the EMCY in {:?}",
         r.faults
     );
-    assert_eq!(r.final_state, "fault");
+    assert_held_in_fault(&r, "drive_fault");
+    assert!(
+        r.true_normal_force_final_n > 10.0,
+        "the squeeze survives the braked joint: {:.1} N",
+        r.true_normal_force_final_n
+    );
 }
 
 #[test]

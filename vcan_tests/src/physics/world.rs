@@ -60,7 +60,8 @@ impl Default for FtParams {
 pub enum JointMode {
     /// Position servo on the interpolated target (CiA 402 operation enabled).
     Servo,
-    /// Holding brake engaged at the position where it closed (drive disabled); no motor current.
+    /// Holding brake engaged where it closed, keeping the drivetrain's torque (drive disabled); no
+    /// motor current.
     Brake,
     /// No motor torque and no brake (for tests of the unactuated arm).
     Free,
@@ -463,8 +464,9 @@ impl World {
         self.mode.get(i).copied().unwrap_or(JointMode::Free)
     }
 
-    /// Sets what drives joint `i`. Engaging the brake locks the current position; enabling the servo
-    /// makes the target the current position (no jump).
+    /// Sets what drives joint `i`. Engaging the brake locks the motor shaft, keeping the torque the
+    /// servo applied (no unloading); enabling the servo makes the target the current position (no
+    /// jump).
     pub fn set_joint_mode(&mut self, i: usize, mode: JointMode) -> Result<()> {
         if i >= NJ {
             return Err(EmulatorError::JointIndex {
@@ -476,7 +478,18 @@ impl World {
             return Ok(());
         }
         match mode {
-            JointMode::Brake => self.brake_pos[i] = self.q[i],
+            // A holding brake locks the motor shaft where it is: the drivetrain stays wound up by
+            // the torque the servo applied, so the joint torque is continuous at the engagement
+            // (anchor = q + τ_motor / K). Anchoring at q itself would unload the joint, which then
+            // sags by τ/K before the brake carries the load again.
+            JointMode::Brake => {
+                let k = self.drives[i].stiffness;
+                self.brake_pos[i] = if k > 0.0 {
+                    self.q[i] + self.motor_torque_last[i] / k
+                } else {
+                    self.q[i]
+                };
+            }
             JointMode::Servo => {
                 self.target[i] = self.q[i];
                 self.target_prev[i] = self.q[i];
