@@ -10,6 +10,13 @@
 //! Each port has a bounded receive queue (preallocated: sending does not allocate); when it is
 //! full the frame is dropped for that port and it receives a [`BusEvent::RxOverflow`], as a
 //! SocketCAN socket drops frames when its receive buffer is full.
+//!
+//! **Fault injection.** Each port has a simulated controller error state ([`ControllerState`]),
+//! set through a [`FaultInjector`] (from [`MemoryPort::fault_injector`], usable from any thread).
+//! A state change is delivered to that port as the event a SocketCAN error frame would carry
+//! (`ErrorPassive`, `ErrorActive`, `BusOff`, `Restarted`). While a port is bus-off it takes no part
+//! in the bus: its sends fail with [`Error::BusOff`] and frames of the other ports are not
+//! delivered to it; error-passive changes nothing else (frames still flow).
 
 use super::{BusEvent, CanBus, Received};
 use crate::frame::Frame;
@@ -22,12 +29,64 @@ use std::time::Duration;
 /// Default receive-queue capacity of a port, in frames.
 pub const DEFAULT_PORT_CAPACITY: usize = 4096;
 
+/// Capacity of a port's queue of pending bus events (state changes not yet received).
+const EVENT_CAPACITY: usize = 8;
+
+/// The error state of a port's simulated CAN controller (ISO 11898-1 fault confinement).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ControllerState {
+    /// Normal operation.
+    #[default]
+    ErrorActive,
+    /// An error counter passed 127: the controller still sends and receives.
+    ErrorPassive,
+    /// The transmit error counter passed 255: the controller is off the bus until it restarts.
+    BusOff,
+}
+
 #[derive(Debug)]
 struct PortQueue {
     attached: bool,
     frames: VecDeque<Frame>,
     capacity: usize,
     overflowed: bool,
+    state: ControllerState,
+    events: VecDeque<BusEvent>,
+}
+
+impl PortQueue {
+    /// Moves the controller to `to`, queueing the events a SocketCAN error frame would carry.
+    fn set_state(&mut self, to: ControllerState) {
+        let from = self.state;
+        if from == to {
+            return;
+        }
+        let passive = BusEvent::ErrorPassive {
+            tx_errors: Some(128),
+            rx_errors: None,
+        };
+        let events: &[BusEvent] = match (from, to) {
+            (_, ControllerState::BusOff) => &[BusEvent::BusOff],
+            (ControllerState::BusOff, ControllerState::ErrorActive) => &[BusEvent::Restarted],
+            (ControllerState::BusOff, ControllerState::ErrorPassive) => {
+                &[BusEvent::Restarted, passive]
+            }
+            (_, ControllerState::ErrorPassive) => &[passive],
+            (_, ControllerState::ErrorActive) => &[BusEvent::ErrorActive],
+        };
+        for e in events {
+            // A full event queue keeps the oldest events; the state itself is always current.
+            if self.events.len() < EVENT_CAPACITY {
+                self.events.push_back(*e);
+            }
+        }
+        if to == ControllerState::BusOff {
+            // Off the bus: what was queued for it is lost with the controller's reset.
+            self.frames.clear();
+            self.overflowed = false;
+        }
+        self.state = to;
+    }
 }
 
 #[derive(Debug, Default)]
@@ -105,6 +164,8 @@ impl MemoryBus {
             frames: VecDeque::with_capacity(capacity),
             capacity,
             overflowed: false,
+            state: ControllerState::ErrorActive,
+            events: VecDeque::with_capacity(EVENT_CAPACITY),
         });
         MemoryPort {
             hub: Arc::clone(&self.hub),
@@ -131,6 +192,74 @@ impl MemoryPort {
         let st = self.hub.lock();
         st.ports.get(self.index).map_or(0, |p| p.frames.len())
     }
+
+    /// This port's index on its bus (the order of attachment, from 0).
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    /// The error state of this port's controller.
+    pub fn controller_state(&self) -> ControllerState {
+        let st = self.hub.lock();
+        st.ports
+            .get(self.index)
+            .map_or_else(ControllerState::default, |p| p.state)
+    }
+
+    /// A handle that injects controller faults on this port's bus (see the module docs).
+    pub fn fault_injector(&self) -> FaultInjector {
+        FaultInjector {
+            hub: Arc::clone(&self.hub),
+            origin: self.index,
+        }
+    }
+}
+
+/// Injects controller error states on the ports of one [`MemoryBus`] (cloneable, `Send`). Made by
+/// [`MemoryPort::fault_injector`]; the port it was made from is its *origin*.
+#[derive(Debug, Clone)]
+pub struct FaultInjector {
+    hub: Arc<Hub>,
+    origin: usize,
+}
+
+impl FaultInjector {
+    /// Sets the controller state of port `index` (its attachment order); an unknown index is
+    /// ignored (returns false).
+    pub fn set_port(&self, index: usize, state: ControllerState) -> bool {
+        let mut st = self.hub.lock();
+        let found = match st.ports.get_mut(index) {
+            Some(p) => {
+                p.set_state(state);
+                true
+            }
+            None => false,
+        };
+        drop(st);
+        self.hub.arrived.notify_all();
+        found
+    }
+
+    /// Sets the controller state of every attached port except the origin: e.g. the emulated
+    /// devices' port puts the master's controller bus-off. Returns the number of ports changed.
+    pub fn set_peers(&self, state: ControllerState) -> usize {
+        let mut st = self.hub.lock();
+        let mut n = 0;
+        for (i, p) in st.ports.iter_mut().enumerate() {
+            if i != self.origin && p.attached {
+                p.set_state(state);
+                n += 1;
+            }
+        }
+        drop(st);
+        self.hub.arrived.notify_all();
+        n
+    }
+
+    /// The bus name.
+    pub fn bus_name(&self) -> &str {
+        &self.hub.name
+    }
 }
 
 impl Drop for MemoryPort {
@@ -154,9 +283,18 @@ impl CanBus for MemoryPort {
             None => *frame,
         };
         let mut st = self.hub.lock();
+        if st
+            .ports
+            .get(self.index)
+            .is_some_and(|p| p.state == ControllerState::BusOff)
+        {
+            return Err(Error::BusOff {
+                bus: self.hub.name.clone(),
+            });
+        }
         st.sent += 1;
         for (i, p) in st.ports.iter_mut().enumerate() {
-            if i == self.index || !p.attached {
+            if i == self.index || !p.attached || p.state == ControllerState::BusOff {
                 continue;
             }
             if p.frames.len() >= p.capacity {
@@ -179,6 +317,9 @@ impl CanBus for MemoryPort {
                     bus: self.hub.name.clone(),
                 });
             };
+            if let Some(e) = p.events.pop_front() {
+                return Ok(Some(Received::Event(e)));
+            }
             if p.overflowed {
                 p.overflowed = false;
                 return Ok(Some(Received::Event(BusEvent::RxOverflow)));
@@ -279,6 +420,79 @@ mod tests {
         assert_eq!(got, Some(Received::Frame(f(0x123, 9))));
         h.join().unwrap();
         assert_eq!(rx.recv(Duration::from_millis(5)).unwrap(), None);
+    }
+
+    fn drain_all(p: &mut MemoryPort) -> Vec<Received> {
+        let mut v = Vec::new();
+        while let Some(r) = p.try_recv().unwrap() {
+            v.push(r);
+        }
+        v
+    }
+
+    #[test]
+    fn a_bus_off_port_gets_the_event_cannot_send_and_hears_nothing_until_restarted() {
+        let bus = MemoryBus::new("can4");
+        let mut master = bus.attach();
+        let mut device = bus.attach();
+        device.send(&f(0x181, 1)).unwrap();
+        let inj = device.fault_injector();
+        assert_eq!(inj.set_peers(ControllerState::BusOff), 1);
+        assert_eq!(master.controller_state(), ControllerState::BusOff);
+        // the frame queued before the bus-off is lost with the controller's reset
+        assert_eq!(
+            drain_all(&mut master),
+            vec![Received::Event(BusEvent::BusOff)]
+        );
+        assert_eq!(
+            master.send(&f(0x080, 0)),
+            Err(Error::BusOff { bus: "can4".into() })
+        );
+        assert!(drain(&mut device).is_empty(), "nothing reached the bus");
+        device.send(&f(0x181, 2)).unwrap();
+        assert!(
+            drain_all(&mut master).is_empty(),
+            "a bus-off port hears nothing"
+        );
+        assert!(inj.set_port(master.index(), ControllerState::ErrorActive));
+        device.send(&f(0x181, 3)).unwrap();
+        assert_eq!(
+            drain_all(&mut master),
+            vec![
+                Received::Event(BusEvent::Restarted),
+                Received::Frame(f(0x181, 3))
+            ]
+        );
+        master.send(&f(0x080, 0)).unwrap();
+        assert_eq!(drain(&mut device), vec![f(0x080, 0)]);
+    }
+
+    #[test]
+    fn an_error_passive_port_is_told_and_keeps_sending_and_receiving() {
+        let bus = MemoryBus::new("can0");
+        let mut master = bus.attach();
+        let mut device = bus.attach();
+        let inj = device.fault_injector();
+        inj.set_peers(ControllerState::ErrorPassive);
+        device.send(&f(0x181, 1)).unwrap();
+        master.send(&f(0x080, 0)).unwrap();
+        assert_eq!(
+            drain_all(&mut master),
+            vec![
+                Received::Event(BusEvent::ErrorPassive {
+                    tx_errors: Some(128),
+                    rx_errors: None
+                }),
+                Received::Frame(f(0x181, 1))
+            ]
+        );
+        assert_eq!(drain(&mut device), vec![f(0x080, 0)]);
+        inj.set_peers(ControllerState::ErrorActive);
+        assert_eq!(
+            drain_all(&mut master),
+            vec![Received::Event(BusEvent::ErrorActive)]
+        );
+        assert!(!inj.set_port(7, ControllerState::BusOff), "no port 7");
     }
 
     #[test]

@@ -7,7 +7,7 @@
 mod memory;
 pub mod socketcan;
 
-pub use memory::{MemoryBus, MemoryPort};
+pub use memory::{ControllerState, FaultInjector, MemoryBus, MemoryPort};
 pub use socketcan::{SocketCanBus, SocketCanConfig, decode_error_frame};
 
 use crate::Result;
