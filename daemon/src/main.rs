@@ -11,12 +11,15 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use can_protocol::{SocketCanBus, bus::SocketCanConfig};
+use can_protocol::{CanBus, Received, SocketCanBus, bus::SocketCanConfig};
 use clampd::config::{Config, DEFAULT_CONFIG_PATH};
 use clampd::ctl::{self, Request};
 use clampd::engine::{Engine, WallPump};
+use clampd::logging::FrameTap;
+use clampd::rt::BusIndex;
 use clampd::service::{
     self, EngineContext, SdNotifier, ServiceOptions, Started, StartupError, TelemetryRecording,
 };
@@ -37,7 +40,46 @@ usage:
 The default configuration file is /etc/clampd/clampd.toml.";
 
 /// The robot's engine: SocketCAN on every configured interface, sleeping while it waits.
-type RobotEngine = Engine<SocketCanBus, WallPump>;
+type RobotEngine = Engine<TappedBus, WallPump>;
+
+/// A SocketCAN bus whose data frames, sent and received, also go to the candump log's tap
+/// (`logging.candump`), when one is configured. The engine runs on one thread at a time (start-up,
+/// then the cyclic thread), so the mutex is never contended; recording does not allocate.
+struct TappedBus {
+    inner: SocketCanBus,
+    bus: BusIndex,
+    tap: Option<Arc<Mutex<FrameTap>>>,
+}
+
+impl TappedBus {
+    fn record(&self, frame: &can_protocol::Frame) {
+        if let Some(tap) = &self.tap
+            && let Ok(mut t) = tap.lock()
+        {
+            t.record_frame(self.bus, frame);
+        }
+    }
+}
+
+impl CanBus for TappedBus {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn send(&mut self, frame: &can_protocol::Frame) -> can_protocol::Result<()> {
+        self.inner.send(frame)?;
+        self.record(frame);
+        Ok(())
+    }
+
+    fn recv(&mut self, timeout: Duration) -> can_protocol::Result<Option<Received>> {
+        let rx = self.inner.recv(timeout)?;
+        if let Some(Received::Frame(f)) = &rx {
+            self.record(f);
+        }
+        Ok(rx)
+    }
+}
 
 /// `clampd run` builds the real engine here (robot: SocketCAN buses, NMT bring-up and SDO set-up,
 /// CiA 402 enable with target = actual, F/T tare with the arms at rest; see `clampd::engine`). It runs
@@ -46,11 +88,16 @@ fn start_engine(ctx: EngineContext<'_>) -> Result<Started<RobotEngine>, StartupE
     let cfg = ctx.config;
     let model = DualArmModel::dual_arm_from_urdf_file(&cfg.urdf)
         .map_err(|e| format!("robot model {}: {e}", cfg.urdf.display()))?;
+    let tap = ctx.frame_tap.map(|t| Arc::new(Mutex::new(t)));
     let mut buses = Vec::with_capacity(cfg.bus.len());
-    for b in &cfg.bus {
+    for (i, b) in cfg.bus.iter().enumerate() {
         let bus = SocketCanBus::open(&SocketCanConfig::new(&b.interface))
             .map_err(|e| format!("bus {} (interface {}): {e}", b.name, b.interface))?;
-        buses.push(bus);
+        buses.push(TappedBus {
+            inner: bus,
+            bus: BusIndex(u8::try_from(i).unwrap_or(u8::MAX)),
+            tap: tap.clone(),
+        });
     }
     let epoch = std::time::Instant::now();
     let mut engine = Engine::new(

@@ -622,6 +622,12 @@ pub struct StatusSnapshot {
     pub object_pose_desired: ObjectPose,
     /// Telemetry is being recorded.
     pub recording: bool,
+    /// Received frames the engine could not use since start: malformed (wrong length for their
+    /// id: PDO, heartbeat, EMCY, SDO, SYNC, NMT), unexpected SDO responses, and frames with an id
+    /// that nothing on their bus uses.
+    pub frames_rejected: u64,
+    /// Bus condition events (decoded error frames, TX queue full) received since start.
+    pub bus_events: u64,
 }
 
 /// An event with the cycle it happened in.

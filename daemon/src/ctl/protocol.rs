@@ -185,6 +185,12 @@ pub struct StatusView {
     pub object_pose_desired: PoseView,
     /// Telemetry recording on.
     pub recording: bool,
+    /// Received frames the engine could not use since start (malformed, unexpected, unknown id).
+    #[serde(default)]
+    pub frames_rejected: u64,
+    /// Bus condition events (error frames, TX queue full) since start.
+    #[serde(default)]
+    pub bus_events: u64,
     /// Per node.
     pub nodes: Vec<NodeView>,
     /// Loop statistics.
@@ -235,6 +241,8 @@ impl StatusView {
             object_pose: s.object_pose.into(),
             object_pose_desired: s.object_pose_desired.into(),
             recording: s.recording,
+            frames_rejected: s.frames_rejected,
+            bus_events: s.bus_events,
             nodes: node_views,
             loop_stats: LoopView {
                 period_ms: r.stats.period.as_secs_f64() * 1e3,

@@ -57,8 +57,12 @@ pub(super) struct FaultTracker {
     solver_streak: [u32; 3],
     solver_reported: [bool; 3],
     ft_flagged: [bool; MAX_NODES],
-    tx_full_pending: bool,
-    bus_off_pending: bool,
+    /// Bit per bus: a TX queue full since the last flush.
+    tx_full_pending: u32,
+    /// Bit per bus: a bus-off (or interface down) since the last flush.
+    bus_off_pending: u32,
+    /// Bit per bus: bus-off reported and not yet recovered (reported once per outage).
+    bus_off_reported: u32,
     protocol_errors: u64,
 }
 
@@ -72,8 +76,9 @@ impl FaultTracker {
             solver_streak: [0; 3],
             solver_reported: [false; 3],
             ft_flagged: [false; MAX_NODES],
-            tx_full_pending: false,
-            bus_off_pending: false,
+            tx_full_pending: 0,
+            bus_off_pending: 0,
+            bus_off_reported: 0,
             protocol_errors: 0,
         }
     }
@@ -146,31 +151,48 @@ impl FaultTracker {
         }
     }
 
-    /// A transport error from the master (TX queue full, bus-off, I/O).
-    pub(super) fn protocol_error(&mut self, e: &can_protocol::Error) {
+    /// A transport error on bus `bus` (TX queue full, bus-off or interface down, I/O).
+    pub(super) fn protocol_error(&mut self, bus: usize, e: &can_protocol::Error) {
         self.protocol_errors = self.protocol_errors.saturating_add(1);
+        let bit = bus_bit(bus);
         match e {
-            can_protocol::Error::TxQueueFull { .. } => self.tx_full_pending = true,
-            can_protocol::Error::BusOff { .. } => self.bus_off_pending = true,
+            can_protocol::Error::TxQueueFull { .. } => self.tx_full_pending |= bit,
+            can_protocol::Error::BusOff { .. } => self.bus_off_pending |= bit,
             _ => {}
         }
     }
 
-    /// Transport errors since the last flush as events (bus 0 stands for "a bus": the master's
-    /// own events carry the exact bus).
+    /// A SYNC went out on bus `bus`: if that bus was reported off, it is back
+    /// ([`Event::BusRecovered`], once per outage).
+    pub(super) fn bus_ok(&mut self, bus: usize, events: &mut EventBuf) {
+        let bit = bus_bit(bus);
+        if self.bus_off_reported & bit != 0 && self.bus_off_pending & bit == 0 {
+            self.bus_off_reported &= !bit;
+            events.push(Event::BusRecovered {
+                bus: crate::rt::BusIndex(bus as u8),
+            });
+        }
+    }
+
+    /// Transport errors since the last flush as events naming their bus; a bus-off is reported
+    /// once per outage (until [`FaultTracker::bus_ok`]).
     pub(super) fn flush_protocol_errors(&mut self, events: &mut EventBuf) {
-        if self.tx_full_pending {
-            events.push(Event::TxQueueFull {
-                bus: crate::rt::BusIndex(0),
-            });
-            self.tx_full_pending = false;
+        for bus in 0..32usize {
+            let bit = bus_bit(bus);
+            if self.tx_full_pending & bit != 0 {
+                events.push(Event::TxQueueFull {
+                    bus: crate::rt::BusIndex(bus as u8),
+                });
+            }
+            if self.bus_off_pending & bit != 0 && self.bus_off_reported & bit == 0 {
+                self.bus_off_reported |= bit;
+                events.push(Event::BusOff {
+                    bus: crate::rt::BusIndex(bus as u8),
+                });
+            }
         }
-        if self.bus_off_pending {
-            events.push(Event::BusOff {
-                bus: crate::rt::BusIndex(0),
-            });
-            self.bus_off_pending = false;
-        }
+        self.tx_full_pending = 0;
+        self.bus_off_pending = 0;
     }
 
     /// Solver failures: the controller already held its last safe command; a failure that lasts
@@ -267,6 +289,9 @@ impl FaultTracker {
                 return Some("ft_saturated");
             }
         }
+        if self.bus_off_reported != 0 {
+            return Some("bus_off");
+        }
         None
     }
 
@@ -298,4 +323,9 @@ impl FaultTracker {
     pub(super) fn protocol_error_count(&self) -> u64 {
         self.protocol_errors
     }
+}
+
+/// The bit of bus `bus` in the per-bus masks (buses beyond 31 share the last bit).
+fn bus_bit(bus: usize) -> u32 {
+    1u32 << bus.min(31)
 }

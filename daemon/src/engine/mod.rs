@@ -184,6 +184,11 @@ pub struct Engine<B: CanBus, P: Pump> {
     epoch: std::time::Instant,
     telemetry: Option<(crate::telemetry::TelemetryProducer, Vec<f64>)>,
     startup_pace: f64,
+    /// Received frames with an id nothing on their bus uses (the master's own counters hold the
+    /// malformed ones).
+    unknown_frames: u64,
+    /// Bus condition events received (error frames, TX queue full).
+    bus_events: u64,
 }
 
 impl<B: CanBus, P: Pump> std::fmt::Debug for Engine<B, P> {
@@ -373,6 +378,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             epoch: std::time::Instant::now(),
             telemetry: None,
             startup_pace: 1.0,
+            unknown_frames: 0,
+            bus_events: 0,
         })
     }
 
@@ -605,16 +612,22 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     fn gather(&mut self, start: Instant, until: Instant) -> Instant {
         let mut now = start;
         loop {
-            let sensors = &mut self.sensors;
-            let res = self.master.receive(now, &mut |bus, f: &Frame| {
-                for s in sensors.iter_mut() {
-                    if s.bus == bus && s.driver.accept_frame(f) {
-                        return;
+            // Bus by bus, so an error on one bus (an interface that went down) does not keep the
+            // frames of the others unread.
+            for (bus, b) in self.master.buses_mut().iter_mut().enumerate() {
+                let sensors = &mut self.sensors;
+                let unknown = &mut self.unknown_frames;
+                let res = b.receive(now, &mut |f: &Frame| {
+                    for s in sensors.iter_mut() {
+                        if s.bus == bus && s.driver.accept_frame(f) {
+                            return;
+                        }
                     }
+                    *unknown = unknown.saturating_add(1);
+                });
+                if let Err(e) = res {
+                    self.faults.protocol_error(bus, &e);
                 }
-            });
-            if let Err(e) = res {
-                self.faults.protocol_error(&e);
             }
             if self.all_fresh() || now >= until {
                 return now;
@@ -661,8 +674,13 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     pub fn run_cycle(&mut self, now: Instant, deadline: Instant) -> &CycleOutcome {
         self.outcome = CycleOutcome::default();
         self.cycle += 1;
-        if let Err(e) = self.master.sync(now) {
-            self.faults.protocol_error(&e);
+        // SYNC bus by bus: a bus that fails (bus-off, interface down) is reported by name and the
+        // others keep their cycle.
+        for (bus, b) in self.master.buses_mut().iter_mut().enumerate() {
+            match b.sync(now) {
+                Ok(_) => self.faults.bus_ok(bus, &mut self.outcome.events),
+                Err(e) => self.faults.protocol_error(bus, &e),
+            }
         }
         let gather_until = if deadline > now + self.params.step_reserve {
             Instant::from_micros(deadline.as_micros() - self.params.step_reserve.as_micros() as u64)
@@ -758,10 +776,12 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 let _ = self.master.set_target_rad(j, self.q_hold[j]);
             }
         }
-        if let Err(e) = self.master.transmit(t) {
-            self.faults.protocol_error(&e);
-            self.faults.flush_protocol_errors(&mut self.outcome.events);
+        for (bus, b) in self.master.buses_mut().iter_mut().enumerate() {
+            if let Err(e) = b.transmit(t) {
+                self.faults.protocol_error(bus, &e);
+            }
         }
+        // Reported (and latched) with the next cycle's checks.
         self.outcome.step_time = step_start.elapsed();
         self.outcome.targets_sent_at = Some(std::time::Instant::now());
         if let Some((mut producer, mut row)) = self.telemetry.take() {
@@ -816,6 +836,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                             .map(|s| s.slot)
                     })
             };
+            if matches!(ev, MasterEvent::Bus { .. }) {
+                self.bus_events = self.bus_events.saturating_add(1);
+            }
             let e = match ev {
                 MasterEvent::Node(NodeEvent::HeartbeatLost { node, .. }) => {
                     node_slot(node, self).map(|n| Event::HeartbeatLost { node: n })
@@ -968,6 +991,13 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         out.internal_force_target_n = d.squeeze_target;
         out.object_pose = pose_of(&d.x_a);
         out.object_pose_desired = pose_of(&d.x_a_d);
+        out.frames_rejected = self
+            .master
+            .buses()
+            .iter()
+            .map(|b| b.counters().total())
+            .fold(self.unknown_frames, u64::saturating_add);
+        out.bus_events = self.bus_events;
     }
 
     /// Hold the current targets and quick-stop the drives with hold (shutdown).
