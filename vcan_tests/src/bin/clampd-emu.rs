@@ -4,19 +4,39 @@
 //!
 //! ```text
 //! clampd-emu [--config FILE] [--vcan] [--urdf FILE] [--scenario FILE] [--truth FILE]
+//!            [--fault SPEC]... [--start-on-signal]
 //! ```
 //!
 //! `--config`: the daemon configuration (default `config/clampd.toml` of the repository): buses,
 //! nodes and CAN-level joint units. `--vcan`: map every bus interface `canN` to `vcanN`.
-//! `--scenario`: the box and the model mismatch of a scenario file (timeline events are not applied
-//! here: a scenario with events is refused). `--truth`: JSON ground truth written on exit (box pose,
-//! slip, contact forces, cycles). Runs until SIGTERM or SIGINT, then writes the truth and exits 0.
+//! `--scenario`: a scenario file (`vcan_tests::scenario`): the box, the model mismatch and the
+//! timeline. `--truth`: JSON ground truth, rewritten every 2 s and on exit (box pose, slip, contact
+//! forces, cycles, box displacement in disturbance windows, the events and faults applied).
+//! `--fault SPEC` (repeatable): a fault of the emulator's list, `kind=heartbeat_stop,node=4,at=1,until=3`
+//! (see [`FaultSpec`]); the scenario file may hold the same as `[[fault]]` tables.
+//! Runs until SIGTERM or SIGINT, then writes the truth and exits 0 (1 on a runtime error, 2 on bad
+//! arguments, configuration, scenario or fault).
 //!
-//! Lockstep: the physics advances one cycle per complete SYNC round (a SYNC on every active bus),
-//! so the speed of the machine does not matter; the device timers (heartbeats) run on a monotonic
-//! clock. Prints `clampd-emu: ready` on stdout once every bus is open.
+//! **Timeline.** Scenario times and fault times are seconds of simulated time from the *timeline
+//! start*: the first physics cycle, or with `--start-on-signal` the first physics cycle after
+//! SIGUSR1 (so a test can let the daemon start up first). Physical events (`add_load`,
+//! `box_wrench`, `link_force`, `remove_support`) are applied to the physics at their time, with the
+//! same profiles as `clampd-sim` (`vcan_tests::sim`: loads placed in three pieces over 1 s, pushes
+//! ramped over 0.25 s). Controller commands (`clamp`, `release`, `hold`, `tare_object`,
+//! `set_squeeze`, `move_object`) are not the robot's: at their time `clampd-emu` prints
+//! `clampd-emu: command at=<s> t=<s> <kind> [args]` on stdout, and whoever drives the daemon (the
+//! HIL test) sends them with `clampd ctl`; they reach the daemon a few cycles later.
+//!
+//! **Lockstep**: the physics advances one cycle per complete SYNC round (a SYNC on every active
+//! bus), so the speed of the machine does not matter; the device timers (heartbeats) run on a
+//! monotonic clock. An interface that goes down (`ip link set vcanN down`) is noticed by its send
+//! or receive error (ENETDOWN); until a frame arrives on it again its devices get a SYNC of their
+//! own whenever the other buses deliver one (they run on, unheard, as drives on a cut bus do), so
+//! the other buses keep their lockstep. Prints `clampd-emu: ready on …` on stdout once every bus is
+//! open.
 
 use std::cell::Cell;
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -26,18 +46,36 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use can_protocol::node::SYNC_ID;
-use can_protocol::{CanBus, Instant, Received, SocketCanBus, bus::SocketCanConfig};
+use can_protocol::{CanBus, Frame, Instant, Received, SocketCanBus, bus::SocketCanConfig};
 use clampd::config::Config;
+use nalgebra::{Vector3, Vector6};
 use serde::Serialize;
-use vcan_tests::emulator::Emulator;
-use vcan_tests::scenario::Scenario;
+use vcan_tests::emulator::{Emulator, Fault};
+use vcan_tests::physics::{BoxWrench, LinkForce, Load};
+use vcan_tests::scenario::{Event, EventKind, Scenario};
 use vcan_tests::sim;
 
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 /// Sleep when a poll found nothing to do.
 const IDLE: Duration = Duration::from_micros(100);
-/// Interval of the progress line on stderr.
+/// Interval of the progress line on stderr and of the truth file's rewrite.
 const STATUS_EVERY: Duration = Duration::from_secs(2);
+/// Linux `ENETDOWN`: the interface is down.
+const ENETDOWN: i32 = 100;
+/// A load is placed in this many pieces (as `clampd-sim` does).
+const LOAD_STEPS: usize = 3;
+/// ... over this time (s).
+const LOAD_PLACING_S: f64 = 1.0;
+/// Rise and fall time of a push or pull (s), as in `clampd-sim`.
+const PUSH_RAMP_S: f64 = 0.25;
+
+/// Shared between the buses of one emulator: real SYNCs delivered so far (any bus).
+#[derive(Debug, Default)]
+struct SyncShare {
+    real_syncs: Cell<u64>,
+    synthetic_syncs: Cell<u64>,
+    outages: Cell<u64>,
+}
 
 /// A bus that delivers frames up to and including one SYNC per poll of the emulator, then reports
 /// "nothing pending" until the next poll (`generation` moves on). Without it a machine slower than
@@ -45,10 +83,31 @@ const STATUS_EVERY: Duration = Duration::from_secs(2);
 /// the emulator in `poll` forever: every finished physics round finds the next SYNC queued, and the
 /// device timers (heartbeats) and the loop's stop flag are never served. With it each poll runs at
 /// most one round; backlog stays queued in the socket (in order), so the lockstep is unchanged.
+///
+/// While its interface is down (a send or receive failed with ENETDOWN, and no frame arrived
+/// since) it delivers a SYNC of its own once another bus delivered a real one, so one cut bus does
+/// not stop the physics of all.
 struct OneSyncPerPoll {
     inner: SocketCanBus,
     generation: Rc<Cell<u64>>,
     closed_at: Option<u64>,
+    share: Rc<SyncShare>,
+    /// `share.real_syncs` when this bus last delivered a SYNC.
+    synced_at: u64,
+    down: bool,
+}
+
+impl OneSyncPerPoll {
+    fn went_down(&mut self, why: &str) {
+        if !self.down {
+            self.down = true;
+            self.share.outages.set(self.share.outages.get() + 1);
+            eprintln!(
+                "clampd-emu: {} is down ({why}): its devices run on with SYNCs of their own",
+                self.inner.name()
+            );
+        }
+    }
 }
 
 impl CanBus for OneSyncPerPoll {
@@ -56,19 +115,55 @@ impl CanBus for OneSyncPerPoll {
         self.inner.name()
     }
 
-    fn send(&mut self, frame: &can_protocol::Frame) -> can_protocol::Result<()> {
-        self.inner.send(frame)
+    fn send(&mut self, frame: &Frame) -> can_protocol::Result<()> {
+        let r = self.inner.send(frame);
+        if let Err(can_protocol::Error::BusOff { .. }) = &r {
+            self.went_down("send: ENETDOWN");
+        }
+        r
     }
 
     fn recv(&mut self, timeout: Duration) -> can_protocol::Result<Option<Received>> {
         if self.closed_at == Some(self.generation.get()) {
             return Ok(None);
         }
-        let rx = self.inner.recv(timeout)?;
-        if let Some(Received::Frame(f)) = &rx
-            && f.id() == SYNC_ID
-        {
-            self.closed_at = Some(self.generation.get());
+        let rx = match self.inner.recv(timeout) {
+            Ok(rx) => rx,
+            Err(e) => {
+                if matches!(
+                    e,
+                    can_protocol::Error::Io {
+                        errno: Some(ENETDOWN),
+                        ..
+                    }
+                ) {
+                    self.went_down("receive: ENETDOWN");
+                }
+                return Err(e);
+            }
+        };
+        match &rx {
+            Some(Received::Frame(f)) => {
+                if self.down {
+                    self.down = false;
+                    eprintln!("clampd-emu: {} is back", self.inner.name());
+                }
+                if f.id() == SYNC_ID {
+                    self.closed_at = Some(self.generation.get());
+                    let n = self.share.real_syncs.get() + 1;
+                    self.share.real_syncs.set(n);
+                    self.synced_at = n;
+                }
+            }
+            None if self.down && self.share.real_syncs.get() > self.synced_at => {
+                self.closed_at = Some(self.generation.get());
+                self.synced_at = self.share.real_syncs.get();
+                self.share
+                    .synthetic_syncs
+                    .set(self.share.synthetic_syncs.get() + 1);
+                return Ok(Some(Received::Frame(Frame::empty(SYNC_ID))));
+            }
+            _ => {}
         }
         Ok(rx)
     }
@@ -76,7 +171,13 @@ impl CanBus for OneSyncPerPoll {
 
 fn usage() -> &'static str {
     "usage: clampd-emu [--config FILE] [--vcan] [--urdf FILE] [--scenario FILE] [--truth FILE]\n\
-     Runs the emulated robot on the configuration's CAN interfaces until SIGTERM/SIGINT."
+     \x20                 [--fault SPEC]... [--start-on-signal]\n\
+     Runs the emulated robot on the configuration's CAN interfaces until SIGTERM/SIGINT.\n\
+     SPEC: kind=heartbeat_stop,node=N,at=S[,until=S] | kind=drive_fault,node=N,code=0x2310,at=S[,until=S]\n\
+     \x20     | kind=ft_stale,sensor=0|1,at=S,until=S | kind=ft_saturate,sensor=0|1,force=N,at=S,until=S\n\
+     \x20     | kind=drop_frames|corrupt_frames,bus=NAME|INDEX,probability=P,at=S,until=S\n\
+     Times are simulated seconds from the timeline start (first physics cycle, or the first after\n\
+     SIGUSR1 with --start-on-signal)."
 }
 
 struct Args {
@@ -85,6 +186,8 @@ struct Args {
     urdf: Option<PathBuf>,
     scenario: Option<PathBuf>,
     truth: Option<PathBuf>,
+    faults: Vec<String>,
+    start_on_signal: bool,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -94,20 +197,23 @@ fn parse_args() -> Result<Args, String> {
         urdf: None,
         scenario: None,
         truth: None,
+        faults: Vec::new(),
+        start_on_signal: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
         let mut value = |name: &str| {
             it.next()
-                .map(PathBuf::from)
                 .ok_or_else(|| format!("{name} needs a value\n{}", usage()))
         };
         match arg.as_str() {
-            "--config" => a.config = value("--config")?,
-            "--urdf" => a.urdf = Some(value("--urdf")?),
-            "--scenario" => a.scenario = Some(value("--scenario")?),
-            "--truth" => a.truth = Some(value("--truth")?),
+            "--config" => a.config = value("--config")?.into(),
+            "--urdf" => a.urdf = Some(value("--urdf")?.into()),
+            "--scenario" => a.scenario = Some(value("--scenario")?.into()),
+            "--truth" => a.truth = Some(value("--truth")?.into()),
+            "--fault" => a.faults.push(value("--fault")?),
             "--vcan" => a.vcan = true,
+            "--start-on-signal" => a.start_on_signal = true,
             "-h" | "--help" => return Err(usage().to_string()),
             s => return Err(format!("unknown argument `{s}`\n{}", usage())),
         }
@@ -123,6 +229,540 @@ fn vcan_name(interface: &str) -> String {
     }
 }
 
+/// One fault of the emulator's list, its times relative to the timeline start.
+///
+/// Written `key=value,...` on the command line, or as a `[[fault]]` table in the scenario file,
+/// with the keys: `kind` (`heartbeat_stop`, `drive_fault`, `ft_stale`, `ft_saturate`,
+/// `drop_frames`, `corrupt_frames`), `at` (s), `until` (s; the end of the window, for
+/// `drive_fault` when its cause clears; optional for `heartbeat_stop` and `drive_fault`: for
+/// ever), `node` (heartbeat_stop, drive_fault), `code` (drive_fault: EMCY error code, default
+/// 0x2310 over-current), `sensor` (0 left, 1 right), `force` (ft_saturate, N on Fz), `bus` (a
+/// `[[bus]]` name, its interface, or its index) and `probability` (drop/corrupt, 0..=1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct FaultSpec {
+    kind: SpecKind,
+    /// Start (s from the timeline start).
+    at: f64,
+    /// End (s from the timeline start; infinite: for ever).
+    until: f64,
+}
+
+/// The kinds of [`FaultSpec`], with their parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum SpecKind {
+    HeartbeatStop { node: u8 },
+    DriveFault { node: u8, code: u16 },
+    FtStale { sensor: usize },
+    FtSaturate { sensor: usize, force: f64 },
+    DropFrames { bus: usize, probability: f64 },
+    CorruptFrames { bus: usize, probability: f64 },
+}
+
+impl FaultSpec {
+    /// Parses the key/value pairs of one fault; `origin` names it in errors (`--fault 2`,
+    /// `fault[0]`). Node ids and buses are checked against `cfg`.
+    fn parse(kv: &BTreeMap<String, String>, origin: &str, cfg: &Config) -> Result<Self, String> {
+        let bad = |key: &str, value: &str, why: &str| format!("{origin}: {key} = {value}: {why}");
+        let get = |key: &str| kv.get(key).map(String::as_str);
+        let need = |key: &str| get(key).ok_or_else(|| bad(key, "missing", "required"));
+        let num = |key: &str| -> Result<f64, String> {
+            let v = need(key)?;
+            match v.parse::<f64>() {
+                Ok(x) if x.is_finite() => Ok(x),
+                _ => Err(bad(key, v, "must be a finite number")),
+            }
+        };
+        let at = num("at")?;
+        if at < 0.0 {
+            return Err(bad("at", &at.to_string(), "must be >= 0"));
+        }
+        let until = |required: bool| -> Result<f64, String> {
+            match get("until") {
+                None if !required => Ok(f64::INFINITY),
+                _ => {
+                    let u = num("until")?;
+                    if u > at {
+                        Ok(u)
+                    } else {
+                        Err(bad("until", &u.to_string(), "must be after `at`"))
+                    }
+                }
+            }
+        };
+        let node = || -> Result<u8, String> {
+            let v = need("node")?;
+            let n: u8 = v
+                .parse()
+                .map_err(|_| bad("node", v, "must be a node id 1..=127"))?;
+            let known =
+                cfg.joint.iter().any(|j| j.node == n) || cfg.sensor.iter().any(|s| s.node == n);
+            if known {
+                Ok(n)
+            } else {
+                Err(bad(
+                    "node",
+                    v,
+                    "no [[joint]] or [[sensor]] has this node id",
+                ))
+            }
+        };
+        let sensor = || -> Result<usize, String> {
+            let v = need("sensor")?;
+            match v {
+                "0" | "left" => Ok(0),
+                "1" | "right" => Ok(1),
+                _ => Err(bad("sensor", v, "must be 0 (left) or 1 (right)")),
+            }
+        };
+        let bus = || -> Result<usize, String> {
+            let v = need("bus")?;
+            if let Some(i) = cfg
+                .bus
+                .iter()
+                .position(|b| b.name == v || b.interface == v || vcan_name(&b.interface) == v)
+            {
+                return Ok(i);
+            }
+            match v.parse::<usize>() {
+                Ok(i) if i < cfg.bus.len() => Ok(i),
+                _ => Err(bad("bus", v, "not a [[bus]] name, interface or index")),
+            }
+        };
+        let probability = || -> Result<f64, String> {
+            let p = num("probability")?;
+            if (0.0..=1.0).contains(&p) {
+                Ok(p)
+            } else {
+                Err(bad("probability", &p.to_string(), "must lie in [0, 1]"))
+            }
+        };
+        let kind = need("kind")?;
+        let allowed: &[&str] = match kind {
+            "heartbeat_stop" => &["kind", "at", "until", "node"],
+            "drive_fault" => &["kind", "at", "until", "node", "code"],
+            "ft_stale" => &["kind", "at", "until", "sensor"],
+            "ft_saturate" => &["kind", "at", "until", "sensor", "force"],
+            "drop_frames" | "corrupt_frames" => &["kind", "at", "until", "bus", "probability"],
+            other => {
+                return Err(bad(
+                    "kind",
+                    other,
+                    "unknown (heartbeat_stop, drive_fault, ft_stale, ft_saturate, drop_frames, corrupt_frames)",
+                ));
+            }
+        };
+        if let Some(k) = kv.keys().find(|k| !allowed.contains(&k.as_str())) {
+            return Err(bad(k, &kv[k], "not a key of this kind of fault"));
+        }
+        let (kind, until) = match kind {
+            "heartbeat_stop" => (SpecKind::HeartbeatStop { node: node()? }, until(false)?),
+            "drive_fault" => {
+                let n = node()?;
+                if !cfg.joint.iter().any(|j| j.node == n) {
+                    return Err(bad("node", &n.to_string(), "not the node of a drive"));
+                }
+                let code = match get("code") {
+                    None => 0x2310,
+                    Some(v) => {
+                        let parsed = match v.strip_prefix("0x").or_else(|| v.strip_prefix("0X")) {
+                            Some(h) => u16::from_str_radix(h, 16).ok(),
+                            None => v.parse().ok(),
+                        };
+                        parsed.ok_or_else(|| bad("code", v, "must be a 16-bit EMCY code"))?
+                    }
+                };
+                (SpecKind::DriveFault { node: n, code }, until(false)?)
+            }
+            "ft_stale" => (SpecKind::FtStale { sensor: sensor()? }, until(true)?),
+            "ft_saturate" => (
+                SpecKind::FtSaturate {
+                    sensor: sensor()?,
+                    force: num("force")?,
+                },
+                until(true)?,
+            ),
+            "drop_frames" => (
+                SpecKind::DropFrames {
+                    bus: bus()?,
+                    probability: probability()?,
+                },
+                until(true)?,
+            ),
+            _ => (
+                SpecKind::CorruptFrames {
+                    bus: bus()?,
+                    probability: probability()?,
+                },
+                until(true)?,
+            ),
+        };
+        Ok(FaultSpec { kind, at, until })
+    }
+
+    /// `key=value,key=value` (the command line form).
+    fn parse_cli(spec: &str, origin: &str, cfg: &Config) -> Result<Self, String> {
+        let mut kv = BTreeMap::new();
+        for part in spec.split(',').filter(|p| !p.trim().is_empty()) {
+            let (k, v) = part
+                .split_once('=')
+                .ok_or_else(|| format!("{origin}: `{part}` is not key=value"))?;
+            if kv
+                .insert(k.trim().to_string(), v.trim().to_string())
+                .is_some()
+            {
+                return Err(format!("{origin}: key `{}` given twice", k.trim()));
+            }
+        }
+        Self::parse(&kv, origin, cfg)
+    }
+
+    /// The emulator's fault, its times moved by `t0` (the world time of the timeline start).
+    fn to_fault(self, t0: f64) -> Fault {
+        let (at, until) = (self.at + t0, self.until + t0);
+        match self.kind {
+            SpecKind::HeartbeatStop { node } => Fault::HeartbeatStop { node, at, until },
+            SpecKind::DriveFault { node, code } => Fault::DriveFault {
+                node,
+                code,
+                at,
+                clears: until,
+            },
+            SpecKind::FtStale { sensor } => Fault::FtStale { sensor, at, until },
+            SpecKind::FtSaturate { sensor, force } => Fault::FtSaturate {
+                sensor,
+                force,
+                at,
+                until,
+            },
+            SpecKind::DropFrames { bus, probability } => Fault::DropFrames {
+                bus,
+                probability,
+                at,
+                until,
+            },
+            SpecKind::CorruptFrames { bus, probability } => Fault::CorruptFrames {
+                bus,
+                probability,
+                at,
+                until,
+            },
+        }
+    }
+
+    /// E.g. `heartbeat_stop node 4 from 1 s to 3 s`.
+    fn label(&self) -> String {
+        let win = if self.until.is_finite() {
+            format!("from {} s to {} s", self.at, self.until)
+        } else {
+            format!("from {} s", self.at)
+        };
+        let what = match self.kind {
+            SpecKind::HeartbeatStop { node } => format!("heartbeat_stop node {node}"),
+            SpecKind::DriveFault { node, code } => {
+                format!("drive_fault node {node} code {code:#06x}")
+            }
+            SpecKind::FtStale { sensor } => format!("ft_stale sensor {sensor}"),
+            SpecKind::FtSaturate { sensor, force } => {
+                format!("ft_saturate sensor {sensor} +{force} N")
+            }
+            SpecKind::DropFrames { bus, probability } => {
+                format!("drop_frames bus {bus} p={probability}")
+            }
+            SpecKind::CorruptFrames { bus, probability } => {
+                format!("corrupt_frames bus {bus} p={probability}")
+            }
+        };
+        format!("{what} {win}")
+    }
+}
+
+/// Reads a scenario file: its `[[fault]]` tables (this program's) and the rest (the scenario
+/// parser's, `vcan_tests::scenario`).
+fn read_scenario(path: &Path, cfg: &Config) -> Result<(Scenario, Vec<FaultSpec>), String> {
+    let origin = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| format!("scenario {origin}: {e}"))?;
+    let mut table: toml::Table =
+        toml::from_str(&text).map_err(|e| format!("scenario {origin}: {e}"))?;
+    let mut faults = Vec::new();
+    if let Some(list) = table.remove("fault") {
+        let list = list.as_array().ok_or_else(|| {
+            format!("scenario {origin}: `fault` must be an array of tables ([[fault]])")
+        })?;
+        for (i, entry) in list.iter().enumerate() {
+            let t = entry
+                .as_table()
+                .ok_or_else(|| format!("scenario {origin}: fault[{i}] is not a table"))?;
+            let kv = t
+                .iter()
+                .map(|(k, v)| {
+                    let s = match v {
+                        toml::Value::String(s) => s.clone(),
+                        other => other.to_string(),
+                    };
+                    (k.clone(), s)
+                })
+                .collect();
+            faults.push(FaultSpec::parse(
+                &kv,
+                &format!("scenario {origin}: fault[{i}]"),
+                cfg,
+            )?);
+        }
+    }
+    let rest = if faults.is_empty() {
+        text
+    } else {
+        toml::to_string(&table).map_err(|e| format!("scenario {origin}: {e}"))?
+    };
+    let scenario = Scenario::from_toml(&rest, &origin).map_err(|e| e.to_string())?;
+    Ok((scenario, faults))
+}
+
+/// An event as applied, for the truth file.
+#[derive(Debug, Clone, Serialize)]
+struct Applied {
+    /// Its time on the timeline (s).
+    at: f64,
+    /// Timeline time of the cycle it was applied in (s).
+    applied_s: f64,
+    /// What (the scenario's label, or `command <kind>`).
+    what: String,
+}
+
+/// The scenario's timeline on the emulated world: physical events, controller command
+/// announcements, disturbance profiles, and the box displacement in disturbance windows.
+struct Timeline {
+    events: Vec<Event>,
+    faults: Vec<FaultSpec>,
+    next: usize,
+    /// World time of the timeline start.
+    t0: Option<f64>,
+    /// World time the disturbances were last applied for.
+    applied_for: f64,
+    pending_loads: Vec<(f64, f64)>,
+    box_top: f64,
+    /// Link frames of the `link_force` events (index into `events`).
+    link_frames: Vec<Option<control::model::FrameId>>,
+    arm_windows: Vec<(f64, f64)>,
+    box_windows: Vec<(f64, f64)>,
+    arm_start: Option<(usize, Vector3<f64>)>,
+    box_start: Option<(usize, Vector3<f64>)>,
+    max_arm_disp: f64,
+    max_box_disp: f64,
+    applied: Vec<Applied>,
+}
+
+impl Timeline {
+    fn new(
+        scenario: &Scenario,
+        faults: Vec<FaultSpec>,
+        world: &vcan_tests::physics::World,
+    ) -> Result<Self, String> {
+        let mut link_frames = Vec::with_capacity(scenario.events.len());
+        for (i, e) in scenario.events.iter().enumerate() {
+            link_frames.push(match &e.kind {
+                EventKind::LinkForce { link, .. } => {
+                    Some(world.model().frame(link).map_err(|_| {
+                        format!(
+                            "scenario {}: event[{i}].link = {link:?}: no such link in the URDF",
+                            scenario.name
+                        )
+                    })?)
+                }
+                _ => None,
+            });
+        }
+        let overlaps_box = |a: f64, b: f64| {
+            scenario
+                .events
+                .iter()
+                .any(|e| e.is_box_disturbance() && e.at < b && e.until.unwrap_or(e.at) > a)
+        };
+        let windows = |pred: &dyn Fn(&Event) -> bool| -> Vec<(f64, f64)> {
+            scenario
+                .events
+                .iter()
+                .filter(|e| pred(e))
+                .filter_map(|e| e.until.map(|u| (e.at, u)))
+                .collect()
+        };
+        let arm_windows = windows(&|e: &Event| e.is_arm_disturbance())
+            .into_iter()
+            .filter(|&(a, b)| !overlaps_box(a, b))
+            .collect();
+        let box_windows = windows(&|e: &Event| e.is_box_disturbance());
+        Ok(Timeline {
+            events: scenario.events.clone(),
+            faults,
+            next: 0,
+            t0: None,
+            applied_for: f64::NEG_INFINITY,
+            pending_loads: Vec::new(),
+            box_top: scenario.object.size[2] / 2.0,
+            link_frames,
+            arm_windows,
+            box_windows,
+            arm_start: None,
+            box_start: None,
+            max_arm_disp: 0.0,
+            max_box_disp: 0.0,
+            applied: Vec::new(),
+        })
+    }
+
+    /// Starts the timeline at the current world time: the faults go into the emulator's list.
+    fn start<B: CanBus>(&mut self, e: &mut Emulator<B>) {
+        let t0 = e.world().time();
+        self.t0 = Some(t0);
+        for f in &self.faults {
+            e.add_fault(f.to_fault(t0));
+            println!("clampd-emu: fault scheduled: {}", f.label());
+        }
+        println!(
+            "clampd-emu: timeline started at cycle {} (world time {t0:.3} s)",
+            e.truth().cycle
+        );
+        let _ = std::io::stdout().flush();
+    }
+
+    /// Timeline time now (s), if started.
+    fn time<B: CanBus>(&self, e: &Emulator<B>) -> Option<f64> {
+        self.t0.map(|t0| e.world().time() - t0)
+    }
+
+    /// Applies everything due for the coming physics cycle (once per cycle).
+    fn before_cycle<B: CanBus>(&mut self, e: &mut Emulator<B>, dt: f64) -> Result<(), String> {
+        let Some(t0) = self.t0 else { return Ok(()) };
+        let now_world = e.world().time();
+        if now_world <= self.applied_for {
+            return Ok(());
+        }
+        self.applied_for = now_world;
+        let t = now_world - t0;
+        while self.next < self.events.len() && self.events[self.next].at <= t + 1e-9 {
+            let ev = self.events[self.next].clone();
+            self.next += 1;
+            let what = match &ev.kind {
+                EventKind::RemoveSupport => {
+                    e.world_mut().set_support(false);
+                    Some(ev.label())
+                }
+                EventKind::AddLoad { mass } => {
+                    for k in 0..LOAD_STEPS {
+                        let at = t + LOAD_PLACING_S * k as f64 / (LOAD_STEPS - 1) as f64;
+                        self.pending_loads.push((at, mass / LOAD_STEPS as f64));
+                    }
+                    Some(ev.label())
+                }
+                EventKind::BoxWrench { .. } | EventKind::LinkForce { .. } => None,
+                cmd => {
+                    let args = match cmd {
+                        EventKind::Clamp => "clamp".to_string(),
+                        EventKind::Release => "release".to_string(),
+                        EventKind::Hold => "hold".to_string(),
+                        EventKind::TareObject => "tare_object".to_string(),
+                        EventKind::SetSqueeze { mode } => {
+                            format!("set_squeeze {}", format!("{mode:?}").to_lowercase())
+                        }
+                        EventKind::MoveObject { offset } => {
+                            format!("move_object {} {} {}", offset[0], offset[1], offset[2])
+                        }
+                        _ => unreachable!("physical events are matched above"),
+                    };
+                    println!("clampd-emu: command at={} t={t:.3} {args}", ev.at);
+                    let _ = std::io::stdout().flush();
+                    Some(format!("command {args}"))
+                }
+            };
+            if let Some(what) = what {
+                self.applied.push(Applied {
+                    at: ev.at,
+                    applied_s: t,
+                    what,
+                });
+            }
+        }
+        while let Some(i) = self
+            .pending_loads
+            .iter()
+            .position(|&(at, _)| at <= t + 1e-9)
+        {
+            let (_, m) = self.pending_loads.swap_remove(i);
+            // An 8 × 8 × 4 cm block standing on the top face (as clampd-sim places it).
+            let inertia = m * (0.08f64.powi(2) + 0.04f64.powi(2)) / 12.0;
+            let load = Load {
+                mass: m,
+                offset: [0.0, 0.0, self.box_top + 0.02],
+                inertia: [inertia, inertia, m * 2.0 * 0.08f64.powi(2) / 12.0],
+            };
+            e.world_mut()
+                .add_load(&load)
+                .map_err(|err| format!("load of {m} kg: {err}"))?;
+        }
+        // Windowed disturbances with a trapezoidal profile, for the coming cycle.
+        e.world_mut().clear_box_wrenches();
+        e.world_mut().clear_link_forces();
+        for (i, ev) in self.events.iter().enumerate() {
+            let Some(until) = ev.until else { continue };
+            if !(t >= ev.at && t < until) {
+                continue;
+            }
+            let ramp = PUSH_RAMP_S.min(0.5 * (until - ev.at));
+            let k = ((t - ev.at) / ramp).min((until - t) / ramp).clamp(0.0, 1.0);
+            let r = match (&ev.kind, self.link_frames[i]) {
+                (EventKind::BoxWrench { wrench }, _) => e.world_mut().add_box_wrench(BoxWrench {
+                    wrench: Vector6::from_column_slice(wrench) * k,
+                    start: now_world,
+                    end: now_world + dt,
+                }),
+                (EventKind::LinkForce { point, force, .. }, Some(frame)) => {
+                    e.world_mut().add_link_force(LinkForce {
+                        frame,
+                        point: Vector3::from_column_slice(point),
+                        force: Vector3::from_column_slice(force) * k,
+                        start: now_world,
+                        end: now_world + dt,
+                    })
+                }
+                _ => Ok(()),
+            };
+            r.map_err(|err| format!("event {}: {err}", ev.label()))?;
+        }
+        Ok(())
+    }
+
+    /// Box displacement within the disturbance windows (relative to each window's start), after
+    /// a physics cycle: the measures of `clampd-sim`'s report.
+    fn after_cycle<B: CanBus>(&mut self, e: &Emulator<B>) {
+        let Some(t) = self.time(e) else { return };
+        let p = e.truth().box_pose.translation.vector;
+        let track =
+            |windows: &[(f64, f64)], start: &mut Option<(usize, Vector3<f64>)>, max: &mut f64| {
+                match windows.iter().position(|&(a, b)| t >= a && t < b) {
+                    Some(i) => {
+                        if start.map(|(w, _)| w) != Some(i) {
+                            *start = Some((i, p));
+                        }
+                        if let Some((_, p0)) = start {
+                            *max = max.max((p - *p0).norm());
+                        }
+                    }
+                    None => *start = None,
+                }
+            };
+        track(
+            &self.arm_windows,
+            &mut self.arm_start,
+            &mut self.max_arm_disp,
+        );
+        track(
+            &self.box_windows,
+            &mut self.box_start,
+            &mut self.max_box_disp,
+        );
+    }
+}
+
 /// The ground truth written by `--truth` (SI units, base frame).
 #[derive(Debug, Serialize)]
 struct Truth {
@@ -130,6 +770,8 @@ struct Truth {
     cycles: u64,
     /// Simulated time (s).
     time_s: f64,
+    /// Timeline time (s; null before the timeline started).
+    timeline_s: Option<f64>,
     /// Box centre (m).
     box_position: [f64; 3],
     /// Box orientation, quaternion `[w, x, y, z]`.
@@ -144,15 +786,33 @@ struct Truth {
     slip_distance_m: [f64; 2],
     /// Table's normal force on the box (N).
     support_force_n: f64,
+    /// Largest box displacement during windows of forces on the arms only (m).
+    box_displacement_arm_only_m: f64,
+    /// Largest box displacement during windows of a wrench on the box (m).
+    box_displacement_box_push_m: f64,
+    /// Timeline events applied (physical) or announced (controller commands).
+    events: Vec<Applied>,
+    /// Faults scheduled (times from the timeline start).
+    faults: Vec<String>,
     /// Emulator counters.
     send_errors: u64,
     /// See `send_errors`.
     recv_errors: u64,
     /// See `send_errors`.
     bus_events: u64,
+    /// Frames dropped by fault injection.
+    frames_dropped: u64,
+    /// Frames corrupted by fault injection.
+    frames_corrupted: u64,
+    /// Heartbeats suppressed by fault injection.
+    heartbeats_suppressed: u64,
+    /// Interface outages seen (ENETDOWN).
+    bus_outages: u64,
+    /// SYNCs a down bus's devices got from the emulator itself.
+    synthetic_syncs: u64,
 }
 
-fn truth_of(e: &Emulator<OneSyncPerPoll>) -> Truth {
+fn truth_of(e: &Emulator<OneSyncPerPoll>, tl: &Timeline, share: &SyncShare) -> Truth {
     let t = e.truth();
     let c = e.counters();
     let p = t.box_pose.translation.vector;
@@ -161,6 +821,7 @@ fn truth_of(e: &Emulator<OneSyncPerPoll>) -> Truth {
     Truth {
         cycles: t.cycle,
         time_s: t.time,
+        timeline_s: tl.time(e),
         box_position: [p.x, p.y, p.z],
         box_quaternion: [q.w, q.i, q.j, q.k],
         normal_force_n: t.normal_force,
@@ -168,13 +829,38 @@ fn truth_of(e: &Emulator<OneSyncPerPoll>) -> Truth {
         active_points: t.active_points,
         slip_distance_m: t.slip_distance,
         support_force_n: t.support_force,
+        box_displacement_arm_only_m: tl.max_arm_disp,
+        box_displacement_box_push_m: tl.max_box_disp,
+        events: tl.applied.clone(),
+        faults: tl.faults.iter().map(FaultSpec::label).collect(),
         send_errors: c.send_errors,
         recv_errors: c.recv_errors,
         bus_events: c.bus_events,
+        frames_dropped: c.dropped,
+        frames_corrupted: c.corrupted,
+        heartbeats_suppressed: c.heartbeats_suppressed,
+        bus_outages: share.outages.get(),
+        synthetic_syncs: share.synthetic_syncs.get(),
     }
 }
 
-fn run(a: &Args) -> Result<(), String> {
+/// Writes the truth atomically (a reader never sees half a file).
+fn write_truth(path: &Path, truth: &Truth) -> Result<(), String> {
+    let text = serde_json::to_string_pretty(truth).map_err(|e| e.to_string())?;
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// What the files and arguments describe, validated.
+struct Prepared {
+    cfg: Config,
+    scenario: Scenario,
+    faults: Vec<FaultSpec>,
+}
+
+/// Reads and validates the configuration, the scenario and the faults (errors: exit 2).
+fn prepare(a: &Args) -> Result<Prepared, String> {
     let mut cfg = Config::load(&a.config).map_err(|e| e.to_string())?;
     cfg.urdf = match &a.urdf {
         Some(u) => u.clone(),
@@ -182,23 +868,46 @@ fn run(a: &Args) -> Result<(), String> {
         None if !cfg.urdf.exists() => Path::new(REPO).join("config/robot/dual_arm.urdf"),
         None => cfg.urdf.clone(),
     };
-    let scenario = match &a.scenario {
-        Some(p) => Scenario::from_file(p).map_err(|e| e.to_string())?,
-        None => Scenario::from_toml("name = \"clampd-emu\"\n", "(default scenario)")
-            .map_err(|e| e.to_string())?,
+    let (scenario, mut faults) = match &a.scenario {
+        Some(p) => read_scenario(p, &cfg)?,
+        None => (
+            Scenario::from_toml("name = \"clampd-emu\"\n", "(default scenario)")
+                .map_err(|e| e.to_string())?,
+            Vec::new(),
+        ),
     };
-    if let Some(e) = scenario.events.first() {
-        return Err(format!(
-            "scenario {}: event at {} s: clampd-emu does not apply timeline events (remove [[event]])",
-            scenario.name, e.at
-        ));
+    for (i, spec) in a.faults.iter().enumerate() {
+        faults.push(FaultSpec::parse_cli(
+            spec,
+            &format!("--fault {}", i + 1),
+            &cfg,
+        )?);
     }
+    Ok(Prepared {
+        cfg,
+        scenario,
+        faults,
+    })
+}
+
+fn run(a: &Args, p: Prepared) -> Result<(), String> {
+    let Prepared {
+        cfg,
+        scenario,
+        faults,
+    } = p;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .map_err(|e| format!("signal {sig}: {e}"))?;
     }
+    let trigger = Arc::new(AtomicBool::new(!a.start_on_signal));
+    if a.start_on_signal {
+        signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&trigger))
+            .map_err(|e| format!("signal SIGUSR1: {e}"))?;
+    }
     let generation = Rc::new(Cell::new(0u64));
+    let share = Rc::new(SyncShare::default());
     let mut buses = Vec::with_capacity(cfg.bus.len());
     let mut names = Vec::with_capacity(cfg.bus.len());
     for b in &cfg.bus {
@@ -213,22 +922,37 @@ fn run(a: &Args) -> Result<(), String> {
             inner: bus,
             generation: Rc::clone(&generation),
             closed_at: None,
+            share: Rc::clone(&share),
+            synced_at: 0,
+            down: false,
         });
         names.push(iface);
     }
     let mut emulator = sim::build_emulator(&cfg, &scenario, buses).map_err(|e| e.to_string())?;
+    let mut timeline = Timeline::new(&scenario, faults, &emulator.world())?;
+    let dt = cfg.period().as_secs_f64();
     println!("clampd-emu: ready on {}", names.join(" "));
     let _ = std::io::stdout().flush();
 
     let epoch = std::time::Instant::now();
     let mut next_report = STATUS_EVERY;
+    let mut result = Ok(());
     while !stop.load(Ordering::Relaxed) {
         let elapsed = epoch.elapsed();
         let now = Instant::from_micros(elapsed.as_micros() as u64);
+        if timeline.t0.is_none() && trigger.load(Ordering::Relaxed) {
+            timeline.start(&mut emulator);
+        }
+        if let Err(e) = timeline.before_cycle(&mut emulator, dt) {
+            result = Err(e);
+            break;
+        }
         let before = emulator.counters();
         generation.set(generation.get() + 1);
         let rounds = emulator.poll(now);
-        if rounds == 0 && emulator.counters() == before {
+        if rounds > 0 {
+            timeline.after_cycle(&emulator);
+        } else if emulator.counters() == before {
             std::thread::sleep(IDLE);
         }
         if elapsed >= next_report {
@@ -236,18 +960,24 @@ fn run(a: &Args) -> Result<(), String> {
             let t = emulator.truth();
             let c = emulator.counters();
             eprintln!(
-                "clampd-emu: {:.0} s: {} cycles, normal force {:.2} / {:.2} N, send errors {}, recv errors {}, bus events {}",
+                "clampd-emu: {:.0} s: {} cycles, timeline {}, normal force {:.2} / {:.2} N, send errors {}, recv errors {}, bus events {}",
                 elapsed.as_secs_f64(),
                 t.cycle,
+                timeline
+                    .time(&emulator)
+                    .map_or("not started".to_string(), |t| format!("{t:.3} s")),
                 t.normal_force[0],
                 t.normal_force[1],
                 c.send_errors,
                 c.recv_errors,
                 c.bus_events
             );
+            if let Some(path) = &a.truth {
+                write_truth(path, &truth_of(&emulator, &timeline, &share))?;
+            }
         }
     }
-    let truth = truth_of(&emulator);
+    let truth = truth_of(&emulator, &timeline, &share);
     eprintln!(
         "clampd-emu: stopped after {} cycles; normal force {:.2} / {:.2} N, slip {:.2} / {:.2} mm",
         truth.cycles,
@@ -257,10 +987,9 @@ fn run(a: &Args) -> Result<(), String> {
         truth.slip_distance_m[1] * 1e3
     );
     if let Some(path) = &a.truth {
-        let text = serde_json::to_string_pretty(&truth).map_err(|e| e.to_string())?;
-        std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))?;
+        write_truth(path, &truth)?;
     }
-    Ok(())
+    result
 }
 
 fn main() -> ExitCode {
@@ -271,7 +1000,14 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    match run(&args) {
+    let prepared = match prepare(&args) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("clampd-emu: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&args, prepared) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("clampd-emu: {e}");

@@ -7,6 +7,8 @@
 
 #![allow(dead_code)] // each test file uses its own subset
 
+pub mod daemon;
+
 use socketcan::{
     CanFrame, CanSocket, EmbeddedFrame, ExtendedId, Id, ShouldRetry, Socket, StandardId,
 };
