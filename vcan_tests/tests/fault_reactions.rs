@@ -5,9 +5,14 @@
 use std::path::Path;
 
 use clampd::config::Config;
+use clampd::engine::Pump;
+use clampd::rt::{Command, CommandError, EngineState};
 use vcan_tests::emulator::Fault;
 use vcan_tests::scenario::Scenario;
 use vcan_tests::sim::{Report, SimOptions, Simulation};
+
+/// Bus 4 (`can4`): right_j1 (node 11) and right_j2 (node 12).
+const DRIVE_BUS: usize = 4;
 
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
@@ -28,17 +33,22 @@ kind = "tare_object"
 
 const FAULT_AT: f64 = 4.0;
 
-fn run_with(fault: impl FnOnce(f64) -> Fault) -> Report {
+fn simulation(scenario: &str, fault: impl FnOnce(f64) -> Fault) -> Simulation {
     let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
     cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
-    let s = Scenario::from_toml(CLAMPED, "fault").expect("scenario");
+    let s = Scenario::from_toml(scenario, "fault").expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
     // Fault times are the emulator's simulated time; the scenario starts now.
     let t0 = sim.emulator().world().time();
-    sim.engine_mut()
-        .pump_mut()
-        .emulator_mut()
-        .add_fault(fault(t0 + FAULT_AT));
+    let emulator = sim.engine_mut().pump_mut().emulator_mut();
+    // Bus faults reach the master's ports of the in-memory buses.
+    emulator.wire_memory_bus_faults();
+    emulator.add_fault(fault(t0 + FAULT_AT));
+    sim
+}
+
+fn run_with(fault: impl FnOnce(f64) -> Fault) -> Report {
+    let mut sim = simulation(CLAMPED, fault);
     let r = sim.run(&SimOptions::default()).expect("run");
     println!("{}", r.summary());
     r
@@ -127,4 +137,175 @@ fn missing_pdos_on_a_bus_latch_a_fault_and_the_box_stays_clamped() {
         until: at + 0.5,
     });
     assert_held_in_fault(&r, "pdo_missing");
+}
+
+/// The master's controller on can4 goes bus-off for good: the bus is named, the engine latches
+/// Fault, the two drives of that bus keep their last targets (no RPDO reaches them) and the other
+/// buses hold theirs: the box stays clamped.
+#[test]
+fn bus_off_on_a_drive_bus_latches_a_fault_and_the_box_stays_clamped() {
+    let r = run_with(|at| Fault::BusOff {
+        bus: DRIVE_BUS,
+        at,
+        until: f64::INFINITY,
+    });
+    assert_held_in_fault(&r, "bus_off");
+    assert!(
+        r.true_normal_force_final_n > 10.0,
+        "squeeze kept: {:.1} N",
+        r.true_normal_force_final_n
+    );
+}
+
+/// Runs `n` more cycles after the scenario (the daemon's cyclic path with the emulator in lockstep)
+/// and returns the names of the events they raised and the states they ended in.
+fn more_cycles(sim: &mut Simulation, n: usize) -> (Vec<&'static str>, Vec<EngineState>) {
+    let period = std::time::Duration::from_millis(1);
+    let (mut names, mut states) = (Vec::new(), Vec::new());
+    for _ in 0..n {
+        let engine = sim.engine_mut();
+        let now = engine.pump_mut().now() + period;
+        engine.pump_mut().advance_to(now);
+        let oc = engine.run_cycle(now, now + period);
+        names.extend(oc.events.iter().map(|e| e.name()));
+        states.push(engine.state());
+    }
+    (names, states)
+}
+
+/// Error-passive on can4 for 1 s is a warning: it is reported (and its end), nothing latches, the
+/// engine keeps controlling in `clamped` and the box stays in the grip (within the 5 mm the
+/// object admittance moves it by itself).
+#[test]
+fn error_passive_is_a_warning_and_control_continues() {
+    const UNTIL_FAULT: &str = r#"
+name = "fault"
+duration = 3.9
+[[event]]
+at = 0.0
+kind = "clamp"
+[[event]]
+at = 1.5
+kind = "remove_support"
+[[event]]
+at = 2.5
+kind = "tare_object"
+"#;
+    let mut sim = simulation(UNTIL_FAULT, |at| Fault::ErrorPassive {
+        bus: DRIVE_BUS,
+        at,
+        until: at + 1.0,
+    });
+    let r = sim.run(&SimOptions::default()).expect("run");
+    assert_eq!(r.final_state, "clamped");
+    let z0 = sim.emulator().truth().box_pose.translation.z;
+    let (events, states) = more_cycles(&mut sim, 1500);
+    println!("events {events:?}");
+    assert!(events.contains(&"bus_error_passive"), "{events:?}");
+    assert!(events.contains(&"bus_recovered"), "{events:?}");
+    assert!(
+        states.iter().all(|s| *s == EngineState::Clamped),
+        "control continued in clamped: {:?}",
+        states.iter().find(|s| **s != EngineState::Clamped)
+    );
+    let tr = sim.emulator().truth();
+    assert!(
+        (tr.box_pose.translation.z - z0).abs() < 5e-3 && tr.normal_force[0] > 10.0,
+        "box held: z {z0:.4} -> {:.4} m, squeeze {:.1?} N",
+        tr.box_pose.translation.z,
+        tr.normal_force
+    );
+}
+
+/// Bus-off for 0.5 s, then the controller restarts: `reset-fault` is refused while the bus's
+/// nodes are still missing, accepted once heartbeats and PDOs are back; the targets do not jump
+/// and the box is still clamped a second later.
+#[test]
+fn after_a_bus_off_the_restarted_bus_allows_reset_fault_without_a_jump() {
+    const SHORT: &str = r#"
+name = "fault"
+duration = 5.0
+[[event]]
+at = 0.0
+kind = "clamp"
+[[event]]
+at = 1.5
+kind = "remove_support"
+[[event]]
+at = 2.5
+kind = "tare_object"
+"#;
+    let mut sim = simulation(SHORT, |at| Fault::BusOff {
+        bus: DRIVE_BUS,
+        at,
+        until: at + 0.5,
+    });
+    let r = sim.run(&SimOptions::default()).expect("run");
+    println!("{}", r.summary());
+    assert!(r.faults.iter().any(|f| f == "bus_off"), "{:?}", r.faults);
+    assert!(
+        r.held,
+        "held through the outage: slip {:.2} mm",
+        r.max_slip_m * 1e3
+    );
+    assert_eq!(sim.engine().state(), EngineState::Fault);
+    let held = *sim.engine().held_targets();
+    let n_before = sim.emulator().truth().normal_force;
+    let z_before = sim.emulator().truth().box_pose.translation.z;
+    sim.engine_mut()
+        .apply_command(&Command::ResetFault)
+        .expect("reset-fault accepted: the bus is back, its nodes answer");
+    assert_eq!(sim.engine().state(), EngineState::Hold);
+    let mut max_step: f64 = 0.0;
+    let mut prev = held;
+    for _ in 0..1000 {
+        sim.run_bare_cycles(1);
+        let now = *sim.engine().held_targets();
+        max_step = max_step.max((now - prev).abs().max());
+        prev = now;
+        assert_ne!(
+            sim.engine().state(),
+            EngineState::Fault,
+            "{:?}",
+            sim.engine().fault()
+        );
+    }
+    let n_after = sim.emulator().truth().normal_force;
+    let z_after = sim.emulator().truth().box_pose.translation.z;
+    println!(
+        "largest target step after reset {max_step:.2e} rad; squeeze {n_before:.1?} -> {n_after:.1?} N; box z {z_before:.4} -> {z_after:.4} m"
+    );
+    assert!(
+        max_step < 1e-3,
+        "no jump: largest target step {max_step:.2e} rad"
+    );
+    assert!(
+        n_after[0] > 5.0 && n_after[1] > 5.0,
+        "both pads still press: {n_after:.1?} N"
+    );
+    assert!(
+        (z_after - z_before).abs() < 2e-3,
+        "box still: {z_before} -> {z_after}"
+    );
+}
+
+/// While the bus is still off, `reset-fault` is refused and names the cause.
+#[test]
+fn reset_fault_is_refused_while_the_bus_is_off() {
+    let mut sim = simulation(CLAMPED, |at| Fault::BusOff {
+        bus: DRIVE_BUS,
+        at,
+        until: f64::INFINITY,
+    });
+    let _ = sim.run(&SimOptions::default()).expect("run");
+    match sim.engine_mut().apply_command(&Command::ResetFault) {
+        Err(CommandError::FaultPersists { cause }) => {
+            assert!(
+                ["bus_off", "heartbeat_lost", "pdo_missing"].contains(&cause),
+                "cause {cause}"
+            );
+        }
+        other => panic!("reset-fault while bus-off: {other:?}"),
+    }
+    assert_eq!(sim.engine().state(), EngineState::Fault);
 }

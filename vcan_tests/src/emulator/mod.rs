@@ -126,6 +126,7 @@ pub struct Emulator<B: CanBus> {
     config: EmulatorConfig,
     sync_seen: Vec<bool>,
     sync_lost: Vec<bool>,
+    bus_faults: faults::BusFaults,
     started: bool,
     counters: EmulatorCounters,
     rng: SmallRng,
@@ -250,6 +251,7 @@ impl<B: CanBus> Emulator<B> {
             fts,
             sync_seen: vec![false; nb],
             sync_lost: vec![false; nb],
+            bus_faults: faults::BusFaults::new(nb),
             started: false,
             counters: EmulatorCounters::default(),
             rng: SmallRng::seed_from_u64(config.seed),
@@ -290,6 +292,16 @@ impl<B: CanBus> Emulator<B> {
     /// Adds a fault to the schedule.
     pub fn add_fault(&mut self, f: Fault) {
         self.config.faults.push(f);
+    }
+
+    /// Applies the [`Fault::BusOff`] and [`Fault::ErrorPassive`] windows of bus `bus` to the
+    /// master's controller through `injector` (in-memory bus); false if there is no such bus.
+    pub fn set_bus_fault_injector(
+        &mut self,
+        bus: usize,
+        injector: can_protocol::bus::FaultInjector,
+    ) -> bool {
+        self.bus_faults.set_injector(bus, injector)
     }
 
     /// The drive device of joint `j` (statusword, OD, NMT state).
@@ -367,7 +379,7 @@ impl<B: CanBus> Emulator<B> {
         for b in 0..self.buses.len() {
             if self.sync_seen[b] {
                 any = true;
-            } else if self.bus_active(b) {
+            } else if self.bus_active(b) && !self.bus_faults.is_off(b) {
                 return false;
             }
         }
@@ -463,6 +475,7 @@ impl<B: CanBus> Emulator<B> {
     /// One SYNC round: step, sample and send, activate the new targets.
     fn round(&mut self) {
         self.apply_device_faults();
+        self.bus_faults.mark_lost(&mut self.sync_lost);
         self.world.step_cycle();
         let t = self.time();
         let truth_q = self.world.truth().q;
@@ -545,6 +558,9 @@ impl<B: CanBus> Emulator<B> {
         self.sync_seen.fill(false);
         self.sync_lost.fill(false);
         self.counters.rounds += 1;
+        // bus faults change between rounds, so a restarted bus's next SYNC starts a full round
+        let t = self.time();
+        self.bus_faults.update(&self.config.faults, t);
     }
 
     fn apply_device_faults(&mut self) {
@@ -699,6 +715,18 @@ impl<B: CanBus + Send + 'static> Emulator<B> {
             handle: Some(handle),
             stop,
             truth,
+        }
+    }
+}
+
+impl Emulator<can_protocol::MemoryPort> {
+    /// Wires every bus's [`Fault::BusOff`] and [`Fault::ErrorPassive`] windows to the other ports
+    /// of its in-memory bus (the master's): they get the controller events, and a bus-off port
+    /// can neither send nor hear.
+    pub fn wire_memory_bus_faults(&mut self) {
+        for b in 0..self.buses.len() {
+            let injector = self.buses[b].fault_injector();
+            self.bus_faults.set_injector(b, injector);
         }
     }
 }
