@@ -16,6 +16,11 @@
 //! squeeze = "optimized"               # or "constant"
 //! constant_squeeze = 12.0             # N, used when squeeze = "constant"
 //! strategy = "hqp"                    # "hqp", "null_space" or "weighted_qp"
+//! position_margin = 0.0               # rad; optional, overrides the configuration's hqp.position_margin
+//!
+//! [initial_posture]                   # optional IK seeds of the start posture, j1..j7 (rad)
+//! left = [-1.95, 0.43, -2.26, -1.89, -1.87, 0.65, -2.73]
+//! right = [-0.6, 0.3, 0.9, -1.6, 0.0, 0.0, 0.0]
 //!
 //! [[event]]
 //! at = 0.2
@@ -154,6 +159,11 @@ pub struct ControllerSpec {
     /// HQP or one of the baselines.
     #[serde(default)]
     pub strategy: Strategy,
+    /// Margin inside the URDF position limits for the joint targets (rad), overriding the daemon
+    /// configuration's `hqp.position_margin` for this run (None: the configuration's value). The
+    /// paper's bounds of eq. (14)/(15) are the limits themselves, i.e. 0.
+    #[serde(default)]
+    pub position_margin: Option<f64>,
 }
 
 impl Default for ControllerSpec {
@@ -162,7 +172,37 @@ impl Default for ControllerSpec {
             squeeze: SqueezeMode::default(),
             constant_squeeze: default_constant_squeeze(),
             strategy: Strategy::default(),
+            position_margin: None,
         }
+    }
+}
+
+/// Seeds of the inverse kinematics that computes the start posture (`[initial_posture]`).
+///
+/// Each arm has seven joints for the six-dimensional pad pose: the pads' pose fixes a
+/// one-parameter family of postures (the self-motion) in each of the two wrist branches, and the
+/// IK converges to the posture nearest its seed. The seed therefore chooses where on that family
+/// the arm starts (e.g. how far joint 6 is from its limit). Missing arms use
+/// [`crate::physics::setup::IK_SEED_ARM`].
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialPostureSpec {
+    /// Left arm seed, j1..j7 (rad).
+    #[serde(default)]
+    pub left: Option<[f64; 7]>,
+    /// Right arm seed, j1..j7 (rad).
+    #[serde(default)]
+    pub right: Option<[f64; 7]>,
+}
+
+impl InitialPostureSpec {
+    /// The 14-joint IK seed (joint order of `docs/CONVENTIONS.md`).
+    pub fn ik_seed(&self) -> crate::physics::JVec {
+        let default = crate::physics::setup::IK_SEED_ARM;
+        crate::physics::setup::ik_seed_arms(
+            self.left.as_ref().unwrap_or(&default),
+            self.right.as_ref().unwrap_or(&default),
+        )
     }
 }
 
@@ -311,6 +351,8 @@ pub struct Scenario {
     pub controller: ControllerSpec,
     /// Model mismatch between emulator and controller.
     pub mismatch: MismatchSpec,
+    /// IK seeds of the start posture.
+    pub initial_posture: InitialPostureSpec,
     /// Timeline, sorted by start time.
     pub events: Vec<Event>,
 }
@@ -329,6 +371,8 @@ struct RawScenario {
     controller: ControllerSpec,
     #[serde(default)]
     mismatch: MismatchSpec,
+    #[serde(default)]
+    initial_posture: InitialPostureSpec,
     #[serde(default, rename = "event")]
     events: Vec<RawEvent>,
 }
@@ -425,6 +469,27 @@ impl Scenario {
             raw.mismatch.torque_constant_scale,
         )?;
         finite("mismatch.com_offset", &raw.mismatch.com_offset)?;
+        if let Some(m) = raw.controller.position_margin
+            && !(m.is_finite() && (0.0..=0.5).contains(&m))
+        {
+            return Err(bad(
+                "controller.position_margin".into(),
+                m.to_string(),
+                "must lie within [0, 0.5] rad",
+            ));
+        }
+        for (arm, seed) in [
+            ("left", &raw.initial_posture.left),
+            ("right", &raw.initial_posture.right),
+        ] {
+            if let Some(seed) = seed {
+                let key = format!("initial_posture.{arm}");
+                finite(&key, seed)?;
+                if let Some(v) = seed.iter().find(|v| v.abs() > std::f64::consts::TAU) {
+                    return Err(bad(key, v.to_string(), "must lie within [-2π, 2π] rad"));
+                }
+            }
+        }
         finite("mismatch.ft_bias_drift", &[raw.mismatch.ft_bias_drift])?;
 
         let mut events = Vec::with_capacity(raw.events.len());
@@ -545,6 +610,7 @@ impl Scenario {
             object: raw.object,
             controller: raw.controller,
             mismatch: raw.mismatch,
+            initial_posture: raw.initial_posture,
             events,
         })
     }
@@ -637,6 +703,14 @@ force = [0.0, 0.0, 20.0]
                 "`event[0].at` = 9",
             ),
             ("name = \"x y\"\n", "`name` = \"x y\""),
+            (
+                "name = \"x\"\n[controller]\nposition_margin = -0.01\n",
+                "`controller.position_margin` = -0.01",
+            ),
+            (
+                "name = \"x\"\n[initial_posture]\nleft = [0, 0, 0, 7.0, 0, 0, 0]\n",
+                "`initial_posture.left` = 7",
+            ),
         ];
         for (text, expected) in cases {
             let msg = err(text);
@@ -645,6 +719,35 @@ force = [0.0, 0.0, 20.0]
                 "{text:?}: got {msg:?}, expected it to contain {expected:?}"
             );
         }
+    }
+
+    #[test]
+    fn initial_posture_seeds_replace_the_default_seed_per_arm_and_the_margin_is_optional() {
+        let s = Scenario::from_toml(
+            "name = \"x\"\n[controller]\nposition_margin = 0.0\n\
+             [initial_posture]\nleft = [-1.9, 0.4, -2.3, -1.9, -1.8, 0.7, -2.7]\n",
+            "posture",
+        )
+        .expect("valid");
+        assert_eq!(s.controller.position_margin, Some(0.0));
+        let seed = s.initial_posture.ik_seed();
+        assert_eq!(seed[5], 0.7, "left j6 from the scenario");
+        for k in 0..7 {
+            assert_eq!(
+                seed[7 + k],
+                crate::physics::setup::IK_SEED_ARM[k],
+                "right default"
+            );
+        }
+        let d = Scenario::from_toml("name = \"x\"\n", "default").expect("valid");
+        assert_eq!(d.controller.position_margin, None);
+        assert_eq!(
+            d.initial_posture.ik_seed(),
+            crate::physics::setup::ik_seed()
+        );
+        // A seed needs all seven joints.
+        let msg = err("name = \"x\"\n[initial_posture]\nright = [0.0, 0.0]\n");
+        assert!(msg.contains("right") && msg.contains("length 7"), "{msg}");
     }
 
     #[test]

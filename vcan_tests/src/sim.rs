@@ -253,6 +253,9 @@ pub fn controller_config(base: &ControllerConfig, scenario: &Scenario) -> Contro
         Strategy::NullSpace => Redundancy::NullSpace,
         Strategy::WeightedQp => Redundancy::WeightedQp,
     };
+    if let Some(m) = scenario.controller.position_margin {
+        c.hqp.position_margin = m;
+    }
     c
 }
 
@@ -315,7 +318,9 @@ pub fn build_emulator<B: can_protocol::CanBus>(
         ),
         UnitQuaternion::identity(),
     );
-    let mut world = setup::world_at_box(&robot, params, &box_pose, 0.004)?;
+    // The start posture: the IK from the scenario's seeds (`[initial_posture]`).
+    let seed = scenario.initial_posture.ik_seed();
+    let mut world = setup::world_at_box_from_seed(&robot, params, &box_pose, 0.004, &seed)?;
     // Drives: the CAN-level units of the configuration; true torque constants and friction
     // differ from the controller's values by the scenario's mismatch factors.
     for (j, name) in model.joint_names().iter().enumerate() {

@@ -28,6 +28,13 @@ const PAPER: &[&str] = &[
 /// Scenarios run once per strategy for the HQP vs baselines comparison.
 const COMPARISON: &[&str] = &["pull_arms", "left_arm_push"];
 
+/// The paper's Fig. 9: the left joint 6 reaches its upper limit (rad) in `left_arm_push`...
+const J6_LIMIT: f64 = 0.8;
+/// ...within the drive's static following error (true position; the target reaches it exactly)...
+const J6_TOL_REACH: f64 = 2e-3;
+/// ...and never exceeds it by more than this (true position, every cycle).
+const J6_TOL_EXCEED: f64 = 1e-4;
+
 struct Args {
     scenarios: Vec<PathBuf>,
     config: PathBuf,
@@ -180,18 +187,26 @@ fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
         plot_comparison(&paths, &a.out.join("comparison"))?;
     }
     println!(
-        "\n{:<28} {:>6} {:>10} {:>10} {:>12} {:>12} {:>10}",
-        "scenario", "held", "slip mm", "drop mm", "arm-disp mm", "limit rad", "F_fin N"
+        "\n{:<28} {:>6} {:>10} {:>10} {:>12} {:>12} {:>12} {:>10}",
+        "scenario",
+        "held",
+        "slip mm",
+        "drop mm",
+        "arm-disp mm",
+        "limit rad",
+        "left j6 max",
+        "F_fin N"
     );
     for (name, r, _) in reports.iter().chain(comparison.iter()) {
         println!(
-            "{:<28} {:>6} {:>10.2} {:>10.2} {:>12.2} {:>12.4} {:>10.1}",
+            "{:<28} {:>6} {:>10.2} {:>10.2} {:>12.2} {:>12.4} {:>12.5} {:>10.1}",
             name,
             if r.held { "yes" } else { "no" },
             r.max_slip_m * 1e3,
             r.box_drop_m * 1e3,
             r.max_box_displacement_arm_only_m * 1e3,
             r.max_joint_limit_violation_rad,
+            r.max_left_j6_rad,
             r.internal_force_final_n
         );
     }
@@ -226,6 +241,24 @@ fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
             failures.push(format!(
                 "{name}: a joint exceeded its limit by {:.4} rad",
                 r.max_joint_limit_violation_rad
+            ));
+        }
+    }
+    // Fig. 9: joint 6 reaches its limit and does not exceed it, with every strategy.
+    for (name, r, _) in reports.iter().chain(comparison.iter()) {
+        if !name.starts_with("left_arm_push") {
+            continue;
+        }
+        if r.max_left_j6_rad < J6_LIMIT - J6_TOL_REACH {
+            failures.push(format!(
+                "{name}: left j6 reached {:.4} rad, short of its {J6_LIMIT} rad limit (paper Fig. 9)",
+                r.max_left_j6_rad
+            ));
+        }
+        if r.max_left_j6_rad > J6_LIMIT + J6_TOL_EXCEED {
+            failures.push(format!(
+                "{name}: left j6 reached {:.5} rad, beyond its {J6_LIMIT} rad limit",
+                r.max_left_j6_rad
             ));
         }
     }
