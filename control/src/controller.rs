@@ -223,6 +223,53 @@ impl Controller {
         })
     }
 
+    /// Live gain change between two steps (the daemon's SIGHUP reload): from the three sections
+    /// given, only eq. (8) K_a, D_a (`object.stiffness`, `object.damping`), eq. (10) k_p, k_i, k_d
+    /// and the squeeze target's `constant_force`, `optimal_margin`, `min_target`
+    /// (`internal_force`), and eq. (11) K_r, D_r (`internal.stiffness`, `internal.damping`) are
+    /// taken; their other fields need a restart and are ignored. Every state (admittance
+    /// setpoints, PID integral, weight feed-forward, squeeze target filter) is kept, so the
+    /// command does not jump. Validated like the whole configuration; on an error (naming the
+    /// key and value) nothing changes. Allocation-free unless it fails.
+    pub fn set_live_gains(
+        &mut self,
+        internal_force: &crate::config::InternalForceConfig,
+        object: &crate::config::ObjectAdmittanceConfig,
+        internal: &crate::config::InternalAdmittanceConfig,
+    ) -> Result<(), crate::ConfigError> {
+        let (old_f, old_a, old_r) = (
+            self.cfg.internal_force.clone(),
+            self.cfg.object_admittance.clone(),
+            self.cfg.internal_admittance.clone(),
+        );
+        {
+            let f = &mut self.cfg.internal_force;
+            f.kp = internal_force.kp;
+            f.ki = internal_force.ki;
+            f.kd = internal_force.kd;
+            f.constant_force = internal_force.constant_force;
+            f.optimal_margin = internal_force.optimal_margin;
+            f.min_target = internal_force.min_target;
+            self.cfg.object_admittance.stiffness = object.stiffness;
+            self.cfg.object_admittance.damping = object.damping;
+            self.cfg.internal_admittance.stiffness = internal.stiffness;
+            self.cfg.internal_admittance.damping = internal.damping;
+        }
+        if let Err(e) = self.cfg.validate() {
+            self.cfg.internal_force = old_f;
+            self.cfg.object_admittance = old_a;
+            self.cfg.internal_admittance = old_r;
+            return Err(e);
+        }
+        let f = &self.cfg.internal_force;
+        self.pid.set_gains(f.kp, f.ki, f.kd);
+        let a = &self.cfg.object_admittance;
+        self.object.set_gains(&a.stiffness, &a.damping);
+        let r = &self.cfg.internal_admittance;
+        self.internal.set_gains(&r.stiffness, &r.damping);
+        Ok(())
+    }
+
     /// The robot model.
     pub fn model(&self) -> &Model<NJ> {
         &self.model

@@ -60,6 +60,14 @@ impl InternalForcePid {
         }
     }
 
+    /// Changes k_p, k_i, k_d of eq. (10) (live gain reload); the integral k_i ∫f̃ dt is kept, so the
+    /// command does not jump.
+    pub fn set_gains(&mut self, kp: f64, ki: f64, kd: f64) {
+        self.kp = kp;
+        self.ki = ki;
+        self.kd = kd;
+    }
+
     /// Clears the integral.
     pub fn reset(&mut self) {
         self.integral = 0.0;
@@ -106,6 +114,12 @@ impl InternalAdmittance {
             b: Vector6::from_column_slice(&cfg.damping),
             max_speed: cfg.max_speed,
         }
+    }
+
+    /// Changes K_r and B_r of eq. (11) (live gain reload).
+    pub fn set_gains(&mut self, stiffness: &[f64; 6], damping: &[f64; 6]) {
+        self.k = Vector6::from_column_slice(stiffness);
+        self.b = Vector6::from_column_slice(damping);
     }
 
     /// ẋ_r,c = ẋ_r,d + B_r⁻¹(W*_r,d − W_r − K_r x̃_r), linear part limited to `max_speed`.

@@ -50,6 +50,12 @@ impl ObjectAdmittance {
         }
     }
 
+    /// Changes K_a and B_a of eq. (8) (live gain reload); the weight estimate is kept.
+    pub fn set_gains(&mut self, stiffness: &[f64; 6], damping: &[f64; 6]) {
+        self.k = Vector6::from_column_slice(stiffness);
+        self.b = Vector6::from_column_slice(damping);
+    }
+
     /// Resets the weight filter to `−W_a` (start of a squeeze) and clears the latched estimate.
     pub fn reset_weight(&mut self, w_a: &Vector6<f64>) {
         self.filtered = -w_a;

@@ -533,6 +533,13 @@ pub enum CommandError {
         /// What (`object pose`, `gains`).
         what: &'static str,
     },
+    /// A live gain was refused by the controller's validation (the key below `controller.`);
+    /// nothing changed.
+    #[error("gain controller.{key} refused (invalid value); no gain changed")]
+    InvalidGain {
+        /// The key, e.g. `internal_force.kp`.
+        key: &'static str,
+    },
     /// The engine does not support this command.
     #[error("{command} is not supported by this engine")]
     Unsupported {

@@ -641,7 +641,7 @@ fn warn_restart(keys: &[String]) {
     if !keys.is_empty() {
         tracing::warn!(
             keys = %keys.join(", "),
-            "changed settings take effect only after a restart"
+            "SIGHUP: these changed keys are not safe to change live and were not applied; they take effect after a restart"
         );
     }
 }

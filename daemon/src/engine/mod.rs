@@ -910,6 +910,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 command: name,
                 state: self.state,
             }),
+            (_, Command::ReloadGains(g)) => self.reload_gains(g),
             (EngineState::Fault, Command::ResetFault) => {
                 if let Some(cause) = self.faults.active_cause(self.node_count) {
                     return Err(CommandError::FaultPersists { cause });
@@ -954,9 +955,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                         control::Command::SetObjectPose(pose)
                     }
                     Command::RecordStart | Command::RecordStop => return Ok(()),
-                    Command::ReloadGains(_) => {
-                        return Err(CommandError::Unsupported { command: name });
-                    }
+                    Command::ReloadGains(g) => return self.reload_gains(g),
                     Command::ResetFault => return Ok(()),
                 };
                 self.controller
@@ -967,6 +966,29 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     })
             }
         }
+    }
+
+    /// SIGHUP's live gains into the running controller, between two cycles: eq. (8) K_a, D_a,
+    /// eq. (10) PID gains and squeeze-target parameters, eq. (11) K_r, D_r. States are kept (no
+    /// jump); allocation-free. An invalid value is refused with its key and nothing changes.
+    fn reload_gains(&mut self, g: &crate::config::LiveGains) -> Result<(), CommandError> {
+        let c = self.controller.config();
+        let mut f = c.internal_force.clone();
+        let mut a = c.object_admittance.clone();
+        let mut r = c.internal_admittance.clone();
+        f.kp = g.force_kp;
+        f.ki = g.force_ki;
+        f.kd = g.force_kd;
+        f.constant_force = g.constant_force;
+        f.optimal_margin = g.optimal_margin;
+        f.min_target = g.min_target;
+        a.stiffness = g.object_stiffness;
+        a.damping = g.object_damping;
+        r.stiffness = g.internal_stiffness;
+        r.damping = g.internal_damping;
+        self.controller
+            .set_live_gains(&f, &a, &r)
+            .map_err(|e| CommandError::InvalidGain { key: live_key(&e) })
     }
 
     /// Applies a controller command directly (simulation: force mode and baseline switches).
@@ -1082,6 +1104,27 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     pub fn gravity(&self) -> Vector3<f64> {
         self.model.gravity()
     }
+}
+
+/// The live key a controller validation error names (`"live gains"` if it names another key).
+fn live_key(e: &control::ConfigError) -> &'static str {
+    const KEYS: [&str; 10] = [
+        "internal_force.kp",
+        "internal_force.ki",
+        "internal_force.kd",
+        "internal_force.constant_force",
+        "internal_force.optimal_margin",
+        "internal_force.min_target",
+        "object_admittance.stiffness",
+        "object_admittance.damping",
+        "internal_admittance.stiffness",
+        "internal_admittance.damping",
+    ];
+    let control::ConfigError::Invalid { key, .. } = e;
+    KEYS.iter()
+        .find(|k| key.starts_with(*k))
+        .copied()
+        .unwrap_or("live gains")
 }
 
 fn pose_of(iso: &Isometry3<f64>) -> crate::rt::ObjectPose {
