@@ -108,7 +108,7 @@ fn start_engine(ctx: EngineContext<'_>) -> Result<Started<RobotEngine>, StartupE
         WallPump::new(epoch),
     )?;
     engine.set_epoch(epoch);
-    engine.set_start_up_pace(ctx.pace);
+    engine.set_pace(ctx.pace);
     let (recording, producer) = TelemetryRecording::spawn(cfg, Schema::clampd(false))
         .map_err(|e| format!("telemetry: {e}"))?;
     engine.set_telemetry(producer);

@@ -183,7 +183,7 @@ pub struct Engine<B: CanBus, P: Pump> {
     cycle: u64,
     epoch: std::time::Instant,
     telemetry: Option<(crate::telemetry::TelemetryProducer, Vec<f64>)>,
-    startup_pace: f64,
+    pace: f64,
     /// Received frames with an id nothing on their bus uses (the master's own counters hold the
     /// malformed ones).
     unknown_frames: u64,
@@ -377,22 +377,34 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             cycle: 0,
             epoch: std::time::Instant::now(),
             telemetry: None,
-            startup_pace: 1.0,
+            pace: 1.0,
             unknown_frames: 0,
             bus_events: 0,
         })
     }
 
-    /// The loop runs at `pace` × the cycle rate (`clampd run --pace`, 0 < pace ≤ 1): the start-up's
-    /// exchange period and its bring-up, enable and tare bounds are divided by `pace`, and the
-    /// cyclic part's measured cycle period is multiplied by it (the controller's dt). Other values
-    /// are ignored (pace 1).
-    pub fn set_start_up_pace(&mut self, pace: f64) {
-        self.startup_pace = if pace.is_finite() && pace > 0.0 && pace <= 1.0 {
+    /// The loop runs at `pace` × the configured cycle rate (`clampd run --pace`, 0 < pace ≤ 1;
+    /// other values mean 1). Two things follow: the start-up's exchange period and its bring-up,
+    /// enable and tare bounds are divided by `pace`, and in the cyclic part the measured cycle
+    /// period is multiplied by `pace` to give the controller's dt (the lockstep robot still
+    /// advances one configured period per SYNC, so the controller sees the configured dt).
+    pub fn set_pace(&mut self, pace: f64) {
+        self.pace = if pace.is_finite() && pace > 0.0 && pace <= 1.0 {
             pace
         } else {
             1.0
         };
+    }
+
+    /// The old name of [`Engine::set_pace`] (it scales the cyclic dt too, not only the start-up).
+    #[deprecated(note = "renamed to set_pace: the pace also scales the controller's dt")]
+    pub fn set_start_up_pace(&mut self, pace: f64) {
+        self.set_pace(pace);
+    }
+
+    /// The pace set by [`Engine::set_pace`] (1 = real time).
+    pub fn pace(&self) -> f64 {
+        self.pace
     }
 
     /// Records a telemetry row (the columns of `Schema::clampd(false)`) every cycle into `producer`
@@ -477,7 +489,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     pub fn start_up(&mut self) -> Result<(), EngineError> {
         let mut now = self.pump.now();
         self.master.start(now)?;
-        let bringup_timeout = self.params.bringup_timeout.div_f64(self.startup_pace);
+        let bringup_timeout = self.params.bringup_timeout.div_f64(self.pace);
         let until = now + bringup_timeout;
         while !self.master.all_operational() {
             if now >= until {
@@ -493,7 +505,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
         // Cyclic exchange from here on: enable the drives in lockstep with SYNC.
         self.master.enable_all();
-        let enable_timeout = self.params.enable_timeout.div_f64(self.startup_pace);
+        let enable_timeout = self.params.enable_timeout.div_f64(self.pace);
         let until = now + enable_timeout;
         loop {
             now = self.run_exchange(now)?;
@@ -523,7 +535,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         for s in &mut self.sensors {
             s.driver.start_tare(self.params.tare_samples)?;
         }
-        let period = self.params.cycle.div_f64(self.startup_pace);
+        let period = self.params.cycle.div_f64(self.pace);
         let until = now + period * (self.params.tare_samples * 4 + 100);
         while self
             .sensors
@@ -552,8 +564,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
 
     /// One start-up exchange: SYNC, gather, F/T processing, targets held at the actual positions.
     fn run_exchange(&mut self, now: Instant) -> Result<Instant, EngineError> {
-        let period = self.params.cycle.div_f64(self.startup_pace);
-        let reserve = self.params.step_reserve.div_f64(self.startup_pace);
+        let period = self.params.cycle.div_f64(self.pace);
+        let reserve = self.params.step_reserve.div_f64(self.pace);
         self.master.sync(now)?;
         let t = self.gather(now, now + period.saturating_sub(reserve));
         // Enabled drives hold where they are: the 402 master set target = actual on enable.
@@ -717,7 +729,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         // lockstep emulator) still advances one configured period per SYNC: scale the measured
         // period back, so the controller sees the configured dt (and its `max_dt` check holds).
         self.meas.dt = match self.last_cycle {
-            Some(prev) => now.saturating_duration_since(prev).as_secs_f64() * self.startup_pace,
+            Some(prev) => now.saturating_duration_since(prev).as_secs_f64() * self.pace,
             None => self.params.cycle.as_secs_f64(),
         };
         self.last_cycle = Some(now);
