@@ -3,7 +3,9 @@
 //!
 //! The engine's [`Pump`] is the emulator: whenever the engine waits for the bus, the emulator
 //! processes the frames sent so far (SYNC → one physics cycle → TPDOs), so the loop is lockstep and
-//! deterministic and runs as fast as the machine allows. A run follows a [`Scenario`]: operator
+//! deterministic and runs as fast as the machine allows. By default the physics of the next cycle
+//! runs ahead on a second thread while the engine computes the current one (pipelining, see
+//! [`Simulation::set_pipelined`]); results are bit-for-bit those of the sequential loop. A run follows a [`Scenario`]: operator
 //! commands and physical events at their times; the result is a [`Report`] (the paper's outcome
 //! measures, JSON) and optionally a telemetry CSV with every controller quantity and the ground truth.
 
@@ -21,9 +23,9 @@ use control::{ControllerConfig, Phase};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde::Serialize;
 
-use crate::emulator::{DeviceKind, Emulator, EmulatorConfig, Placement, Topology};
+use crate::emulator::{DeviceKind, Emulator, EmulatorConfig, EmulatorTiming, Placement, Topology};
 use crate::physics::{BoxWrench, FtParams, LinkForce, LinkOffset, Load, World, WorldParams, setup};
-use crate::scenario::{EventKind, Scenario, SqueezeMode, Strategy};
+use crate::scenario::{Event, EventKind, Scenario, SqueezeMode, Strategy};
 
 /// A simulation could not be set up or run.
 #[derive(Debug, thiserror::Error)]
@@ -63,11 +65,23 @@ pub enum SimError {
     },
 }
 
-/// The engine's pump in simulation: the emulated robot, in simulated time.
+/// The engine's pump in simulation: the emulated robot, in simulated time, and the physical side of
+/// the scenario (applied to the world cycle by cycle, before the physics of that cycle runs).
 #[derive(Debug)]
 pub struct SimPump {
     emulator: Emulator<MemoryPort>,
     now: Instant,
+    script: WorldScript,
+    /// The last scenario cycle whose physical events are applied to the world.
+    prepared: Option<u64>,
+    /// The scenario cycle whose SYNC round comes next (set per cycle by the simulation).
+    cycle_k: Option<u64>,
+    /// The physics of cycles below this one may run ahead (the end of the current run).
+    ahead_before: u64,
+    /// A scenario error met while preparing a cycle ahead; returned with that cycle.
+    error: Option<SimError>,
+    /// Wall time spent inside the pump (the emulator's side of the loop).
+    busy: Duration,
 }
 
 impl SimPump {
@@ -85,6 +99,39 @@ impl SimPump {
             self.now = t;
         }
     }
+
+    /// Wall time spent inside the pump so far: the emulator's CANopen side, and its physics where
+    /// that ran on this thread or was waited for.
+    pub fn busy(&self) -> Duration {
+        self.busy
+    }
+
+    /// Applies the physical events of scenario cycle `k` to the world unless already done.
+    fn prepare(&mut self, k: u64) -> Result<(), SimError> {
+        if self.prepared == Some(k) {
+            return Ok(());
+        }
+        self.prepared = Some(k);
+        self.script.prepare(&mut self.emulator.world_mut(), k)
+    }
+
+    /// After the SYNC round of cycle k: apply the physical events of cycle k+1 and start its physics
+    /// on the worker, so it runs while the engine computes cycle k.
+    fn run_ahead(&mut self) {
+        let Some(k) = self.cycle_k.take() else {
+            return;
+        };
+        let next = k + 1;
+        if !self.emulator.pipelined() || next >= self.ahead_before {
+            return;
+        }
+        match self.prepare(next) {
+            Ok(()) => {
+                self.emulator.start_next_step();
+            }
+            Err(e) => self.error = Some(e),
+        }
+    }
 }
 
 impl Pump for SimPump {
@@ -93,15 +140,194 @@ impl Pump for SimPump {
     }
 
     fn wait_until(&mut self, until: Instant) -> Instant {
+        let started = std::time::Instant::now();
         // Frames may be pending: let the emulator answer at the current time first.
         let before = self.emulator.counters();
-        self.emulator.poll(self.now);
-        if self.emulator.counters() != before {
-            return self.now;
+        let mut rounds = self.emulator.poll(self.now);
+        if self.emulator.counters() == before {
+            self.advance_to(until);
+            rounds += self.emulator.poll(self.now);
         }
-        self.advance_to(until);
-        self.emulator.poll(self.now);
+        if rounds > 0 {
+            self.run_ahead();
+        }
+        self.busy += started.elapsed();
         self.now
+    }
+}
+
+/// The physical side of a scenario: support removal, loads placed by hand, pushes on the box and
+/// forces on the arms, applied to the world for one cycle at a time.
+#[derive(Debug)]
+struct WorldScript {
+    events: Vec<Event>,
+    next: usize,
+    pending_loads: Vec<(f64, f64)>,
+    box_size: [f64; 3],
+    cycle: Duration,
+}
+
+impl WorldScript {
+    fn new(scenario: &Scenario, cycle: Duration) -> Self {
+        WorldScript {
+            events: scenario.events.clone(),
+            next: 0,
+            pending_loads: Vec::with_capacity(LOAD_STEPS * scenario.events.len()),
+            box_size: scenario.object.size,
+            cycle,
+        }
+    }
+
+    /// Scenario cycle `k`: the physical events due (from the cursor on), the loads being placed and
+    /// the disturbance profiles, for the physics step that ends at the cycle's SYNC.
+    fn prepare(&mut self, world: &mut World, k: u64) -> Result<(), SimError> {
+        let t = k as f64 * self.cycle.as_secs_f64();
+        while self.next < self.events.len() && self.events[self.next].at <= t + 1e-9 {
+            match self.events[self.next].kind {
+                EventKind::RemoveSupport => world.set_support(false),
+                EventKind::AddLoad { mass } => {
+                    // Placed by hand: the weight arrives in LOAD_STEPS increments over LOAD_PLACING_S.
+                    let now = (self.cycle.as_micros() as u64 * k) as f64 * 1e-6;
+                    for j in 0..LOAD_STEPS {
+                        let at = now + LOAD_PLACING_S * j as f64 / (LOAD_STEPS - 1) as f64;
+                        self.pending_loads.push((at, mass / LOAD_STEPS as f64));
+                    }
+                }
+                _ => {}
+            }
+            self.next += 1;
+        }
+        self.place_due_loads(world, t)?;
+        self.apply_disturbances(world, t)
+    }
+
+    fn place_due_loads(&mut self, world: &mut World, t: f64) -> Result<(), SimError> {
+        while let Some(i) = self
+            .pending_loads
+            .iter()
+            .position(|&(at, _)| at <= t + 1e-9)
+        {
+            let (_, m) = self.pending_loads.swap_remove(i);
+            // A 8 × 8 × 4 cm block standing on the top face.
+            let i = m * (0.08f64.powi(2) + 0.04f64.powi(2)) / 12.0;
+            let load = Load {
+                mass: m,
+                offset: [0.0, 0.0, self.box_size[2] / 2.0 + 0.02],
+                inertia: [i, i, m * 2.0 * 0.08f64.powi(2) / 12.0],
+            };
+            world.add_load(&load)?;
+        }
+        Ok(())
+    }
+
+    /// Box wrenches and link forces active at `t`, each with a trapezoidal profile (a person's push
+    /// rises and falls over [`PUSH_RAMP_S`]), applied for the coming cycle.
+    fn apply_disturbances(&self, world: &mut World, t: f64) -> Result<(), SimError> {
+        let now_world = world.time();
+        let dt = self.cycle.as_secs_f64();
+        let mut result = Ok(());
+        world.clear_box_wrenches();
+        world.clear_link_forces();
+        for e in &self.events {
+            let Some(until) = e.until else { continue };
+            if !(t >= e.at && t < until) {
+                continue;
+            }
+            let ramp = PUSH_RAMP_S.min(0.5 * (until - e.at));
+            let k = ((t - e.at) / ramp).min((until - t) / ramp).clamp(0.0, 1.0);
+            let r = match &e.kind {
+                EventKind::BoxWrench { wrench } => {
+                    let w = Vector6::from_column_slice(wrench) * k;
+                    world.add_box_wrench(BoxWrench {
+                        wrench: w,
+                        start: now_world,
+                        end: now_world + dt,
+                    })
+                }
+                EventKind::LinkForce { link, point, force } => match world.model().frame(link) {
+                    Ok(frame) => world.add_link_force(LinkForce {
+                        frame,
+                        point: Vector3::from_column_slice(point),
+                        force: Vector3::from_column_slice(force) * k,
+                        start: now_world,
+                        end: now_world + dt,
+                    }),
+                    Err(_) => {
+                        result = Err(SimError::Scenario {
+                            key: "event.link".into(),
+                            value: link.clone(),
+                            reason: "no such link in the URDF",
+                        });
+                        Ok(())
+                    }
+                },
+                _ => Ok(()),
+            };
+            if let Err(e) = r {
+                result = Err(e.into());
+            }
+        }
+        result
+    }
+}
+
+/// Where the wall time of the closed loop went (accumulated since the simulation was built).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SimProfile {
+    /// Scenario cycles run.
+    pub cycles: u64,
+    /// Wall time of those cycles (scenario bookkeeping, engine and emulator).
+    pub total: Duration,
+    /// Of it, inside the pump: the emulator's CANopen side, plus the physics where it ran on this
+    /// thread or had to be waited for.
+    pub emulator: Duration,
+    /// The engine's step (measurement decoding, fault checks, controller, RPDO encoding and
+    /// sending), as the engine measures it.
+    pub engine_step: Duration,
+    /// The emulator's physics and hand-off counters.
+    pub timing: EmulatorTiming,
+}
+
+impl SimProfile {
+    /// What accumulated since `earlier` (a profile taken before from the same simulation).
+    pub fn since(&self, earlier: &SimProfile) -> SimProfile {
+        SimProfile {
+            cycles: self.cycles.saturating_sub(earlier.cycles),
+            total: self.total.saturating_sub(earlier.total),
+            emulator: self.emulator.saturating_sub(earlier.emulator),
+            engine_step: self.engine_step.saturating_sub(earlier.engine_step),
+            timing: self.timing.since(&earlier.timing),
+        }
+    }
+
+    /// Simulated seconds per wall second, for `cycle` seconds per cycle.
+    pub fn speed(&self, cycle: f64) -> f64 {
+        let wall = self.total.as_secs_f64();
+        if wall > 0.0 {
+            self.cycles as f64 * cycle / wall
+        } else {
+            0.0
+        }
+    }
+
+    /// Per-cycle means in µs: total, emulator side, engine step, the rest of the engine (SYNC, PDO
+    /// reception and decoding) and scenario bookkeeping, physics (either thread), waiting for the
+    /// physics worker.
+    pub fn per_cycle_us(&self) -> [f64; 6] {
+        let n = self.cycles.max(1) as f64;
+        let us = |d: Duration| d.as_secs_f64() * 1e6 / n;
+        let rest = self
+            .total
+            .saturating_sub(self.emulator)
+            .saturating_sub(self.engine_step);
+        [
+            us(self.total),
+            us(self.emulator),
+            us(self.engine_step),
+            us(rest),
+            us(self.timing.physics),
+            us(self.timing.physics_wait),
+        ]
     }
 }
 
@@ -220,7 +446,10 @@ pub struct Simulation {
     cycle: Duration,
     t0: Instant,
     current: Instant,
-    pending_loads: Vec<(f64, f64)>,
+    /// The next scenario cycle of [`Simulation::run_cycles`] and its engine-event cursor.
+    next_k: u64,
+    next_event: usize,
+    profile: SimProfile,
 }
 
 /// Pieces a load is placed in (a hand sets a load down over a moment, not in one instant).
@@ -419,10 +648,18 @@ impl Simulation {
             master_ports.push(bus.attach());
             robot_ports.push(bus.attach());
         }
-        let emulator = build_emulator(cfg, scenario, robot_ports)?;
+        let mut emulator = build_emulator(cfg, scenario, robot_ports)?;
+        // Pipelined by default; without a second thread the loop is sequential (same results).
+        let _ = emulator.set_pipelined(true);
         let pump = SimPump {
             emulator,
             now: Instant::from_millis(1),
+            script: WorldScript::new(scenario, cfg.period()),
+            prepared: None,
+            cycle_k: None,
+            ahead_before: 0,
+            error: None,
+            busy: Duration::ZERO,
         };
         let mut engine = Engine::new(cfg, ctl_cfg, model, master_ports, pump)?;
         engine.start_up()?;
@@ -437,8 +674,70 @@ impl Simulation {
             cycle,
             t0,
             current: t0,
-            pending_loads: Vec::new(),
+            next_k: 0,
+            next_event: 0,
+            profile: SimProfile::default(),
         })
+    }
+
+    /// Runs the physics of the next cycle on a second thread while the engine computes the current
+    /// one (on, the default) or everything on this thread (off). Results are bit-for-bit the same;
+    /// the error is the OS refusing a thread (the loop then stays sequential).
+    pub fn set_pipelined(&mut self, on: bool) -> std::io::Result<()> {
+        self.engine.pump_mut().emulator_mut().set_pipelined(on)
+    }
+
+    /// The pump (emulator, scenario script, pump time).
+    pub fn pump(&self) -> &SimPump {
+        self.engine.pump()
+    }
+
+    /// The emulator, mutable (e.g. [`Emulator::set_always_wait_for_worker`]).
+    pub fn emulator_mut(&mut self) -> &mut Emulator<MemoryPort> {
+        self.engine.pump_mut().emulator_mut()
+    }
+
+    /// Whether the physics runs ahead on a second thread.
+    pub fn pipelined(&self) -> bool {
+        self.emulator().pipelined()
+    }
+
+    /// Where the wall time of the cycles run so far went.
+    pub fn profile(&self) -> SimProfile {
+        SimProfile {
+            timing: self.emulator().timing(),
+            ..self.profile
+        }
+    }
+
+    /// Runs the next `n` scenario cycles (events and disturbances applied; no metrics), continuing
+    /// where the previous call stopped — past the scenario's duration the last state simply goes on
+    /// (for benchmarks of a fixed stretch of the closed loop).
+    pub fn run_cycles(&mut self, n: u64) -> Result<(), SimError> {
+        self.run_cycles_with(n, |_| {})
+    }
+
+    /// [`run_cycles`](Self::run_cycles), calling `each` after every cycle (the physics of the next
+    /// cycle may already be running on the worker; [`Emulator::truth`] is the state of this one).
+    pub fn run_cycles_with(
+        &mut self,
+        n: u64,
+        mut each: impl FnMut(&Simulation),
+    ) -> Result<(), SimError> {
+        let end = self.next_k + n;
+        self.engine.pump_mut().ahead_before = end;
+        let mut next_event = self.next_event;
+        let mut result = Ok(());
+        for k in self.next_k..end {
+            self.next_k = k + 1;
+            if let Err(e) = self.scenario_cycle(k, &mut next_event) {
+                result = Err(e);
+                break;
+            }
+            each(self);
+        }
+        self.next_event = next_event;
+        result
     }
 
     /// The engine.
@@ -456,10 +755,6 @@ impl Simulation {
         self.engine.pump().emulator()
     }
 
-    fn world_mut(&mut self) -> &mut World {
-        self.engine.pump_mut().emulator_mut().world_mut()
-    }
-
     fn apply_event(&mut self, kind: &EventKind) -> Result<(), SimError> {
         match kind {
             EventKind::Clamp => {
@@ -471,17 +766,11 @@ impl Simulation {
             EventKind::Hold => {
                 let _ = self.engine.apply_command(&Command::Hold);
             }
-            EventKind::RemoveSupport => self.world_mut().set_support(false),
-            EventKind::AddLoad { mass } => {
-                // Placed by hand: the weight arrives in LOAD_STEPS increments over LOAD_PLACING_S.
-                let t = self.sim_time_now();
-                for k in 0..LOAD_STEPS {
-                    let at = t + LOAD_PLACING_S * k as f64 / (LOAD_STEPS - 1) as f64;
-                    self.pending_loads.push((at, mass / LOAD_STEPS as f64));
-                }
-            }
-            // Windowed disturbances are applied every cycle with smooth ramps (`apply_disturbances`).
-            EventKind::BoxWrench { .. } | EventKind::LinkForce { .. } => {}
+            // The physical events (support, loads, pushes and pulls) are the pump's `WorldScript`.
+            EventKind::RemoveSupport
+            | EventKind::AddLoad { .. }
+            | EventKind::BoxWrench { .. }
+            | EventKind::LinkForce { .. } => {}
             EventKind::TareObject => {
                 let _ = self.engine.controller_command(control::Command::TareObject);
             }
@@ -509,90 +798,6 @@ impl Simulation {
         Ok(())
     }
 
-    fn place_load_piece(&mut self, mass: f64) -> Result<(), SimError> {
-        let size = self.scenario.object.size;
-        // A 8 × 8 × 4 cm block standing on the top face.
-        let m = mass;
-        let i = m * (0.08f64.powi(2) + 0.04f64.powi(2)) / 12.0;
-        let load = Load {
-            mass: m,
-            offset: [0.0, 0.0, size[2] / 2.0 + 0.02],
-            inertia: [i, i, m * 2.0 * 0.08f64.powi(2) / 12.0],
-        };
-        self.world_mut().add_load(&load)?;
-        Ok(())
-    }
-
-    /// Box wrenches and link forces active at `t`, each with a trapezoidal profile (a person's push
-    /// rises and falls over [`PUSH_RAMP_S`]), applied for the coming cycle.
-    fn apply_disturbances(&mut self, t: f64) -> Result<(), SimError> {
-        let now_world = self.emulator().world().time();
-        let dt = self.cycle.as_secs_f64();
-        let events = std::mem::take(&mut self.scenario.events);
-        let mut result = Ok(());
-        self.world_mut().clear_box_wrenches();
-        self.world_mut().clear_link_forces();
-        for e in &events {
-            let Some(until) = e.until else { continue };
-            if !(t >= e.at && t < until) {
-                continue;
-            }
-            let ramp = PUSH_RAMP_S.min(0.5 * (until - e.at));
-            let k = ((t - e.at) / ramp).min((until - t) / ramp).clamp(0.0, 1.0);
-            let r = match &e.kind {
-                EventKind::BoxWrench { wrench } => {
-                    let w = Vector6::from_column_slice(wrench) * k;
-                    self.world_mut().add_box_wrench(BoxWrench {
-                        wrench: w,
-                        start: now_world,
-                        end: now_world + dt,
-                    })
-                }
-                EventKind::LinkForce { link, point, force } => {
-                    match self.emulator().world().model().frame(link) {
-                        Ok(frame) => self.world_mut().add_link_force(LinkForce {
-                            frame,
-                            point: Vector3::from_column_slice(point),
-                            force: Vector3::from_column_slice(force) * k,
-                            start: now_world,
-                            end: now_world + dt,
-                        }),
-                        Err(_) => {
-                            result = Err(SimError::Scenario {
-                                key: "event.link".into(),
-                                value: link.clone(),
-                                reason: "no such link in the URDF",
-                            });
-                            Ok(())
-                        }
-                    }
-                }
-                _ => Ok(()),
-            };
-            if let Err(e) = r {
-                result = Err(e.into());
-            }
-        }
-        self.scenario.events = events;
-        result
-    }
-
-    fn place_due_loads(&mut self, t: f64) -> Result<(), SimError> {
-        while let Some(i) = self
-            .pending_loads
-            .iter()
-            .position(|&(at, _)| at <= t + 1e-9)
-        {
-            let (_, m) = self.pending_loads.swap_remove(i);
-            self.place_load_piece(m)?;
-        }
-        Ok(())
-    }
-
-    fn sim_time_now(&self) -> f64 {
-        self.current.as_micros().saturating_sub(self.t0.as_micros()) as f64 * 1e-6
-    }
-
     /// Scenario cycle `k`: applies the events due (from `next_event` on), the loads being placed and
     /// the disturbance profiles, then runs one engine cycle in lockstep with the emulator. Returns
     /// the scenario time of the cycle and its outcome.
@@ -601,6 +806,8 @@ impl Simulation {
         k: u64,
         next_event: &mut usize,
     ) -> Result<(f64, CycleOutcome), SimError> {
+        let started = std::time::Instant::now();
+        let busy = self.engine.pump().busy();
         let now = self.t0 + self.cycle * (k as u32);
         self.current = now;
         let t = k as f64 * self.cycle.as_secs_f64();
@@ -611,16 +818,28 @@ impl Simulation {
             self.apply_event(&e.kind)?;
             *next_event += 1;
         }
-        self.place_due_loads(t)?;
-        self.apply_disturbances(t)?;
-        self.engine.pump_mut().advance_to(now);
-        Ok((t, *self.engine.run_cycle(now, now + self.cycle)))
+        let pump = self.engine.pump_mut();
+        if let Some(e) = pump.error.take() {
+            return Err(e);
+        }
+        // The physical events of this cycle, unless the pump applied them when it started this
+        // cycle's physics ahead.
+        pump.prepare(k)?;
+        pump.cycle_k = Some(k);
+        pump.advance_to(now);
+        let outcome = *self.engine.run_cycle(now, now + self.cycle);
+        self.profile.cycles += 1;
+        self.profile.engine_step += outcome.step_time;
+        self.profile.emulator += self.engine.pump().busy().saturating_sub(busy);
+        self.profile.total += started.elapsed();
+        Ok((t, outcome))
     }
 
     /// Debugging aid: runs the scenario and prints controller internals between `from` and `to` (s).
     #[doc(hidden)]
     pub fn step_debug(&mut self, from: f64, to: f64, every: usize) {
         let cycles = (to / self.cycle.as_secs_f64()).round() as u64;
+        self.engine.pump_mut().ahead_before = cycles;
         let mut next_event = 0;
         for k in 0..cycles {
             let (t, oc) = match self.scenario_cycle(k, &mut next_event) {
@@ -736,6 +955,7 @@ impl Simulation {
             }
             None => None,
         };
+        self.engine.pump_mut().ahead_before = cycles;
         let decimate = u64::from(opts.telemetry_decimation.unwrap_or(1).max(1));
         let mut row = vec![0.0; schema.len()];
         let mut metrics = Metrics::new(&self.scenario, self.engine.controller().model());

@@ -11,12 +11,18 @@
 //!    and makes the targets the physics uses in the next cycle.
 //!
 //! Results therefore depend only on the frames exchanged, not on machine speed.
+//!
+//! **Pipelining (optional).** Step 1 of the next round needs nothing the engine sends after step 3, so
+//! [`Emulator::start_next_step`] may start it on a second thread as soon as a round is done (after
+//! the caller has applied its physical events for the coming cycle); the next round then waits for
+//! it. The results are bit-for-bit those of the sequential order (see `pipeline.rs`).
 
 pub mod faults;
+mod pipeline;
 pub mod topology;
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, PoisonError, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -116,10 +122,45 @@ struct FtDevice {
     bus: usize,
 }
 
+/// Where the emulator's time went (accumulated since construction).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct EmulatorTiming {
+    /// Physics cycles stepped ([`World::step_cycle`]), on either thread.
+    pub steps: u64,
+    /// Of these, steps run ahead on the physics worker.
+    pub pipelined_steps: u64,
+    /// Steps started ahead but withdrawn before the worker got a core (then run in the round).
+    pub withdrawn_steps: u64,
+    /// Time spent in [`World::step_cycle`], on either thread.
+    pub physics: Duration,
+    /// Time the emulator's own thread waited for a pipelined step to finish.
+    pub physics_wait: Duration,
+}
+
+impl EmulatorTiming {
+    /// What accumulated since `earlier` (a value taken before from the same emulator).
+    pub fn since(&self, earlier: &EmulatorTiming) -> EmulatorTiming {
+        EmulatorTiming {
+            steps: self.steps.saturating_sub(earlier.steps),
+            pipelined_steps: self.pipelined_steps.saturating_sub(earlier.pipelined_steps),
+            withdrawn_steps: self.withdrawn_steps.saturating_sub(earlier.withdrawn_steps),
+            physics: self.physics.saturating_sub(earlier.physics),
+            physics_wait: self.physics_wait.saturating_sub(earlier.physics_wait),
+        }
+    }
+}
+
 /// The emulated robot on `B` buses (one endpoint per bus).
 #[derive(Debug)]
 pub struct Emulator<B: CanBus> {
-    world: World,
+    /// The physics, shared with the physics worker (which write-locks it only while stepping).
+    world: Arc<RwLock<World>>,
+    worker: Option<pipeline::PhysicsWorker>,
+    /// World time after the last round (the time the CANopen side lives at between rounds).
+    time: f64,
+    /// Ground truth after the last round.
+    truth: GroundTruth,
+    timing: EmulatorTiming,
     buses: Vec<B>,
     joints: Vec<JointDevice>,
     fts: Vec<FtDevice>,
@@ -131,6 +172,15 @@ pub struct Emulator<B: CanBus> {
     counters: EmulatorCounters,
     rng: SmallRng,
     unit_normal: Normal<f64>,
+}
+
+fn read(w: &RwLock<World>) -> RwLockReadGuard<'_, World> {
+    // A panic while stepping leaves a world in some state: still the best there is.
+    w.read().unwrap_or_else(PoisonError::into_inner)
+}
+
+fn write(w: &RwLock<World>) -> RwLockWriteGuard<'_, World> {
+    w.write().unwrap_or_else(PoisonError::into_inner)
 }
 
 fn node_id(raw: u8) -> Result<NodeId> {
@@ -244,8 +294,14 @@ impl<B: CanBus> Emulator<B> {
             });
         }
         let nb = buses.len();
+        let time = world.time();
+        let truth = world.truth().clone();
         Ok(Self {
-            world,
+            world: Arc::new(RwLock::new(world)),
+            worker: None,
+            time,
+            truth,
+            timing: EmulatorTiming::default(),
             buses,
             joints,
             fts,
@@ -264,19 +320,105 @@ impl<B: CanBus> Emulator<B> {
         })
     }
 
-    /// The physics.
-    pub fn world(&self) -> &World {
-        &self.world
+    /// The physics (a read guard; waits for a pipelined step in flight, after which the world is
+    /// one cycle ahead of [`truth`](Self::truth)).
+    pub fn world(&self) -> RwLockReadGuard<'_, World> {
+        read(&self.world)
     }
 
-    /// The physics, for scenario hooks (box wrench, loads, link forces, support removal, drive parameters).
-    pub fn world_mut(&mut self) -> &mut World {
-        &mut self.world
+    /// The physics, for scenario hooks (box wrench, loads, link forces, support removal, drive
+    /// parameters). With pipelining, changes for a cycle must be made before
+    /// [`start_next_step`](Self::start_next_step) starts it.
+    pub fn world_mut(&mut self) -> RwLockWriteGuard<'_, World> {
+        write(&self.world)
     }
 
-    /// Ground truth of the last cycle.
+    /// Ground truth of the last cycle (the state the last TPDOs reported).
     pub fn truth(&self) -> &GroundTruth {
-        self.world.truth()
+        &self.truth
+    }
+
+    /// Where the emulator's time went.
+    pub fn timing(&self) -> EmulatorTiming {
+        self.timing
+    }
+
+    /// Turns the physics worker thread on or off (off: the physics steps inside each round, the
+    /// default). Turning it on starts the thread here, so no cycle allocates; the error is the OS
+    /// refusing a thread. Turning it off waits for a step in flight.
+    pub fn set_pipelined(&mut self, on: bool) -> std::io::Result<()> {
+        if on && self.worker.is_none() {
+            self.worker = Some(pipeline::PhysicsWorker::spawn(Arc::downgrade(&self.world))?);
+        } else if !on && let Some(mut w) = self.worker.take() {
+            self.finish_step(&mut w);
+        }
+        Ok(())
+    }
+
+    /// Whether the physics worker is on.
+    pub fn pipelined(&self) -> bool {
+        self.worker.is_some()
+    }
+
+    /// With `true`, a round always waits for the step started ahead, even if the worker has not got
+    /// a core yet; by default (`false`) such a step is withdrawn and run in the round, so a loaded
+    /// machine falls back to the sequential loop. For tests that must exercise the worker.
+    pub fn set_always_wait_for_worker(&mut self, on: bool) {
+        if let Some(w) = self.worker.as_mut() {
+            w.withdraw = !on;
+        }
+    }
+
+    /// Starts the physics of the next round on the worker now (pipelining must be on). Call it after a
+    /// round, once the physical events of the coming cycle are applied to the world: the next round
+    /// then uses this step instead of computing it. Returns false if no step was started (no worker,
+    /// or one already in flight).
+    pub fn start_next_step(&mut self) -> bool {
+        match self.worker.as_mut() {
+            Some(w) => w.start(),
+            None => false,
+        }
+    }
+
+    fn step_here(&mut self) {
+        let started = std::time::Instant::now();
+        write(&self.world).step_cycle();
+        self.timing.physics += started.elapsed();
+        self.timing.steps += 1;
+    }
+
+    /// Completes a step in flight (the world then stays one cycle ahead, as started).
+    fn finish_step(&mut self, w: &mut pipeline::PhysicsWorker) {
+        if w.in_flight() && !self.collect_step(w) {
+            self.step_here();
+        }
+    }
+
+    /// Whether a started step has not been used by a round yet.
+    pub fn step_in_flight(&self) -> bool {
+        self.worker
+            .as_ref()
+            .is_some_and(pipeline::PhysicsWorker::in_flight)
+    }
+
+    /// Collects a step in flight (true) or withdraws it before the worker started it (false: the
+    /// caller must step the world).
+    fn collect_step(&mut self, w: &mut pipeline::PhysicsWorker) -> bool {
+        let waited = std::time::Instant::now();
+        match w.wait() {
+            pipeline::Collected::Nothing => false,
+            pipeline::Collected::Withdrawn => {
+                self.timing.withdrawn_steps += 1;
+                false
+            }
+            pipeline::Collected::Stepped(step) => {
+                self.timing.physics_wait += waited.elapsed();
+                self.timing.physics += step;
+                self.timing.steps += 1;
+                self.timing.pipelined_steps += 1;
+                true
+            }
+        }
     }
 
     /// Counters.
@@ -324,9 +466,17 @@ impl<B: CanBus> Emulator<B> {
         self.joints.get(j).map(|d| &d.units)
     }
 
-    /// Gives the buses back.
-    pub fn into_parts(self) -> (World, Vec<B>) {
-        (self.world, self.buses)
+    /// Gives the world and the buses back (stopping the physics worker). `None` only if the world
+    /// were still shared, which it is not once the worker has stopped.
+    pub fn into_parts(mut self) -> Option<(World, Vec<B>)> {
+        if let Some(mut w) = self.worker.take() {
+            self.finish_step(&mut w);
+        }
+        let world = Arc::into_inner(self.world)?;
+        Some((
+            world.into_inner().unwrap_or_else(PoisonError::into_inner),
+            self.buses,
+        ))
     }
 
     /// Processes everything pending on every bus without blocking: received frames go to the devices,
@@ -387,7 +537,7 @@ impl<B: CanBus> Emulator<B> {
     }
 
     fn time(&self) -> f64 {
-        self.world.time()
+        self.time
     }
 
     /// Applies a drop/corrupt fault of bus `b` to a frame; `None` = dropped.
@@ -476,11 +626,24 @@ impl<B: CanBus> Emulator<B> {
     fn round(&mut self) {
         self.apply_device_faults();
         self.bus_faults.mark_lost(&mut self.sync_lost);
-        self.world.step_cycle();
-        let t = self.time();
-        let truth_q = self.world.truth().q;
-        let truth_qd = self.world.truth().qd;
-        let truth_current = self.world.truth().current;
+        let stepped = match self.worker.take() {
+            Some(mut w) => {
+                let done = self.collect_step(&mut w);
+                self.worker = Some(w);
+                done
+            }
+            None => false,
+        };
+        if !stepped {
+            self.step_here();
+        }
+        let mut world = write(&self.world);
+        self.time = world.time();
+        self.truth.clone_from(world.truth());
+        let t = self.time;
+        let truth_q = self.truth.q;
+        let truth_qd = self.truth.qd;
+        let truth_current = self.truth.current;
         for j in self.joints.iter_mut() {
             if self.sync_lost[j.bus] {
                 continue;
@@ -497,8 +660,7 @@ impl<B: CanBus> Emulator<B> {
                 .set_velocity_actual(v.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32);
             // 0x6078: per mille of the rated current the master configured in 0x6075, drive direction
             let rated_ma = f64::from(j.dev.rated_current_ma().max(1));
-            let sigma = self
-                .world
+            let sigma = world
                 .drive(i)
                 .map(|d| d.current_noise_permille)
                 .unwrap_or(0.0);
@@ -520,7 +682,7 @@ impl<B: CanBus> Emulator<B> {
             {
                 continue;
             }
-            let mut w = self.world.measured_wrench(side);
+            let mut w = world.measured_wrench(side);
             let mut frozen = false;
             for f in &self.config.faults {
                 match *f {
@@ -542,17 +704,17 @@ impl<B: CanBus> Emulator<B> {
             }
         }
         // targets and modes for the next cycle
-        self.world.begin_targets();
+        world.begin_targets();
         for j in &self.joints {
             let mode = if j.dev.operation_enabled() {
                 JointMode::Servo
             } else {
                 JointMode::Brake
             };
-            let _ = self.world.set_joint_mode(j.joint, mode);
+            let _ = world.set_joint_mode(j.joint, mode);
             if mode == JointMode::Servo {
                 let q = j.units.counts_to_rad(j.dev.target_position());
-                self.world.set_target(j.joint, q);
+                world.set_target(j.joint, q);
             }
         }
         self.sync_seen.fill(false);
@@ -696,14 +858,14 @@ impl<B: CanBus + Send + 'static> Emulator<B> {
     /// polls that found nothing to do.
     pub fn spawn(mut self, clock: Arc<dyn Clock>, idle: Duration) -> EmulatorThread<B> {
         let stop = Arc::new(AtomicBool::new(false));
-        let truth = Arc::new(Mutex::new(self.world.truth().clone()));
+        let truth = Arc::new(Mutex::new(self.truth.clone()));
         let (s, t) = (stop.clone(), truth.clone());
         let handle = std::thread::spawn(move || {
             while !s.load(Ordering::SeqCst) {
                 let rounds = self.poll(clock.now());
                 if rounds > 0 {
                     if let Ok(mut g) = t.lock() {
-                        g.clone_from(self.world.truth());
+                        g.clone_from(&self.truth);
                     }
                 } else {
                     std::thread::sleep(idle);

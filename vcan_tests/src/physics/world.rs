@@ -856,10 +856,10 @@ impl World {
         let mut qd_new = self.qd;
         for arm in 0..2 {
             let o = 7 * arm;
-            let block: SMatrix<f64, 7, 7> = a.fixed_view::<7, 7>(o, o).into_owned();
-            if let Some(ch) = block.cholesky() {
-                let r: SVector<f64, 7> = rhs.fixed_rows::<7>(o).into_owned();
-                qd_new.fixed_rows_mut::<7>(o).copy_from(&ch.solve(&r));
+            let mut block: SMatrix<f64, 7, 7> = a.fixed_view::<7, 7>(o, o).into_owned();
+            let mut r: SVector<f64, 7> = rhs.fixed_rows::<7>(o).into_owned();
+            if cholesky_solve_7(&mut block, &mut r) {
+                qd_new.fixed_rows_mut::<7>(o).copy_from(&r);
             }
         }
         for i in 0..NJ {
@@ -930,5 +930,92 @@ impl World {
         t.box_pose = self.object.pose();
         t.box_twist = self.object.twist();
         t.support_force = self.support_force;
+    }
+}
+
+/// Solves `a x = b` for a symmetric positive definite 7 × 7 `a` (lower triangle read) by Cholesky
+/// factorization, in place: `b` becomes `x`, `a` the factor. False (and `b` unusable) if `a` is not
+/// positive definite.
+///
+/// The operations and their order are exactly those of nalgebra's `Cholesky::new` and
+/// `Cholesky::solve` (column-wise update `a_rj ← a_rj + (−a_jk)·a_rk`, division by the square root
+/// of the pivot; forward substitution by column updates, back substitution by dot products summed
+/// from zero), so results are bit-for-bit nalgebra's; without its generic views the fixed-size loops
+/// unroll, several times faster in the 10 kHz substep.
+fn cholesky_solve_7(a: &mut SMatrix<f64, 7, 7>, b: &mut SVector<f64, 7>) -> bool {
+    const N: usize = 7;
+    for j in 0..N {
+        for k in 0..j {
+            let factor = -a[(j, k)];
+            for r in j..N {
+                a[(r, j)] += factor * a[(r, k)];
+            }
+        }
+        let diag = a[(j, j)];
+        if diag.is_nan() || diag <= 0.0 {
+            return false;
+        }
+        let denom = diag.sqrt();
+        a[(j, j)] = denom;
+        for r in j + 1..N {
+            a[(r, j)] /= denom;
+        }
+    }
+    // L y = b
+    for i in 0..N {
+        let coeff = b[i] / a[(i, i)];
+        b[i] = coeff;
+        for r in i + 1..N {
+            b[r] += -coeff * a[(r, i)];
+        }
+    }
+    // Lᵀ x = y
+    for i in (0..N).rev() {
+        let mut dot = 0.0;
+        for r in i + 1..N {
+            dot += a[(r, i)] * b[r];
+        }
+        b[i] = (b[i] - dot) / a[(i, i)];
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    #[test]
+    fn fixed_size_cholesky_solve_is_bit_identical_to_nalgebras() {
+        let mut rng = SmallRng::seed_from_u64(7);
+        for case in 0..2000 {
+            // SPD: Bᵀ B + diagonal, spanning several orders of magnitude like M + dt·diag(c)
+            let m = SMatrix::<f64, 7, 7>::from_fn(|_, _| rng.gen_range(-1.0..1.0));
+            let scale = 10f64.powi(rng.gen_range(-3..3));
+            let mut a = m.transpose() * m * scale;
+            for i in 0..7 {
+                a[(i, i)] += rng.gen_range(0.0..2.0) * scale;
+            }
+            let b = SVector::<f64, 7>::from_fn(|_, _| rng.gen_range(-50.0..50.0));
+            let expected = a.cholesky().map(|c| c.solve(&b));
+            let mut f = a;
+            let mut x = b;
+            let ok = cholesky_solve_7(&mut f, &mut x);
+            match expected {
+                Some(e) => {
+                    assert!(ok, "case {case}: nalgebra factored it");
+                    for i in 0..7 {
+                        assert_eq!(x[i].to_bits(), e[i].to_bits(), "case {case}, row {i}");
+                    }
+                }
+                None => assert!(!ok, "case {case}: nalgebra rejected it"),
+            }
+        }
+        // not positive definite: rejected like nalgebra does
+        let mut a = SMatrix::<f64, 7, 7>::identity();
+        a[(3, 3)] = -1.0;
+        let mut x = SVector::<f64, 7>::zeros();
+        assert!(a.cholesky().is_none());
+        assert!(!cholesky_solve_7(&mut a, &mut x));
     }
 }
