@@ -139,10 +139,12 @@ fn fast_eq9_matches_clarabel_for_every_contact_model_on_random_grasps_and_loads(
             worst = worst.max(check(&cfg, &p, &a, rf, &b, rc, 1e-8, &what));
         }
         println!(
-            "{:?}/{:?}: max |Δs| = {worst:.2e}, {infeasible} infeasible, {} Clarabel fallbacks",
+            "{:?}/{:?}: max |Δs| = {worst:.2e}, {infeasible} infeasible, {} Clarabel fallbacks, \
+             barrier in {} of 2000 independent instances",
             cfg.cone,
             cfg.components,
-            fast.fallbacks()
+            fast.fallbacks(),
+            fast.barrier_solves()
         );
         assert!(infeasible < 1000, "mostly feasible instances");
     }
@@ -213,11 +215,21 @@ fn recorded_clamping_run_eq9_instances_agree_with_clarabel_without_fallback() {
     newton.sort_unstable();
     println!(
         "recorded eq. (9): {} instances, squeeze {lo:.2}..{hi:.2} N, max |Δs| = {worst:.2e}, \
-         Newton steps median {} max {}",
+         Newton steps median {} p99 {} max {}, barrier in {} cycles",
         rec.force.len(),
         newton[newton.len() / 2],
-        newton[newton.len() - 1]
+        newton[newton.len() * 99 / 100],
+        newton[newton.len() - 1],
+        fast.barrier_solves()
     );
+    // The working set of the recorded run (both friction cones) does not change: after the first
+    // cycle the warm active set settles every instance, in two or three Newton steps.
+    assert!(
+        fast.barrier_solves() <= 5,
+        "barrier in {} cycles",
+        fast.barrier_solves()
+    );
+    assert!(newton[newton.len() * 99 / 100] <= 3, "Newton steps p99");
     assert!(
         hi - lo > 1.0,
         "the load changes move the optimum: {lo}..{hi}"
@@ -227,4 +239,97 @@ fn recorded_clamping_run_eq9_instances_agree_with_clarabel_without_fallback() {
         0,
         "no Clarabel on the cyclic path in the recorded run"
     );
+}
+
+/// Names of the constraints of contact `i` that hold with equality (slack below 1e-6 N) at the
+/// local wrench `w`: normal-force bounds, torsion, centre of pressure, exact friction cone.
+fn tight_constraints(cfg: &ContactConfig, i: usize, w: &Vector6<f64>) -> u32 {
+    let fx = w[FX];
+    let (lam, hz, hy) = (cfg.lambda[i], 0.5 * cfg.pad_dz[i], 0.5 * cfg.pad_dy[i]);
+    let slack = [
+        fx - cfg.f_min,
+        cfg.f_max - fx,
+        lam * fx - w[0],
+        lam * fx + w[0],
+        hz * fx - w[1],
+        hz * fx + w[1],
+        hy * fx - w[2],
+        hy * fx + w[2],
+        cfg.mu[i] * fx - w[4].hypot(w[5]),
+    ];
+    slack
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| **s < 1e-6)
+        .fold(0, |m, (k, _)| m | (1 << k))
+}
+
+#[test]
+fn slowly_varying_loads_that_change_the_active_constraints_are_followed_by_the_warm_active_set() {
+    // One grasp, a held load that wanders slowly (1 kHz steps) through weights, pushes, torsion and
+    // tilting moments, so that friction cones, torsion and centre-of-pressure limits become active
+    // and inactive again. Every instance agrees with Clarabel; the barrier runs only where the
+    // working set changed more than the active-set method settles on its own.
+    let pads = common::facing_pads(
+        Vector3::new(0.4, 0.0, 0.2),
+        Vector3::new(0.1, 1.0, -0.05).normalize(),
+        0.2,
+        [0.3, -0.2],
+    );
+    let mut g = GraspMaps::new();
+    g.update(&pads[0], &pads[1], &GraspConfig::default());
+    for cfg in configs()
+        .into_iter()
+        .filter(|c| c.components == InternalComponents::All)
+    {
+        let mut fast = FastInternalForce::new(&cfg, 100, 1e-10).unwrap();
+        let mut clar = ClarabelInternalForce::new(&cfg, 200, 1e-10).unwrap();
+        let (mut changes, mut prev, mut worst) = (0, u64::MAX, 0.0_f64);
+        let mut seen = std::collections::BTreeSet::new();
+        let n = 12_000;
+        for k in 0..n {
+            let t = k as f64 * 1e-3;
+            let s = |f: f64, ph: f64| (2.0 * std::f64::consts::PI * f * t + ph).sin();
+            let w_a = Vector6::new(
+                0.1 * s(0.11, 0.0),
+                0.6 * s(0.23, 1.0),
+                0.1 * s(0.13, 2.0),
+                1.0 * s(0.09, 0.5),
+                0.5 * s(0.05, 1.5),
+                9.81 * 0.3 * (1.0 + s(0.2, -1.5)),
+            );
+            let p = InternalForceProblem::from_grasp(&g, &w_a);
+            let mut a = InternalForceSolution::default();
+            let mut b = InternalForceSolution::default();
+            let rf = fast.solve(&p, &mut a).status;
+            let rc = clar.solve(&p, &mut b).status;
+            let what = format!("{:?} cycle {k}", cfg.cone);
+            worst = worst.max(check(&cfg, &p, &a, rf, &b, rc, 1e-8, &what));
+            if rf.is_ok() {
+                let key = u64::from(tight_constraints(&cfg, 0, &a.contacts_local[0]))
+                    | (u64::from(tight_constraints(&cfg, 1, &a.contacts_local[1])) << 16);
+                if key != prev {
+                    changes += 1;
+                    prev = key;
+                }
+                seen.insert(key);
+            }
+        }
+        println!(
+            "{:?}: {n} cycles, {changes} changes of the tight constraints ({} sets), barrier in {} \
+             cycles, max |Δs| = {worst:.2e}, {} fallbacks",
+            cfg.cone,
+            seen.len(),
+            fast.barrier_solves(),
+            fast.fallbacks()
+        );
+        assert!(seen.len() >= 3, "the sweep visits several working sets");
+        assert!(changes >= 4, "the working set changes during the sweep");
+        assert!(
+            fast.barrier_solves() <= changes as u64,
+            "at most one barrier solve per working-set change: {} for {changes}",
+            fast.barrier_solves()
+        );
+        assert_eq!(fast.fallbacks(), 0);
+    }
 }

@@ -45,6 +45,20 @@ const T_WARM: f64 = 1000.0;
 const GAP_TOL: f64 = 1e-8;
 /// Newton iterations per solve, over all centerings.
 const MAX_NEWTON: u32 = 200;
+/// Most constraints the active-set step holds as equalities (more than the 6 variables would be a
+/// degenerate vertex: the barrier decides those instances).
+const MAX_ACTIVE: usize = 6;
+/// Newton (SQP) iterations of one active-set solve.
+const KKT_NEWTON: u32 = 8;
+/// Working-set changes (one constraint added or dropped each) before the barrier takes over.
+const MAX_SWAPS: u32 = 4;
+/// The Newton step of the active-set solve has converged when ‖dx‖∞ ≤ this · (1 + ‖x‖∞): the
+/// next step would be of the order of its square.
+const KKT_STEP_TOL: f64 = 1e-9;
+/// Accepted rounding in a constraint (relative to its scale) and in a multiplier sign (relative to
+/// the largest multiplier).
+const KKT_FEAS_TOL: f64 = 3e-11;
+const KKT_DUAL_TOL: f64 = 1e-10;
 
 /// One linear functional `α·w + β ≥ 0` of a local wrench w = [m; f].
 #[derive(Debug, Clone, Copy, Default)]
@@ -63,6 +77,7 @@ struct Cone {
 }
 
 impl Cone {
+    #[inline]
     fn eval(&self, x: &Vector6<f64>) -> (f64, [f64; 2]) {
         (
             self.t.dot(x) + self.tau,
@@ -85,8 +100,29 @@ pub struct FastInternalForce {
     cones: [Cone; 2],
     n_cones: usize,
     warm: Option<Vector6<f64>>,
+    /// The last optimal working set, its point and cone multipliers (the active-set warm start).
+    kkt_warm: Option<KktPoint>,
     fallback: ClarabelInternalForce,
     fallbacks: u64,
+    barrier_solves: u64,
+}
+
+/// A point with its working set: bit j < m is linear row j, bit m + i is cone i.
+#[derive(Debug, Clone, Copy)]
+struct KktPoint {
+    active: u64,
+    x: Vector6<f64>,
+    nu: [f64; 2],
+}
+
+/// What the optimality check of an active-set solution found.
+enum Verdict {
+    /// Every KKT condition holds: the point is the optimum.
+    Optimal,
+    /// A held constraint has a negative multiplier: drop constraint j.
+    Drop(usize),
+    /// A free constraint is violated: add constraint j.
+    Add(usize),
 }
 
 impl FastInternalForce {
@@ -135,8 +171,10 @@ impl FastInternalForce {
             cones: [Cone::default(); 2],
             n_cones: 0,
             warm: None,
+            kkt_warm: None,
             fallback,
             fallbacks: 0,
+            barrier_solves: 0,
         })
     }
 
@@ -145,15 +183,29 @@ impl FastInternalForce {
         self.fallbacks
     }
 
+    /// Number of [`InternalComponents::All`] solves since construction that the warm active set
+    /// (and its few working-set changes) did not settle, so that the log-barrier method ran.
+    pub fn barrier_solves(&self) -> u64 {
+        self.barrier_solves
+    }
+
     /// Writes the rows and cones of `pr` in the variable x = W_r.
     fn load(&mut self, pr: &InternalForceProblem) {
         let mut r = 0;
         for i in 0..2 {
             for k in 0..self.n_local {
                 let LocalRow { alpha, beta } = self.local[i][k];
-                let a = Vector6::from_column_slice(&alpha);
-                self.g[r] = -(pr.l[i].tr_mul(&a));
-                self.h[r] = a.dot(&pr.c[i]) + beta;
+                // g = −lᵀα over the (at most three) non-zero entries of α.
+                let mut g = Vector6::zeros();
+                let mut h = beta;
+                for (j, &a) in alpha.iter().enumerate() {
+                    if a != 0.0 {
+                        g.axpy(-a, &pr.l[i].row(j).transpose(), 1.0);
+                        h += a * pr.c[i][j];
+                    }
+                }
+                self.g[r] = g;
+                self.h[r] = h;
                 r += 1;
             }
         }
@@ -290,9 +342,306 @@ impl FastInternalForce {
         0.5 * x.dot(&self.p.component_mul(x))
     }
 
+    /// Constraint j at x as `(c, scale)`, with c ≤ 0 when it holds: `gᵀx − h` for a linear row,
+    /// `‖U x + u‖ − (tᵀx + τ)` for a cone (the cone also needs tᵀx + τ ≥ 0, checked separately).
+    #[inline]
+    fn constraint(&self, j: usize, x: &Vector6<f64>) -> (f64, f64) {
+        if j < self.m {
+            let gx = self.g[j].dot(x);
+            (gx - self.h[j], 1.0 + gx.abs() + self.h[j].abs())
+        } else {
+            let (t, u) = self.cones[j - self.m].eval(x);
+            let nr = (u[0] * u[0] + u[1] * u[1]).sqrt();
+            (nr - t, 1.0 + nr + t.abs())
+        }
+    }
+
+    /// Eq. (9) with the constraints of the working set `active` held as equalities, by Newton's
+    /// method on the KKT conditions (SQP with the exact Hessian of the Lagrangian), from x with cone
+    /// multipliers ν. Each step solves `min ½dxᵀH dx + (Px)ᵀdx` s.t. `aⱼᵀdx = −cⱼ` by the range
+    /// space: `S μ = c − A H⁻¹Px`, `S = A H⁻¹Aᵀ`, `dx = −H⁻¹(Px + Aᵀμ)`; a held cone contributes
+    /// `aᵢ = Uᵢᵀn − tᵢ` (n the unit tangential direction) and `(νᵢ/‖r‖) wwᵀ` with `w = Uᵢᵀn⊥` to H.
+    /// Linear rows alone are solved by one step. The result is moved back onto the held constraints
+    /// when rounding left it off them (`restore_held`). Returns the point, the multipliers of the
+    /// held constraints (in `idx` order), their number and the iterations, or the iterations spent
+    /// when the system is singular (dependent constraints, a cone at its apex) or Newton does not
+    /// converge.
+    #[allow(clippy::type_complexity)]
+    fn kkt_newton(
+        &self,
+        active: u64,
+        start: &KktPoint,
+    ) -> Result<(KktPoint, [f64; MAX_ACTIVE], [usize; MAX_ACTIVE], usize, u32), u32> {
+        let n_all = self.m + self.n_cones;
+        let mut idx = [0usize; MAX_ACTIVE];
+        let mut k = 0;
+        for j in 0..n_all {
+            if active & (1 << j) != 0 {
+                if k == MAX_ACTIVE {
+                    return Err(0);
+                }
+                idx[k] = j;
+                k += 1;
+            }
+        }
+        let has_cone = idx[..k].iter().any(|&j| j >= self.m);
+        let mut x = start.x;
+        let mut nu = start.nu;
+        let mut mult = [0.0; MAX_ACTIVE];
+        let mut was_small = false;
+        for it in 1..=KKT_NEWTON {
+            let mut hess = Matrix6::from_diagonal(&self.p);
+            let mut a = [Vector6::zeros(); MAX_ACTIVE];
+            let mut c = [0.0; MAX_ACTIVE];
+            for (q, &j) in idx[..k].iter().enumerate() {
+                if j < self.m {
+                    a[q] = self.g[j];
+                    c[q] = self.g[j].dot(&x) - self.h[j];
+                } else {
+                    let ci = j - self.m;
+                    let cone = &self.cones[ci];
+                    let (t, u) = cone.eval(&x);
+                    let nr = (u[0] * u[0] + u[1] * u[1]).sqrt();
+                    if nr.is_nan() || nr <= 1e-12 * (1.0 + t.abs()) || t <= 0.0 {
+                        return Err(it);
+                    }
+                    let (n0, n1) = (u[0] / nr, u[1] / nr);
+                    a[q] = cone.u[0] * n0 + cone.u[1] * n1 - cone.t;
+                    c[q] = nr - t;
+                    let w = cone.u[1] * n0 - cone.u[0] * n1;
+                    hess.ger(nu[ci].max(0.0) / nr, &w, &w, 1.0);
+                }
+            }
+            let Some(chol) = hess.cholesky() else {
+                return Err(it);
+            };
+            let grad = self.p.component_mul(&x);
+            let hg = chol.solve(&grad);
+            let mut y = [Vector6::zeros(); MAX_ACTIVE];
+            let mut s = Matrix6::identity();
+            let mut rhs = Vector6::zeros();
+            for q in 0..k {
+                y[q] = chol.solve(&a[q]);
+                rhs[q] = c[q] - a[q].dot(&hg);
+            }
+            for q in 0..k {
+                for r in 0..=q {
+                    let v = a[q].dot(&y[r]);
+                    s[(q, r)] = v;
+                    s[(r, q)] = v;
+                }
+            }
+            let smax = (0..k).map(|q| s[(q, q)]).fold(0.0_f64, f64::max);
+            let Some(schol) = s.cholesky() else {
+                return Err(it);
+            };
+            // Nearly dependent held constraints: multipliers undetermined.
+            let l = schol.l_dirty();
+            if (0..k).any(|q| l[(q, q)] * l[(q, q)] <= 1e-12 * smax) {
+                return Err(it);
+            }
+            let mu = schol.solve(&rhs);
+            let mut dx = -hg;
+            for q in 0..k {
+                dx.axpy(-mu[q], &y[q], 1.0);
+                mult[q] = mu[q];
+                if idx[q] >= self.m {
+                    nu[idx[q] - self.m] = mu[q];
+                }
+            }
+            x += dx;
+            if !x.iter().all(|v| v.is_finite()) {
+                return Err(it);
+            }
+            // Converged: linear rows alone are solved by the first step; with a cone, the step is
+            // small (so the multipliers are those of the solution) and the held cones hold to
+            // rounding at the new point (their residual is quadratic in dx), or two small steps
+            // came in a row (the rounding floor).
+            let small = dx.amax() <= KKT_STEP_TOL * (1.0 + x.amax());
+            let done = !has_cone
+                || (small
+                    && (was_small || self.held_residual(&idx[..k], &x) <= 0.1 * KKT_FEAS_TOL));
+            was_small = small;
+            if done {
+                self.restore_held(&idx[..k], &mut x);
+                let p = KktPoint { active, x, nu };
+                return Ok((p, mult, idx, k, it));
+            }
+        }
+        Err(KKT_NEWTON)
+    }
+
+    /// Largest relative residual |c_j| / scale_j of the held constraints `idx` at x.
+    fn held_residual(&self, idx: &[usize], x: &Vector6<f64>) -> f64 {
+        idx.iter().fold(0.0, |m, &j| {
+            let (c, scale) = self.constraint(j, x);
+            m.max(c.abs() / scale)
+        })
+    }
+
+    /// Moves x onto the held constraints by the smallest (Euclidean) correction
+    /// `δ = −Aᵀ(AAᵀ)⁻¹c` when rounding left them off by more than a tenth of the accepted
+    /// tolerance. The Newton step forms its point from terms of size |μ|/ε (the non-normal
+    /// components have only the ε-curvature), so with large multipliers it is accurate only to
+    /// ~1e-10; this correction is well conditioned and changes the objective at second order.
+    fn restore_held(&self, idx: &[usize], x: &mut Vector6<f64>) {
+        if self.held_residual(idx, x) <= 0.1 * KKT_FEAS_TOL {
+            return;
+        }
+        let k = idx.len();
+        let mut a = [Vector6::zeros(); MAX_ACTIVE];
+        let mut c = Vector6::zeros();
+        for (q, &j) in idx.iter().enumerate() {
+            if j < self.m {
+                a[q] = self.g[j];
+            } else {
+                let cone = &self.cones[j - self.m];
+                let (_, u) = cone.eval(x);
+                let nr = (u[0] * u[0] + u[1] * u[1]).sqrt();
+                a[q] = cone.u[0] * (u[0] / nr) + cone.u[1] * (u[1] / nr) - cone.t;
+            }
+            c[q] = self.constraint(j, x).0;
+        }
+        let mut gram = Matrix6::identity();
+        for q in 0..k {
+            for r in 0..=q {
+                let v = a[q].dot(&a[r]);
+                gram[(q, r)] = v;
+                gram[(r, q)] = v;
+            }
+        }
+        if let Some(chol) = gram.cholesky() {
+            let lam = chol.solve(&c);
+            for q in 0..k {
+                x.axpy(-lam[q], &a[q], 1.0);
+            }
+        }
+    }
+
+    /// Optimality check of an active-set solution: every constraint holds (to rounding), every
+    /// multiplier of a held constraint is ≥ 0. Otherwise the most violated free constraint is to
+    /// be added, or the held one with the most negative multiplier dropped; None when a *held*
+    /// constraint is violated (Newton did not really converge).
+    fn verdict(
+        &self,
+        p: &KktPoint,
+        mult: &[f64; MAX_ACTIVE],
+        idx: &[usize; MAX_ACTIVE],
+        k: usize,
+    ) -> Option<Verdict> {
+        let x = p.x;
+        let mut worst = (0.0, usize::MAX);
+        let mut finite = true;
+        for j in 0..self.m {
+            let gx = self.g[j].dot(&x);
+            let c = gx - self.h[j];
+            finite &= c.is_finite();
+            let v = c / (1.0 + gx.abs() + self.h[j].abs());
+            if v > KKT_FEAS_TOL && v > worst.0 {
+                worst = (v, j);
+            }
+        }
+        for (i, cone) in self.cones[..self.n_cones].iter().enumerate() {
+            let (t, u) = cone.eval(&x);
+            let nr = (u[0] * u[0] + u[1] * u[1]).sqrt();
+            finite &= nr.is_finite() && t.is_finite();
+            let v = if t <= 0.0 {
+                1.0
+            } else {
+                (nr - t) / (1.0 + nr + t)
+            };
+            if v > KKT_FEAS_TOL && v > worst.0 {
+                worst = (v, self.m + i);
+            }
+        }
+        if !finite {
+            return None;
+        }
+        // A violated held constraint: Newton did not really converge.
+        if worst.1 != usize::MAX && p.active & (1 << worst.1) != 0 {
+            return None;
+        }
+        if worst.1 != usize::MAX {
+            return Some(Verdict::Add(worst.1));
+        }
+        let big = mult[..k].iter().fold(1.0_f64, |m, v| m.max(v.abs()));
+        let mut most = (-KKT_DUAL_TOL * big, usize::MAX);
+        for q in 0..k {
+            if mult[q] < most.0 {
+                most = (mult[q], idx[q]);
+            }
+        }
+        Some(if most.1 == usize::MAX {
+            Verdict::Optimal
+        } else {
+            Verdict::Drop(most.1)
+        })
+    }
+
+    /// Active-set method on the exact constraints from a working set and point: solve with the set
+    /// held (`kkt_newton`), check optimality, and add / drop one constraint at a time, at most
+    /// `MAX_SWAPS` times. Returns the optimum (a KKT point: exact up to rounding) and the Newton
+    /// iterations, or the iterations spent when it did not settle.
+    fn active_set(&self, start: KktPoint) -> Result<(KktPoint, u32), u32> {
+        let mut p = start;
+        let mut iterations = 0;
+        for _ in 0..=MAX_SWAPS {
+            let (q, mult, idx, k, it) = match self.kkt_newton(p.active, &p) {
+                Ok(r) => r,
+                Err(it) => return Err(iterations + it),
+            };
+            iterations += it;
+            match self.verdict(&q, &mult, &idx, k) {
+                Some(Verdict::Optimal) => return Ok((q, iterations)),
+                Some(Verdict::Add(j)) => {
+                    p = KktPoint {
+                        active: q.active | (1 << j),
+                        ..q
+                    };
+                }
+                Some(Verdict::Drop(j)) => {
+                    p = KktPoint {
+                        active: q.active & !(1 << j),
+                        ..q
+                    };
+                    if j >= self.m {
+                        p.nu[j - self.m] = 0.0;
+                    }
+                }
+                None => return Err(iterations),
+            }
+        }
+        Err(iterations)
+    }
+
+    /// The working set suggested by a barrier solution at parameter t: the constraints whose dual
+    /// estimate (1/(t·slack) for a row, 2T/(t·q) for a cone) exceeds their slack, with the cone
+    /// multiplier estimates.
+    fn identify(&self, x: &Vector6<f64>, t: f64) -> KktPoint {
+        let mut active = 0u64;
+        let mut nu = [0.0; 2];
+        for j in 0..self.m {
+            let slack = self.h[j] - self.g[j].dot(x);
+            if slack * slack * t <= 1.0 {
+                active |= 1 << j;
+            }
+        }
+        for (i, cone) in self.cones[..self.n_cones].iter().enumerate() {
+            let (tv, u) = cone.eval(x);
+            let nr = (u[0] * u[0] + u[1] * u[1]).sqrt();
+            let q = tv * tv - nr * nr;
+            let est = 2.0 * tv / (t * q);
+            if tv - nr <= est {
+                active |= 1 << (self.m + i);
+                nu[i] = est;
+            }
+        }
+        KktPoint { active, x: *x, nu }
+    }
+
     /// The barrier method from the strictly feasible x at barrier parameter t (damped Newton with
-    /// backtracking).
-    fn barrier(&mut self, mut x: Vector6<f64>, mut t: f64) -> (QpStatus, u32, Vector6<f64>) {
+    /// backtracking); returns the status, the Newton steps, the point and the final t.
+    fn barrier(&mut self, mut x: Vector6<f64>, mut t: f64) -> (QpStatus, u32, Vector6<f64>, f64) {
         let nu = (self.m + 2 * self.n_cones) as f64;
         let mut newton = 0;
         let mut stored_warm = false;
@@ -306,17 +655,17 @@ impl FastInternalForce {
             let tol = if last { 1e-9 } else { 1e-2 };
             loop {
                 if newton >= MAX_NEWTON {
-                    return (QpStatus::MaxIterations, newton, x);
+                    return (QpStatus::MaxIterations, newton, x, t);
                 }
                 newton += 1;
                 let (grad, hess) = self.derivatives(&x, t);
                 let Some(chol) = hess.cholesky() else {
-                    return (QpStatus::NumericalError, newton, x);
+                    return (QpStatus::NumericalError, newton, x, t);
                 };
                 let dx = -chol.solve(&grad);
                 let lambda2 = -grad.dot(&dx);
                 if !lambda2.is_finite() {
-                    return (QpStatus::NumericalError, newton, x);
+                    return (QpStatus::NumericalError, newton, x, t);
                 }
                 let lambda = lambda2.max(0.0).sqrt();
                 // Inside the region of quadratic convergence take the full step; outside, backtrack
@@ -341,7 +690,7 @@ impl FastInternalForce {
                         alpha = 1.0 / (1.0 + lambda);
                         trial = x + dx * alpha;
                         if !self.strictly_feasible(&trial) {
-                            return (QpStatus::NumericalError, newton, x);
+                            return (QpStatus::NumericalError, newton, x, t);
                         }
                         break;
                     }
@@ -364,9 +713,63 @@ impl FastInternalForce {
                 stored_warm = true;
             }
             if nu / t <= GAP_TOL * self.objective(&x).max(1.0) {
-                return (QpStatus::Solved, newton, x);
+                return (QpStatus::Solved, newton, x, t);
             }
             t *= MU;
+        }
+    }
+}
+
+impl FastInternalForce {
+    /// Eq. (9) in [`InternalComponents::All`] mode. First the active-set method from the previous
+    /// cycle's optimal working set and point (at 1 kHz the set rarely changes, and Newton from the
+    /// previous optimum converges in two or three steps); if it does not settle, the barrier method
+    /// (warm, then cold from the squeeze-only point), whose result is then polished by the
+    /// active-set method on the working set it identifies. The barrier's own result is kept when
+    /// the polish fails. None when there is no strictly feasible start or the barrier fails.
+    fn solve_all(&mut self) -> Option<(QpStatus, u32, Vector6<f64>)> {
+        let mut used = 0;
+        if let Some(start) = self.kkt_warm {
+            match self.active_set(start) {
+                Ok((p, it)) => {
+                    self.kkt_warm = Some(p);
+                    return Some((QpStatus::Solved, it, p.x));
+                }
+                Err(it) => used += it,
+            }
+        }
+        self.barrier_solves += 1;
+        // The barrier's warm point is from the last cycle the barrier ran: possibly long ago.
+        let warm = self.warm.filter(|w| self.strictly_feasible(w));
+        self.warm = None;
+        let mut r = warm.map(|w| self.barrier(w, T_WARM));
+        if !r.is_some_and(|r| r.0.is_ok()) {
+            // After a jump in the load the previous central point can sit next to the new boundary
+            // and stall: start cold from the squeeze-only point.
+            used += r.map_or(0, |r| r.1);
+            let cold = match self.squeeze_interval() {
+                Some((lo, hi)) if hi - lo > 1e-9 * (1.0 + lo.abs()) => {
+                    let s = lo + 0.5 * (hi - lo).min(2.0 * (1.0 + lo.abs()));
+                    let x = Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0);
+                    let nu = (self.m + 2 * self.n_cones) as f64;
+                    self.strictly_feasible(&x)
+                        .then(|| (x, nu / self.objective(&x).max(1e-6)))
+                }
+                _ => None,
+            };
+            r = cold.map(|(x, t)| self.barrier(x, t));
+        }
+        let (status, it, x, t) = r.filter(|r| r.0.is_ok())?;
+        used += it;
+        match self.active_set(self.identify(&x, t)) {
+            Ok((p, it)) => {
+                self.kkt_warm = Some(p);
+                Some((QpStatus::Solved, used + it, p.x))
+            }
+            Err(it) => {
+                self.kkt_warm = None;
+                Some((status, used + it, x))
+            }
         }
     }
 }
@@ -439,9 +842,8 @@ impl InternalForceSolver for FastInternalForce {
             return out.report;
         }
         self.load(problem);
-        let interval = self.squeeze_interval();
         let result = match self.cfg.components {
-            InternalComponents::NormalOnly => match interval {
+            InternalComponents::NormalOnly => match self.squeeze_interval() {
                 Some((lo, hi)) => {
                     let s = 0.0_f64.clamp(lo, hi);
                     Some((
@@ -452,34 +854,12 @@ impl InternalForceSolver for FastInternalForce {
                 }
                 None => Some((QpStatus::Infeasible, 0, Vector6::zeros())),
             },
-            InternalComponents::All => {
-                let warm = self.warm.filter(|w| self.strictly_feasible(w));
-                let cold = match interval {
-                    Some((lo, hi)) if hi - lo > 1e-9 * (1.0 + lo.abs()) => {
-                        let s = lo + 0.5 * (hi - lo).min(2.0 * (1.0 + lo.abs()));
-                        let x = Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0);
-                        let nu = (self.m + 2 * self.n_cones) as f64;
-                        self.strictly_feasible(&x)
-                            .then(|| (x, nu / self.objective(&x).max(1e-6)))
-                    }
-                    _ => None,
-                };
-                // Warm start first; after a jump in the load the previous central point can sit
-                // next to the new boundary and stall: then start cold from the squeeze-only point.
-                let mut r = warm.map(|w| self.barrier(w, T_WARM));
-                if !r.is_some_and(|r| r.0.is_ok()) {
-                    let used = r.map_or(0, |r| r.1);
-                    r = cold.map(|(x, t)| {
-                        let (st, it, x) = self.barrier(x, t);
-                        (st, it + used, x)
-                    });
-                }
-                r
-            }
+            InternalComponents::All => self.solve_all(),
         };
         let Some((status, iterations, x)) = result.filter(|r| r.0.is_ok()) else {
             // No strictly feasible start, or the barrier failed: Clarabel decides this instance.
             self.warm = None;
+            self.kkt_warm = None;
             self.fallbacks += 1;
             return self.fallback.solve(problem, out);
         };
