@@ -94,6 +94,9 @@ struct HubState {
     ports: Vec<PortQueue>,
     /// Frames sent on this bus since creation.
     sent: u64,
+    /// Receivers blocked in `recv` with a timeout: a send wakes them only if there are any (a
+    /// futex wake per frame would otherwise be a system call on every send).
+    waiting: usize,
 }
 
 struct Hub {
@@ -303,14 +306,18 @@ impl CanBus for MemoryPort {
                 p.frames.push_back(stamped);
             }
         }
+        let wake = st.waiting > 0;
         drop(st);
-        self.hub.arrived.notify_all();
+        if wake {
+            self.hub.arrived.notify_all();
+        }
         Ok(())
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>> {
         let mut st = self.hub.lock();
-        let deadline = std::time::Instant::now().checked_add(timeout);
+        // Read the clock only if this call may wait (not for `try_recv`).
+        let mut deadline = None;
         loop {
             let Some(p) = st.ports.get_mut(self.index) else {
                 return Err(Error::Disconnected {
@@ -331,16 +338,20 @@ impl CanBus for MemoryPort {
                 return Ok(None);
             }
             let now = std::time::Instant::now();
-            let remaining = match deadline {
+            let remaining = match *deadline.get_or_insert_with(|| now.checked_add(timeout)) {
                 Some(d) if d > now => d - now,
                 Some(_) => return Ok(None),
                 None => Duration::from_secs(3600),
             };
-            let (guard, _) = self
+            // Registered under the lock, which the wait releases atomically: a send after this
+            // sees the waiter and wakes it.
+            st.waiting += 1;
+            let (mut guard, _) = self
                 .hub
                 .arrived
                 .wait_timeout(st, remaining)
                 .unwrap_or_else(|p| p.into_inner());
+            guard.waiting -= 1;
             st = guard;
         }
     }
