@@ -1,6 +1,7 @@
 //! Scenario files: the object, the model mismatch and a timeline of events for a closed-loop run.
 //!
-//! A scenario is a TOML file (see `docs/scenarios.md` and the shipped ones in `config/scenarios/`):
+//! A scenario is a TOML file (key reference: `docs/emulator.md`, "Scenario files"; the shipped ones
+//! are in `config/scenarios/`):
 //!
 //! ```toml
 //! name = "stacked_loads_optimized"
