@@ -319,6 +319,15 @@ impl<B: CanBus> BusMaster<B> {
         self.nodes.iter().find(|n| n.node == node).map(|n| n.phase)
     }
 
+    /// The results of the `Read`s of `node`'s set-up sequence so far, in order: (index, sub,
+    /// bytes); e.g. an F/T sensor's calibration read back at start-up. `None` for an unknown node.
+    pub fn setup_reads(&self, node: NodeId) -> Option<&[(u16, u8, Vec<u8>)]> {
+        self.nodes
+            .iter()
+            .find(|n| n.node == node)
+            .map(|n| n.seq.reads())
+    }
+
     /// Whether every node is Operational.
     pub fn all_operational(&self) -> bool {
         self.nodes.iter().all(|n| n.phase == NodePhase::Operational)

@@ -114,6 +114,17 @@ pub enum EngineError {
     Startup(String),
 }
 
+/// An F/T sensor whose calibration read back at start-up differs from the configured one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationDifference {
+    /// Which sensor.
+    pub side: Side,
+    /// The configured calibration (the factory default).
+    pub configured: Calibration,
+    /// The calibration the sensor reported (in use).
+    pub device: Calibration,
+}
+
 /// One F/T sensor as the engine sees it.
 #[derive(Debug)]
 struct FtSlot {
@@ -184,6 +195,7 @@ pub struct Engine<B: CanBus, P: Pump> {
     epoch: std::time::Instant,
     telemetry: Option<(crate::telemetry::TelemetryProducer, Vec<f64>)>,
     pace: f64,
+    calibration_diff: [Option<CalibrationDifference>; 2],
     /// Received frames with an id nothing on their bus uses (the master's own counters hold the
     /// malformed ones).
     unknown_frames: u64,
@@ -378,6 +390,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             epoch: std::time::Instant::now(),
             telemetry: None,
             pace: 1.0,
+            calibration_diff: [None, None],
             unknown_frames: 0,
             bus_events: 0,
         })
@@ -503,6 +516,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             self.master.receive(now, &mut |_, _| {})?;
             self.drain_startup_events()?;
         }
+        self.apply_device_calibrations()?;
         // Cyclic exchange from here on: enable the drives in lockstep with SYNC.
         self.master.enable_all();
         let enable_timeout = self.params.enable_timeout.div_f64(self.pace);
@@ -560,6 +574,61 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
         self.state = EngineState::Hold;
         Ok(())
+    }
+
+    /// Each F/T sensor's calibration as its set-up sequence read it back (0x2000, 0x2001,
+    /// 0x2002, checked against the product code and the PDO mapping): the device's own
+    /// calibration wins over the configured one (the factory default), because it belongs to that
+    /// sensor's strain gauges; a difference is logged with both values and kept for
+    /// [`Engine::calibration_differences`]. Start-up only, before the tare.
+    fn apply_device_calibrations(&mut self) -> Result<(), EngineError> {
+        for (i, s) in self.sensors.iter_mut().enumerate() {
+            let id = s.driver.sensor();
+            let node = NodeId::new(id.node.raw())?;
+            let bus = &self.master.buses()[s.bus];
+            let reads = bus.setup_reads(node).ok_or_else(|| {
+                EngineError::Startup(format!(
+                    "F/T sensor {} (node {} on {}): no set-up reads",
+                    id.side,
+                    node,
+                    bus.name()
+                ))
+            })?;
+            let device = ft_sensor::setup::calibration_from_reads(id, reads)?;
+            let configured = s.driver.calibration().clone();
+            if device != configured {
+                tracing::warn!(
+                    sensor = %id.side,
+                    node = node.raw(),
+                    bus = bus.name(),
+                    configured_counts_per_n = configured.counts_per_newton(),
+                    configured_counts_per_nm = configured.counts_per_newton_metre(),
+                    configured_matrix = ?configured.matrix().as_slice(),
+                    device_counts_per_n = device.counts_per_newton(),
+                    device_counts_per_nm = device.counts_per_newton_metre(),
+                    device_matrix = ?device.matrix().as_slice(),
+                    "F/T calibration read from the sensor differs from the configured one; using the sensor's"
+                );
+                self.calibration_diff[i] = Some(CalibrationDifference {
+                    side: id.side,
+                    configured,
+                    device: device.clone(),
+                });
+            }
+            s.driver.set_calibration(device);
+        }
+        Ok(())
+    }
+
+    /// The calibration in use for F/T sensor `i` (0 left, 1 right; others give the right one).
+    pub fn ft_calibration(&self, i: usize) -> &Calibration {
+        self.sensors[i.min(1)].driver.calibration()
+    }
+
+    /// The sensors whose read-back calibration differed from the configured one at start-up
+    /// (left, right; `None` = they agreed). The sensor's own calibration is in use either way.
+    pub fn calibration_differences(&self) -> &[Option<CalibrationDifference>; 2] {
+        &self.calibration_diff
     }
 
     /// One start-up exchange: SYNC, gather, F/T processing, targets held at the actual positions.

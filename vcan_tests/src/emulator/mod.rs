@@ -431,6 +431,31 @@ impl<B: CanBus> Emulator<B> {
         &self.config
     }
 
+    /// Gives F/T sensor `sensor` (0 left, 1 right) another calibration: its dictionary (0x2000,
+    /// 0x2001, 0x2002) and its electronics, e.g. one that differs from the daemon's configured
+    /// default (the master reads it back during the set-up). False if there is no such sensor.
+    pub fn set_ft_calibration(&mut self, sensor: usize, calibration: &Calibration) -> bool {
+        let Some(f) = self.fts.get_mut(sensor) else {
+            return false;
+        };
+        let node = f.dev.node();
+        for e in object_dictionary(node, calibration) {
+            f.dev.od_mut().insert(
+                e.addr.index,
+                e.addr.sub,
+                Entry {
+                    value: ft_value(&e.value),
+                    access: ft_access(e.access),
+                    pdo_mappable: e.pdo_mappable,
+                    range: None,
+                },
+            );
+        }
+        f.dev.mark_defaults();
+        f.sensor = SensorDevice::new(node, calibration.clone());
+        true
+    }
+
     /// Adds a fault to the schedule.
     pub fn add_fault(&mut self, f: Fault) {
         self.config.faults.push(f);
