@@ -801,7 +801,8 @@ impl World {
             self.model
                 .mass_matrix(&mut self.data, &self.q, &mut self.mass);
         }
-        let mut a = self.mass;
+        // Implicit terms added to the diagonal of M: dt (servo damping + friction + end stop).
+        let mut diag = JVec::zeros();
         let mut tau_const = JVec::zeros();
         let mut kd = JVec::zeros();
         let limits = self.model.limits();
@@ -848,7 +849,7 @@ impl World {
                 tau_const[i] += STOP_STIFFNESS * (limits.lower[i] - self.q[i]);
                 stop_c = STOP_DAMPING + dt * STOP_STIFFNESS;
             }
-            a[(i, i)] += dt * (k + fric + stop_c);
+            diag[i] = dt * (k + fric + stop_c);
         }
         let mut rhs = self.mass * self.qd;
         rhs += (tau_const + self.tau_ext - bias) * dt;
@@ -856,7 +857,10 @@ impl World {
         let mut qd_new = self.qd;
         for arm in 0..2 {
             let o = 7 * arm;
-            let mut block: SMatrix<f64, 7, 7> = a.fixed_view::<7, 7>(o, o).into_owned();
+            let mut block: SMatrix<f64, 7, 7> = self.mass.fixed_view::<7, 7>(o, o).into_owned();
+            for i in 0..7 {
+                block[(i, i)] += diag[o + i];
+            }
             let mut r: SVector<f64, 7> = rhs.fixed_rows::<7>(o).into_owned();
             if cholesky_solve_7(&mut block, &mut r) {
                 qd_new.fixed_rows_mut::<7>(o).copy_from(&r);
