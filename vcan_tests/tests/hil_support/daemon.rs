@@ -194,13 +194,27 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
     v.insert("rt".into(), toml::Value::Table(rt));
     // Wall-clock fault bounds sized for the TCG guest, where one emulator round takes ~14 ms and
     // a process may not run for 100 ms (the shipped 100 ms heartbeat timeout is for the robot PC).
-    // A lost heartbeat or PDO is still detected, just later.
+    // A lost heartbeat or PDO is still detected, just later. With the host loaded (other builds),
+    // the guest's emulator misses the daemon's gather deadline for several cycles in a row (seen:
+    // 210 late TPDO sets in 400 cycles): the controller's blind-cycle bound (3 on the robot)
+    // would drop a squeeze to Hold, so it and the PDO bounds get 25 cycles (1.25 s of wall time).
     let mut faults = table(&mut v, "faults");
     faults.insert("heartbeat_timeout_ms".into(), toml::Value::Integer(3000));
     faults.insert("heartbeat_producer_ms".into(), toml::Value::Integer(500));
-    faults.insert("pdo_missing_cycles".into(), toml::Value::Integer(10));
-    faults.insert("ft_stale_cycles".into(), toml::Value::Integer(20));
+    faults.insert("pdo_missing_cycles".into(), toml::Value::Integer(25));
+    faults.insert("ft_stale_cycles".into(), toml::Value::Integer(25));
     v.insert("faults".into(), toml::Value::Table(faults));
+    let controller = v
+        .get_mut("controller")
+        .and_then(toml::Value::as_table_mut)
+        .expect("[controller]");
+    let mut safety = controller
+        .get("safety")
+        .and_then(toml::Value::as_table)
+        .cloned()
+        .unwrap_or_default();
+    safety.insert("fault_cycles".into(), toml::Value::Integer(25));
+    controller.insert("safety".into(), toml::Value::Table(safety));
     if let Some(path) = candump {
         let mut logging = table(&mut v, "logging");
         logging.insert(
@@ -578,6 +592,18 @@ impl Rig {
 
     /// SIGTERM to the daemon (must exit 0 within the bound), then to the emulator; its truth.
     pub fn stop(&mut self) -> serde_json::Value {
+        // For the record: how the wall clock treated the loop in this run.
+        let (ok, out, _) = self.ctl(&["status"]);
+        if ok && let Ok(s) = serde_json::from_str::<serde_json::Value>(&out) {
+            let missing: u64 = s["nodes"]
+                .as_array()
+                .map(|n| n.iter().filter_map(|x| x["pdo_missing"].as_u64()).sum())
+                .unwrap_or(0);
+            eprintln!(
+                "loop at the end: {}; TPDOs missing in their cycle (all nodes): {missing}; frames_rejected {}, bus_events {}",
+                s["loop"], s["frames_rejected"], s["bus_events"]
+            );
+        }
         let status = self.daemon.terminate_and_wait(EXIT_DEADLINE);
         assert!(
             status.success(),
