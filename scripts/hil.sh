@@ -15,8 +15,8 @@
 #
 # Environment:
 #   CLAMPD_HIL_MODE=auto|native|qemu   (default auto: native when the kernel has vcan)
-#   CLAMPD_HIL_TEST_TIMEOUT=600        seconds per test command (a failure bound: hil_scenarios runs ~7 min)
-#   CLAMPD_HIL_GUEST_TIMEOUT=1500      seconds for the whole guest run (boot + all tests; a failure bound)
+#   CLAMPD_HIL_TEST_TIMEOUT=900        seconds per test command (a failure bound: hil_scenarios runs ~6.5 min)
+#   CLAMPD_HIL_GUEST_TIMEOUT=1200      seconds for the whole guest run (boot + all tests; a failure bound)
 #   CLAMPD_HIL_ACCEL=tcg               QEMU accelerator (KVM was seen hanging during boot here)
 #   CLAMPD_HIL_KERNEL=<version>        e.g. 6.1.0-58-amd64 (default: what linux-image-amd64 depends on)
 #   CLAMPD_HIL_MEM=1024 CLAMPD_HIL_SMP=2
@@ -30,8 +30,8 @@ case "$target" in /*) ;; *) target=$repo/$target ;; esac
 hil=$target/hil
 hil_src=$repo/vcan_tests/hil
 mode=${CLAMPD_HIL_MODE:-auto}
-test_timeout=${CLAMPD_HIL_TEST_TIMEOUT:-600}
-guest_timeout=${CLAMPD_HIL_GUEST_TIMEOUT:-1500}
+test_timeout=${CLAMPD_HIL_TEST_TIMEOUT:-900}
+guest_timeout=${CLAMPD_HIL_GUEST_TIMEOUT:-1200}
 accel=${CLAMPD_HIL_ACCEL:-tcg}
 mem=${CLAMPD_HIL_MEM:-1024}
 smp=${CLAMPD_HIL_SMP:-2}

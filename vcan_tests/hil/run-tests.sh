@@ -3,7 +3,7 @@
 # `timeout`, with its output in <results>/test-<n>.log and on stdout. Writes one status line a
 # command to <results>/status, the summary line to <results>/summary, and exits non-zero when
 # any command failed or timed out, or when there was nothing to run.
-# Environment: CLAMPD_HIL_TEST_TIMEOUT (seconds per command, default 300), CLAMPD_HIL_PATH (label
+# Environment: CLAMPD_HIL_TEST_TIMEOUT (seconds per command, default 900), CLAMPD_HIL_PATH (label
 # of the path the tests run on: "native" or "qemu").
 # Commands run in CLAMPD_HIL_CWD (the directory scripts/hil.sh was called from: the same path in
 # the guest), so relative paths in them work.
@@ -11,7 +11,7 @@
 set -u
 results=$1
 cd "${CLAMPD_HIL_CWD:-/}" || exit 2
-timeout_s=${CLAMPD_HIL_TEST_TIMEOUT:-300}
+timeout_s=${CLAMPD_HIL_TEST_TIMEOUT:-900}
 label=${CLAMPD_HIL_PATH:-unknown}
 : > "$results/status"
 passed=0
