@@ -32,8 +32,9 @@ const STOP: u8 = 4;
 
 /// Spins (busy-wait iterations, about 30 µs) before a waiting side starts yielding its core.
 const SPINS: u32 = 500;
-/// Yields before an idle worker parks.
-const YIELDS: u32 = 2000;
+/// Yields before an idle worker parks (a paced run sleeps between cycles: the worker should not
+/// burn its core meanwhile; a parked worker is unparked by the next request).
+const YIELDS: u32 = 200;
 /// Longest park of an idle worker (it is unparked by a request anyway).
 const PARK: Duration = Duration::from_millis(2);
 
