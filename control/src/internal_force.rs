@@ -27,7 +27,7 @@ use nalgebra::{Matrix6, SMatrix, Vector6};
 
 use crate::config::{ConeModel, ContactConfig, InternalComponents};
 use crate::error::ControlError;
-use crate::grasp::{GraspMaps, block_rotation};
+use crate::grasp::GraspMaps;
 use crate::qp::{self, QpReport, QpStatus};
 
 /// Index of the normal force f_x in a `[m; f]` 6-vector.
@@ -48,11 +48,16 @@ impl InternalForceProblem {
         let mut l = [Matrix6::zeros(); 2];
         let mut c = [Vector6::zeros(); 2];
         for i in 0..2 {
-            let rt = block_rotation(&grasp.pad_rotation(i).transpose());
-            let a_a: Matrix6<f64> = grasp.q_inv.fixed_view::<6, 6>(6 * i, 0).into_owned();
-            let a_r: Matrix6<f64> = grasp.q_inv.fixed_view::<6, 6>(6 * i, 6).into_owned();
-            l[i] = rt * a_r;
-            c[i] = rt * (a_a * w_a);
+            // diag(Rᵢᵀ, Rᵢᵀ) applied block by block (half the products of the 6 × 6 form).
+            let rt = grasp.pad_rotation(i).transpose();
+            let a_r = grasp.q_inv.fixed_view::<6, 6>(6 * i, 6);
+            let w_local = grasp.q_inv.fixed_view::<6, 6>(6 * i, 0) * w_a;
+            for h in 0..2 {
+                l[i].fixed_view_mut::<3, 6>(3 * h, 0)
+                    .copy_from(&(rt * a_r.fixed_view::<3, 6>(3 * h, 0)));
+                c[i].fixed_rows_mut::<3>(3 * h)
+                    .copy_from(&(rt * w_local.fixed_rows::<3>(3 * h)));
+            }
         }
         Self { l, c }
     }
@@ -65,8 +70,14 @@ impl InternalForceProblem {
 
     /// True if all numbers are finite.
     pub fn is_finite(&self) -> bool {
-        self.l.iter().all(|m| m.iter().all(|v| v.is_finite()))
-            && self.c.iter().all(|v| v.iter().all(|x| x.is_finite()))
+        // Over the raw storage: nalgebra's element iterator costs ~15 instructions per entry.
+        let mut ok = true;
+        for i in 0..2 {
+            for v in self.l[i].as_slice().iter().chain(self.c[i].as_slice()) {
+                ok &= v.is_finite();
+            }
+        }
+        ok
     }
 }
 

@@ -28,6 +28,7 @@
 
 use nalgebra::{Matrix6, Vector6};
 
+use super::dense::{cholesky_in_place, cholesky_solve};
 use crate::config::{ConeModel, ContactConfig, InternalComponents};
 use crate::error::ControlError;
 use crate::internal_force::{
@@ -412,35 +413,36 @@ impl FastInternalForce {
                     hess.ger(nu[ci].max(0.0) / nr, &w, &w, 1.0);
                 }
             }
-            let Some(chol) = hess.cholesky() else {
+            // Cholesky of H, then Y = H⁻¹Aᵀ and H⁻¹Px (fixed-size kernels of `dense`).
+            if !cholesky_in_place(&mut hess, 6) {
                 return Err(it);
-            };
-            let grad = self.p.component_mul(&x);
-            let hg = chol.solve(&grad);
-            let mut y = [Vector6::zeros(); MAX_ACTIVE];
-            let mut s = Matrix6::identity();
-            let mut rhs = Vector6::zeros();
-            for q in 0..k {
-                y[q] = chol.solve(&a[q]);
-                rhs[q] = c[q] - a[q].dot(&hg);
             }
+            let grad = self.p.component_mul(&x);
+            let mut hg = grad;
+            cholesky_solve(&hess, 6, &mut hg);
+            let mut y = [Vector6::zeros(); MAX_ACTIVE];
+            let mut s = Matrix6::zeros();
+            let mut mu = Vector6::zeros();
+            for q in 0..k {
+                y[q] = a[q];
+                cholesky_solve(&hess, 6, &mut y[q]);
+                mu[q] = c[q] - a[q].dot(&hg);
+            }
+            let mut smax = 0.0_f64;
             for q in 0..k {
                 for r in 0..=q {
-                    let v = a[q].dot(&y[r]);
-                    s[(q, r)] = v;
-                    s[(r, q)] = v;
+                    s[(q, r)] = a[q].dot(&y[r]);
                 }
+                smax = smax.max(s[(q, q)]);
             }
-            let smax = (0..k).map(|q| s[(q, q)]).fold(0.0_f64, f64::max);
-            let Some(schol) = s.cholesky() else {
-                return Err(it);
-            };
-            // Nearly dependent held constraints: multipliers undetermined.
-            let l = schol.l_dirty();
-            if (0..k).any(|q| l[(q, q)] * l[(q, q)] <= 1e-12 * smax) {
+            // S μ = c − A H⁻¹Px on the leading k × k block; nearly dependent held constraints
+            // (a pivot lost against the largest diagonal) leave the multipliers undetermined.
+            if !cholesky_in_place(&mut s, k)
+                || (0..k).any(|q| s[(q, q)] * s[(q, q)] <= 1e-12 * smax)
+            {
                 return Err(it);
             }
-            let mu = schol.solve(&rhs);
+            cholesky_solve(&s, k, &mut mu);
             let mut dx = -hg;
             for q in 0..k {
                 dx.axpy(-mu[q], &y[q], 1.0);
@@ -533,7 +535,7 @@ impl FastInternalForce {
         let mut worst = (0.0, usize::MAX);
         let mut finite = true;
         for j in 0..self.m {
-            let gx = self.g[j].dot(&x);
+            let gx = dot6(&self.g[j], &x);
             let c = gx - self.h[j];
             finite &= c.is_finite();
             let v = c / (1.0 + gx.abs() + self.h[j].abs());
@@ -772,6 +774,12 @@ impl FastInternalForce {
             }
         }
     }
+}
+
+/// `aᵀb` for 6-vectors, written out (nalgebra's generic `dot` is several times slower here).
+#[inline(always)]
+fn dot6(a: &Vector6<f64>, b: &Vector6<f64>) -> f64 {
+    (a[0] * b[0] + a[1] * b[1]) + (a[2] * b[2] + a[3] * b[3]) + (a[4] * b[4] + a[5] * b[5])
 }
 
 /// The interval of s where `‖u₀ + u₁ s‖ ≤ t₀ + t₁ s`, or None if empty. Bounds may be infinite.
