@@ -92,6 +92,13 @@ fn main() {
     if std::env::args().any(|a| a == "--test" || a == "--list") {
         return;
     }
+    // Other processes on the machine inflate the p99 columns: record the load the run saw.
+    let load = || {
+        std::fs::read_to_string("/proc/loadavg")
+            .map(|l| l.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+            .unwrap_or_else(|_| "unknown".into())
+    };
+    println!("load average at start: {}", load());
     let cfg = fast_support::scenario_config();
     let cycles = 20_000;
     let rec = fast_support::record(
@@ -209,6 +216,7 @@ fn main() {
         d12p.0, sfp.1, fallbacks, snp.1
     );
 
+    println!("load average after the step timings: {}\n", load());
     println!("| joints N | null-space dim | both HQP levels p50 µs | p99 µs |");
     println!("|---|---|---|---|");
     scaling::<14>();

@@ -10,16 +10,26 @@
 //!   `(t₀ + t₁s)² − ‖u₀ + u₁s‖² ≥ 0` and `t₀ + t₁s ≥ 0` (roots of a quadratic, computed stably). The
 //!   feasible set is the intersection [s_lo, s_hi] and the optimum of ½ s² is the point of it closest
 //!   to 0: **closed form**, exact, no iterations.
-//! * [`InternalComponents::All`] (6 variables, objective ½ xᵀ diag(ε,ε,ε,1,ε,ε) x): a small SOCP solved
-//!   by a **primal log-barrier method** with fixed-size 6 × 6 Newton systems:
+//! * [`InternalComponents::All`] (6 variables, objective ½ xᵀ diag(ε,ε,ε,1,ε,ε) x): a small SOCP.
+//!   **Active set on the exact constraints** first: the constraints of the working set (linear rows
+//!   and cones) are held as equalities and Newton's method is applied to the KKT conditions (SQP with
+//!   the exact Hessian of the Lagrangian, 6 × 6 range-space systems), from the previous cycle's
+//!   optimal working set, point and cone multipliers. At 1 kHz the load changes little between
+//!   cycles, so two Newton steps reach the rounding floor. The result is accepted only if it is a
+//!   KKT point — every constraint holds to 3e-11 of its scale and every multiplier is ≥ 0 — i.e. the
+//!   optimum of the convex problem; otherwise the most violated free constraint is added or the most
+//!   negative multiplier dropped, at most 4 times.
+//! * If that does not settle (first cycle, or a jump of the load across several constraints), a
+//!   **primal log-barrier method** with fixed-size 6 × 6 Newton systems:
 //!   `min t·½xᵀPx − Σ log(h − gᵀx) − Σ log((t_iᵀx + τ_i)² − ‖U_i x + u_i‖²)`, damped Newton steps
 //!   (full step when the Newton decrement λ < 1/4, the region of quadratic convergence of a
 //!   self-concordant function; otherwise Armijo backtracking on the barrier value, always keeping
 //!   strict feasibility), t multiplied by 200 after each centering, stopped when the duality-gap
 //!   bound ν/t (ν = rows + 2·cones) is below 1e-8 of the objective. The strictly feasible start is
-//!   the middle of the squeeze-only interval above (pure squeeze is always a valid internal wrench);
-//!   **warm start**: the previous cycle's central point at t = 1000 is reused when it is strictly
-//!   feasible for the new data.
+//!   the middle of the squeeze-only interval above (pure squeeze is always a valid internal wrench),
+//!   or the barrier's last central point at t = 1000 when it is still strictly feasible. Its
+//!   solution names a working set (dual estimate above the slack), which the active-set method then
+//!   polishes to a KKT point and keeps for the next cycle.
 //!
 //! When no strictly feasible squeeze-only start exists (the interval is empty or a single point —
 //! infeasible problems, or loads that only a tangential internal force can balance), the solver

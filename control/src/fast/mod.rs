@@ -1,5 +1,5 @@
 //! Fast, allocation-free solver path for the cycle (issue 10): dense active-set solvers for the HQP
-//! levels of eq. (14)–(15) and a closed-form / barrier solver for eq. (9), checked against the
+//! levels of eq. (14)–(15) and a closed-form / active-set solver for eq. (9), checked against the
 //! Clarabel solvers of [`crate::hqp`] and [`crate::internal_force`] (docs/cycle_time.md).
 //!
 //! ```no_run
