@@ -129,3 +129,28 @@ fn a_scenario_error_met_while_running_ahead_is_returned() {
     let msg = err.to_string();
     assert!(msg.contains("no_such_link"), "{msg}");
 }
+
+#[test]
+fn the_world_can_be_read_while_the_next_cycle_runs_ahead() {
+    let cfg = config();
+    let s = Scenario::from_toml(SCENARIO, "pipeline").expect("scenario");
+    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+    sim.emulator_mut().set_always_wait_for_worker(true);
+    let mut ahead = 0u32;
+    sim.run_cycles_with(300, |sim| {
+        let e = sim.emulator();
+        // two read guards in one expression; the world is one cycle ahead of the truth when the
+        // next cycle's physics was started
+        let (t_world, t_truth) = (e.world().time(), e.world().truth().time);
+        assert!(t_world >= e.truth().time && t_world == t_truth);
+        if e.step_in_flight() {
+            ahead += 1;
+            assert!(t_world > e.truth().time, "the started step has run");
+        }
+    })
+    .expect("closed loop");
+    assert!(
+        ahead >= 299,
+        "the physics ran ahead in {ahead} of 300 cycles"
+    );
+}

@@ -323,6 +323,11 @@ impl<B: CanBus> Emulator<B> {
     /// The physics (a read guard; waits for a pipelined step in flight, after which the world is
     /// one cycle ahead of [`truth`](Self::truth)).
     pub fn world(&self) -> RwLockReadGuard<'_, World> {
+        // Wait for a step in flight first: a reader queued behind the worker's write lock would
+        // block a second `world()` in the same expression (the lock prefers writers).
+        if let Some(w) = &self.worker {
+            w.wait_settled();
+        }
         read(&self.world)
     }
 

@@ -106,6 +106,23 @@ impl PhysicsWorker {
         true
     }
 
+    /// Waits until no step is being computed (requested or running), without collecting it: the
+    /// world's lock is then free, so readers never queue behind the worker's write lock.
+    pub(crate) fn wait_settled(&self) {
+        let mut spins = 0u32;
+        while matches!(self.shared.state.load(Ordering::Acquire), STEP | RUNNING) {
+            if self.handle.as_ref().is_none_or(JoinHandle::is_finished) {
+                break;
+            }
+            if spins < SPINS {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
+
     /// Collects the requested step: withdraws it if the worker has not claimed it yet (then the
     /// caller steps the world itself: on a loaded machine the loop degrades to sequential, never
     /// below), else waits for it.
