@@ -194,6 +194,7 @@ fn recorded_clamping_run_eq9_instances_agree_with_clarabel_without_fallback() {
     let mut worst = 0.0_f64;
     let (mut lo, mut hi) = (f64::INFINITY, 0.0_f64);
     let mut newton = Vec::new();
+    let mut worst_fresh = 0.0_f64;
     for (k, f) in rec.force.iter().enumerate() {
         let mut a = InternalForceSolution::default();
         let r = fast.solve(&f.problem, &mut a);
@@ -211,11 +212,27 @@ fn recorded_clamping_run_eq9_instances_agree_with_clarabel_without_fallback() {
         lo = lo.min(f.answer.w_r[FX]);
         hi = hi.max(f.answer.w_r[FX]);
         newton.push(r.iterations);
+        if k % 50 == 0 {
+            // The warm-started answer equals a fresh solver's (barrier, then the polish to a KKT
+            // point) in all six components, not only the squeeze.
+            let mut fresh = FastInternalForce::new(&cfg.contact, 100, 1e-10).unwrap();
+            let mut b = InternalForceSolution::default();
+            assert!(fresh.solve(&f.problem, &mut b).status.is_ok());
+            let d = (a.w_r - b.w_r).amax();
+            worst_fresh = worst_fresh.max(d);
+            assert!(
+                d <= 1e-8 * (1.0 + a.w_r[FX]),
+                "{what}: warm {} vs fresh {}",
+                a.w_r,
+                b.w_r
+            );
+        }
     }
     newton.sort_unstable();
     println!(
         "recorded eq. (9): {} instances, squeeze {lo:.2}..{hi:.2} N, max |Δs| = {worst:.2e}, \
-         Newton steps median {} p99 {} max {}, barrier in {} cycles",
+         Newton steps median {} p99 {} max {}, barrier in {} cycles, warm vs fresh solver \
+         max |ΔW_r| = {worst_fresh:.1e}",
         rec.force.len(),
         newton[newton.len() / 2],
         newton[newton.len() * 99 / 100],

@@ -533,7 +533,7 @@ impl FastInternalForce {
     /// Optimality check of an active-set solution: every constraint holds (to rounding), every
     /// multiplier of a held constraint is ≥ 0. Otherwise the most violated free constraint is to
     /// be added, or the held one with the most negative multiplier dropped; None when a *held*
-    /// constraint is violated (Newton did not really converge).
+    /// constraint is off its equality (Newton did not really converge) or a value is not finite.
     fn verdict(
         &self,
         p: &KktPoint,
@@ -544,11 +544,14 @@ impl FastInternalForce {
         let x = p.x;
         let mut worst = (0.0, usize::MAX);
         let mut finite = true;
+        // A held constraint off its equality (either side): Newton did not really converge.
+        let mut held_off = false;
         for j in 0..self.m {
             let gx = dot6(&self.g[j], &x);
             let c = gx - self.h[j];
             finite &= c.is_finite();
             let v = c / (1.0 + gx.abs() + self.h[j].abs());
+            held_off |= p.active & (1 << j) != 0 && v.abs() > KKT_FEAS_TOL;
             if v > KKT_FEAS_TOL && v > worst.0 {
                 worst = (v, j);
             }
@@ -562,15 +565,12 @@ impl FastInternalForce {
             } else {
                 (nr - t) / (1.0 + nr + t)
             };
+            held_off |= p.active & (1 << (self.m + i)) != 0 && v.abs() > KKT_FEAS_TOL;
             if v > KKT_FEAS_TOL && v > worst.0 {
                 worst = (v, self.m + i);
             }
         }
-        if !finite {
-            return None;
-        }
-        // A violated held constraint: Newton did not really converge.
-        if worst.1 != usize::MAX && p.active & (1 << worst.1) != 0 {
+        if !finite || held_off {
             return None;
         }
         if worst.1 != usize::MAX {
