@@ -40,13 +40,17 @@ fn clamped_sim(pipelined: bool) -> Simulation {
 
 fn print_breakdown(name: &str, sim: &Simulation, before: vcan_tests::sim::SimProfile) {
     let d = sim.profile().since(&before);
+    if d.cycles == 0 {
+        // this variant was filtered out on the command line
+        return;
+    }
     let [total, emu, step, rest, physics, wait] = d.per_cycle_us();
     // The breakdown covers criterion's warm-up and measurement of this variant.
     println!(
         "{name}: {:.1}x real time over {} cycles; per cycle {total:.1} us = engine step {step:.1} \
          + engine SYNC/PDO receive and scenario {rest:.1} + emulator side {emu:.1} \
          (physics {physics:.1} us per cycle on {}, waited for {wait:.1}; {} of {} steps ahead, \
-         {} withdrawn)",
+         {} withdrawn, {} not started: waiting cost more than stepping)",
         d.speed(0.001),
         d.cycles,
         if d.timing.pipelined_steps > 0 {
@@ -57,6 +61,7 @@ fn print_breakdown(name: &str, sim: &Simulation, before: vcan_tests::sim::SimPro
         d.timing.pipelined_steps,
         d.timing.steps,
         d.timing.withdrawn_steps,
+        d.timing.suspended_steps,
     );
 }
 

@@ -131,6 +131,9 @@ pub struct EmulatorTiming {
     pub pipelined_steps: u64,
     /// Steps started ahead but withdrawn before the worker got a core (then run in the round).
     pub withdrawn_steps: u64,
+    /// Steps not started ahead because waiting for the worker cost more than the step (a loaded
+    /// machine; the pipeline retries after a while).
+    pub suspended_steps: u64,
     /// Time spent in [`World::step_cycle`], on either thread.
     pub physics: Duration,
     /// Time the emulator's own thread waited for a pipelined step to finish.
@@ -144,6 +147,7 @@ impl EmulatorTiming {
             steps: self.steps.saturating_sub(earlier.steps),
             pipelined_steps: self.pipelined_steps.saturating_sub(earlier.pipelined_steps),
             withdrawn_steps: self.withdrawn_steps.saturating_sub(earlier.withdrawn_steps),
+            suspended_steps: self.suspended_steps.saturating_sub(earlier.suspended_steps),
             physics: self.physics.saturating_sub(earlier.physics),
             physics_wait: self.physics_wait.saturating_sub(earlier.physics_wait),
         }
@@ -377,11 +381,16 @@ impl<B: CanBus> Emulator<B> {
     /// Starts the physics of the next round on the worker now (pipelining must be on). Call it after a
     /// round, once the physical events of the coming cycle are applied to the world: the next round
     /// then uses this step instead of computing it. Returns false if no step was started (no worker,
-    /// or one already in flight).
+    /// one already in flight, or the pipeline suspended because waiting for the worker cost more
+    /// than the step: see `EmulatorTiming::suspended_steps`).
     pub fn start_next_step(&mut self) -> bool {
-        match self.worker.as_mut() {
-            Some(w) => w.start(),
-            None => false,
+        match self.worker.as_mut().map(pipeline::PhysicsWorker::start) {
+            Some(pipeline::Start::Started) => true,
+            Some(pipeline::Start::Suspended) => {
+                self.timing.suspended_steps += 1;
+                false
+            }
+            Some(pipeline::Start::Busy) | None => false,
         }
     }
 

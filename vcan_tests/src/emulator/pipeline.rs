@@ -38,6 +38,23 @@ const YIELDS: u32 = 200;
 /// Longest park of an idle worker (it is unparked by a request anyway).
 const PARK: Duration = Duration::from_millis(2);
 
+/// Requests not started ahead after waiting for the worker was found to cost more than the step.
+const SUSPEND: u32 = 2000;
+/// Steps collected before that comparison is trusted.
+const EVIDENCE: u32 = 32;
+
+/// What [`PhysicsWorker::start`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Start {
+    /// The step runs ahead on the worker.
+    Started,
+    /// One is in flight already.
+    Busy,
+    /// Not started: on this machine, now, waiting for the worker costs more than stepping in the
+    /// round (the worker gets a core only part of the time). Retried after [`SUSPEND`] requests.
+    Suspended,
+}
+
 /// How a requested step ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Collected {
@@ -62,8 +79,15 @@ pub(crate) struct PhysicsWorker {
     shared: Arc<Shared>,
     handle: Option<JoinHandle<()>>,
     in_flight: bool,
-    /// Withdraw a request the worker has not claimed yet (default) instead of waiting for it.
+    /// Withdraw a request the worker has not claimed yet and suspend the pipeline while waiting
+    /// costs more than stepping (default), instead of always waiting for the worker.
     pub(crate) withdraw: bool,
+    /// Running means (ns) of the wait for a claimed step and of the step itself, over `evidence`
+    /// steps.
+    wait_ns: f64,
+    step_ns: f64,
+    evidence: u32,
+    suspended: u32,
 }
 
 impl PhysicsWorker {
@@ -83,6 +107,10 @@ impl PhysicsWorker {
             handle: Some(handle),
             in_flight: false,
             withdraw: true,
+            wait_ns: 0.0,
+            step_ns: 0.0,
+            evidence: 0,
+            suspended: 0,
         })
     }
 
@@ -91,10 +119,14 @@ impl PhysicsWorker {
         self.in_flight
     }
 
-    /// Requests one [`World::step_cycle`]. Returns false (and does nothing) if one is in flight.
-    pub(crate) fn start(&mut self) -> bool {
+    /// Requests one [`World::step_cycle`] (or does nothing: one in flight, or suspended).
+    pub(crate) fn start(&mut self) -> Start {
         if self.in_flight {
-            return false;
+            return Start::Busy;
+        }
+        if self.withdraw && self.suspended > 0 {
+            self.suspended -= 1;
+            return Start::Suspended;
         }
         self.in_flight = true;
         self.shared.state.store(STEP, Ordering::SeqCst);
@@ -103,7 +135,7 @@ impl PhysicsWorker {
         {
             h.thread().unpark();
         }
-        true
+        Start::Started
     }
 
     /// Waits until no step is being computed (requested or running), without collecting it: the
@@ -140,6 +172,7 @@ impl PhysicsWorker {
         {
             return Collected::Withdrawn;
         }
+        let waited = std::time::Instant::now();
         let mut spins = 0u32;
         while self.shared.state.load(Ordering::Acquire) != DONE {
             if self.handle.as_ref().is_none_or(JoinHandle::is_finished) {
@@ -154,9 +187,29 @@ impl PhysicsWorker {
             }
         }
         self.shared.state.store(IDLE, Ordering::Release);
-        Collected::Stepped(Duration::from_nanos(
-            self.shared.step_ns.load(Ordering::Relaxed),
-        ))
+        let step = Duration::from_nanos(self.shared.step_ns.load(Ordering::Relaxed));
+        if self.withdraw {
+            self.judge(waited.elapsed(), step);
+        }
+        Collected::Stepped(step)
+    }
+
+    /// Suspends the pipeline for a while when, on average, the round waits longer for a claimed
+    /// step than the step takes: the worker then loses its core mid-step (a loaded machine), and
+    /// stepping in the round is faster. Only speed depends on this, never results.
+    fn judge(&mut self, waited: Duration, step: Duration) {
+        let n = f64::from(self.evidence + 1);
+        self.wait_ns += (waited.as_nanos() as f64 - self.wait_ns) / n;
+        self.step_ns += (step.as_nanos() as f64 - self.step_ns) / n;
+        self.evidence += 1;
+        if self.evidence >= EVIDENCE {
+            if self.wait_ns > self.step_ns {
+                self.suspended = SUSPEND;
+            }
+            self.evidence = 0;
+            self.wait_ns = 0.0;
+            self.step_ns = 0.0;
+        }
     }
 }
 
