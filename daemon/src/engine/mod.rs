@@ -196,6 +196,8 @@ pub struct Engine<B: CanBus, P: Pump> {
     telemetry: Option<(crate::telemetry::TelemetryProducer, Vec<f64>)>,
     pace: f64,
     calibration_diff: [Option<CalibrationDifference>; 2],
+    /// `record start` was accepted and no `record stop` since (reported in the status).
+    recording: bool,
     /// Received frames with an id nothing on their bus uses (the master's own counters hold the
     /// malformed ones).
     unknown_frames: u64,
@@ -391,6 +393,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             telemetry: None,
             pace: 1.0,
             calibration_diff: [None, None],
+            recording: false,
             unknown_frames: 0,
             bus_events: 0,
         })
@@ -992,6 +995,16 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 state: self.state,
             }),
             (_, Command::ReloadGains(g)) => self.reload_gains(g),
+            // Recording is allowed in every running state, a fault included (that is when it
+            // matters); the rows go to the producer, which knows whether a file is open.
+            (_, Command::RecordStart) => {
+                self.recording = true;
+                Ok(())
+            }
+            (_, Command::RecordStop) => {
+                self.recording = false;
+                Ok(())
+            }
             (EngineState::Fault, Command::ResetFault) => {
                 if let Some(cause) = self.faults.active_cause(self.node_count) {
                     return Err(CommandError::FaultPersists { cause });
@@ -1094,6 +1107,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         out.internal_force_target_n = d.squeeze_target;
         out.object_pose = pose_of(&d.x_a);
         out.object_pose_desired = pose_of(&d.x_a_d);
+        out.recording = self.recording;
         out.frames_rejected = self
             .master
             .buses()

@@ -1,0 +1,301 @@
+//! `clampd ctl record` end to end: the real service (`clampd::service::run`: ctl socket server,
+//! supervisor, real-time loop) around the real engine, with the emulated robot answering on the
+//! in-memory buses inside the engine's pump (polled on the real-time thread whenever the engine
+//! waits for the bus, on wall-clock time: it answers at once, so a loaded machine cannot starve
+//! it). Through the socket: `clamp`, wait for `clamped`,
+//! `record start`, a few hundred cycles, `record stop`; then the telemetry reader reads the
+//! rotated files back (phase column clamped, squeeze in range, one row per cycle, no drops) and
+//! the plotter (what `clampd-plot` runs) draws non-empty PNGs from them. SIGTERM ends the service.
+//!
+//! The loop runs at `--pace 0.5` (500 Hz wall clock, 1 ms of robot time per SYNC round): the
+//! physics step runs inside the cycle, and the margin keeps overruns rare on a loaded machine.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use can_protocol::{MemoryBus, MemoryPort};
+use clampd::config::Config;
+use clampd::ctl::{self, RecordAction, Request};
+use clampd::engine::{Engine, Pump};
+use clampd::service::{self, SdNotifier, ServiceOptions, Started, TelemetryRecording};
+use clampd::telemetry::Schema;
+use control::model::DualArmModel;
+use vcan_tests::emulator::Emulator;
+use vcan_tests::scenario::Scenario;
+use vcan_tests::sim::{build_emulator, controller_config};
+
+const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+const PACE: f64 = 0.5;
+
+/// The emulated robot inside the engine's pump, on wall-clock time since `epoch`: waiting lets it
+/// answer the frames sent so far (a SYNC round steps its physics), then sleeps until `until` if it
+/// had nothing to do.
+#[derive(Debug)]
+struct InlineRobot {
+    emulator: Emulator<MemoryPort>,
+    epoch: std::time::Instant,
+}
+
+impl InlineRobot {
+    fn wall(&self) -> can_protocol::Instant {
+        let us = self.epoch.elapsed().as_micros();
+        can_protocol::Instant::from_micros(u64::try_from(us).unwrap_or(u64::MAX))
+    }
+}
+
+impl Pump for InlineRobot {
+    fn now(&mut self) -> can_protocol::Instant {
+        self.wall()
+    }
+
+    fn wait_until(&mut self, until: can_protocol::Instant) -> can_protocol::Instant {
+        let before = self.emulator.counters();
+        self.emulator.poll(self.wall());
+        if self.emulator.counters() == before {
+            let now = self.wall();
+            if until > now {
+                std::thread::sleep(
+                    until
+                        .saturating_duration_since(now)
+                        .min(Duration::from_micros(200)),
+                );
+            }
+            self.emulator.poll(self.wall());
+        }
+        self.wall()
+    }
+}
+
+fn ask(socket: &Path, req: Request) -> ctl::Reply {
+    ctl::request(socket, &req, Duration::from_secs(2)).expect("ctl request")
+}
+
+fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !f() {
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn status(socket: &Path) -> Option<Box<ctl::StatusView>> {
+    ctl::request(socket, &Request::Status, Duration::from_secs(2))
+        .ok()
+        .and_then(|r| r.status)
+}
+
+#[test]
+fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
+    let dir = std::env::temp_dir().join(format!("clampd-record-e2e-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let socket = dir.join("ctl.sock");
+    let tel_dir = dir.join("telemetry");
+    let config_path = dir.join("clampd.toml");
+
+    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
+    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    cfg.ctl.socket = socket.clone();
+    cfg.ctl.group = "root".to_owned();
+    cfg.rt.mlockall = false;
+    cfg.rt.priority = 50;
+    cfg.telemetry.dir = tel_dir.clone();
+    // The smallest file the configuration allows, so a few hundred rows rotate.
+    cfg.telemetry.max_file_bytes = 64 * 1024;
+    cfg.telemetry.max_files = 100;
+    cfg.logging.candump = None;
+    cfg.validate().expect("valid test configuration");
+    std::fs::write(&config_path, cfg.to_toml_string()).expect("write config");
+
+    let scenario =
+        Scenario::from_toml("name = \"record\"\nduration = 1.0\n", "record").expect("scenario");
+    let engine_cfg = cfg.clone();
+    let opts = ServiceOptions {
+        config_path: config_path.clone(),
+        pace: PACE,
+        // Outside systemd (no NOTIFY_SOCKET) the notifier does nothing.
+        notifier: Box::new(SdNotifier::default()),
+    };
+    let service = std::thread::spawn(move || {
+        service::run(cfg, opts, move |ctx| {
+            let model = DualArmModel::dual_arm_from_urdf_file(&engine_cfg.urdf)
+                .map_err(|e| format!("model: {e}"))?;
+            let (mut master_ports, mut robot_ports) = (Vec::new(), Vec::new());
+            for b in &engine_cfg.bus {
+                let bus = MemoryBus::new(&b.name);
+                master_ports.push(bus.attach());
+                robot_ports.push(bus.attach());
+            }
+            let emulator = build_emulator(&engine_cfg, &scenario, robot_ports)
+                .map_err(|e| format!("emulator: {e}"))?;
+            let epoch = std::time::Instant::now();
+            let ctl_cfg = controller_config(&engine_cfg.controller, &scenario);
+            let mut engine = Engine::new(
+                ctx.config,
+                ctl_cfg,
+                model,
+                master_ports,
+                InlineRobot { emulator, epoch },
+            )?;
+            engine.set_epoch(epoch);
+            engine.set_pace(ctx.pace);
+            let (recording, producer) =
+                TelemetryRecording::spawn(ctx.config, Schema::clampd(false))
+                    .map_err(|e| format!("telemetry: {e}"))?;
+            engine.set_telemetry(producer);
+            engine.start_up()?;
+            Ok(Started {
+                engine,
+                recorder: Some(Box::new(recording)),
+            })
+        })
+    });
+
+    wait_for("the service to hold", Duration::from_secs(60), || {
+        status(&socket).is_some_and(|s| s.state == "hold")
+    });
+    // Record from hold through the clamp.
+    let before = status(&socket).expect("status");
+    assert!(
+        ask(
+            &socket,
+            Request::Record {
+                action: RecordAction::Start
+            }
+        )
+        .ok,
+        "record start"
+    );
+    wait_for("recording", Duration::from_secs(5), || {
+        status(&socket).is_some_and(|s| s.recording)
+    });
+    assert!(ask(&socket, Request::Clamp).ok, "clamp accepted");
+    wait_for("clamped", Duration::from_secs(60), || {
+        let s = status(&socket);
+        if let Some(s) = &s {
+            assert_ne!(
+                s.state, "fault",
+                "fault {:?}, loop {:?}",
+                s.fault, s.loop_stats
+            );
+        }
+        s.is_some_and(|s| s.state == "clamped")
+    });
+    let c0 = status(&socket).expect("status").cycle;
+    wait_for(
+        "300 cycles after the clamp",
+        Duration::from_secs(30),
+        || status(&socket).is_some_and(|s| s.cycle >= c0 + 300),
+    );
+    let reply = ask(
+        &socket,
+        Request::Record {
+            action: RecordAction::Stop,
+        },
+    );
+    assert!(reply.ok, "record stop: {:?}", reply.error);
+    let after = status(&socket).expect("status");
+    println!(
+        "after the recording: state {}, squeeze {:.2} N, fault {:?}",
+        after.state, after.internal_force_n, after.fault
+    );
+    assert!(!after.recording);
+
+    signal_hook::low_level::raise(signal_hook::consts::SIGTERM).expect("SIGTERM");
+    let exit = service.join().expect("service thread");
+    assert!(exit.is_ok(), "service exit: {:?}", exit.err());
+
+    // The recording's files: rotated at the size bound, read back as one run.
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&tel_dir)
+        .expect("telemetry dir")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    files.sort();
+    println!("files: {files:?}");
+    assert!(
+        files.len() >= 2,
+        "the size bound rotated the recording: {files:?}"
+    );
+    for f in &files {
+        let len = std::fs::metadata(f).expect("meta").len();
+        assert!(len <= 64 * 1024 + 4096, "{} is {len} bytes", f.display());
+    }
+    let run = clampd::telemetry::read_parts(&files).expect("read back");
+    let rows = run.rows();
+    let phase = run.require("phase").expect("phase column");
+    let squeeze = run.require("squeeze").expect("squeeze column");
+    let t = run.time();
+    let period = 1e-3 / PACE;
+    let span_cycles = ((t[rows - 1] - t[0]) / period).round() as usize + 1;
+    println!(
+        "{rows} rows over {span_cycles} cycles ({:.3} s), dropped {}, status cycles {} -> {}",
+        t[rows - 1] - t[0],
+        run.dropped_rows(),
+        before.cycle,
+        after.cycle
+    );
+    assert!(rows >= 300, "{rows} rows");
+    assert_eq!(run.dropped_rows(), 0, "no rows dropped");
+    assert!(run.is_complete(), "the recording was closed properly");
+    assert_eq!(phase[0], 1.0, "the recording starts in hold (phase 1)");
+    let first_clamped = phase
+        .iter()
+        .position(|&p| p == 4.0)
+        .expect("the phase column goes to clamped (4)");
+    let count = |code: f64| phase.iter().filter(|&&p| p == code).count();
+    let clamped_rows = count(4.0);
+    println!(
+        "phases: hold {}, approach {}, squeeze {}, clamped {clamped_rows} rows (first clamped row {first_clamped})",
+        count(1.0),
+        count(2.0),
+        count(3.0)
+    );
+    assert!(clamped_rows >= 200, "{clamped_rows} clamped rows");
+    // The squeeze while clamped: its median in the controller's range (rows of a cycle whose
+    // F/T sample was late carry no estimate and are counted, not judged).
+    let mut sq: Vec<f64> = squeeze
+        .iter()
+        .zip(phase)
+        .filter(|(_, p)| **p == 4.0)
+        .map(|(s, _)| *s)
+        .collect();
+    sq.sort_by(f64::total_cmp);
+    let median = sq[sq.len() / 2];
+    let blind = sq.iter().filter(|s| s.abs() < 0.5).count();
+    println!(
+        "squeeze while clamped: median {median:.2} N, max {:.2} N, {blind} rows without an estimate",
+        sq[sq.len() - 1]
+    );
+    assert!(
+        median > 8.0 && sq[sq.len() - 1] < 40.0,
+        "squeeze median {median:.2} N"
+    );
+    // One row per cycle: consecutive rows one cycle apart (an overrun skips cycles, never adds).
+    assert!(
+        t.windows(2).all(|w| w[1] - w[0] > 0.5 * period),
+        "time strictly increases by a cycle"
+    );
+    assert!(rows <= span_cycles, "{rows} rows > {span_cycles} cycles");
+    assert!(
+        (rows as u64) <= after.cycle - before.cycle,
+        "rows within the recorded cycles"
+    );
+
+    // `clampd-plot` on the recording: non-empty PNGs.
+    let out = dir.join("plots");
+    std::fs::create_dir_all(&out).expect("plots dir");
+    let report = clampd::plot::plot_parts(&files, &out, &clampd::plot::PlotOptions::default())
+        .expect("plot");
+    println!("plots: {:?}, skipped {:?}", report.written, report.skipped);
+    assert!(!report.written.is_empty());
+    for p in &report.written {
+        let bytes = std::fs::read(p).expect("png");
+        assert!(
+            bytes.len() > 1000 && bytes.starts_with(b"\x89PNG"),
+            "{}",
+            p.display()
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
