@@ -82,10 +82,9 @@ pub(crate) struct PhysicsWorker {
     /// Withdraw a request the worker has not claimed yet and suspend the pipeline while waiting
     /// costs more than stepping (default), instead of always waiting for the worker.
     pub(crate) withdraw: bool,
-    /// Running means (ns) of the wait for a claimed step and of the step itself, over `evidence`
-    /// steps.
-    wait_ns: f64,
-    step_ns: f64,
+    /// Of the last `evidence` collected steps, how many the round waited for longer than the step
+    /// took.
+    slow: u32,
     evidence: u32,
     suspended: u32,
 }
@@ -107,8 +106,7 @@ impl PhysicsWorker {
             handle: Some(handle),
             in_flight: false,
             withdraw: true,
-            wait_ns: 0.0,
-            step_ns: 0.0,
+            slow: 0,
             evidence: 0,
             suspended: 0,
         })
@@ -194,21 +192,21 @@ impl PhysicsWorker {
         Collected::Stepped(step)
     }
 
-    /// Suspends the pipeline for a while when, on average, the round waits longer for a claimed
-    /// step than the step takes: the worker then loses its core mid-step (a loaded machine), and
-    /// stepping in the round is faster. Only speed depends on this, never results.
+    /// Suspends the pipeline for a while when, for most of the last [`EVIDENCE`] steps, the round
+    /// waited longer for a claimed step than the step took: the worker then loses its core
+    /// mid-step (a loaded machine), and stepping in the round is faster. A majority, not a mean,
+    /// so a single preemption does not suspend it. Only speed depends on this, never results.
     fn judge(&mut self, waited: Duration, step: Duration) {
-        let n = f64::from(self.evidence + 1);
-        self.wait_ns += (waited.as_nanos() as f64 - self.wait_ns) / n;
-        self.step_ns += (step.as_nanos() as f64 - self.step_ns) / n;
         self.evidence += 1;
+        if waited > step {
+            self.slow += 1;
+        }
         if self.evidence >= EVIDENCE {
-            if self.wait_ns > self.step_ns {
+            if 2 * self.slow > EVIDENCE {
                 self.suspended = SUSPEND;
             }
             self.evidence = 0;
-            self.wait_ns = 0.0;
-            self.step_ns = 0.0;
+            self.slow = 0;
         }
     }
 }
