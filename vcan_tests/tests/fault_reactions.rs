@@ -309,3 +309,53 @@ fn reset_fault_is_refused_while_the_bus_is_off() {
     }
     assert_eq!(sim.engine().state(), EngineState::Fault);
 }
+
+/// A joint near its limit is a warning, not a fault: the Fig. 9 scenario drives the left joint 6
+/// to its 0.8 rad limit; the engine names the joint and the limit, keeps controlling (never
+/// Fault), the box stays clamped and the joint never exceeds the limit (the HQP bounds).
+#[test]
+fn a_joint_near_its_limit_is_a_named_warning_and_control_continues() {
+    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
+    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let s = Scenario::from_file(Path::new(REPO).join("config/scenarios/left_arm_push.toml"))
+        .expect("scenario");
+    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+    let cycles = (s.duration * 1000.0).round() as u64;
+    let mut warnings = Vec::new();
+    let mut faulted = false;
+    let mut j6_max = f64::NEG_INFINITY;
+    sim.run_cycles_with(cycles, |sim| {
+        for e in sim.engine().last_outcome().events.iter() {
+            if let clampd::rt::Event::JointNearLimit {
+                joint,
+                position,
+                limit,
+            } = *e
+            {
+                warnings.push((joint.index(), position, limit));
+            }
+        }
+        faulted |= sim.engine().state() == EngineState::Fault;
+        j6_max = j6_max.max(sim.emulator().truth().q[5]);
+    })
+    .expect("run");
+    println!("near-limit warnings {warnings:?}, left j6 max {j6_max:.4} rad");
+    let (_, position, limit) = *warnings
+        .iter()
+        .find(|(j, _, _)| *j == 5)
+        .expect("left_j6 (index 5) is named near its limit");
+    assert_eq!(limit, 0.8, "the upper limit of j6");
+    assert!(
+        position > 0.8 - 0.05 - 1e-9,
+        "within the 0.05 rad margin: {position}"
+    );
+    assert!(!faulted, "a warning, never a fault");
+    assert_eq!(sim.engine().state(), EngineState::Clamped);
+    assert!(j6_max <= 0.8 + 1e-4, "never beyond the limit: {j6_max}");
+    let tr = sim.emulator().truth();
+    assert!(
+        tr.normal_force[0] > 5.0 && tr.normal_force[1] > 5.0,
+        "box still clamped: {:.1?} N",
+        tr.normal_force
+    );
+}

@@ -329,3 +329,70 @@ impl FaultTracker {
 fn bus_bit(bus: usize) -> u32 {
     1u32 << bus.min(31)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rt::Severity;
+
+    fn policy() -> FaultPolicy {
+        FaultPolicy {
+            pdo_missing_cycles: 3,
+            ft_stale_cycles: 5,
+            joint_limit_margin: 0.05,
+            solver_fail_cycles: 20,
+        }
+    }
+
+    #[test]
+    fn a_qp_failure_lasting_solver_fail_cycles_becomes_one_fault_and_a_success_rearms_it() {
+        let mut t = FaultTracker::new(16, policy());
+        let mut level1 = Flags::empty();
+        level1.insert(Flags::QP_LEVEL1);
+        for cycle in 1..20 {
+            let mut ev = EventBuf::default();
+            assert_eq!(
+                t.solver(level1, &mut ev),
+                None,
+                "cycle {cycle}: held, not yet a fault"
+            );
+            assert!(ev.is_empty());
+        }
+        let mut ev = EventBuf::default();
+        let f = t
+            .solver(level1, &mut ev)
+            .expect("the 20th failing cycle is a fault");
+        assert_eq!(
+            f,
+            Event::SolverFailed {
+                stage: SolverStage::HqpLevel1,
+                status: 0
+            }
+        );
+        assert_eq!(f.severity(), Severity::Fault);
+        assert_eq!(ev.len(), 1);
+        let mut ev = EventBuf::default();
+        assert_eq!(t.solver(level1, &mut ev), None, "reported once per streak");
+        assert!(ev.is_empty());
+        // A solved cycle ends the streak; a new streak needs 20 cycles again.
+        let _ = t.solver(Flags::empty(), &mut EventBuf::default());
+        for _ in 1..20 {
+            assert_eq!(t.solver(level1, &mut EventBuf::default()), None);
+        }
+        assert!(t.solver(level1, &mut EventBuf::default()).is_some());
+    }
+
+    #[test]
+    fn a_failure_of_another_stage_is_counted_on_its_own() {
+        let mut t = FaultTracker::new(16, policy());
+        let mut both = Flags::empty();
+        both.insert(Flags::QP_FORCE);
+        let mut level2 = Flags::empty();
+        level2.insert(Flags::QP_LEVEL2);
+        // Alternating stages never reach 20 consecutive failures of one stage.
+        for k in 0..100 {
+            let f = if k % 2 == 0 { both } else { level2 };
+            assert_eq!(t.solver(f, &mut EventBuf::default()), None, "cycle {k}");
+        }
+    }
+}

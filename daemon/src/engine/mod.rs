@@ -454,6 +454,11 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         &self.meas
     }
 
+    /// What the last cycle produced (events, missing PDOs, step time).
+    pub fn last_outcome(&self) -> &CycleOutcome {
+        &self.outcome
+    }
+
     /// The engine state.
     pub fn state(&self) -> EngineState {
         self.state
