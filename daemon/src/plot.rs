@@ -713,13 +713,15 @@ pub fn plot_joint6_limit(run: &Telemetry, path: &Path, opts: &PlotOptions) -> Re
     Ok(())
 }
 
-/// One run report: the strategy's name, whether the object was held, and its numeric metrics
-/// (every top-level number of the JSON object, in file order).
+/// One run report: the scenario and strategy names, whether the object was held, and its numeric
+/// metrics (every top-level number of the JSON object, in file order).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunReport {
     /// The report file.
     pub file: PathBuf,
-    /// `strategy` (e.g. `hqp`, `baseline_arm_only`).
+    /// `scenario`, if present (the bar group of the comparison figure).
+    pub scenario: Option<String>,
+    /// `strategy` (e.g. `hqp`, `null_space`, `weighted_qp`).
     pub strategy: String,
     /// `held`, if present.
     pub held: Option<bool>,
@@ -753,6 +755,15 @@ pub fn read_report(path: &Path) -> Result<RunReport> {
         }
         None => return Err(bad("no `strategy` field".into())),
     };
+    let scenario = match map.get("scenario") {
+        None | Some(serde_json::Value::Null) => None,
+        Some(serde_json::Value::String(s)) if !s.is_empty() => Some(s.clone()),
+        Some(other) => {
+            return Err(bad(format!(
+                "`scenario` is not a non-empty string: {other}"
+            )));
+        }
+    };
     let held = match map.get("held") {
         None | Some(serde_json::Value::Null) => None,
         Some(serde_json::Value::Bool(b)) => Some(*b),
@@ -764,30 +775,66 @@ pub fn read_report(path: &Path) -> Result<RunReport> {
         .collect();
     Ok(RunReport {
         file: path.to_owned(),
+        scenario,
         strategy,
         held,
         metrics,
     })
 }
 
-/// (title, unit) of a metric from its name's unit suffix.
-fn metric_title(name: &str) -> (String, &'static str) {
-    const SUFFIXES: [(&str, &str); 8] = [
-        ("_rad", "rad"),
-        ("_mm", "mm"),
-        ("_nm", "Nm"),
-        ("_us", "us"),
-        ("_ms", "ms"),
-        ("_m", "m"),
-        ("_n", "N"),
-        ("_s", "s"),
+/// The comparison's metrics, in panel order, with the title each panel gets. Other numeric fields
+/// of a report are shown after these (up to six panels), except the run's bookkeeping.
+const COMPARISON_METRICS: [(&str, &str); 6] = [
+    (
+        "max_box_displacement_arm_only_m",
+        "box displacement under arm-only forces",
+    ),
+    ("max_slip_m", "max slip of the box against the pads"),
+    ("max_joint_limit_violation_rad", "joint-limit violation"),
+    ("box_drop_m", "box drop"),
+    ("internal_force_min_n", "internal force, min while clamped"),
+    ("internal_force_max_n", "internal force, max while clamped"),
+];
+
+/// Report fields that describe the run, not the controller's outcome.
+const BOOKKEEPING: [&str; 8] = [
+    "simulated_s",
+    "cycles",
+    "wall_s",
+    "speed_vs_real_time",
+    "step_us_p50",
+    "step_us_p99",
+    "step_us_max",
+    "true_normal_force_final_n",
+];
+
+/// (title, unit, factor) of a metric from its name's unit suffix: metres are shown in mm and
+/// radians in mrad (the comparison's quantities are small), forces in N.
+fn metric_title(name: &str) -> (String, &'static str, f64) {
+    const SUFFIXES: [(&str, &str, f64); 8] = [
+        ("_rad", "mrad", 1e3),
+        ("_mm", "mm", 1.0),
+        ("_nm", "N·m", 1.0),
+        ("_us", "µs", 1.0),
+        ("_ms", "ms", 1.0),
+        ("_m", "mm", 1e3),
+        ("_n", "N", 1.0),
+        ("_s", "s", 1.0),
     ];
-    for (suffix, unit) in SUFFIXES {
+    let title = COMPARISON_METRICS
+        .iter()
+        .find(|(k, _)| *k == name)
+        .map(|(_, t)| (*t).to_owned());
+    for (suffix, unit, factor) in SUFFIXES {
         if let Some(stem) = name.strip_suffix(suffix) {
-            return (stem.replace('_', " "), unit);
+            return (
+                title.unwrap_or_else(|| stem.replace('_', " ")),
+                unit,
+                factor,
+            );
         }
     }
-    (name.replace('_', " "), "-")
+    (title.unwrap_or_else(|| name.replace('_', " ")), "-", 1.0)
 }
 
 fn short(v: f64) -> String {
@@ -801,40 +848,72 @@ fn short(v: f64) -> String {
     }
 }
 
-/// `comparison.png`: one panel per metric (the known ones first), a bar per strategy, the bar
-/// labelled with its value and `held`/`LOST` when the report says.
+/// Distinct values in order of first appearance.
+fn first_seen<'a>(items: impl IntoIterator<Item = &'a str>) -> Vec<&'a str> {
+    let mut out: Vec<&str> = Vec::new();
+    for s in items {
+        if !out.contains(&s) {
+            out.push(s);
+        }
+    }
+    out
+}
+
+/// `comparison.png`: one panel per metric (those of [`COMPARISON_METRICS`] first), the bars
+/// grouped by scenario (x axis) and coloured by strategy (legend), each labelled with its value;
+/// a run that lost the object is marked `LOST`. Lengths are in mm, angles in mrad.
 pub fn plot_comparison(reports: &[RunReport], path: &Path, opts: &PlotOptions) -> Result<()> {
     register_fonts()?;
     if reports.is_empty() {
         return Err(PlotError::Usage("no run report given".into()));
     }
     let mut names: Vec<String> = Vec::new();
-    for preferred in [
-        "max_box_displacement_arm_only_m",
-        "max_joint_limit_violation_rad",
-    ] {
-        if reports
+    let has = |name: &str| {
+        reports
             .iter()
-            .any(|r| r.metrics.iter().any(|(k, _)| k == preferred))
-        {
+            .any(|r| r.metrics.iter().any(|(k, _)| k == name))
+    };
+    for (preferred, _) in COMPARISON_METRICS {
+        if has(preferred) {
             names.push(preferred.into());
         }
     }
     for r in reports {
         for (k, _) in &r.metrics {
-            if !names.contains(k) {
+            if !names.contains(k) && !BOOKKEEPING.contains(&k.as_str()) {
                 names.push(k.clone());
             }
         }
     }
     names.truncate(6);
+    let scenarios = first_seen(reports.iter().map(|r| r.scenario.as_deref().unwrap_or("")));
+    let strategies = first_seen(reports.iter().map(|r| r.strategy.as_str()));
+    // Bar slot of every report: its scenario group, its strategy's place within the group.
+    let slots = strategies.len();
+    let slot_of = |r: &RunReport| {
+        let g = scenarios
+            .iter()
+            .position(|s| *s == r.scenario.as_deref().unwrap_or(""))
+            .unwrap_or(0);
+        let k = strategies
+            .iter()
+            .position(|s| *s == r.strategy)
+            .unwrap_or(0);
+        (g, k)
+    };
     let scale = scale_of(opts);
     let px = |v: f64| (v * scale).round().max(8.0) as u32;
     let root = BitMapBackend::new(path, (opts.width, opts.height)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err(path))?;
+    let all_held = reports.iter().all(|r| r.held == Some(true));
+    let title = if all_held {
+        "HQP vs baselines (every run held the object)"
+    } else {
+        "HQP vs baselines"
+    };
     let root = root
         .margin(px(12.0), 0, 0, 0)
-        .titled("HQP vs baselines", (FONT, px(32.0)))
+        .titled(title, (FONT, px(32.0)))
         .map_err(draw_err(path))?;
     if names.is_empty() {
         root.draw(&Text::new(
@@ -849,77 +928,96 @@ pub fn plot_comparison(reports: &[RunReport], path: &Path, opts: &PlotOptions) -
     let cols = names.len().min(3);
     let rows = names.len().div_ceil(cols);
     let panels = root.split_evenly((rows, cols));
-    let n = reports.len();
-    for (panel, name) in panels.iter().zip(&names) {
+    let groups = scenarios.len();
+    let width = 0.8 / slots as f64;
+    for (p, (panel, name)) in panels.iter().zip(&names).enumerate() {
+        let (title, unit, factor) = metric_title(name);
         let values: Vec<Option<f64>> = reports
             .iter()
-            .map(|r| r.metrics.iter().find(|(k, _)| k == name).map(|(_, v)| *v))
+            .map(|r| {
+                r.metrics
+                    .iter()
+                    .find(|(k, _)| k == name)
+                    .map(|(_, v)| *v * factor)
+            })
             .collect();
         let max = values.iter().flatten().fold(0.0f64, |m, v| m.max(*v));
         let min = values.iter().flatten().fold(0.0f64, |m, v| m.min(*v));
-        let span = (max - min).max(1e-12);
-        let (title, unit) = metric_title(name);
+        // An all-zero metric (no joint-limit violation) still gets a readable axis.
+        let span = if max - min > 1e-9 { max - min } else { 1.0 };
         let mut chart = ChartBuilder::on(panel)
-            .caption(&title, (FONT, px(22.0)))
+            .caption(&title, (FONT, px(20.0)))
             .margin(px(14.0))
-            .x_label_area_size(px(50.0))
-            .y_label_area_size(px(95.0))
-            .build_cartesian_2d(0.0..n as f64, (min - 0.05 * span)..(max + 0.18 * span))
+            .x_label_area_size(px(40.0))
+            .y_label_area_size(px(80.0))
+            .build_cartesian_2d(0.0..groups as f64, (min - 0.02 * span)..(min + 1.2 * span))
             .map_err(draw_err(path))?;
-        let strategies: Vec<String> = reports.iter().map(|r| r.strategy.clone()).collect();
+        let group_names: Vec<String> = scenarios.iter().map(|s| (*s).to_owned()).collect();
         chart
             .configure_mesh()
             .disable_x_mesh()
-            .x_labels(n * 2 + 1)
+            .x_labels(groups * 2 + 1)
             .x_label_formatter(&|x| {
                 let i = x.floor();
-                if (x - i - 0.5).abs() < 1e-6 && i >= 0.0 && (i as usize) < strategies.len() {
-                    strategies[i as usize].clone()
+                if (x - i - 0.5).abs() < 1e-6 && i >= 0.0 && (i as usize) < group_names.len() {
+                    group_names[i as usize].clone()
                 } else {
                     String::new()
                 }
             })
             .y_desc(format!("[{unit}]"))
-            .label_style((FONT, px(17.0)))
-            .axis_desc_style((FONT, px(19.0)))
+            .label_style((FONT, px(16.0)))
+            .axis_desc_style((FONT, px(18.0)))
             .draw()
             .map_err(draw_err(path))?;
-        for (i, (report, value)) in reports.iter().zip(&values).enumerate() {
-            let color = STRATEGY_COLORS[i % STRATEGY_COLORS.len()];
-            let x0 = i as f64 + 0.15;
-            let x1 = i as f64 + 0.85;
-            let label_font = (FONT, px(16.0)).into_font();
-            match value {
-                Some(v) => {
-                    chart
-                        .draw_series(std::iter::once(Rectangle::new(
-                            [(x0, 0.0), (x1, *v)],
-                            color.filled(),
-                        )))
-                        .map_err(draw_err(path))?;
-                    let held = match report.held {
-                        Some(true) => " held",
-                        Some(false) => " LOST",
-                        None => "",
-                    };
-                    chart
-                        .draw_series(std::iter::once(Text::new(
-                            format!("{}{held}", short(*v)),
-                            (x0, v.max(0.0) + 0.04 * span),
-                            label_font,
-                        )))
-                        .map_err(draw_err(path))?;
-                }
-                None => {
-                    chart
-                        .draw_series(std::iter::once(Text::new(
-                            "n/a",
-                            (x0, 0.04 * span),
-                            label_font,
-                        )))
-                        .map_err(draw_err(path))?;
-                }
+        let label_font = (FONT, px(15.0)).into_font();
+        for (k, strategy) in strategies.iter().enumerate() {
+            let color = STRATEGY_COLORS[k % STRATEGY_COLORS.len()];
+            let bars: Vec<Rectangle<(f64, f64)>> = reports
+                .iter()
+                .zip(&values)
+                .filter(|(r, v)| r.strategy == *strategy && v.is_some())
+                .map(|(r, v)| {
+                    let (g, _) = slot_of(r);
+                    let x0 = g as f64 + 0.1 + k as f64 * width;
+                    Rectangle::new(
+                        [(x0, 0.0), (x0 + 0.9 * width, v.unwrap_or(0.0))],
+                        color.filled(),
+                    )
+                })
+                .collect();
+            let series = chart.draw_series(bars).map_err(draw_err(path))?;
+            // One legend (in the first panel) names the strategies' colours.
+            if p == 0 {
+                series.label(*strategy).legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], color.filled())
+                });
             }
+        }
+        for (r, v) in reports.iter().zip(&values) {
+            let (g, k) = slot_of(r);
+            let x0 = g as f64 + 0.1 + k as f64 * width;
+            let text = match (v, r.held) {
+                (Some(v), Some(false)) => format!("{} LOST", short(*v)),
+                (Some(v), _) => short(*v),
+                (None, _) => "n/a".into(),
+            };
+            let y = v.unwrap_or(0.0).max(0.0) + 0.03 * span;
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    text,
+                    (x0, y),
+                    label_font.clone(),
+                )))
+                .map_err(draw_err(path))?;
+        }
+        if p == 0 {
+            draw_legend(
+                &mut chart,
+                path,
+                scale * 0.85,
+                SeriesLabelPosition::UpperLeft,
+            )?;
         }
     }
     root.present().map_err(draw_err(path))?;

@@ -319,7 +319,7 @@ fn the_comparison_chart_has_a_bar_per_strategy_and_bad_reports_are_named() {
         write_report(
             &dir,
             "hqp.json",
-            r#"{"strategy":"hqp","held":true,"max_box_displacement_arm_only_m":0.004,"max_joint_limit_violation_rad":0.0,"notes":"x"}"#,
+            r#"{"scenario":"pull_arms","strategy":"hqp","held":true,"max_box_displacement_arm_only_m":0.004,"max_joint_limit_violation_rad":0.0,"notes":"x"}"#,
         ),
         write_report(
             &dir,
@@ -337,6 +337,8 @@ fn the_comparison_chart_has_a_bar_per_strategy_and_bad_reports_are_named() {
         .map(|p| read_report(p).expect("report"))
         .collect();
     assert_eq!(parsed[0].strategy, "hqp");
+    assert_eq!(parsed[0].scenario.as_deref(), Some("pull_arms"));
+    assert_eq!(parsed[1].scenario, None);
     assert_eq!(parsed[2].held, Some(false));
     assert_eq!(
         parsed[1].metrics,
