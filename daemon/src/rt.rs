@@ -478,6 +478,9 @@ pub enum Command {
     /// configured rate limit (the ctl server already refused steps larger than
     /// `ctl.max_move_m` / `ctl.max_move_rad`).
     MoveObject(ObjectPose),
+    /// Re-latch the object's weight estimate for the weight feed-forward (Clamped only): after
+    /// the object was lifted off its support or a load was added or removed.
+    TareObject,
     /// Clear latched faults (only when their causes are gone).
     ResetFault,
     /// Start recording telemetry.
@@ -496,6 +499,7 @@ impl Command {
             Command::Release => "release",
             Command::Hold => "hold",
             Command::MoveObject(_) => "move_object",
+            Command::TareObject => "tare_object",
             Command::ResetFault => "reset_fault",
             Command::RecordStart => "record_start",
             Command::RecordStop => "record_stop",

@@ -418,6 +418,7 @@ impl CtlHandler for Shared {
             Request::Release => command_reply(self.send(Command::Release)),
             Request::Hold => command_reply(self.send(Command::Hold)),
             Request::ResetFault => command_reply(self.send(Command::ResetFault)),
+            Request::TareObject => command_reply(self.send(Command::TareObject)),
             Request::MoveObject { position, rpy } => self.move_object(position, rpy),
             Request::Record { action } => self.record(action),
         }

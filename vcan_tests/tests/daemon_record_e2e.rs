@@ -169,6 +169,15 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
     wait_for("recording", Duration::from_secs(5), || {
         status(&socket).is_some_and(|s| s.recording)
     });
+    // Taring the object's weight needs an object in the grip: refused in hold, by the engine.
+    let refused = ask(&socket, Request::TareObject);
+    assert!(!refused.ok, "tare-object in hold must be refused");
+    assert_eq!(
+        refused.error.as_ref().map(|e| e.kind),
+        Some(ctl::ErrorKind::Refused),
+        "{:?}",
+        refused.error
+    );
     assert!(ask(&socket, Request::Clamp).ok, "clamp accepted");
     wait_for("clamped", Duration::from_secs(60), || {
         let s = status(&socket);
@@ -181,6 +190,8 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
         }
         s.is_some_and(|s| s.state == "clamped")
     });
+    let tare = ask(&socket, Request::TareObject);
+    assert!(tare.ok, "tare-object while clamped: {:?}", tare.error);
     let c0 = status(&socket).expect("status").cycle;
     wait_for(
         "300 cycles after the clamp",

@@ -36,7 +36,7 @@ pub enum CtlClientError {
 
 /// Usage text of `clampd ctl`.
 pub const CTL_USAGE: &str = "usage: clampd ctl [--config F | --socket S] \
-<status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW] | reset-fault | record start|stop>";
+<status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW] | tare-object | reset-fault | record start|stop>";
 
 fn number(s: &str, what: &str) -> Result<f64, CtlClientError> {
     let v: f64 = s
@@ -61,6 +61,7 @@ pub fn parse_ctl_args(words: &[String]) -> Result<Request, CtlClientError> {
         ["release"] => Ok(Request::Release),
         ["hold"] => Ok(Request::Hold),
         ["reset-fault"] => Ok(Request::ResetFault),
+        ["tare-object"] => Ok(Request::TareObject),
         ["record", "start"] => Ok(Request::Record {
             action: RecordAction::Start,
         }),

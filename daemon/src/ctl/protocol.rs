@@ -35,6 +35,8 @@ pub enum Request {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         rpy: Option<[f64; 3]>,
     },
+    /// Re-latch the object's weight estimate (Clamped only).
+    TareObject,
     /// Clear latched faults.
     ResetFault,
     /// Start or stop telemetry recording.
@@ -378,6 +380,7 @@ mod tests {
                 rpy: None,
             },
             Request::ResetFault,
+            Request::TareObject,
             Request::Record {
                 action: RecordAction::Start,
             },

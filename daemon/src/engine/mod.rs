@@ -1040,6 +1040,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     Command::Clamp => control::Command::Clamp,
                     Command::Release => control::Command::Release,
                     Command::Hold => control::Command::Hold,
+                    Command::TareObject => control::Command::TareObject,
                     Command::MoveObject(p) => {
                         let pose = Isometry3::from_parts(
                             nalgebra::Translation3::new(

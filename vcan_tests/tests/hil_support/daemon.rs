@@ -287,6 +287,7 @@ pub struct Rig {
 fn ctl_args(clampd: &Path, socket: &Path, words: &[&str]) -> Result<Vec<String>, String> {
     match words {
         ["clamp"] | ["release"] | ["hold"] => Ok(vec![words[0].to_string()]),
+        ["tare_object"] => Ok(vec!["tare-object".to_string()]),
         ["move_object", dx, dy, dz] => {
             // The offset is relative to the desired pose: read it from the status.
             let (ok, out, err) = ctl(clampd, socket, &["status"]);
@@ -305,7 +306,7 @@ fn ctl_args(clampd: &Path, socket: &Path, words: &[&str]) -> Result<Vec<String>,
             Ok(args)
         }
         other => Err(format!(
-            "`{}` has no clampd ctl command (ctl: clamp, release, hold, move-object)",
+            "`{}` has no clampd ctl command (ctl: clamp, release, hold, tare-object, move-object)",
             other.join(" ")
         )),
     }
