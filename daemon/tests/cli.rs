@@ -1,4 +1,4 @@
-//! The `clampd` command line: check-config, run (not wired yet: fails clearly), ctl errors.
+//! The `clampd` command line: check-config, run (a missing CAN interface and bad options fail clearly, naming them), ctl errors.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
