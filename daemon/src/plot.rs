@@ -1,10 +1,10 @@
 //! Plots of a telemetry run and of run reports, as PNG figures matching the paper's:
 //!
 //! - `fig5_internal_force.png`: internal (squeeze) force, desired vs actual (and the simulation's
-//!   ground truth), with the load events marked (paper Fig. 5; the desired force is eq. (20)'s
+//!   ground truth), with the load events marked (paper Fig. 5; the desired force is eq. (9)'s
 //!   W*_r,dx or a constant, the commanded one the PID output of eq. (10)).
 //! - `fig7_disturbances.png`: object position (x, y, z) and the norms of the left and right load
-//!   torque estimates τ̂_l (eq. (15)) over the disturbance windows (paper Fig. 7).
+//!   torque estimates τ̂_l (eq. (12)) over the disturbance windows (paper Fig. 7).
 //! - `fig9_joint6_limit.png`: left joint 6 against its 0.8 rad upper limit (paper Fig. 9).
 //! - `comparison.png`: HQP vs baselines from run reports (JSON), one bar group per metric.
 //!
@@ -457,7 +457,7 @@ fn require<'a>(run: &'a Telemetry, name: &str) -> Result<&'a [f64]> {
     Ok(run.require(name)?)
 }
 
-/// Fig. 5: internal force, desired (`squeeze_target`, eq. (20) or the constant) vs actual
+/// Fig. 5: internal force, desired (`squeeze_target`, eq. (9) or the constant) vs actual
 /// (`squeeze`), the PID command of eq. (10) (`squeeze_cmd`) and the ground truth (`gt_squeeze`)
 /// when present, with the load events marked.
 pub fn plot_internal_force(run: &Telemetry, path: &Path, opts: &PlotOptions) -> Result<()> {
@@ -537,7 +537,7 @@ fn arm_norm(run: &Telemetry, prefix: &str, arm: &str) -> Option<Vec<f64>> {
 }
 
 /// Fig. 7: object position (x, y, z, relative to its value at the first row, in mm; desired
-/// dashed) and ‖τ̂_l‖ (eq. (15)) of each arm, with the disturbance windows shaded.
+/// dashed) and ‖τ̂_l‖ (eq. (12)) of each arm, with the disturbance windows shaded.
 pub fn plot_disturbances(run: &Telemetry, path: &Path, opts: &PlotOptions) -> Result<()> {
     register_fonts()?;
     let t = run.time();
@@ -613,7 +613,7 @@ pub fn plot_disturbances(run: &Telemetry, path: &Path, opts: &PlotOptions) -> Re
     let mut chart = build_chart(
         &lower,
         path,
-        "Load torque estimate (eq. 15)",
+        "Load torque estimate τ̂_l (eq. 12)",
         x,
         y,
         "‖τ_l‖ estimate [Nm]",

@@ -135,9 +135,9 @@ impl Schema {
 
     /// The column-name contract the engine fills, in this order:
     /// `t[s]`, `phase[-]`, `squeeze[N]` (actual internal normal force), `squeeze_target[N]`
-    /// (the optimal W*_r,dx of eq. (20) or the constant), `squeeze_cmd[N]` (after the PID of
+    /// (the optimal W*_r,dx of eq. (9) or the constant), `squeeze_cmd[N]` (after the PID of
     /// eq. (10)), `obj_x|y|z[m]` (object position estimate), `obj_d_x|y|z[m]` (desired),
-    /// `tau_ext_<joint>[Nm]` (eq. (12) estimate of τ_ext), `tau_l_<joint>[Nm]` (eq. (15) estimate
+    /// `tau_ext_<joint>[Nm]` (eq. (12) estimate of τ_ext), `tau_l_<joint>[Nm]` (eq. (12) estimate
     /// of the load torque τ_l), `q_<joint>[rad]`, `q_target_<joint>[rad]`, `qlim_hi_<joint>[rad]`,
     /// `step_us[us]`; with `ground_truth` (simulation) also `gt_box_x|y|z[m]`,
     /// `gt_slip_left[m]`, `gt_slip_right[m]`, `gt_tau_ext_<joint>[Nm]`, `gt_squeeze[N]`.
