@@ -233,8 +233,7 @@ impl WorldScript {
             if !(t >= e.at && t < until) {
                 continue;
             }
-            let ramp = PUSH_RAMP_S.min(0.5 * (until - e.at));
-            let k = ((t - e.at) / ramp).min((until - t) / ramp).clamp(0.0, 1.0);
+            let k = push_profile(t, e.at, until);
             let r = match &e.kind {
                 EventKind::BoxWrench { wrench } => {
                     let w = Vector6::from_column_slice(wrench) * k;
@@ -453,13 +452,21 @@ pub struct Simulation {
 }
 
 /// Pieces a load is placed in (a hand sets a load down over a moment, not in one instant).
-const LOAD_STEPS: usize = 3;
+pub const LOAD_STEPS: usize = 3;
 /// Slip of the box relative to the pads up to which it counts as held (m).
 pub const HELD_MAX_SLIP_M: f64 = 0.005;
 /// Rise and fall time of a push or pull (s).
-const PUSH_RAMP_S: f64 = 0.25;
+pub const PUSH_RAMP_S: f64 = 0.25;
 /// Time over which a load is placed (s).
-const LOAD_PLACING_S: f64 = 1.0;
+pub const LOAD_PLACING_S: f64 = 1.0;
+
+/// The trapezoidal profile of a push or pull active over [`at`, `until`): the fraction of its full
+/// amplitude at time `t`, rising and falling over [`PUSH_RAMP_S`] (or half the window if shorter).
+/// `clampd-sim` and `clampd-emu` apply disturbances with it.
+pub fn push_profile(t: f64, at: f64, until: f64) -> f64 {
+    let ramp = PUSH_RAMP_S.min(0.5 * (until - at));
+    ((t - at) / ramp).min((until - t) / ramp).clamp(0.0, 1.0)
+}
 
 impl std::fmt::Debug for Simulation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {

@@ -62,12 +62,6 @@ const IDLE: Duration = Duration::from_micros(100);
 const STATUS_EVERY: Duration = Duration::from_secs(2);
 /// Linux `ENETDOWN`: the interface is down.
 const ENETDOWN: i32 = 100;
-/// A load is placed in this many pieces (as `clampd-sim` does).
-const LOAD_STEPS: usize = 3;
-/// ... over this time (s).
-const LOAD_PLACING_S: f64 = 1.0;
-/// Rise and fall time of a push or pull (s), as in `clampd-sim`.
-const PUSH_RAMP_S: f64 = 0.25;
 
 /// Shared between the buses of one emulator: real SYNCs delivered so far (any bus).
 #[derive(Debug, Default)]
@@ -648,9 +642,9 @@ impl Timeline {
                     Some(ev.label())
                 }
                 EventKind::AddLoad { mass } => {
-                    for k in 0..LOAD_STEPS {
-                        let at = t + LOAD_PLACING_S * k as f64 / (LOAD_STEPS - 1) as f64;
-                        self.pending_loads.push((at, mass / LOAD_STEPS as f64));
+                    for k in 0..sim::LOAD_STEPS {
+                        let at = t + sim::LOAD_PLACING_S * k as f64 / (sim::LOAD_STEPS - 1) as f64;
+                        self.pending_loads.push((at, mass / sim::LOAD_STEPS as f64));
                     }
                     Some(ev.label())
                 }
@@ -707,8 +701,7 @@ impl Timeline {
             if !(t >= ev.at && t < until) {
                 continue;
             }
-            let ramp = PUSH_RAMP_S.min(0.5 * (until - ev.at));
-            let k = ((t - ev.at) / ramp).min((until - t) / ramp).clamp(0.0, 1.0);
+            let k = sim::push_profile(t, ev.at, until);
             let r = match (&ev.kind, self.link_frames[i]) {
                 (EventKind::BoxWrench { wrench }, _) => e.world_mut().add_box_wrench(BoxWrench {
                     wrench: Vector6::from_column_slice(wrench) * k,
