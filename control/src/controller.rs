@@ -73,6 +73,8 @@ pub struct Controller {
     ramp: f64,
     force_target: f64,
     force_sol: InternalForceSolution,
+    /// The last internal wrench eq. (9) solved for (what a failed solve falls back to).
+    force_w_r_ok: Vector6<f64>,
     settle: f64,
     phase_time: f64,
     move_start: [Isometry3<f64>; 2],
@@ -208,6 +210,7 @@ impl Controller {
             ramp: 0.0,
             force_target: cfg.contact.f_min,
             force_sol: InternalForceSolution::default(),
+            force_w_r_ok: Vector6::new(0.0, 0.0, 0.0, cfg.contact.f_min, 0.0, 0.0),
             settle: 0.0,
             phase_time: 0.0,
             move_start: [Isometry3::identity(); 2],
@@ -849,6 +852,7 @@ impl Controller {
                         constraint_violation(c, 0, &self.force_sol.contacts_local[0]).max(
                             constraint_violation(c, 1, &self.force_sol.contacts_local[1]),
                         );
+                    self.force_w_r_ok = self.force_sol.w_r;
                     let raw = self.force_sol.w_r[FX] + f.optimal_margin;
                     if raw > c.f_max {
                         self.out.flags.insert(Flags::FORCE_LIMITED);
@@ -865,11 +869,22 @@ impl Controller {
                     } else {
                         self.force_target + a * (raw - self.force_target)
                     };
+                } else if report.status == QpStatus::Infeasible {
+                    // No internal wrench within `f_max` satisfies the friction cones and the CoP
+                    // rows: the load is beyond the modelled friction capacity. That is a fact about
+                    // the load, not a solver failure, and keeping the last (lower) target would let
+                    // the object slip: squeeze at the limit at once, pure squeeze (beyond the paper,
+                    // which does not say what happens then).
+                    self.out.flags.insert(Flags::FORCE_LIMITED);
+                    self.out.flags.insert(Flags::FORCE_INFEASIBLE);
+                    self.force_sol.w_r = Vector6::new(0.0, 0.0, 0.0, c.f_max, 0.0, 0.0);
+                    self.force_target = c.f_max;
                 } else {
+                    // A numerical failure: keep the last target and the last solved wrench (what
+                    // the failed solver left behind is not used); a lasting one becomes a fault in
+                    // the daemon.
                     self.out.flags.insert(Flags::QP_FORCE);
-                    if report.status == QpStatus::Infeasible {
-                        self.out.flags.insert(Flags::FORCE_LIMITED);
-                    }
+                    self.force_sol.w_r = self.force_w_r_ok;
                 }
                 d.w_r_opt = self.force_sol.w_r;
                 self.force_target

@@ -77,7 +77,7 @@ flags! {
     QP_LEVEL1 = 7;
     /// HQP level 2 not solved: level 1's solution used.
     QP_LEVEL2 = 8;
-    /// Internal-force optimization not solved or infeasible: last target kept.
+    /// Internal-force optimization not solved (a numerical failure): last target kept.
     QP_FORCE = 9;
     /// Grasp invalid (Q singular or ill-conditioned, pads not facing or bad separation).
     GRASP_INVALID = 10;
@@ -99,6 +99,9 @@ flags! {
     FAULT_HOLD = 18;
     /// The null-space baseline could not invert J Jᵀ: zero velocity.
     NULLSPACE_FAILED = 19;
+    /// Eq. (9) has no solution within `contact.f_max` (the load exceeds the modelled friction
+    /// capacity): squeeze at `f_max` (with `FORCE_LIMITED`).
+    FORCE_INFEASIBLE = 20;
 }
 
 impl Flags {

@@ -62,13 +62,20 @@ impl HqpSolver for FlakyHqp {
     }
 }
 
+/// A numerical failure of eq. (9) (an infeasible problem is a fact about the load, handled apart).
+const BROKEN: QpReport = QpReport {
+    status: QpStatus::NumericalError,
+    iterations: 50,
+};
+
 struct FlakyForce(ClarabelInternalForce, Faults);
 
 impl InternalForceSolver for FlakyForce {
     fn solve(&mut self, p: &InternalForceProblem, out: &mut InternalForceSolution) -> QpReport {
         if self.1.force.load(Ordering::Relaxed) {
-            out.report = FAILED;
-            return FAILED;
+            out.report = BROKEN;
+            out.w_r.fill(1e3);
+            return BROKEN;
         }
         self.0.solve(p, out)
     }
@@ -150,7 +157,8 @@ fn force_optimization_failure_keeps_the_last_squeeze_target() {
     rig.weight_kg = 1.2;
     for _ in 0..300 {
         let out = rig.step();
-        assert!(out.flags.contains(Flags::QP_FORCE | Flags::FORCE_LIMITED));
+        assert!(out.flags.contains(Flags::QP_FORCE), "{:?}", out.flags);
+        assert!(!out.flags.contains(Flags::FORCE_INFEASIBLE));
         assert_eq!(out.phase, Phase::Clamped);
         assert_eq!(out.diag.squeeze_target, target);
     }
@@ -164,4 +172,40 @@ fn force_optimization_failure_keeps_the_last_squeeze_target() {
         target,
         out.diag.squeeze_target
     );
+}
+
+/// Eq. (9) infeasible (Clarabel's own verdict, nothing injected): the load exceeds the friction
+/// capacity the controller models at `contact.f_max`. The controller squeezes at `f_max` at once
+/// (it does not keep the last, lower target) and flags it; that is not a solver failure.
+#[test]
+fn a_load_beyond_the_friction_capacity_squeezes_at_f_max_and_is_not_a_solver_failure() {
+    let mut cfg = ControllerConfig::default();
+    cfg.internal_force.mode = ForceMode::Optimized;
+    let f_max = cfg.contact.f_max;
+    // Weight the two pads can carry at f_max with the modelled μ: 2 μ f_max.
+    let capacity_kg = 2.0 * cfg.contact.mu[0].min(cfg.contact.mu[1]) * f_max / 9.81;
+    let (mut rig, _faults) = rig(cfg);
+    let target = rig.ctl.output().diag.squeeze_target;
+    assert!(target < 0.5 * f_max, "light box: {target} N");
+    rig.weight_kg = 1.5 * capacity_kg;
+    let out = rig.step();
+    assert!(
+        out.flags
+            .contains(Flags::FORCE_LIMITED | Flags::FORCE_INFEASIBLE),
+        "{:?}",
+        out.flags
+    );
+    assert!(!out.flags.contains(Flags::QP_FORCE), "not a solver failure");
+    assert_eq!(out.diag.qp_force.status, QpStatus::Infeasible);
+    assert_eq!(out.diag.squeeze_target, f_max, "at the limit at once");
+    for _ in 0..500 {
+        let out = rig.step();
+        assert_eq!(out.phase, Phase::Clamped);
+        assert_eq!(out.diag.squeeze_target, f_max);
+    }
+    // The load comes off: the target leaves the limit (through its decay filter).
+    rig.weight_kg = 0.4;
+    rig.run_until(3000, |o| o.diag.squeeze_target < 0.5 * f_max)
+        .expect("the target decays");
+    assert!(!rig.ctl.output().flags.contains(Flags::FORCE_LIMITED));
 }

@@ -190,6 +190,20 @@ pub fn describe_event(e: &Event, nodes: &[NodeRef], buses: &[String]) -> String 
             )
         }
         Event::GraspInvalid => "grasp invalid: Q (eq. 5) is ill-conditioned".to_owned(),
+        Event::SqueezeLimited {
+            limit,
+            beyond_capacity,
+        } => {
+            if *beyond_capacity {
+                format!(
+                    "squeezing at the {limit:.1} N limit: eq. (9) has no solution within it \
+                     (load beyond the modelled friction capacity)"
+                )
+            } else {
+                format!("squeezing at the {limit:.1} N limit: eq. (9)'s optimum lies above it")
+            }
+        }
+        Event::SqueezeWithinLimit => "squeeze target below its limit again".to_owned(),
         Event::SolverFailed { stage, status } => {
             format!("solver failed: {stage:?} status {status}")
         }

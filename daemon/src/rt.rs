@@ -302,6 +302,17 @@ pub enum Event {
     },
     /// The grasp matrix Q (eq. 5) is ill-conditioned: the pad poses do not form a valid grasp.
     GraspInvalid,
+    /// The squeeze target is held at `contact.f_max` (a warning, raised once per episode): eq. (9)'s
+    /// optimum lies above it, or (`beyond_capacity`) eq. (9) has no solution within it — the load
+    /// exceeds the friction capacity the controller models. The controller squeezes at the limit.
+    SqueezeLimited {
+        /// `contact.f_max`, N.
+        limit: f64,
+        /// Eq. (9) was infeasible within the limit.
+        beyond_capacity: bool,
+    },
+    /// The squeeze target is below `contact.f_max` again.
+    SqueezeWithinLimit,
     /// A solver did not return a solution this cycle.
     SolverFailed {
         /// Which stage.
@@ -364,6 +375,8 @@ impl Event {
             Event::JointNearLimit { .. } => "joint_near_limit",
             Event::ContactLost { .. } => "contact_lost",
             Event::GraspInvalid => "grasp_invalid",
+            Event::SqueezeLimited { .. } => "squeeze_limited",
+            Event::SqueezeWithinLimit => "squeeze_within_limit",
             Event::SolverFailed { .. } => "solver_failed",
             Event::StateChanged { .. } => "state_changed",
             Event::FaultCleared => "fault_cleared",
@@ -380,8 +393,10 @@ impl Event {
             | Event::PdoRestored { .. }
             | Event::FtRestored { .. }
             | Event::StateChanged { .. }
+            | Event::SqueezeWithinLimit
             | Event::FaultCleared => Severity::Info,
             Event::BusErrorPassive { .. }
+            | Event::SqueezeLimited { .. }
             | Event::TxQueueFull { .. }
             | Event::JointNearLimit { .. }
             | Event::Overrun { .. }

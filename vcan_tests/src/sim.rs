@@ -392,6 +392,8 @@ pub struct Report {
     pub step_us_max: f64,
     /// Faults raised (names, in order).
     pub faults: Vec<String>,
+    /// Warnings raised (names, in order; e.g. `joint_near_limit`, `squeeze_limited`).
+    pub warnings: Vec<String>,
     /// Final engine state.
     pub final_state: String,
 }
@@ -404,7 +406,7 @@ impl Report {
              held: {}   max slip {:.2} mm   drop {:.2} mm   box displacement: arm-only {:.2} mm, box push {:.1} mm\n  \
              internal force while clamped: min {:.1} N, max {:.1} N, final {:.1} N (true {:.1} N)\n  \
              joint-limit violation {:.4} rad (left j6 max {:.3} rad)   τ̂_ext RMSE left {:.2} / right {:.2} N·m\n  \
-             step time p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs   faults: {}   final state: {}",
+             step time p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs   faults: {}   warnings: {}   final state: {}",
             self.scenario,
             self.strategy,
             self.squeeze_mode,
@@ -432,6 +434,11 @@ impl Report {
                 "none".to_string()
             } else {
                 self.faults.join(", ")
+            },
+            if self.warnings.is_empty() {
+                "none".to_string()
+            } else {
+                self.warnings.join(", ")
             },
             self.final_state,
         )
@@ -1049,6 +1056,7 @@ struct Metrics {
     n_err: u64,
     steps: Vec<f64>,
     faults: Vec<String>,
+    warnings: Vec<String>,
 }
 
 impl Metrics {
@@ -1103,6 +1111,7 @@ impl Metrics {
             n_err: 0,
             steps: Vec::with_capacity(1 << 16),
             faults: Vec::new(),
+            warnings: Vec::new(),
         }
     }
 
@@ -1116,8 +1125,10 @@ impl Metrics {
         outcome: &clampd::rt::CycleOutcome,
     ) {
         for e in outcome.events.iter() {
-            if e.severity() == Severity::Fault {
-                self.faults.push(e.name().to_string());
+            match e.severity() {
+                Severity::Fault => self.faults.push(e.name().to_string()),
+                Severity::Warning => self.warnings.push(e.name().to_string()),
+                Severity::Info => {}
             }
         }
         if state != EngineState::Fault {
@@ -1249,6 +1260,7 @@ impl Metrics {
             step_us_p99: pct(0.99),
             step_us_max: pct(1.0),
             faults: self.faults,
+            warnings: self.warnings,
             final_state: state.name().to_string(),
         }
     }

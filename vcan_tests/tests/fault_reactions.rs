@@ -359,3 +359,78 @@ fn a_joint_near_its_limit_is_a_named_warning_and_control_continues() {
         tr.normal_force
     );
 }
+
+/// Eq. (9) infeasible in closed loop (nothing injected: the real solver on a real overload). The
+/// controller models μ = 0.15 (the shipped configuration) and f_max = 80 N, so it can carry
+/// 2·0.15·80 N = 24 N; the box's true μ is 0.2. Loads are stacked by hand (as in Fig. 5) up to
+/// 0.4 + 2.15 kg = 25.0 N: beyond the modelled capacity, within the true one at f_max (32 N).
+/// Keeping the last squeeze target (as after a failed solve) would let it slip; the engine names
+/// the condition once as a warning, the controller squeezes at f_max and keeps controlling, and
+/// the box holds.
+#[test]
+fn a_load_beyond_the_modelled_friction_capacity_squeezes_at_f_max_and_the_box_holds() {
+    let scenario = r#"
+name = "overload"
+duration = 9.0
+[object]
+mass = 0.4
+mu = 0.2
+[controller]
+squeeze = "optimized"
+[[event]]
+at = 0.0
+kind = "clamp"
+[[event]]
+at = 1.5
+kind = "remove_support"
+[[event]]
+at = 2.5
+kind = "tare_object"
+[[event]]
+at = 3.5
+kind = "add_load"
+mass = 0.7
+[[event]]
+at = 5.0
+kind = "add_load"
+mass = 0.7
+[[event]]
+at = 6.5
+kind = "add_load"
+mass = 0.75
+"#;
+    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
+    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let f_max = cfg.controller.contact.f_max;
+    let mu = cfg.controller.contact.mu[0].min(cfg.controller.contact.mu[1]);
+    assert!(
+        2.55 * 9.81 > 2.0 * mu * f_max && 2.55 * 9.81 < 2.0 * 0.2 * f_max,
+        "the load must be beyond the modelled capacity and within the true one"
+    );
+    let s = Scenario::from_toml(scenario, "overload").expect("scenario");
+    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+    let r = sim.run(&SimOptions::default()).expect("run");
+    println!("{}", r.summary());
+    assert!(r.faults.is_empty(), "not a fault: {:?}", r.faults);
+    assert_eq!(
+        r.warnings
+            .iter()
+            .filter(|w| *w == "squeeze_limited")
+            .count(),
+        1,
+        "named once: {:?}",
+        r.warnings
+    );
+    assert_eq!(r.final_state, "clamped", "control continues");
+    assert!(
+        (r.internal_force_final_n - f_max).abs() < 3.0,
+        "squeezing at f_max: {:.1} N",
+        r.internal_force_final_n
+    );
+    assert!(r.held, "the box holds: slip {:.2} mm", r.max_slip_m * 1e3);
+    assert!(
+        r.max_slip_m < 2e-3,
+        "slip while the squeeze rises: {:.2} mm",
+        r.max_slip_m * 1e3
+    );
+}

@@ -13,6 +13,9 @@ use crate::rt::{Event, EventBuf, JointIndex, MAX_NODES, NodeHealth, NodeSlot, So
 
 use super::NJ;
 
+/// Cycles below the squeeze limit that end a squeeze-limited episode.
+const SQUEEZE_CLEAR_CYCLES: u32 = 500;
+
 /// Fault thresholds (from `[faults]` of the configuration).
 #[derive(Debug, Clone, Copy)]
 pub struct FaultPolicy {
@@ -56,6 +59,9 @@ pub(super) struct FaultTracker {
     near_limit: [bool; NJ],
     solver_streak: [u32; 3],
     solver_reported: [bool; 3],
+    squeeze_limited: bool,
+    /// Consecutive cycles without `FORCE_LIMITED` during a squeeze-limited episode.
+    squeeze_clear: u32,
     ft_flagged: [bool; MAX_NODES],
     /// Bit per bus: a TX queue full since the last flush.
     tx_full_pending: u32,
@@ -75,6 +81,8 @@ impl FaultTracker {
             near_limit: [false; NJ],
             solver_streak: [0; 3],
             solver_reported: [false; 3],
+            squeeze_limited: false,
+            squeeze_clear: 0,
             ft_flagged: [false; MAX_NODES],
             tx_full_pending: 0,
             bus_off_pending: 0,
@@ -220,6 +228,28 @@ impl FaultTracker {
             }
         }
         fault
+    }
+
+    /// The squeeze target at `contact.f_max`: a warning when an episode starts, an info when the
+    /// target has stayed below the limit for [`SQUEEZE_CLEAR_CYCLES`] (an optimum hovering at the
+    /// limit does not chatter).
+    pub(super) fn squeeze(&mut self, flags: Flags, limit: f64, events: &mut EventBuf) {
+        if flags.contains(Flags::FORCE_LIMITED) {
+            if !self.squeeze_limited {
+                events.push(Event::SqueezeLimited {
+                    limit,
+                    beyond_capacity: flags.contains(Flags::FORCE_INFEASIBLE),
+                });
+            }
+            self.squeeze_limited = true;
+            self.squeeze_clear = 0;
+        } else if self.squeeze_limited {
+            self.squeeze_clear += 1;
+            if self.squeeze_clear >= SQUEEZE_CLEAR_CYCLES {
+                self.squeeze_limited = false;
+                events.push(Event::SqueezeWithinLimit);
+            }
+        }
     }
 
     /// Joints within the margin of a limit (a warning, raised once per approach).
@@ -394,5 +424,50 @@ mod tests {
             let f = if k % 2 == 0 { both } else { level2 };
             assert_eq!(t.solver(f, &mut EventBuf::default()), None, "cycle {k}");
         }
+    }
+
+    #[test]
+    fn a_squeeze_at_its_limit_is_one_warning_per_episode_without_chatter() {
+        let mut t = FaultTracker::new(16, policy());
+        let limited = Flags::FORCE_LIMITED | Flags::FORCE_INFEASIBLE;
+        let mut ev = EventBuf::default();
+        t.squeeze(limited, 80.0, &mut ev);
+        let e = ev.iter().next().copied().expect("a warning");
+        assert_eq!(
+            e,
+            Event::SqueezeLimited {
+                limit: 80.0,
+                beyond_capacity: true
+            }
+        );
+        assert_eq!(e.severity(), Severity::Warning);
+        // An optimum hovering at the limit (flag on and off) stays one episode.
+        for k in 0..2000 {
+            let f = if k % 7 == 0 { Flags::empty() } else { limited };
+            let mut ev = EventBuf::default();
+            t.squeeze(f, 80.0, &mut ev);
+            assert!(ev.is_empty(), "cycle {k}: {ev:?}");
+        }
+        // Below the limit for SQUEEZE_CLEAR_CYCLES: the episode ends once.
+        let mut ended = 0;
+        for _ in 0..2 * SQUEEZE_CLEAR_CYCLES {
+            let mut ev = EventBuf::default();
+            t.squeeze(Flags::empty(), 80.0, &mut ev);
+            ended += ev
+                .iter()
+                .filter(|e| **e == Event::SqueezeWithinLimit)
+                .count();
+        }
+        assert_eq!(ended, 1);
+        // The optimum above f_max (feasible): a new episode, not beyond capacity.
+        let mut ev = EventBuf::default();
+        t.squeeze(Flags::FORCE_LIMITED, 80.0, &mut ev);
+        assert!(matches!(
+            ev.iter().next(),
+            Some(Event::SqueezeLimited {
+                beyond_capacity: false,
+                ..
+            })
+        ));
     }
 }

@@ -840,6 +840,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     self.targets_valid = true;
                 }
                 let solver = self.faults.solver(flags, &mut self.outcome.events);
+                let f_max = self.controller.config().contact.f_max;
+                self.faults.squeeze(flags, f_max, &mut self.outcome.events);
                 let limits =
                     self.faults
                         .limits(&self.meas.q, &self.model, &mut self.outcome.events);
