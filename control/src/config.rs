@@ -217,7 +217,11 @@ pub struct JointAdmittanceConfig {
     /// Dead band on |τ̂_l| per joint, N·m (default 0.3): model and friction errors below it do not
     /// move the arms.
     pub deadband: [f64; NJ],
-    /// Largest |q̇_c| per joint, rad/s (default 0.5).
+    /// Largest joint speed of the self-motion eq. (13) commands, rad/s (default 0.5). The
+    /// correction level 2 (or the null-space baseline) adds to the task solution, q̇₂ − q̇₁, is
+    /// scaled per arm, direction kept, so that its fastest joint moves at most this: J_c q̇ and the
+    /// bounds are unchanged (a convex combination of q̇₁ and q̇₂). The weighted-QP baseline, which
+    /// has no such split, gets q̇_c clamped per joint at this value as its reference.
     pub max_velocity: f64,
 }
 

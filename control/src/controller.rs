@@ -956,6 +956,7 @@ impl Controller {
                 let mut qd2 = qd1;
                 d.qp_level2 = self.hqp.level2(&self.jc, &qd1, qd_c, bounds, &mut qd2);
                 if d.qp_level2.status.is_ok() {
+                    limit_self_motion(&qd1, &mut qd2, self.cfg.joint_admittance.max_velocity);
                     *qd = qd2;
                 } else {
                     self.out.flags.insert(Flags::QP_LEVEL2);
@@ -965,7 +966,9 @@ impl Controller {
             }
             Redundancy::WeightedQp => {
                 let w = self.cfg.hqp.weighted_qp_weight;
-                d.qp_level1 = self.hqp.level1(&self.jc, xd_cmd, w, qd_c, bounds, qd);
+                let v = self.cfg.joint_admittance.max_velocity;
+                let reference = qd_c.map(|x| x.clamp(-v, v));
+                d.qp_level1 = self.hqp.level1(&self.jc, xd_cmd, w, &reference, bounds, qd);
                 d.qd_1 = *qd;
                 if !d.qp_level1.status.is_ok() {
                     self.out.flags.insert(Flags::QP_LEVEL1);
@@ -975,7 +978,17 @@ impl Controller {
                 true
             }
             Redundancy::NullSpace => {
-                let ok = NullSpaceProjection::solve(&self.jc, xd_cmd, qd_c, rho.sqrt(), qd);
+                let mut task = JointVec::zeros();
+                let ok = NullSpaceProjection::solve(
+                    &self.jc,
+                    xd_cmd,
+                    &JointVec::zeros(),
+                    rho.sqrt(),
+                    &mut task,
+                ) && NullSpaceProjection::solve(&self.jc, xd_cmd, qd_c, rho.sqrt(), qd);
+                if ok {
+                    limit_self_motion(&task, qd, self.cfg.joint_admittance.max_velocity);
+                }
                 d.qd_1 = *qd;
                 if !ok {
                     self.out.flags.insert(Flags::NULLSPACE_FAILED);
@@ -985,6 +998,27 @@ impl Controller {
                 // The baseline has no inequality handling: it is only saturated by the caller's clip
                 // (flagged VELOCITY_CLIPPED when it acts).
                 true
+            }
+        }
+    }
+}
+
+/// Limits the self-motion of eq. (13) to `max_velocity`: the correction `qd − qd1` that level 2 (or
+/// the null-space projection) added to the task solution `qd1` is scaled per arm, direction kept,
+/// so that its fastest joint moves at most `max_velocity`. With J_c block-diagonal per arm,
+/// J_c(qd1 + s Δ) = J_c qd1 + s J_c Δ keeps level 1's task exactly (J_c Δ = 0), and qd1 + sΔ with
+/// s ∈ [0, 1] is a convex combination of two velocities inside the bounds.
+fn limit_self_motion(qd1: &JointVec, qd: &mut JointVec, max_velocity: f64) {
+    for arm in 0..2 {
+        let r = 7 * arm..7 * arm + 7;
+        let peak = r
+            .clone()
+            .map(|i| (qd[i] - qd1[i]).abs())
+            .fold(0.0, f64::max);
+        if peak > max_velocity {
+            let s = max_velocity / peak;
+            for i in r {
+                qd[i] = qd1[i] + s * (qd[i] - qd1[i]);
             }
         }
     }

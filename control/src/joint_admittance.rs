@@ -7,6 +7,14 @@
 //! integrate τ̂_l without bound (wind-up); with q̇_c they settle at B_j⁻¹(τ̂_l − K_j q̃). The integration
 //! is semi-implicit in the damping, q̇ₖ₊₁ = (q̇ₖ + Δt Λ⁻¹(τ − K q̃)) / (1 + Δt Λ⁻¹ B), stable for any Δt.
 //! A dead band on τ̂_l keeps model errors from moving the arms.
+//!
+//! q̇_c is not clamped per joint here: under a push the directions the task blocks keep a large
+//! q̇_c (τ̂_l/B_j on a shoulder held by the pad task), and a per-joint clamp there would also cut the
+//! self-motion level 2 extracts from it (a push that saturated one blocked joint moved the
+//! self-motion about a third of eq. (13)'s answer). q̇_c is bounded by construction,
+//! |q̇_c| ≤ (|τ̂_l| + K_j|q̃|)/B_j, with τ̂_l bounded by the observer's input checks; the speed of the
+//! motion actually commanded is limited after the projection (`joint_admittance.max_velocity`,
+//! see `Controller`).
 
 use crate::config::JointAdmittanceConfig;
 use crate::hqp::JointVec;
@@ -18,7 +26,6 @@ pub struct JointAdmittance {
     damping: JointVec,
     stiffness: JointVec,
     deadband: JointVec,
-    max_velocity: f64,
     qd_c: JointVec,
 }
 
@@ -30,7 +37,6 @@ impl JointAdmittance {
             damping: JointVec::from_column_slice(&cfg.damping),
             stiffness: JointVec::from_column_slice(&cfg.stiffness),
             deadband: JointVec::from_column_slice(&cfg.deadband),
-            max_velocity: cfg.max_velocity,
             qd_c: JointVec::zeros(),
         }
     }
@@ -56,11 +62,7 @@ impl JointAdmittance {
             };
             let acc = (t - self.stiffness[i] * (q[i] - q_d[i])) / self.inertia[i];
             let v = (self.qd_c[i] + dt * acc) / (1.0 + dt * self.damping[i] / self.inertia[i]);
-            self.qd_c[i] = if v.is_finite() {
-                v.max(-self.max_velocity).min(self.max_velocity)
-            } else {
-                0.0
-            };
+            self.qd_c[i] = if v.is_finite() { v } else { 0.0 };
         }
         &self.qd_c
     }

@@ -515,3 +515,71 @@ fn squeeze_loop_stays_stable_with_servo_lag_over_a_range_of_contact_stiffness() 
         );
     }
 }
+
+/// Unit null vector of the left arm's pad Jacobian (6 × 7) at the rig's posture.
+fn left_self_motion(rig: &mut Rig) -> nalgebra::SVector<f64, 7> {
+    rig.model.update_kinematics(&mut rig.data, &rig.q);
+    let mut j = nalgebra::SMatrix::<f64, 6, NJ>::zeros();
+    rig.model.frame_jacobian(&rig.data, rig.pads[0], &mut j);
+    let jl: nalgebra::SMatrix<f64, 6, 7> = j.fixed_view::<6, 7>(0, 0).into_owned();
+    let e = (jl.transpose() * jl).symmetric_eigen();
+    let k = e.eigenvalues.imin();
+    e.eigenvectors.column(k).into_owned()
+}
+
+/// Eq. (13)'s self-motion is speed-limited after level 2 projects it, not per joint before: a push
+/// whose torque sits mostly on a joint the pad task blocks (the shoulder) still moves the arm along
+/// its self-motion n by eq. (13)'s answer nᵀτ/K_j, while the correction level 2 adds to the task
+/// solution never exceeds `max_velocity` on any joint and the pads stay put. (With q̇_c clamped per
+/// joint at `max_velocity` the blocked shoulder used up the speed budget and the arm moved a
+/// fraction of that.)
+#[test]
+fn a_push_on_a_blocked_joint_moves_the_self_motion_by_eq13s_answer_at_a_limited_speed() {
+    let mut cfg = constant_cfg();
+    // Low enough that the push's self-motion meets it (the push alone asks for about 0.3 rad/s).
+    cfg.joint_admittance.max_velocity = 0.2;
+    let k = cfg.joint_admittance.stiffness[0];
+    let deadband = cfg.joint_admittance.deadband[0];
+    let v_max = cfg.joint_admittance.max_velocity;
+    let mut rig = Rig::new(cfg, 0.01);
+    clamp(&mut rig);
+    rig.run_until(300, |_| false);
+    let q0 = rig.q;
+    let pads0 = rig.pad_poses();
+    let n = left_self_motion(&mut rig);
+    let tau = 18.0;
+    rig.tau_dist[0] = tau;
+    // Eq. (13) at rest along n: nᵀ(τ − K q̃) = 0 with q̃ = s n, τ after the dead band.
+    let expected = n[0] * (tau - deadband) / k;
+    assert!(
+        expected.abs() > 0.1,
+        "the push must have a sizeable self-motion part: {expected}"
+    );
+    let mut peak = 0.0_f64;
+    for _ in 0..6000 {
+        let out = rig.step();
+        assert_eq!(out.phase, Phase::Clamped);
+        let corr = (out.diag.qd_cmd - out.diag.qd_1).fixed_rows::<7>(0).amax();
+        assert!(corr <= v_max + 1e-9, "self-motion {corr} rad/s > {v_max}");
+        peak = peak.max(corr);
+    }
+    let s = n.dot(&(rig.q - q0).fixed_rows::<7>(0));
+    let pads1 = rig.pad_poses();
+    println!(
+        "self-motion {s:.4} rad (eq. 13: {expected:.4}), peak correction {peak:.3} rad/s, \
+         blocked q̇_c on j1 {:.2} rad/s",
+        rig.ctl.output().diag.qd_c[0]
+    );
+    assert!(
+        peak > v_max - 1e-6,
+        "the speed limit acted: peak {peak} rad/s"
+    );
+    assert!(
+        (s - expected).abs() < 0.2 * expected.abs(),
+        "the arm moves by eq. (13)'s answer: {s:.4} vs {expected:.4} rad"
+    );
+    for i in 0..2 {
+        let dp = (pads1[i].translation.vector - pads0[i].translation.vector).norm();
+        assert!(dp < 1e-3, "pad {i} moved {dp} m");
+    }
+}
