@@ -90,10 +90,11 @@ pub enum InternalComponents {
 }
 
 /// Internal-force target mode, for the paper's comparison (Fig. 5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ForceMode {
     /// Optimized internal wrench from eq. (9) (Fig. 5b; the default).
+    #[default]
     Optimized,
     /// Constant squeeze `internal_force.constant_force` (Fig. 5a, 12 N in the paper).
     Constant,

@@ -5,7 +5,8 @@
 //! clampd check-config [--config F] [--skip-files]
 //!                                        validate, print the resolved configuration and bus load
 //! clampd ctl [--config F | --socket S] <status | clamp | release | hold |
-//!            move-object X Y Z [ROLL PITCH YAW] | tare-object | reset-fault | record start|stop>
+//!            move-object X Y Z [ROLL PITCH YAW] | tare-object | squeeze optimized|constant |
+//!            reset-fault | record start|stop>
 //! ```
 //! Exit codes: 0 success, 1 runtime failure, 2 usage or configuration error.
 
@@ -36,7 +37,8 @@ usage:
       table; exit 2 on any error. --skip-files does not check that the URDF exists.
   clampd ctl [--config FILE | --socket PATH] COMMAND
       COMMAND: status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW]
-               | tare-object | reset-fault | record start | record stop
+               | tare-object | squeeze optimized|constant | reset-fault
+               | record start | record stop
 The default configuration file is /etc/clampd/clampd.toml.";
 
 /// The robot's engine: SocketCAN on every configured interface, sleeping while it waits.

@@ -496,6 +496,9 @@ pub enum Command {
     /// Re-latch the object's weight estimate for the weight feed-forward (Clamped only): after
     /// the object was lifted off its support or a load was added or removed.
     TareObject,
+    /// Switch the squeeze between eq. (9)'s optimum and the constant `constant_force` (the
+    /// paper's Fig. 5 comparison); the new target is tracked by eq. (10) from the next cycle.
+    SetSqueeze(control::config::ForceMode),
     /// Clear latched faults (only when their causes are gone).
     ResetFault,
     /// Start recording telemetry.
@@ -515,6 +518,7 @@ impl Command {
             Command::Hold => "hold",
             Command::MoveObject(_) => "move_object",
             Command::TareObject => "tare_object",
+            Command::SetSqueeze(_) => "set_squeeze",
             Command::ResetFault => "reset_fault",
             Command::RecordStart => "record_start",
             Command::RecordStop => "record_stop",
@@ -642,6 +646,8 @@ pub struct StatusSnapshot {
     pub internal_force_n: f64,
     /// Internal force target, N.
     pub internal_force_target_n: f64,
+    /// How the squeeze target is chosen.
+    pub squeeze_mode: control::config::ForceMode,
     /// Object pose estimate (midpoint of the pads).
     pub object_pose: ObjectPose,
     /// Desired object pose.

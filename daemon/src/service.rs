@@ -419,6 +419,7 @@ impl CtlHandler for Shared {
             Request::Hold => command_reply(self.send(Command::Hold)),
             Request::ResetFault => command_reply(self.send(Command::ResetFault)),
             Request::TareObject => command_reply(self.send(Command::TareObject)),
+            Request::SetSqueeze { mode } => command_reply(self.send(Command::SetSqueeze(mode))),
             Request::MoveObject { position, rpy } => self.move_object(position, rpy),
             Request::Record { action } => self.record(action),
         }

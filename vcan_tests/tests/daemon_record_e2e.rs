@@ -19,6 +19,7 @@ use clampd::ctl::{self, RecordAction, Request};
 use clampd::engine::{Engine, Pump};
 use clampd::service::{self, SdNotifier, ServiceOptions, Started, TelemetryRecording};
 use clampd::telemetry::Schema;
+use control::config::ForceMode;
 use control::model::DualArmModel;
 use vcan_tests::emulator::Emulator;
 use vcan_tests::scenario::Scenario;
@@ -110,6 +111,7 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
     let scenario =
         Scenario::from_toml("name = \"record\"\nduration = 1.0\n", "record").expect("scenario");
     let engine_cfg = cfg.clone();
+    let constant = cfg.controller.internal_force.constant_force;
     let opts = ServiceOptions {
         config_path: config_path.clone(),
         pace: PACE,
@@ -211,6 +213,47 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
         after.state, after.internal_force_n, after.fault
     );
     assert!(!after.recording);
+
+    // The Fig. 5 switch on the robot: `clampd ctl squeeze constant|optimized`.
+    assert_eq!(after.squeeze_mode, ForceMode::Optimized);
+    let optimized_target = after.internal_force_target_n;
+    let reply = ask(
+        &socket,
+        Request::SetSqueeze {
+            mode: ForceMode::Constant,
+        },
+    );
+    assert!(reply.ok, "squeeze constant: {:?}", reply.error);
+    wait_for(
+        "the constant squeeze reached",
+        Duration::from_secs(30),
+        || {
+            status(&socket).is_some_and(|s| {
+                s.squeeze_mode == ForceMode::Constant
+                    && s.internal_force_target_n == constant
+                    && (s.internal_force_n - constant).abs() < 1.0
+            })
+        },
+    );
+    let reply = ask(
+        &socket,
+        Request::SetSqueeze {
+            mode: ForceMode::Optimized,
+        },
+    );
+    assert!(reply.ok, "squeeze optimized: {:?}", reply.error);
+    wait_for("eq. (9)'s target again", Duration::from_secs(30), || {
+        status(&socket).is_some_and(|s| {
+            s.squeeze_mode == ForceMode::Optimized
+                && (s.internal_force_target_n - optimized_target).abs() < 1.0
+        })
+    });
+    let s = status(&socket).expect("status");
+    println!(
+        "squeeze: optimized target {optimized_target:.2} N, constant {constant:.1} N, back to {:.2} N",
+        s.internal_force_target_n
+    );
+    assert_eq!(s.state, "clamped");
 
     signal_hook::low_level::raise(signal_hook::consts::SIGTERM).expect("SIGTERM");
     let exit = service.join().expect("service thread");

@@ -36,7 +36,7 @@ pub enum CtlClientError {
 
 /// Usage text of `clampd ctl`.
 pub const CTL_USAGE: &str = "usage: clampd ctl [--config F | --socket S] \
-<status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW] | tare-object | reset-fault | record start|stop>";
+<status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW] | tare-object | squeeze optimized|constant | reset-fault | record start|stop>";
 
 fn number(s: &str, what: &str) -> Result<f64, CtlClientError> {
     let v: f64 = s
@@ -62,6 +62,13 @@ pub fn parse_ctl_args(words: &[String]) -> Result<Request, CtlClientError> {
         ["hold"] => Ok(Request::Hold),
         ["reset-fault"] => Ok(Request::ResetFault),
         ["tare-object"] => Ok(Request::TareObject),
+        ["squeeze", "optimized"] => Ok(Request::SetSqueeze {
+            mode: control::config::ForceMode::Optimized,
+        }),
+        ["squeeze", "constant"] => Ok(Request::SetSqueeze {
+            mode: control::config::ForceMode::Constant,
+        }),
+        ["squeeze", ..] => Err(usage("squeeze takes optimized (eq. 9) or constant")),
         ["record", "start"] => Ok(Request::Record {
             action: RecordAction::Start,
         }),
@@ -134,6 +141,12 @@ mod tests {
             })
         );
         assert_eq!(
+            parse_ctl_args(&words("squeeze constant")).ok(),
+            Some(Request::SetSqueeze {
+                mode: control::config::ForceMode::Constant
+            })
+        );
+        assert_eq!(
             parse_ctl_args(&words("record stop")).ok(),
             Some(Request::Record {
                 action: RecordAction::Stop
@@ -150,6 +163,7 @@ mod tests {
             ("move-object 1 2 nan", "not finite"),
             ("move-object 1 2 abc", "z = \"abc\""),
             ("record pause", "start or stop"),
+            ("squeeze hard", "optimized (eq. 9) or constant"),
         ] {
             let e = parse_ctl_args(&words(line)).expect_err(line);
             assert!(e.to_string().contains(needle), "{line}: {e}");

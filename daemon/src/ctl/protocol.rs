@@ -37,6 +37,11 @@ pub enum Request {
     },
     /// Re-latch the object's weight estimate (Clamped only).
     TareObject,
+    /// Switch the squeeze: eq. (9)'s optimum or the constant `constant_force` (Fig. 5).
+    SetSqueeze {
+        /// `optimized` or `constant`.
+        mode: control::config::ForceMode,
+    },
     /// Clear latched faults.
     ResetFault,
     /// Start or stop telemetry recording.
@@ -181,6 +186,8 @@ pub struct StatusView {
     pub internal_force_n: f64,
     /// Its target, N.
     pub internal_force_target_n: f64,
+    /// How the squeeze target is chosen (`optimized`: eq. (9); `constant`).
+    pub squeeze_mode: control::config::ForceMode,
     /// Object pose estimate.
     pub object_pose: PoseView,
     /// Desired object pose.
@@ -240,6 +247,7 @@ impl StatusView {
             fault_count: s.fault_count,
             internal_force_n: s.internal_force_n,
             internal_force_target_n: s.internal_force_target_n,
+            squeeze_mode: s.squeeze_mode,
             object_pose: s.object_pose.into(),
             object_pose_desired: s.object_pose_desired.into(),
             recording: s.recording,
@@ -333,6 +341,7 @@ impl Request {
         let allowed: &[&str] = match obj.get("cmd").and_then(serde_json::Value::as_str) {
             Some("move_object") => &["cmd", "position", "rpy"],
             Some("record") => &["cmd", "action"],
+            Some("set_squeeze") => &["cmd", "mode"],
             _ => &["cmd"],
         };
         if let Some(extra) = obj.keys().find(|k| !allowed.contains(&k.as_str())) {
@@ -381,6 +390,9 @@ mod tests {
             },
             Request::ResetFault,
             Request::TareObject,
+            Request::SetSqueeze {
+                mode: control::config::ForceMode::Constant,
+            },
             Request::Record {
                 action: RecordAction::Start,
             },
@@ -403,6 +415,9 @@ mod tests {
             "{\"cmd\":\"move_object\",\"position\":[1,2]}",
             "{\"cmd\":\"record\",\"action\":\"pause\"}",
             "{\"cmd\":\"move_object\"}",
+            "{\"cmd\":\"set_squeeze\"}",
+            "{\"cmd\":\"set_squeeze\",\"mode\":\"hard\"}",
+            "{\"cmd\":\"set_squeeze\",\"mode\":\"constant\",\"force\":50}",
         ] {
             let err = Request::parse(bad).expect_err(bad);
             assert_eq!(

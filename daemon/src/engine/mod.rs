@@ -1043,6 +1043,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     Command::Release => control::Command::Release,
                     Command::Hold => control::Command::Hold,
                     Command::TareObject => control::Command::TareObject,
+                    Command::SetSqueeze(m) => control::Command::SetForceMode(*m),
                     Command::MoveObject(p) => {
                         let pose = Isometry3::from_parts(
                             nalgebra::Translation3::new(
@@ -1113,6 +1114,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         let d = &self.controller.output().diag;
         out.internal_force_n = d.squeeze_force;
         out.internal_force_target_n = d.squeeze_target;
+        out.squeeze_mode = d.force_mode;
         out.object_pose = pose_of(&d.x_a);
         out.object_pose_desired = pose_of(&d.x_a_d);
         out.recording = self.recording;

@@ -288,6 +288,7 @@ fn ctl_args(clampd: &Path, socket: &Path, words: &[&str]) -> Result<Vec<String>,
     match words {
         ["clamp"] | ["release"] | ["hold"] => Ok(vec![words[0].to_string()]),
         ["tare_object"] => Ok(vec!["tare-object".to_string()]),
+        ["set_squeeze", mode] => Ok(vec!["squeeze".to_string(), mode.to_string()]),
         ["move_object", dx, dy, dz] => {
             // The offset is relative to the desired pose: read it from the status.
             let (ok, out, err) = ctl(clampd, socket, &["status"]);
@@ -306,7 +307,7 @@ fn ctl_args(clampd: &Path, socket: &Path, words: &[&str]) -> Result<Vec<String>,
             Ok(args)
         }
         other => Err(format!(
-            "`{}` has no clampd ctl command (ctl: clamp, release, hold, tare-object, move-object)",
+            "`{}` has no clampd ctl command (ctl: clamp, release, hold, tare-object, squeeze, move-object)",
             other.join(" ")
         )),
     }
