@@ -393,6 +393,18 @@ struct RawEvent {
     offset: Option<[f64; 3]>,
 }
 
+/// The TOML of the timeline closed-loop tests start from: clamp at 0 s, the support removed at
+/// 1.5 s (the box hangs in the grip), its weight tared at 2.5 s; `extra` (tables or further
+/// `[[event]]`s) is appended.
+pub fn clamped_timeline_toml(name: &str, duration: f64, extra: &str) -> String {
+    format!(
+        "name = \"{name}\"\nduration = {duration}\n\
+         [[event]]\nat = 0.0\nkind = \"clamp\"\n\
+         [[event]]\nat = 1.5\nkind = \"remove_support\"\n\
+         [[event]]\nat = 2.5\nkind = \"tare_object\"\n{extra}"
+    )
+}
+
 impl Scenario {
     /// Reads and validates a scenario file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, ScenarioError> {

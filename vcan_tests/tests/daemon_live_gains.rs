@@ -8,30 +8,17 @@ use std::path::Path;
 use clampd::config::{Config, LiveGains};
 use clampd::engine::Pump;
 use clampd::rt::{Command, CommandError, EngineState};
-use vcan_tests::scenario::Scenario;
+use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
 use vcan_tests::sim::{SimOptions, Simulation};
 
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
 /// Clamp a 400 g box and lift it off its support; the scenario ends clamped at 3.9 s.
-const CLAMPED: &str = r#"
-name = "live_gains"
-duration = 3.9
-[[event]]
-at = 0.0
-kind = "clamp"
-[[event]]
-at = 1.5
-kind = "remove_support"
-[[event]]
-at = 2.5
-kind = "tare_object"
-"#;
-
 fn clamped() -> (Config, Simulation) {
     let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
     cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
-    let s = Scenario::from_toml(CLAMPED, "live_gains").expect("scenario");
+    let s = Scenario::from_toml(&clamped_timeline_toml("live_gains", 3.9, ""), "live_gains")
+        .expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
     let r = sim.run(&SimOptions::default()).expect("run");
     assert_eq!(r.final_state, "clamped", "{}", r.summary());

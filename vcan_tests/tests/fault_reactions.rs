@@ -8,7 +8,7 @@ use clampd::config::Config;
 use clampd::engine::Pump;
 use clampd::rt::{Command, CommandError, EngineState};
 use vcan_tests::emulator::Fault;
-use vcan_tests::scenario::Scenario;
+use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
 use vcan_tests::sim::{Report, SimOptions, Simulation};
 
 /// Bus 4 (`can4`): right_j1 (node 11) and right_j2 (node 12).
@@ -17,19 +17,9 @@ const DRIVE_BUS: usize = 4;
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
 /// Clamp a 400 g box, lift it off its support, then the fault at 4 s (scenario time); 6.5 s in all.
-const CLAMPED: &str = r#"
-name = "fault"
-duration = 6.5
-[[event]]
-at = 0.0
-kind = "clamp"
-[[event]]
-at = 1.5
-kind = "remove_support"
-[[event]]
-at = 2.5
-kind = "tare_object"
-"#;
+fn clamped() -> String {
+    clamped_timeline_toml("fault", 6.5, "")
+}
 
 const FAULT_AT: f64 = 4.0;
 
@@ -48,7 +38,7 @@ fn simulation(scenario: &str, fault: impl FnOnce(f64) -> Fault) -> Simulation {
 }
 
 fn run_with(fault: impl FnOnce(f64) -> Fault) -> Report {
-    let mut sim = simulation(CLAMPED, fault);
+    let mut sim = simulation(&clamped(), fault);
     let r = sim.run(&SimOptions::default()).expect("run");
     println!("{}", r.summary());
     r
@@ -292,7 +282,7 @@ kind = "tare_object"
 /// While the bus is still off, `reset-fault` is refused and names the cause.
 #[test]
 fn reset_fault_is_refused_while_the_bus_is_off() {
-    let mut sim = simulation(CLAMPED, |at| Fault::BusOff {
+    let mut sim = simulation(&clamped(), |at| Fault::BusOff {
         bus: DRIVE_BUS,
         at,
         until: f64::INFINITY,
@@ -369,23 +359,15 @@ fn a_joint_near_its_limit_is_a_named_warning_and_control_continues() {
 /// the box holds.
 #[test]
 fn a_load_beyond_the_modelled_friction_capacity_squeezes_at_f_max_and_the_box_holds() {
-    let scenario = r#"
-name = "overload"
-duration = 9.0
+    let scenario = clamped_timeline_toml(
+        "overload",
+        9.0,
+        r#"
 [object]
 mass = 0.4
 mu = 0.2
 [controller]
 squeeze = "optimized"
-[[event]]
-at = 0.0
-kind = "clamp"
-[[event]]
-at = 1.5
-kind = "remove_support"
-[[event]]
-at = 2.5
-kind = "tare_object"
 [[event]]
 at = 3.5
 kind = "add_load"
@@ -398,7 +380,8 @@ mass = 0.7
 at = 6.5
 kind = "add_load"
 mass = 0.75
-"#;
+"#,
+    );
     let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
     cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
     let f_max = cfg.controller.contact.f_max;
@@ -407,7 +390,7 @@ mass = 0.75
         2.55 * 9.81 > 2.0 * mu * f_max && 2.55 * 9.81 < 2.0 * 0.2 * f_max,
         "the load must be beyond the modelled capacity and within the true one"
     );
-    let s = Scenario::from_toml(scenario, "overload").expect("scenario");
+    let s = Scenario::from_toml(&scenario, "overload").expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
     let r = sim.run(&SimOptions::default()).expect("run");
     println!("{}", r.summary());
