@@ -312,6 +312,18 @@ mod tests {
             )
             .starts_with("left_j6 near its limit")
         );
+        let over = describe_event(
+            &Event::SqueezeLimited {
+                limit: 80.0,
+                beyond_capacity: true,
+            },
+            &nodes,
+            &buses,
+        );
+        assert!(
+            over.contains("80.0 N limit") && over.contains("friction capacity"),
+            "{over}"
+        );
         // Out-of-table indices do not panic.
         let far = NodeSlot::new(31).expect("slot");
         assert!(describe_event(&Event::PdoRestored { node: far }, &nodes, &buses).contains('?'));
