@@ -124,6 +124,23 @@ impl Controller {
         Self::with_solvers(model, cfg, hqp, force)
     }
 
+    /// Swaps in other solvers and returns the previous ones, keeping every controller state (the
+    /// solvers' warm starts are theirs). For fault tests: a wrapper that fails on demand shows
+    /// the reactions in closed loop. Between cycles; not for the cyclic path.
+    pub fn swap_solvers(
+        &mut self,
+        hqp: Box<dyn HqpSolver + Send>,
+        force_solver: Box<dyn InternalForceSolver + Send>,
+    ) -> (
+        Box<dyn HqpSolver + Send>,
+        Box<dyn InternalForceSolver + Send>,
+    ) {
+        (
+            std::mem::replace(&mut self.hqp, hqp),
+            std::mem::replace(&mut self.force_solver, force_solver),
+        )
+    }
+
     /// Builds the controller with caller-provided solvers (e.g. a dense active-set HQP).
     pub fn with_solvers(
         model: Model<NJ>,

@@ -204,6 +204,14 @@ pub fn describe_event(e: &Event, nodes: &[NodeRef], buses: &[String]) -> String 
             }
         }
         Event::SqueezeWithinLimit => "squeeze target below its limit again".to_owned(),
+        Event::ControllerHold { flags } => {
+            let names: Vec<&str> = control::Flags::ALL
+                .iter()
+                .filter(|(_, f)| control::Flags(*flags).contains(*f))
+                .map(|(n, _)| *n)
+                .collect();
+            format!("controller dropped to hold: {}", names.join(", "))
+        }
         Event::SolverFailed { stage, status } => {
             format!("solver failed: {stage:?} status {status}")
         }
@@ -323,6 +331,17 @@ mod tests {
         assert!(
             over.contains("80.0 N limit") && over.contains("friction capacity"),
             "{over}"
+        );
+        let hold = describe_event(
+            &Event::ControllerHold {
+                flags: (control::Flags::TRACKING | control::Flags::FAULT_HOLD).0,
+            },
+            &nodes,
+            &buses,
+        );
+        assert!(
+            hold.contains("TRACKING") && hold.contains("FAULT_HOLD"),
+            "{hold}"
         );
         // Out-of-table indices do not panic.
         let far = NodeSlot::new(31).expect("slot");

@@ -313,6 +313,12 @@ pub enum Event {
     },
     /// The squeeze target is below `contact.f_max` again.
     SqueezeWithinLimit,
+    /// The controller dropped to Hold on a serious condition that no other event names (its
+    /// flags of that cycle, `control::Flags` bits).
+    ControllerHold {
+        /// The controller's flags of the cycle.
+        flags: u32,
+    },
     /// A solver did not return a solution this cycle.
     SolverFailed {
         /// Which stage.
@@ -378,6 +384,7 @@ impl Event {
             Event::SqueezeLimited { .. } => "squeeze_limited",
             Event::SqueezeWithinLimit => "squeeze_within_limit",
             Event::SolverFailed { .. } => "solver_failed",
+            Event::ControllerHold { .. } => "controller_hold",
             Event::StateChanged { .. } => "state_changed",
             Event::FaultCleared => "fault_cleared",
             Event::Overrun { .. } => "overrun",
@@ -411,7 +418,8 @@ impl Event {
             | Event::FtSaturated { .. }
             | Event::ContactLost { .. }
             | Event::GraspInvalid
-            | Event::SolverFailed { .. } => Severity::Fault,
+            | Event::SolverFailed { .. }
+            | Event::ControllerHold { .. } => Severity::Fault,
         }
     }
 }

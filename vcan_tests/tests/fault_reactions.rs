@@ -417,3 +417,129 @@ mass = 0.75
         r.max_slip_m * 1e3
     );
 }
+
+/// Which stage the injected solver fails.
+#[derive(Clone, Copy, Debug)]
+enum Failing {
+    HqpLevel1,
+    InternalForce,
+}
+
+/// The real dense solvers, wrapped: from the `from`-th call of the failing stage on, every solve
+/// reports a numerical error and leaves garbage in its output (the controller must not use it).
+struct Flaky {
+    hqp: Box<dyn control::hqp::HqpSolver + Send>,
+    force: Box<dyn control::internal_force::InternalForceSolver + Send>,
+    failing: Failing,
+    from: u64,
+    calls: u64,
+}
+
+const BROKEN: control::qp::QpReport = control::qp::QpReport {
+    status: control::qp::QpStatus::NumericalError,
+    iterations: 50,
+};
+
+struct FlakyHqp(std::sync::Arc<std::sync::Mutex<Flaky>>);
+struct FlakyForce(std::sync::Arc<std::sync::Mutex<Flaky>>);
+
+impl control::hqp::HqpSolver for FlakyHqp {
+    fn level1(
+        &mut self,
+        j: &control::hqp::ContactJacobian,
+        xd: &control::hqp::TaskVec,
+        w: f64,
+        r: &control::hqp::JointVec,
+        b: &control::hqp::JointBounds,
+        out: &mut control::hqp::JointVec,
+    ) -> control::qp::QpReport {
+        let mut f = self.0.lock().expect("solver");
+        if matches!(f.failing, Failing::HqpLevel1) {
+            f.calls += 1;
+            if f.calls >= f.from {
+                out.fill(1e3);
+                return BROKEN;
+            }
+        }
+        f.hqp.level1(j, xd, w, r, b, out)
+    }
+    fn level2(
+        &mut self,
+        j: &control::hqp::ContactJacobian,
+        qd1: &control::hqp::JointVec,
+        qd_c: &control::hqp::JointVec,
+        b: &control::hqp::JointBounds,
+        out: &mut control::hqp::JointVec,
+    ) -> control::qp::QpReport {
+        self.0
+            .lock()
+            .expect("solver")
+            .hqp
+            .level2(j, qd1, qd_c, b, out)
+    }
+}
+
+impl control::internal_force::InternalForceSolver for FlakyForce {
+    fn solve(
+        &mut self,
+        p: &control::internal_force::InternalForceProblem,
+        out: &mut control::internal_force::InternalForceSolution,
+    ) -> control::qp::QpReport {
+        let mut f = self.0.lock().expect("solver");
+        if matches!(f.failing, Failing::InternalForce) {
+            f.calls += 1;
+            if f.calls >= f.from {
+                out.w_r.fill(1e3);
+                out.report = BROKEN;
+                return BROKEN;
+            }
+        }
+        f.force.solve(p, out)
+    }
+}
+
+/// Runs the clamped scenario with the stage failing from about 4 s (its 4000th call: each stage
+/// is solved once per cycle from the start of the approach).
+fn run_with_failing(failing: Failing) -> Report {
+    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
+    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let s = Scenario::from_toml(&clamped(), "fault").expect("scenario");
+    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+    let (hqp, force) = control::fast::fast_solvers(&cfg.controller).expect("solvers");
+    let shared = std::sync::Arc::new(std::sync::Mutex::new(Flaky {
+        hqp,
+        force,
+        failing,
+        from: (FAULT_AT * 1000.0) as u64,
+        calls: 0,
+    }));
+    let _ = sim.engine_mut().swap_solvers(
+        Box::new(FlakyHqp(shared.clone())),
+        Box::new(FlakyForce(shared.clone())),
+    );
+    let r = sim.run(&SimOptions::default()).expect("run");
+    println!("{failing:?}: {}", r.summary());
+    let calls = shared.lock().expect("solver").calls;
+    assert!(
+        calls > (FAULT_AT * 1000.0) as u64,
+        "{failing:?}: the failure was reached ({calls} calls)"
+    );
+    r
+}
+
+/// A QP that stops solving (a numerical failure, not an infeasible problem) in closed loop: the
+/// controller holds its last safe command, 20 failed cycles of one stage become a named
+/// `solver_failed` fault, the engine holds the targets and the box stays clamped. For HQP level 1
+/// and for eq. (9), whose failed output (garbage) is never used.
+#[test]
+fn a_qp_that_stops_solving_latches_a_solver_fault_and_the_box_stays_clamped() {
+    for failing in [Failing::HqpLevel1, Failing::InternalForce] {
+        let r = run_with_failing(failing);
+        assert_held_in_fault(&r, "solver_failed");
+        assert!(
+            r.internal_force_final_n > 8.0,
+            "{failing:?}: the squeeze is kept: {:.1} N",
+            r.internal_force_final_n
+        );
+    }
+}

@@ -436,6 +436,19 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         &self.controller
     }
 
+    /// Swaps the controller's solvers (see [`Controller::swap_solvers`]): fault tests inject a
+    /// solver that fails on demand to show the engine's reaction in closed loop.
+    pub fn swap_solvers(
+        &mut self,
+        hqp: Box<dyn control::hqp::HqpSolver + Send>,
+        force_solver: Box<dyn control::internal_force::InternalForceSolver + Send>,
+    ) -> (
+        Box<dyn control::hqp::HqpSolver + Send>,
+        Box<dyn control::internal_force::InternalForceSolver + Send>,
+    ) {
+        self.controller.swap_solvers(hqp, force_solver)
+    }
+
     /// The controller's last output.
     pub fn output(&self) -> &Output {
         self.controller.output()
@@ -834,6 +847,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 let out = self.controller.step(&self.meas);
                 let (ready, q_target, flags, fault_joint) =
                     (out.ready, out.q_target, out.flags, out.fault_joint);
+                let out_level1_status = out.diag.qp_level1.status as u8;
                 let phase = out.phase;
                 if ready {
                     self.q_hold = q_target;
@@ -856,6 +870,21 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     self.enter_fault(f);
                 } else if flags.contains(Flags::CONTACT_LOST) {
                     self.enter_fault(Event::ContactLost { arm: 0 });
+                } else if flags.contains(Flags::FAULT_HOLD) {
+                    // The controller gave up on its own (after `safety.fault_cycles`, before the
+                    // engine's solver count): latch and name it, never a silent hold.
+                    let e = if flags.intersects(Flags::QP_LEVEL1 | Flags::NULLSPACE_FAILED) {
+                        Event::SolverFailed {
+                            stage: crate::rt::SolverStage::HqpLevel1,
+                            status: out_level1_status,
+                        }
+                    } else if flags.contains(Flags::GRASP_INVALID) {
+                        Event::GraspInvalid
+                    } else {
+                        Event::ControllerHold { flags: flags.0 }
+                    };
+                    self.outcome.events.push(e);
+                    self.enter_fault(e);
                 }
                 if self.state != EngineState::Fault {
                     self.set_state(phase_state(phase));
