@@ -863,9 +863,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 if flags.contains(Flags::CONTACT_LOST) {
                     self.outcome.events.push(Event::ContactLost { arm: 0 });
                 }
-                if flags.contains(Flags::GRASP_INVALID) && matches!(phase, Phase::Clamped) {
-                    self.outcome.events.push(Event::GraspInvalid);
-                }
+                // An invalid grasp is tolerated by the controller for `safety.fault_cycles` (a
+                // transient is only flagged in the telemetry); when it gives up, the FAULT_HOLD
+                // branch below latches `GraspInvalid`.
                 if let Some(f) = solver {
                     self.enter_fault(f);
                 } else if flags.contains(Flags::CONTACT_LOST) {
