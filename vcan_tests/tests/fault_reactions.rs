@@ -168,23 +168,12 @@ fn more_cycles(sim: &mut Simulation, n: usize) -> (Vec<&'static str>, Vec<Engine
 /// object admittance moves it by itself).
 #[test]
 fn error_passive_is_a_warning_and_control_continues() {
-    const UNTIL_FAULT: &str = r#"
-name = "fault"
-duration = 3.9
-[[event]]
-at = 0.0
-kind = "clamp"
-[[event]]
-at = 1.5
-kind = "remove_support"
-[[event]]
-at = 2.5
-kind = "tare_object"
-"#;
-    let mut sim = simulation(UNTIL_FAULT, |at| Fault::ErrorPassive {
-        bus: DRIVE_BUS,
-        at,
-        until: at + 1.0,
+    let mut sim = simulation(&clamped_timeline_toml("fault", 3.9, ""), |at| {
+        Fault::ErrorPassive {
+            bus: DRIVE_BUS,
+            at,
+            until: at + 1.0,
+        }
     });
     let r = sim.run(&SimOptions::default()).expect("run");
     assert_eq!(r.final_state, "clamped");
@@ -212,23 +201,12 @@ kind = "tare_object"
 /// and the box is still clamped a second later.
 #[test]
 fn after_a_bus_off_the_restarted_bus_allows_reset_fault_without_a_jump() {
-    const SHORT: &str = r#"
-name = "fault"
-duration = 5.0
-[[event]]
-at = 0.0
-kind = "clamp"
-[[event]]
-at = 1.5
-kind = "remove_support"
-[[event]]
-at = 2.5
-kind = "tare_object"
-"#;
-    let mut sim = simulation(SHORT, |at| Fault::BusOff {
-        bus: DRIVE_BUS,
-        at,
-        until: at + 0.5,
+    let mut sim = simulation(&clamped_timeline_toml("fault", 5.0, ""), |at| {
+        Fault::BusOff {
+            bus: DRIVE_BUS,
+            at,
+            until: at + 0.5,
+        }
     });
     let r = sim.run(&SimOptions::default()).expect("run");
     println!("{}", r.summary());
