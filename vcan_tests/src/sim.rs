@@ -1030,6 +1030,88 @@ fn fill_truth(row: &mut [f64], truth: &crate::physics::GroundTruth) {
     }
 }
 
+/// The largest box displacement within a scenario's disturbance windows, each relative to the box
+/// position at its window's start: arm-only windows (an arm disturbance that overlaps no box
+/// disturbance) and box-push windows. Shared by `clampd-sim`'s report and `clampd-emu`'s truth.
+#[derive(Debug, Clone)]
+pub struct WindowDisplacement {
+    arm: Windows,
+    push: Windows,
+}
+
+#[derive(Debug, Clone)]
+struct Windows {
+    spans: Vec<(f64, f64)>,
+    start: Option<(usize, Vector3<f64>)>,
+    max: f64,
+}
+
+impl Windows {
+    fn new(spans: Vec<(f64, f64)>) -> Self {
+        Windows {
+            spans,
+            start: None,
+            max: 0.0,
+        }
+    }
+
+    fn observe(&mut self, t: f64, p: &Vector3<f64>) {
+        match self.spans.iter().position(|&(a, b)| t >= a && t < b) {
+            Some(i) => {
+                if self.start.map(|(w, _)| w) != Some(i) {
+                    self.start = Some((i, *p));
+                }
+                if let Some((_, p0)) = self.start {
+                    self.max = self.max.max((p - p0).norm());
+                }
+            }
+            None => self.start = None,
+        }
+    }
+}
+
+impl WindowDisplacement {
+    /// The windows of `s`'s events (times on the scenario's timeline).
+    pub fn new(s: &Scenario) -> Self {
+        let spans = |pred: fn(&Event) -> bool| -> Vec<(f64, f64)> {
+            s.events
+                .iter()
+                .filter(|e| pred(e))
+                .filter_map(|e| e.until.map(|u| (e.at, u)))
+                .collect()
+        };
+        let overlaps_push = |(a, b): (f64, f64)| {
+            s.events
+                .iter()
+                .any(|e| e.is_box_disturbance() && e.at < b && e.until.unwrap_or(e.at) > a)
+        };
+        let arm = spans(Event::is_arm_disturbance)
+            .into_iter()
+            .filter(|&w| !overlaps_push(w))
+            .collect();
+        WindowDisplacement {
+            arm: Windows::new(arm),
+            push: Windows::new(spans(Event::is_box_disturbance)),
+        }
+    }
+
+    /// The box position `p` at timeline time `t`.
+    pub fn observe(&mut self, t: f64, p: &Vector3<f64>) {
+        self.arm.observe(t, p);
+        self.push.observe(t, p);
+    }
+
+    /// Largest displacement within an arm-only window so far (m).
+    pub fn arm_only_max(&self) -> f64 {
+        self.arm.max
+    }
+
+    /// Largest displacement within a box-push window so far (m).
+    pub fn box_push_max(&self) -> f64 {
+        self.push.max
+    }
+}
+
 /// Outcome measures accumulated over a run.
 struct Metrics {
     clamped_at: Option<f64>,
@@ -1037,12 +1119,7 @@ struct Metrics {
     z0: f64,
     min_z: f64,
     max_slip: f64,
-    arm_windows: Vec<(f64, f64)>,
-    box_windows: Vec<(f64, f64)>,
-    window_start_pos: Option<(usize, Vector3<f64>)>,
-    box_window_start_pos: Option<(usize, Vector3<f64>)>,
-    max_arm_disp: f64,
-    max_box_disp: f64,
+    windows: WindowDisplacement,
     lower: [f64; 14],
     upper: [f64; 14],
     max_violation: f64,
@@ -1061,24 +1138,6 @@ struct Metrics {
 
 impl Metrics {
     fn new(s: &Scenario, model: &DualArmModel) -> Self {
-        let arm_only = |t0: f64, t1: f64| {
-            !s.events
-                .iter()
-                .any(|e| e.is_box_disturbance() && e.at < t1 && e.until.unwrap_or(e.at) > t0)
-        };
-        let arm_windows = s
-            .events
-            .iter()
-            .filter(|e| e.is_arm_disturbance())
-            .filter_map(|e| e.until.map(|u| (e.at, u)))
-            .filter(|&(a, b)| arm_only(a, b))
-            .collect();
-        let box_windows = s
-            .events
-            .iter()
-            .filter(|e| e.is_box_disturbance())
-            .filter_map(|e| e.until.map(|u| (e.at, u)))
-            .collect();
         let lim = model.limits();
         let mut lower = [0.0; 14];
         let mut upper = [0.0; 14];
@@ -1092,12 +1151,7 @@ impl Metrics {
             z0: 0.0,
             min_z: f64::INFINITY,
             max_slip: 0.0,
-            arm_windows,
-            box_windows,
-            window_start_pos: None,
-            box_window_start_pos: None,
-            max_arm_disp: 0.0,
-            max_box_disp: 0.0,
+            windows: WindowDisplacement::new(s),
             lower,
             upper,
             max_violation: 0.0,
@@ -1171,31 +1225,7 @@ impl Metrics {
         self.force_final = out.diag.squeeze_force;
         self.true_force_final = 0.5 * (truth.normal_force[0] + truth.normal_force[1]);
         self.contact_final = truth.normal_force[0] > 0.5 && truth.normal_force[1] > 0.5;
-        // Box displacement within disturbance windows, relative to the window start.
-        let track =
-            |windows: &[(f64, f64)], start: &mut Option<(usize, Vector3<f64>)>, max: &mut f64| {
-                match windows.iter().position(|&(a, b)| t >= a && t < b) {
-                    Some(i) => {
-                        if start.map(|(w, _)| w) != Some(i) {
-                            *start = Some((i, p));
-                        }
-                        if let Some((_, p0)) = start {
-                            *max = max.max((p - *p0).norm());
-                        }
-                    }
-                    None => *start = None,
-                }
-            };
-        track(
-            &self.arm_windows,
-            &mut self.window_start_pos,
-            &mut self.max_arm_disp,
-        );
-        track(
-            &self.box_windows,
-            &mut self.box_window_start_pos,
-            &mut self.max_box_disp,
-        );
+        self.windows.observe(t, &p);
     }
 
     fn report(mut self, s: &Scenario, cycles: u64, wall_s: f64, state: EngineState) -> Report {
@@ -1247,8 +1277,8 @@ impl Metrics {
                 && self.max_slip < HELD_MAX_SLIP_M,
             max_slip_m: self.max_slip,
             box_drop_m: drop.min(1.0),
-            max_box_displacement_arm_only_m: self.max_arm_disp,
-            max_box_displacement_box_push_m: self.max_box_disp,
+            max_box_displacement_arm_only_m: self.windows.arm_only_max(),
+            max_box_displacement_box_push_m: self.windows.box_push_max(),
             max_joint_limit_violation_rad: self.max_violation,
             max_left_j6_rad: finite(self.max_left_j6),
             internal_force_min_n: finite(self.force_min),

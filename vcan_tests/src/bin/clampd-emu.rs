@@ -537,12 +537,7 @@ struct Timeline {
     box_top: f64,
     /// Link frames of the `link_force` events (index into `events`).
     link_frames: Vec<Option<control::model::FrameId>>,
-    arm_windows: Vec<(f64, f64)>,
-    box_windows: Vec<(f64, f64)>,
-    arm_start: Option<(usize, Vector3<f64>)>,
-    box_start: Option<(usize, Vector3<f64>)>,
-    max_arm_disp: f64,
-    max_box_disp: f64,
+    windows: sim::WindowDisplacement,
     applied: Vec<Applied>,
 }
 
@@ -566,25 +561,6 @@ impl Timeline {
                 _ => None,
             });
         }
-        let overlaps_box = |a: f64, b: f64| {
-            scenario
-                .events
-                .iter()
-                .any(|e| e.is_box_disturbance() && e.at < b && e.until.unwrap_or(e.at) > a)
-        };
-        let windows = |pred: &dyn Fn(&Event) -> bool| -> Vec<(f64, f64)> {
-            scenario
-                .events
-                .iter()
-                .filter(|e| pred(e))
-                .filter_map(|e| e.until.map(|u| (e.at, u)))
-                .collect()
-        };
-        let arm_windows = windows(&|e: &Event| e.is_arm_disturbance())
-            .into_iter()
-            .filter(|&(a, b)| !overlaps_box(a, b))
-            .collect();
-        let box_windows = windows(&|e: &Event| e.is_box_disturbance());
         Ok(Timeline {
             events: scenario.events.clone(),
             faults,
@@ -594,12 +570,7 @@ impl Timeline {
             pending_loads: Vec::new(),
             box_top: scenario.object.size[2] / 2.0,
             link_frames,
-            arm_windows,
-            box_windows,
-            arm_start: None,
-            box_start: None,
-            max_arm_disp: 0.0,
-            max_box_disp: 0.0,
+            windows: sim::WindowDisplacement::new(scenario),
             applied: Vec::new(),
         })
     }
@@ -728,31 +699,8 @@ impl Timeline {
     /// a physics cycle: the measures of `clampd-sim`'s report.
     fn after_cycle<B: CanBus>(&mut self, e: &Emulator<B>) {
         let Some(t) = self.time(e) else { return };
-        let p = e.truth().box_pose.translation.vector;
-        let track =
-            |windows: &[(f64, f64)], start: &mut Option<(usize, Vector3<f64>)>, max: &mut f64| {
-                match windows.iter().position(|&(a, b)| t >= a && t < b) {
-                    Some(i) => {
-                        if start.map(|(w, _)| w) != Some(i) {
-                            *start = Some((i, p));
-                        }
-                        if let Some((_, p0)) = start {
-                            *max = max.max((p - *p0).norm());
-                        }
-                    }
-                    None => *start = None,
-                }
-            };
-        track(
-            &self.arm_windows,
-            &mut self.arm_start,
-            &mut self.max_arm_disp,
-        );
-        track(
-            &self.box_windows,
-            &mut self.box_start,
-            &mut self.max_box_disp,
-        );
+        self.windows
+            .observe(t, &e.truth().box_pose.translation.vector);
     }
 }
 
@@ -822,8 +770,8 @@ fn truth_of(e: &Emulator<OneSyncPerPoll>, tl: &Timeline, share: &SyncShare) -> T
         active_points: t.active_points,
         slip_distance_m: t.slip_distance,
         support_force_n: t.support_force,
-        box_displacement_arm_only_m: tl.max_arm_disp,
-        box_displacement_box_push_m: tl.max_box_disp,
+        box_displacement_arm_only_m: tl.windows.arm_only_max(),
+        box_displacement_box_push_m: tl.windows.box_push_max(),
         events: tl.applied.clone(),
         faults: tl.faults.iter().map(FaultSpec::label).collect(),
         send_errors: c.send_errors,
