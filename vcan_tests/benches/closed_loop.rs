@@ -8,12 +8,11 @@
 //! engine computes cycle k) and the sequential loop. After the criterion runs, the bench prints a
 //! breakdown of where a cycle's wall time goes (engine step, emulator side, physics, waiting).
 
-use clampd::config::Config;
 use clampd::rt::EngineState;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use std::path::Path;
 use vcan_tests::scenario::Scenario;
-use vcan_tests::sim::Simulation;
+use vcan_tests::sim::{Simulation, shipped_config};
 
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 /// Cycles per criterion iteration.
@@ -23,8 +22,7 @@ const CYCLES: u64 = 100;
 const SETTLE: u64 = 3500;
 
 fn clamped_sim(pipelined: bool) -> Simulation {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let s = Scenario::from_file(Path::new(REPO).join("config/scenarios/push_box.toml"))
         .expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");

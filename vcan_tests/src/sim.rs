@@ -654,14 +654,7 @@ impl Simulation {
         let model = DualArmModel::dual_arm_from_robot(&robot)?;
         let ctl_cfg = controller_config(&cfg.controller, scenario);
 
-        // Buses: one in-memory bus per configured interface, a port for the master and one for the robot.
-        let mut master_ports = Vec::with_capacity(cfg.bus.len());
-        let mut robot_ports = Vec::with_capacity(cfg.bus.len());
-        for b in &cfg.bus {
-            let bus = MemoryBus::new(&b.name);
-            master_ports.push(bus.attach());
-            robot_ports.push(bus.attach());
-        }
+        let (master_ports, robot_ports) = memory_buses(cfg);
         let mut emulator = build_emulator(cfg, scenario, robot_ports)?;
         // Pipelined by default; without a second thread the loop is sequential (same results).
         let _ = emulator.set_pipelined(true);
@@ -1028,6 +1021,27 @@ fn fill_truth(row: &mut [f64], truth: &crate::physics::GroundTruth) {
     if let Some(c) = row.get_mut(i) {
         *c = 0.5 * (truth.normal_force[0] + truth.normal_force[1]);
     }
+}
+
+/// The shipped configuration (`config/clampd.toml` of the repository) with the repository's URDF
+/// (the file names the installed path): what the closed-loop tests and benches run.
+pub fn shipped_config() -> Result<Config, clampd::config::ConfigError> {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut cfg = Config::load(&repo.join("config/clampd.toml"))?;
+    cfg.urdf = repo.join("config/robot/dual_arm.urdf");
+    Ok(cfg)
+}
+
+/// One in-memory bus per configured interface: the master's ports and the robot's, in bus order.
+pub fn memory_buses(cfg: &Config) -> (Vec<MemoryPort>, Vec<MemoryPort>) {
+    let mut master = Vec::with_capacity(cfg.bus.len());
+    let mut robot = Vec::with_capacity(cfg.bus.len());
+    for b in &cfg.bus {
+        let bus = MemoryBus::new(&b.name);
+        master.push(bus.attach());
+        robot.push(bus.attach());
+    }
+    (master, robot)
 }
 
 /// The largest box displacement within a scenario's disturbance windows, each relative to the box

@@ -3,13 +3,11 @@
 //! emulated robot on the in-memory bus, clamped, counted by a global allocator.
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use clampd::config::Config;
 use clampd::rt::EngineState;
 use vcan_tests::scenario::Scenario;
-use vcan_tests::sim::Simulation;
+use vcan_tests::sim::{Simulation, shipped_config};
 
 struct Counting;
 
@@ -37,12 +35,9 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-
 #[test]
 fn the_clamped_cyclic_path_of_engine_controller_and_bus_allocates_nothing() {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let s = Scenario::from_toml(
         "name = \"alloc\"\nduration = 3.0\n[[event]]\nat = 0.0\nkind = \"clamp\"\n",
         "alloc",

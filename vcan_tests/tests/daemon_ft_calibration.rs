@@ -3,11 +3,9 @@
 //! reports the difference (which sensor, both values), converts with the sensor's own calibration,
 //! and the tared readings at rest are near zero with no fault.
 
-use std::path::Path;
 use std::time::Duration;
 
-use can_protocol::{Instant, MemoryBus, MemoryPort};
-use clampd::config::Config;
+use can_protocol::{Instant, MemoryPort};
 use clampd::engine::{Engine, Pump};
 use clampd::rt::EngineState;
 use control::model::DualArmModel;
@@ -15,9 +13,7 @@ use ft_sensor::{Calibration, Side};
 use nalgebra::Matrix6;
 use vcan_tests::emulator::Emulator;
 use vcan_tests::scenario::Scenario;
-use vcan_tests::sim::{build_emulator, controller_config};
-
-const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+use vcan_tests::sim::{build_emulator, controller_config, memory_buses, shipped_config};
 
 /// The emulated robot in lockstep: frames are answered at the current time, else time moves on.
 #[derive(Debug)]
@@ -57,17 +53,11 @@ fn sensor_calibration() -> Calibration {
 
 #[test]
 fn the_sensor_calibration_read_back_at_start_up_wins_and_the_difference_is_reported() {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let scenario =
         Scenario::from_toml("name = \"cal\"\nduration = 1.0\n", "cal").expect("scenario");
     let model = DualArmModel::dual_arm_from_urdf_file(&cfg.urdf).expect("model");
-    let (mut master_ports, mut robot_ports) = (Vec::new(), Vec::new());
-    for b in &cfg.bus {
-        let bus = MemoryBus::new(&b.name);
-        master_ports.push(bus.attach());
-        robot_ports.push(bus.attach());
-    }
+    let (master_ports, robot_ports) = memory_buses(&cfg);
     let mut emulator = build_emulator(&cfg, &scenario, robot_ports).expect("emulator");
     let cal = sensor_calibration();
     assert!(emulator.set_ft_calibration(1, &cal));

@@ -3,20 +3,15 @@
 //! a larger squeeze margin raises the measured internal force), the joint targets do not jump and
 //! the box stays clamped. Invalid gains are refused by key and change nothing.
 
-use std::path::Path;
-
 use clampd::config::{Config, LiveGains};
 use clampd::engine::Pump;
 use clampd::rt::{Command, CommandError, EngineState};
 use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
-use vcan_tests::sim::{SimOptions, Simulation};
-
-const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+use vcan_tests::sim::{SimOptions, Simulation, shipped_config};
 
 /// Clamp a 400 g box and lift it off its support; the scenario ends clamped at 3.9 s.
 fn clamped() -> (Config, Simulation) {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let s = Scenario::from_toml(&clamped_timeline_toml("live_gains", 3.9, ""), "live_gains")
         .expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");

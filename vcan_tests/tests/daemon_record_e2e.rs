@@ -13,8 +13,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use can_protocol::{MemoryBus, MemoryPort};
-use clampd::config::Config;
+use can_protocol::MemoryPort;
 use clampd::ctl::{self, RecordAction, Request};
 use clampd::engine::{Engine, Pump};
 use clampd::service::{self, SdNotifier, ServiceOptions, Started, TelemetryRecording};
@@ -23,9 +22,8 @@ use control::config::ForceMode;
 use control::model::DualArmModel;
 use vcan_tests::emulator::Emulator;
 use vcan_tests::scenario::Scenario;
-use vcan_tests::sim::{build_emulator, controller_config};
+use vcan_tests::sim::{build_emulator, controller_config, memory_buses, shipped_config};
 
-const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 const PACE: f64 = 0.5;
 
 /// The emulated robot inside the engine's pump, on wall-clock time since `epoch`: waiting lets it
@@ -94,8 +92,7 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
     let tel_dir = dir.join("telemetry");
     let config_path = dir.join("clampd.toml");
 
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let mut cfg = shipped_config().expect("config");
     cfg.ctl.socket = socket.clone();
     cfg.ctl.group = "root".to_owned();
     cfg.rt.mlockall = false;
@@ -122,12 +119,7 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
         service::run(cfg, opts, move |ctx| {
             let model = DualArmModel::dual_arm_from_urdf_file(&engine_cfg.urdf)
                 .map_err(|e| format!("model: {e}"))?;
-            let (mut master_ports, mut robot_ports) = (Vec::new(), Vec::new());
-            for b in &engine_cfg.bus {
-                let bus = MemoryBus::new(&b.name);
-                master_ports.push(bus.attach());
-                robot_ports.push(bus.attach());
-            }
+            let (master_ports, robot_ports) = memory_buses(&engine_cfg);
             let emulator = build_emulator(&engine_cfg, &scenario, robot_ports)
                 .map_err(|e| format!("emulator: {e}"))?;
             let epoch = std::time::Instant::now();

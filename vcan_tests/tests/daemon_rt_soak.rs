@@ -8,19 +8,15 @@
 //! (`cargo test -p vcan_tests --release --test daemon_rt_soak -- --ignored --nocapture`) runs
 //! 20 000 cycles and prints the cycle statistics as a benchmark-style report.
 
-use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
-use can_protocol::{Clock, Instant, MemoryBus};
-use clampd::config::Config;
+use can_protocol::{Clock, Instant};
 use clampd::engine::{Engine, WallPump};
 use clampd::rt::{self, Cyclic, EngineState, LoopSettings, StatusSnapshot};
 use control::model::DualArmModel;
 use vcan_tests::scenario::Scenario;
-use vcan_tests::sim::{build_emulator, controller_config};
-
-const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+use vcan_tests::sim::{build_emulator, controller_config, memory_buses, shipped_config};
 
 /// The monotonic clock with the engine's epoch, for the emulator thread.
 #[derive(Debug)]
@@ -46,17 +42,11 @@ struct Outcome {
 }
 
 fn run(cycles: u64) -> Outcome {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let scenario =
         Scenario::from_toml("name = \"soak\"\nduration = 1.0\n", "soak").expect("scenario");
     let model = DualArmModel::dual_arm_from_urdf_file(&cfg.urdf).expect("model");
-    let (mut master_ports, mut robot_ports) = (Vec::new(), Vec::new());
-    for b in &cfg.bus {
-        let bus = MemoryBus::new(&b.name);
-        master_ports.push(bus.attach());
-        robot_ports.push(bus.attach());
-    }
+    let (master_ports, robot_ports) = memory_buses(&cfg);
     let emulator = build_emulator(&cfg, &scenario, robot_ports).expect("emulator");
     let epoch = std::time::Instant::now();
     let robot = emulator.spawn(Arc::new(EpochClock(epoch)), Duration::from_micros(20));

@@ -4,12 +4,11 @@
 
 use std::path::Path;
 
-use clampd::config::Config;
 use clampd::engine::Pump;
 use clampd::rt::{Command, CommandError, EngineState};
 use vcan_tests::emulator::Fault;
 use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
-use vcan_tests::sim::{Report, SimOptions, Simulation};
+use vcan_tests::sim::{Report, SimOptions, Simulation, shipped_config};
 
 /// Bus 4 (`can4`): right_j1 (node 11) and right_j2 (node 12).
 const DRIVE_BUS: usize = 4;
@@ -24,8 +23,7 @@ fn clamped() -> String {
 const FAULT_AT: f64 = 4.0;
 
 fn simulation(scenario: &str, fault: impl FnOnce(f64) -> Fault) -> Simulation {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let s = Scenario::from_toml(scenario, "fault").expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
     // Fault times are the emulator's simulated time; the scenario starts now.
@@ -283,8 +281,7 @@ fn reset_fault_is_refused_while_the_bus_is_off() {
 /// Fault), the box stays clamped and the joint never exceeds the limit (the HQP bounds).
 #[test]
 fn a_joint_near_its_limit_is_a_named_warning_and_control_continues() {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let s = Scenario::from_file(Path::new(REPO).join("config/scenarios/left_arm_push.toml"))
         .expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
@@ -360,8 +357,7 @@ kind = "add_load"
 mass = 0.75
 "#,
     );
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let f_max = cfg.controller.contact.f_max;
     let mu = cfg.controller.contact.mu[0].min(cfg.controller.contact.mu[1]);
     assert!(
@@ -479,8 +475,7 @@ impl control::internal_force::InternalForceSolver for FlakyForce {
 /// Runs the clamped scenario with the stage failing from about 4 s (its 4000th call: each stage
 /// is solved once per cycle from the start of the approach).
 fn run_with_failing(failing: Failing) -> Report {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
+    let cfg = shipped_config().expect("config");
     let s = Scenario::from_toml(&clamped(), "fault").expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
     let (hqp, force) = control::fast::fast_solvers(&cfg.controller).expect("solvers");

@@ -3,14 +3,9 @@
 //! those of the sequential loop, through a clamp, a support removal, a load placed by hand, a push on
 //! the box and a force on an arm.
 
-use std::path::Path;
-
-use clampd::config::Config;
 use clampd::rt::EngineState;
 use vcan_tests::scenario::Scenario;
-use vcan_tests::sim::Simulation;
-
-const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+use vcan_tests::sim::{Simulation, shipped_config};
 
 const SCENARIO: &str = r#"
 name = "pipeline"
@@ -41,12 +36,6 @@ point = [0.0, 0.0, 0.0]
 force = [0.0, 0.0, -15.0]
 "#;
 
-fn config() -> Config {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml")).expect("config");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
-    cfg
-}
-
 /// Every cycle: joint positions and velocities, box pose, pad forces and slip (truth) and the joint
 /// targets the engine sent, as bit patterns.
 fn trace(sim: &mut Simulation, cycles: u64) -> Vec<u64> {
@@ -76,7 +65,7 @@ fn trace(sim: &mut Simulation, cycles: u64) -> Vec<u64> {
 
 #[test]
 fn pipelined_and_sequential_closed_loops_are_bit_identical_cycle_by_cycle() {
-    let cfg = config();
+    let cfg = shipped_config().expect("config");
     let s = Scenario::from_toml(SCENARIO, "pipeline").expect("scenario");
     let cycles = 2600;
 
@@ -121,7 +110,7 @@ fn pipelined_and_sequential_closed_loops_are_bit_identical_cycle_by_cycle() {
 
 #[test]
 fn a_scenario_error_met_while_running_ahead_is_returned() {
-    let cfg = config();
+    let cfg = shipped_config().expect("config");
     let text = SCENARIO.replace("left_link4", "no_such_link");
     let s = Scenario::from_toml(&text, "pipeline").expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
@@ -132,7 +121,7 @@ fn a_scenario_error_met_while_running_ahead_is_returned() {
 
 #[test]
 fn the_world_can_be_read_while_the_next_cycle_runs_ahead() {
-    let cfg = config();
+    let cfg = shipped_config().expect("config");
     let s = Scenario::from_toml(SCENARIO, "pipeline").expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
     sim.emulator_mut().set_always_wait_for_worker(true);
