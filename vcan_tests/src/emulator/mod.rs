@@ -211,6 +211,24 @@ fn ft_access(a: ft_sensor::device::Access) -> Access {
     }
 }
 
+/// Writes an F/T sensor's dictionary for `calibration` into `dev` (the profile's objects) and
+/// makes it the device's defaults.
+fn load_ft_dictionary(dev: &mut Device, calibration: &Calibration) {
+    for e in object_dictionary(dev.node(), calibration) {
+        dev.od_mut().insert(
+            e.addr.index,
+            e.addr.sub,
+            Entry {
+                value: ft_value(&e.value),
+                access: ft_access(e.access),
+                pdo_mappable: e.pdo_mappable,
+                range: None,
+            },
+        );
+    }
+    dev.mark_defaults();
+}
+
 impl<B: CanBus> Emulator<B> {
     /// Puts CANopen devices on `buses` (index = bus number of the topology) in front of `world`.
     /// The devices boot (boot-up message) on the first [`poll`](Self::poll).
@@ -276,19 +294,7 @@ impl<B: CanBus> Emulator<B> {
                     ..dev_cfg(ft_sensor::profile::DEVICE_NAME.to_string())
                 },
             );
-            for e in object_dictionary(node, &config.ft_calibration) {
-                dev.od_mut().insert(
-                    e.addr.index,
-                    e.addr.sub,
-                    Entry {
-                        value: ft_value(&e.value),
-                        access: ft_access(e.access),
-                        pdo_mappable: e.pdo_mappable,
-                        range: None,
-                    },
-                );
-            }
-            dev.mark_defaults();
+            load_ft_dictionary(&mut dev, &config.ft_calibration);
             let sensor = SensorDevice::new(node, config.ft_calibration.clone());
             fts.push(FtDevice {
                 dev,
@@ -452,21 +458,8 @@ impl<B: CanBus> Emulator<B> {
         let Some(f) = self.fts.get_mut(sensor) else {
             return false;
         };
-        let node = f.dev.node();
-        for e in object_dictionary(node, calibration) {
-            f.dev.od_mut().insert(
-                e.addr.index,
-                e.addr.sub,
-                Entry {
-                    value: ft_value(&e.value),
-                    access: ft_access(e.access),
-                    pdo_mappable: e.pdo_mappable,
-                    range: None,
-                },
-            );
-        }
-        f.dev.mark_defaults();
-        f.sensor = SensorDevice::new(node, calibration.clone());
+        load_ft_dictionary(&mut f.dev, calibration);
+        f.sensor = SensorDevice::new(f.dev.node(), calibration.clone());
         true
     }
 
