@@ -139,8 +139,14 @@ impl PhysicsWorker {
     /// Waits until no step is being computed (requested or running), without collecting it: the
     /// world's lock is then free, so readers never queue behind the worker's write lock.
     pub(crate) fn wait_settled(&self) {
+        self.spin_while(|state| matches!(state, STEP | RUNNING));
+    }
+
+    /// Spins (then yields) while the worker's state satisfies `busy`, or until the worker is gone
+    /// (it panicked: nothing will change the state any more).
+    fn spin_while(&self, busy: impl Fn(u8) -> bool) {
         let mut spins = 0u32;
-        while matches!(self.shared.state.load(Ordering::Acquire), STEP | RUNNING) {
+        while busy(self.shared.state.load(Ordering::Acquire)) {
             if self.handle.as_ref().is_none_or(JoinHandle::is_finished) {
                 break;
             }
@@ -171,19 +177,7 @@ impl PhysicsWorker {
             return Collected::Withdrawn;
         }
         let waited = std::time::Instant::now();
-        let mut spins = 0u32;
-        while self.shared.state.load(Ordering::Acquire) != DONE {
-            if self.handle.as_ref().is_none_or(JoinHandle::is_finished) {
-                // The worker is gone (it panicked): nothing will arrive.
-                break;
-            }
-            if spins < SPINS {
-                std::hint::spin_loop();
-                spins += 1;
-            } else {
-                std::thread::yield_now();
-            }
-        }
+        self.spin_while(|state| state != DONE);
         self.shared.state.store(IDLE, Ordering::Release);
         let step = Duration::from_nanos(self.shared.step_ns.load(Ordering::Relaxed));
         if self.withdraw {
