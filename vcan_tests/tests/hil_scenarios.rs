@@ -14,7 +14,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use hil_support::daemon::{CLAMP_DEADLINE, HELD_MAX_SLIP_M, REPO, Rig, RigOptions, WALL_PER_SIM_S};
-use hil_support::{key, open, std_frame};
+use hil_support::{key, open, parse_log_line, std_frame};
 use socketcan::{CanErrorFrame, CanFrame, Socket};
 
 fn f64_of(v: &serde_json::Value, what: &str) -> f64 {
@@ -27,39 +27,20 @@ fn timeline_bound(t: f64) -> Duration {
     Duration::from_secs_f64(2.0 * t * WALL_PER_SIM_S + 60.0)
 }
 
-/// One line of a candump log (`(sec.usec) iface ID#DATA`), strictly parsed: 6-digit microseconds,
-/// a 3-digit upper-case hex standard id, upper-case hex data bytes.
+/// One line of a candump log (`(sec.usec) iface ID#DATA`), strictly parsed
+/// ([`parse_log_line`]) and limited to what the daemon logs: standard-id data frames of up to 8
+/// bytes.
 fn parse_candump(line: &str) -> Result<(u128, String, u16, Vec<u8>), String> {
-    let bad = |why: &str| format!("{why}: {line:?}");
-    let rest = line.strip_prefix('(').ok_or_else(|| bad("no '('"))?;
-    let (ts, rest) = rest.split_once(") ").ok_or_else(|| bad("no ') '"))?;
-    let (sec, usec) = ts.split_once('.').ok_or_else(|| bad("no '.'"))?;
-    if sec.is_empty() || !sec.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(bad("seconds are not digits"));
+    let l = parse_log_line(line)?;
+    match l.frame {
+        ('D', id, false, data) if data.len() <= 8 => {
+            let id = u16::try_from(id).map_err(|_| format!("id: {line:?}"))?;
+            Ok((l.micros, l.iface, id, data))
+        }
+        _ => Err(format!(
+            "not a standard-id data frame of up to 8 bytes: {line:?}"
+        )),
     }
-    if usec.len() != 6 || !usec.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(bad("microseconds are not 6 digits"));
-    }
-    let micros = sec.parse::<u128>().map_err(|_| bad("seconds"))? * 1_000_000
-        + usec.parse::<u128>().map_err(|_| bad("microseconds"))?;
-    let (iface, frame) = rest.split_once(' ').ok_or_else(|| bad("no space"))?;
-    let (id, data) = frame.split_once('#').ok_or_else(|| bad("no '#'"))?;
-    let upper_hex = |s: &str| {
-        s.bytes()
-            .all(|b| b.is_ascii_digit() || (b'A'..=b'F').contains(&b))
-    };
-    if id.len() != 3 || !upper_hex(id) {
-        return Err(bad("id is not 3 upper-case hex digits"));
-    }
-    if data.len() % 2 != 0 || data.len() > 16 || !upper_hex(data) {
-        return Err(bad("data is not up to 8 upper-case hex byte pairs"));
-    }
-    let id = u16::from_str_radix(id, 16).map_err(|_| bad("id"))?;
-    let bytes = (0..data.len() / 2)
-        .map(|k| u8::from_str_radix(&data[2 * k..2 * k + 2], 16))
-        .collect::<Result<Vec<u8>, _>>()
-        .map_err(|_| bad("data"))?;
-    Ok((micros, iface.to_string(), id, bytes))
 }
 
 /// The daemon's candump log: every line in the format, every bus present with its SYNC and the

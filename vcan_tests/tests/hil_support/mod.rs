@@ -133,3 +133,68 @@ pub fn marker_seq(frame: &CanFrame) -> Option<u32> {
         None
     }
 }
+
+/// One parsed line of `candump -L`: `(sec.usec) iface ID#DATA`.
+#[derive(Debug, PartialEq)]
+pub struct LogLine {
+    /// Timestamp, µs.
+    pub micros: u128,
+    /// Interface name.
+    pub iface: String,
+    /// As [`key`]: kind (`D` data, `R` remote), id, extended, data (or `[dlc]` for `R`).
+    pub frame: (char, u32, bool, Vec<u8>),
+}
+
+/// Parses a `candump -L` line strictly: 10+ digit seconds, exactly 6 digits of microseconds, 3 hex
+/// digits for a standard id, 8 for an extended one, upper-case hex data (or `R` / `R<dlc>`).
+pub fn parse_log_line(line: &str) -> Result<LogLine, String> {
+    let bad = |why: &str| format!("{why}: {line:?}");
+    let rest = line.strip_prefix('(').ok_or_else(|| bad("no '('"))?;
+    let (ts, rest) = rest.split_once(") ").ok_or_else(|| bad("no ') '"))?;
+    let (sec, usec) = ts
+        .split_once('.')
+        .ok_or_else(|| bad("no '.' in the timestamp"))?;
+    if sec.is_empty() || !sec.bytes().all(|b| b.is_ascii_digit()) {
+        return Err(bad("seconds are not digits"));
+    }
+    if usec.len() != 6 || !usec.bytes().all(|b| b.is_ascii_digit()) {
+        return Err(bad("microseconds are not 6 digits"));
+    }
+    let micros = sec.parse::<u128>().map_err(|_| bad("seconds"))? * 1_000_000
+        + usec.parse::<u128>().map_err(|_| bad("microseconds"))?;
+    let (iface, frame) = rest
+        .split_once(' ')
+        .ok_or_else(|| bad("no space after iface"))?;
+    let (id, data) = frame.split_once('#').ok_or_else(|| bad("no '#'"))?;
+    let upper_hex = |s: &str| {
+        s.bytes()
+            .all(|b| b.is_ascii_digit() || (b'A'..=b'F').contains(&b))
+    };
+    if !upper_hex(id) || !(id.len() == 3 || id.len() == 8) {
+        return Err(bad("id is not 3 or 8 upper-case hex digits"));
+    }
+    let raw = u32::from_str_radix(id, 16).map_err(|_| bad("id"))?;
+    let extended = id.len() == 8;
+    let frame = if let Some(dlc) = data.strip_prefix('R') {
+        let dlc = if dlc.is_empty() {
+            0
+        } else {
+            dlc.parse::<u8>().map_err(|_| bad("rtr dlc"))?
+        };
+        ('R', raw, extended, vec![dlc])
+    } else {
+        if data.len() % 2 != 0 || !upper_hex(data) {
+            return Err(bad("data is not upper-case hex byte pairs"));
+        }
+        let bytes = (0..data.len() / 2)
+            .map(|k| u8::from_str_radix(&data[2 * k..2 * k + 2], 16))
+            .collect::<Result<Vec<u8>, _>>()
+            .map_err(|_| bad("data"))?;
+        ('D', raw, extended, bytes)
+    };
+    Ok(LogLine {
+        micros,
+        iface: iface.to_owned(),
+        frame,
+    })
+}
