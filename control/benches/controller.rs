@@ -186,7 +186,7 @@ fn stages(c: &mut Criterion) {
     c.bench_function("stage/hqp_level2_eq15", |b| {
         b.iter(|| black_box(hqp.level2(&jc, black_box(&qd1), &qd_c, &bounds, &mut qd2)))
     });
-    let mut ns = JointVec::zeros();
+    let (mut task, mut ns) = (JointVec::zeros(), JointVec::zeros());
     c.bench_function("stage/null_space_baseline", |b| {
         b.iter(|| {
             black_box(NullSpaceProjection::solve(
@@ -194,6 +194,7 @@ fn stages(c: &mut Criterion) {
                 black_box(&xd),
                 &qd_c,
                 1e-2,
+                &mut task,
                 &mut ns,
             ))
         })

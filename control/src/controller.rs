@@ -996,13 +996,8 @@ impl Controller {
             }
             Redundancy::NullSpace => {
                 let mut task = JointVec::zeros();
-                let ok = NullSpaceProjection::solve(
-                    &self.jc,
-                    xd_cmd,
-                    &JointVec::zeros(),
-                    rho.sqrt(),
-                    &mut task,
-                ) && NullSpaceProjection::solve(&self.jc, xd_cmd, qd_c, rho.sqrt(), qd);
+                let ok =
+                    NullSpaceProjection::solve(&self.jc, xd_cmd, qd_c, rho.sqrt(), &mut task, qd);
                 if ok {
                     limit_self_motion(&task, qd, self.cfg.joint_admittance.max_velocity);
                 }

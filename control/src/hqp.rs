@@ -432,13 +432,15 @@ pub fn solve_fresh(
 pub struct NullSpaceProjection;
 
 impl NullSpaceProjection {
-    /// Computes the baseline velocity into `out` (before saturation); returns false if JJᵀ + ρ²I is not
-    /// positive definite (out is then zero).
+    /// Computes the baseline velocity into `out` (before saturation) and its task part J⁺ẋ_cmd
+    /// alone into `task`, from one factorization: `out − task` is the null-space term
+    /// (I − J⁺J) q̇_c. Returns false if JJᵀ + ρ²I is not positive definite (both are then zero).
     pub fn solve(
         j: &ContactJacobian,
         xd_cmd: &TaskVec,
         qd_c: &JointVec,
         rho: f64,
+        task: &mut JointVec,
         out: &mut JointVec,
     ) -> bool {
         let mut jjt: SMatrix<f64, 12, 12> = j * j.transpose();
@@ -446,12 +448,12 @@ impl NullSpaceProjection {
             jjt[(i, i)] += rho * rho;
         }
         let Some(chol) = jjt.cholesky() else {
+            task.fill(0.0);
             out.fill(0.0);
             return false;
         };
-        // Task part J⁺ẋ and projection (I − J⁺J) q̇_c = q̇_c − J⁺(J q̇_c).
-        let y = chol.solve(&(xd_cmd - j * qd_c));
-        *out = qd_c + j.tr_mul(&y);
-        out.iter().all(|v| v.is_finite())
+        *task = j.tr_mul(&chol.solve(xd_cmd));
+        *out = qd_c - j.tr_mul(&chol.solve(&(j * qd_c))) + *task;
+        task.iter().chain(out.iter()).all(|v| v.is_finite())
     }
 }

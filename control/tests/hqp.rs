@@ -151,8 +151,15 @@ fn joint_admittance_acts_only_in_the_null_space_of_the_contact_jacobian() {
             (j * qd2).amax()
         );
         // With inactive bounds, level 2 is exactly the orthogonal null-space projection of q̇_c.
-        let mut projected = JointVec::zeros();
-        NullSpaceProjection::solve(&j, &TaskVec::zeros(), &qd_c, 1e-9, &mut projected);
+        let (mut task, mut projected) = (JointVec::zeros(), JointVec::zeros());
+        NullSpaceProjection::solve(
+            &j,
+            &TaskVec::zeros(),
+            &qd_c,
+            1e-9,
+            &mut task,
+            &mut projected,
+        );
         assert!(
             (qd2 - projected).amax() < 1e-6,
             "{}",
@@ -199,8 +206,10 @@ fn null_space_baseline_violates_bounds_before_saturation_where_hqp_respects_them
         lower: JointVec::from_element(-0.2),
         upper: JointVec::from_element(0.2),
     };
-    let mut ns = JointVec::zeros();
-    assert!(NullSpaceProjection::solve(&j, &xd, &qd_c, 1e-3, &mut ns));
+    let (mut task, mut ns) = (JointVec::zeros(), JointVec::zeros());
+    assert!(NullSpaceProjection::solve(
+        &j, &xd, &qd_c, 1e-3, &mut task, &mut ns
+    ));
     let (_, over) = b.clamp(&mut ns.clone());
     assert!(
         over > 0.01,
