@@ -3,6 +3,8 @@
 //! box stays clamped (the grip is never opened on the daemon's own initiative).
 
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use clampd::engine::Pump;
 use clampd::rt::{Command, CommandError, EngineState};
@@ -399,14 +401,20 @@ enum Failing {
     InternalForce,
 }
 
-/// The real dense solvers, wrapped: from the `from`-th call of the failing stage on, every solve
-/// reports a numerical error and leaves garbage in its output (the controller must not use it).
-struct Flaky {
-    hqp: Box<dyn control::hqp::HqpSolver + Send>,
-    force: Box<dyn control::internal_force::InternalForceSolver + Send>,
-    failing: Failing,
+/// The failing stage's call counter: from the `from`-th call on, every solve reports a numerical
+/// error and leaves garbage in its output (the controller must not use it).
+#[derive(Clone)]
+struct Failure {
+    calls: Arc<AtomicU64>,
     from: u64,
-    calls: u64,
+}
+
+impl Failure {
+    /// Counts this call; true if it fails.
+    fn now(this: &Option<Failure>) -> bool {
+        this.as_ref()
+            .is_some_and(|f| f.calls.fetch_add(1, Ordering::Relaxed) + 1 >= f.from)
+    }
 }
 
 const BROKEN: control::qp::QpReport = control::qp::QpReport {
@@ -414,8 +422,12 @@ const BROKEN: control::qp::QpReport = control::qp::QpReport {
     iterations: 50,
 };
 
-struct FlakyHqp(std::sync::Arc<std::sync::Mutex<Flaky>>);
-struct FlakyForce(std::sync::Arc<std::sync::Mutex<Flaky>>);
+/// The real dense solvers, wrapped; `Some` failure on the stage that is to fail.
+struct FlakyHqp(Box<dyn control::hqp::HqpSolver + Send>, Option<Failure>);
+struct FlakyForce(
+    Box<dyn control::internal_force::InternalForceSolver + Send>,
+    Option<Failure>,
+);
 
 impl control::hqp::HqpSolver for FlakyHqp {
     fn level1(
@@ -427,15 +439,11 @@ impl control::hqp::HqpSolver for FlakyHqp {
         b: &control::hqp::JointBounds,
         out: &mut control::hqp::JointVec,
     ) -> control::qp::QpReport {
-        let mut f = self.0.lock().expect("solver");
-        if matches!(f.failing, Failing::HqpLevel1) {
-            f.calls += 1;
-            if f.calls >= f.from {
-                out.fill(1e3);
-                return BROKEN;
-            }
+        if Failure::now(&self.1) {
+            out.fill(1e3);
+            return BROKEN;
         }
-        f.hqp.level1(j, xd, w, r, b, out)
+        self.0.level1(j, xd, w, r, b, out)
     }
     fn level2(
         &mut self,
@@ -445,11 +453,7 @@ impl control::hqp::HqpSolver for FlakyHqp {
         b: &control::hqp::JointBounds,
         out: &mut control::hqp::JointVec,
     ) -> control::qp::QpReport {
-        self.0
-            .lock()
-            .expect("solver")
-            .hqp
-            .level2(j, qd1, qd_c, b, out)
+        self.0.level2(j, qd1, qd_c, b, out)
     }
 }
 
@@ -459,16 +463,12 @@ impl control::internal_force::InternalForceSolver for FlakyForce {
         p: &control::internal_force::InternalForceProblem,
         out: &mut control::internal_force::InternalForceSolution,
     ) -> control::qp::QpReport {
-        let mut f = self.0.lock().expect("solver");
-        if matches!(f.failing, Failing::InternalForce) {
-            f.calls += 1;
-            if f.calls >= f.from {
-                out.w_r.fill(1e3);
-                out.report = BROKEN;
-                return BROKEN;
-            }
+        if Failure::now(&self.1) {
+            out.w_r.fill(1e3);
+            out.report = BROKEN;
+            return BROKEN;
         }
-        f.force.solve(p, out)
+        self.0.solve(p, out)
     }
 }
 
@@ -479,22 +479,25 @@ fn run_with_failing(failing: Failing) -> Report {
     let s = Scenario::from_toml(&clamped(), "fault").expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
     let (hqp, force) = control::fast::fast_solvers(&cfg.controller).expect("solvers");
-    let shared = std::sync::Arc::new(std::sync::Mutex::new(Flaky {
-        hqp,
-        force,
-        failing,
-        from: (FAULT_AT * 1000.0) as u64,
-        calls: 0,
-    }));
+    let from = (FAULT_AT * 1000.0) as u64;
+    let failure = Failure {
+        calls: Arc::new(AtomicU64::new(0)),
+        from,
+    };
+    let calls = failure.calls.clone();
+    let (on_hqp, on_force) = match failing {
+        Failing::HqpLevel1 => (Some(failure), None),
+        Failing::InternalForce => (None, Some(failure)),
+    };
     let _ = sim.engine_mut().swap_solvers(
-        Box::new(FlakyHqp(shared.clone())),
-        Box::new(FlakyForce(shared.clone())),
+        Box::new(FlakyHqp(hqp, on_hqp)),
+        Box::new(FlakyForce(force, on_force)),
     );
     let r = sim.run(&SimOptions::default()).expect("run");
     println!("{failing:?}: {}", r.summary());
-    let calls = shared.lock().expect("solver").calls;
+    let calls = calls.load(Ordering::Relaxed);
     assert!(
-        calls > (FAULT_AT * 1000.0) as u64,
+        calls > from,
         "{failing:?}: the failure was reached ({calls} calls)"
     );
     r
