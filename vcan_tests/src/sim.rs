@@ -401,6 +401,13 @@ pub struct Report {
 impl Report {
     /// A readable multi-line summary.
     pub fn summary(&self) -> String {
+        let names = |v: &[String]| {
+            if v.is_empty() {
+                "none".to_string()
+            } else {
+                v.join(", ")
+            }
+        };
         format!(
             "scenario {} ({}, {} squeeze): {:.1} s simulated in {:.1} s ({:.0}× real time), {} cycles\n  \
              held: {}   max slip {:.2} mm   drop {:.2} mm   box displacement: arm-only {:.2} mm, box push {:.1} mm\n  \
@@ -430,16 +437,8 @@ impl Report {
             self.step_us_p50,
             self.step_us_p99,
             self.step_us_max,
-            if self.faults.is_empty() {
-                "none".to_string()
-            } else {
-                self.faults.join(", ")
-            },
-            if self.warnings.is_empty() {
-                "none".to_string()
-            } else {
-                self.warnings.join(", ")
-            },
+            names(&self.faults),
+            names(&self.warnings),
             self.final_state,
         )
     }
