@@ -12,7 +12,9 @@
 //!
 //! Requests: `status`, `clamp`, `release`, `hold`, `move_object` (`position` in m, optional `rpy`
 //! in rad), `reset_fault`, `record` (`action`: `start` | `stop`). A malformed, unknown, oversized or
-//! unauthorized request gets an error reply and changes nothing.
+//! unauthorized request gets an error reply and changes nothing. Parsing is strict (`strict.rs`):
+//! a repeated key, a key the command does not take, a missing key or a value of the wrong type is
+//! refused with an [`ErrorCode`] naming the reason and a message naming the key.
 //!
 //! Access control is twofold: the socket file is owned by the configured group with the configured
 //! mode (no access for others), and every connection's peer credentials (`SO_PEERCRED`) are checked
@@ -22,12 +24,14 @@
 mod client;
 mod protocol;
 mod server;
+mod strict;
 
 pub use client::{CtlClientError, parse_ctl_args, request};
 pub use protocol::{
-    ErrorKind, ErrorView, LoopView, NodeView, PoseView, RecordAction, Reply, Request, RtView,
-    StatusView,
+    ErrorCode, ErrorKind, ErrorView, LoopView, NodeView, PoseView, RecordAction, Reply, Request,
+    RtView, StatusView,
 };
 pub use server::{
     AccessPolicy, CtlError, CtlHandler, CtlServer, MAX_CONNECTIONS, PeerCred, Unauthorized,
 };
+pub use strict::{COMMANDS, MAX_DEPTH};

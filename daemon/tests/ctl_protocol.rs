@@ -182,7 +182,7 @@ fn malformed_requests_get_an_error_reply_and_reach_no_handler() {
         ),
         (
             r#"{"cmd":"move_object","position":[1,2,1e400]}"#,
-            ErrorKind::BadRequest,
+            ErrorKind::OutOfRange,
         ),
         (r#"[1,2,3]"#, ErrorKind::BadRequest),
     ] {
@@ -270,4 +270,25 @@ fn peers_outside_the_group_are_refused_by_file_mode_and_by_peer_credentials() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(s.handler.count(), 1);
+}
+
+#[test]
+fn a_request_with_a_repeated_key_is_refused_and_reaches_no_handler() {
+    // Issue 21: `{"cmd":"status","cmd":"clamp"}` executed the last value (hold → approach).
+    let s = Server::start("dup");
+    let (mut w, mut r) = s.connect();
+    for line in [
+        r#"{"cmd":"status","cmd":"clamp"}"#,
+        r#"{"cmd":"hold","c\u006dd":"clamp"}"#,
+    ] {
+        let reply = exchange(&mut w, &mut r, line);
+        assert_eq!(
+            kind(&reply),
+            Some(ErrorKind::BadRequest),
+            "{line}: {reply:?}"
+        );
+        let msg = reply.error.map(|e| e.message).unwrap_or_default();
+        assert!(msg.contains("\"cmd\""), "the message names the key: {msg}");
+    }
+    assert_eq!(s.handler.count(), 0, "nothing reached the engine");
 }

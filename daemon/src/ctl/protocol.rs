@@ -15,9 +15,10 @@ pub enum RecordAction {
     Stop,
 }
 
-/// One request line.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
+/// One request line. Written with serde ([`Request::to_line`]); read only by the strict parser
+/// ([`Request::parse`], see `strict.rs`), which refuses repeated, unknown and missing keys.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "cmd", rename_all = "snake_case")]
 pub enum Request {
     /// The engine's status and the loop's statistics.
     Status,
@@ -67,8 +68,67 @@ pub enum ErrorKind {
     Refused,
     /// The real-time loop is not running or not answering (starting, stopping, stalled).
     Unavailable,
-    /// Too many connections at once.
+    /// Too many connections at once (in all, or from this peer).
     Busy,
+    /// A request line did not complete within the request timeout.
+    Timeout,
+}
+
+/// Why a request was refused, by name: the `code` of an error reply. Every refusal of the
+/// protocol layer (before a request reaches the engine) has one; engine refusals have none.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// The line is empty or only whitespace.
+    EmptyRequest,
+    /// The line is not UTF-8.
+    NotUtf8,
+    /// The line is not JSON (syntax, `NaN`, single quotes, a lone surrogate...).
+    MalformedJson,
+    /// Text follows the request object on the same line.
+    TrailingData,
+    /// Arrays or objects nested deeper than the protocol needs.
+    TooDeep,
+    /// The JSON value is not an object.
+    NotAnObject,
+    /// A key appears twice in one object (serde_json would silently keep the last).
+    DuplicateKey,
+    /// A key the command does not take.
+    UnknownKey,
+    /// A key the command needs is absent (`cmd` included).
+    MissingKey,
+    /// A value of the wrong JSON type or shape.
+    WrongType,
+    /// `cmd` names no command.
+    UnknownCommand,
+    /// A string value outside its allowed set (`record.action`, `set_squeeze.mode`).
+    BadValue,
+    /// A number JSON cannot carry as a finite f64 (`1e400`).
+    NumberOutOfRange,
+    /// The line exceeds `ctl.max_request_bytes`.
+    LineTooLong,
+    /// A started line did not end within the request timeout.
+    RequestTimeout,
+    /// All connection slots are taken.
+    TooManyConnections,
+    /// This peer (process or user) already holds its share of the connections.
+    TooManyFromPeer,
+    /// The peer is not in the configured group.
+    NotInGroup,
+}
+
+impl ErrorCode {
+    /// The reply class this code belongs to.
+    pub fn kind(self) -> ErrorKind {
+        match self {
+            ErrorCode::NumberOutOfRange => ErrorKind::OutOfRange,
+            ErrorCode::LineTooLong => ErrorKind::TooLarge,
+            ErrorCode::RequestTimeout => ErrorKind::Timeout,
+            ErrorCode::TooManyConnections | ErrorCode::TooManyFromPeer => ErrorKind::Busy,
+            ErrorCode::NotInGroup => ErrorKind::Unauthorized,
+            _ => ErrorKind::BadRequest,
+        }
+    }
 }
 
 /// The error part of a reply.
@@ -77,6 +137,9 @@ pub enum ErrorKind {
 pub struct ErrorView {
     /// The class.
     pub kind: ErrorKind,
+    /// The precise reason, for refusals of the protocol layer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub code: Option<ErrorCode>,
     /// What went wrong, for people.
     pub message: String,
 }
@@ -301,6 +364,20 @@ impl Reply {
             status: None,
             error: Some(ErrorView {
                 kind,
+                code: None,
+                message: message.into(),
+            }),
+        }
+    }
+
+    /// A refusal of the protocol layer: the class follows from the code.
+    pub fn refusal(code: ErrorCode, message: impl Into<String>) -> Reply {
+        Reply {
+            ok: false,
+            status: None,
+            error: Some(ErrorView {
+                kind: code.kind(),
+                code: Some(code),
                 message: message.into(),
             }),
         }
@@ -328,37 +405,24 @@ impl Reply {
 }
 
 impl Request {
-    /// Parses one request line; the error message says what is wrong (serde's text names the
-    /// field or the unknown command).
+    /// Parses one request line strictly (see `strict.rs`): a refusal names its [`ErrorCode`]
+    /// and the key or value at fault.
     pub fn parse(line: &str) -> Result<Request, Reply> {
-        let bad = |msg: String| Reply::error(ErrorKind::BadRequest, msg);
-        let value: serde_json::Value = serde_json::from_str(line.trim())
-            .map_err(|e| bad(format!("malformed request: {e}")))?;
-        // serde does not reject extra fields next to the tag of a unit variant: check the keys.
-        let Some(obj) = value.as_object() else {
-            return Err(bad("malformed request: not a JSON object".to_owned()));
-        };
-        let allowed: &[&str] = match obj.get("cmd").and_then(serde_json::Value::as_str) {
-            Some("move_object") => &["cmd", "position", "rpy"],
-            Some("record") => &["cmd", "action"],
-            Some("set_squeeze") => &["cmd", "mode"],
-            _ => &["cmd"],
-        };
-        if let Some(extra) = obj.keys().find(|k| !allowed.contains(&k.as_str())) {
-            return Err(bad(format!("malformed request: unknown field `{extra}`")));
+        super::strict::parse_request(line).map_err(|r| Reply::refusal(r.code, r.message))
+    }
+
+    /// As [`Request::parse`] for the raw bytes of a line (not UTF-8: [`ErrorCode::NotUtf8`]).
+    pub fn parse_bytes(line: &[u8]) -> Result<Request, Reply> {
+        match std::str::from_utf8(line) {
+            Ok(text) => Request::parse(text),
+            Err(e) => Err(Reply::refusal(
+                ErrorCode::NotUtf8,
+                format!(
+                    "request is not UTF-8: invalid byte at offset {}",
+                    e.valid_up_to()
+                ),
+            )),
         }
-        let req: Request =
-            serde_json::from_value(value).map_err(|e| bad(format!("malformed request: {e}")))?;
-        if let Request::MoveObject { position, rpy } = &req {
-            let all = position.iter().chain(rpy.iter().flatten());
-            if all.clone().any(|v| !v.is_finite()) {
-                return Err(Reply::error(
-                    ErrorKind::OutOfRange,
-                    "move_object: position and rpy must be finite numbers",
-                ));
-            }
-        }
-        Ok(req)
     }
 
     /// The request as one JSON line (with the newline).
