@@ -20,6 +20,9 @@
 //! mode (no access for others), and every connection's peer credentials (`SO_PEERCRED`) are checked
 //! against the group (primary or supplementary), so a socket made reachable by mistake still only
 //! serves the group. Root and the daemon's own user are always allowed.
+//!
+//! Connections are shared out per peer, with short idle and request timeouts and one slot kept for
+//! a local admin; a refused client always reads its `busy` reply ([`ServerLimits`]).
 
 mod client;
 mod protocol;
@@ -32,6 +35,7 @@ pub use protocol::{
     RtView, StatusView,
 };
 pub use server::{
-    AccessPolicy, CtlError, CtlHandler, CtlServer, MAX_CONNECTIONS, PeerCred, Unauthorized,
+    AccessPolicy, CtlError, CtlHandler, CtlServer, MAX_CONNECTIONS, PeerCred, ServerLimits,
+    Unauthorized,
 };
 pub use strict::{COMMANDS, MAX_DEPTH};

@@ -292,3 +292,111 @@ fn a_request_with_a_repeated_key_is_refused_and_reaches_no_handler() {
     }
     assert_eq!(s.handler.count(), 0, "nothing reached the engine");
 }
+
+/// `clampd ctl status` run as its own process (another pid; uid/gid as given, or the test's own).
+fn ctl_status(
+    bin: &std::path::Path,
+    socket: &std::path::Path,
+    as_user: Option<(u32, u32)>,
+) -> (std::process::Output, Duration) {
+    let mut cmd = std::process::Command::new(bin);
+    cmd.args(["ctl", "--socket", socket.to_str().expect("utf-8"), "status"]);
+    if let Some((uid, gid)) = as_user {
+        cmd.uid(uid).gid(gid);
+    }
+    // Another test's copy of the binary may still be open for writing in a child forked
+    // meanwhile (ETXTBSY): retry the spawn.
+    for _ in 0..100 {
+        let t0 = std::time::Instant::now();
+        match cmd.output() {
+            Ok(out) => return (out, t0.elapsed()),
+            Err(e) if e.kind() == std::io::ErrorKind::ExecutableFileBusy => {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => panic!("spawn clampd ctl: {e}"),
+        }
+    }
+    panic!("clampd ctl: executable busy for 2 s")
+}
+
+#[test]
+fn fifteen_silent_clients_and_a_half_request_do_not_lock_the_operator_out() {
+    // Issue 21: with 15 silent connections and one half-written request the operator's
+    // `clampd ctl status` was first served after 62 s.
+    let s = Server::start("lockout");
+    let mut hogs = Vec::new();
+    for _ in 0..15 {
+        hogs.push(UnixStream::connect(&s.socket).expect("connect"));
+    }
+    let mut half = UnixStream::connect(&s.socket).expect("connect");
+    half.write_all(br#"{"cmd":"sta"#).expect("half a request");
+    hogs.push(half);
+    std::thread::sleep(Duration::from_millis(200));
+    let bin = public_clampd(&s.dir);
+    let (out, took) = ctl_status(&bin, &s.socket, None);
+    println!("root operator served after {took:?}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(took < Duration::from_secs(2), "served after {took:?}");
+    if nix::unistd::getuid().is_root() {
+        // A group member who is not an admin (nobody, primary group = the socket's group).
+        let (out, took) = ctl_status(&bin, &s.socket, Some((65534, s.gid)));
+        println!("group member served after {took:?}");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(took < Duration::from_secs(2), "served after {took:?}");
+    }
+    assert_eq!(
+        s.handler.count(),
+        if nix::unistd::getuid().is_root() {
+            2
+        } else {
+            1
+        }
+    );
+    drop(hogs);
+}
+
+#[test]
+fn clients_beyond_the_limit_read_a_busy_reply_never_a_broken_pipe() {
+    // Issue 21: beyond 16 connections clients got EPIPE instead of `busy`. Each of 20 clients
+    // connects, waits 100 ms (the server has accepted and refused it by then), writes a request
+    // and reads a reply; all stay connected until every one has its reply.
+    let s = Server::start("busy");
+    let mut clients = Vec::new();
+    for _ in 0..20 {
+        let c = UnixStream::connect(&s.socket).expect("connect");
+        c.set_read_timeout(Some(Duration::from_secs(5)))
+            .expect("timeout");
+        clients.push(c);
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let (mut ok, mut busy) = (0, 0);
+    for (i, c) in clients.iter_mut().enumerate() {
+        c.write_all(b"{\"cmd\":\"status\"}\n")
+            .unwrap_or_else(|e| panic!("client {i}: write failed: {e}"));
+    }
+    for (i, c) in clients.iter().enumerate() {
+        let mut line = String::new();
+        BufReader::new(c)
+            .read_line(&mut line)
+            .unwrap_or_else(|e| panic!("client {i}: read failed: {e}"));
+        let reply: Reply = serde_json::from_str(line.trim())
+            .unwrap_or_else(|e| panic!("client {i}: {e}: {line:?}"));
+        match kind(&reply) {
+            None => ok += 1,
+            Some(ErrorKind::Busy) => busy += 1,
+            other => panic!("client {i}: {other:?}"),
+        }
+    }
+    println!("{ok} served, {busy} busy");
+    assert_eq!(ok + busy, 20);
+    assert!(busy >= 4, "20 connections at once exceed the limit");
+    assert!(ok >= 1);
+}

@@ -107,10 +107,20 @@ pub fn request(path: &Path, req: &Request, timeout: Duration) -> Result<Reply, C
     };
     stream.set_read_timeout(Some(timeout)).map_err(io)?;
     stream.set_write_timeout(Some(timeout)).map_err(io)?;
-    let mut w = stream.try_clone().map_err(io)?;
-    w.write_all(req.to_line().as_bytes()).map_err(io)?;
+    // A refused connection (busy, unauthorized) has its reply waiting even if the daemon closed
+    // before our request went out: on a failed write, read the reply before giving up.
+    let written = (&stream).write_all(req.to_line().as_bytes());
     let mut line = String::new();
-    BufReader::new(stream).read_line(&mut line).map_err(io)?;
+    let read = BufReader::new(&stream).read_line(&mut line);
+    match (written, read) {
+        (_, Ok(n)) if n > 0 => {}
+        (Err(e), _) | (Ok(()), Err(e)) => return Err(io(e)),
+        (Ok(()), Ok(_)) => {
+            return Err(CtlClientError::BadReply(
+                "the daemon closed the connection without a reply".to_owned(),
+            ));
+        }
+    }
     serde_json::from_str(line.trim())
         .map_err(|e| CtlClientError::BadReply(format!("{e}: {line:?}")))
 }
