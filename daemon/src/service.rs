@@ -11,9 +11,12 @@
 //! 5. the supervisor (the calling thread) logs the loop's events, keeps the latest status, pets
 //!    the systemd watchdog **only while the loop's cycle counter advances**, writes a periodic
 //!    health line and `STATUS=`, and handles signals:
-//!    - SIGHUP: re-reads the configuration file, validates it, and sends the live gains
-//!      ([`LiveGains`]) to the engine as [`Command::ReloadGains`] (the engine applies them without
-//!      a jump); an invalid file changes nothing; keys that need a restart are named in a warning;
+//!    - SIGHUP: re-reads the configuration file, which must be a complete configuration (an
+//!      empty file or one without `[controller]` is refused: [`IncompleteReload`]) passing every
+//!      start-up check, compares its live gains ([`LiveGains`]) with the applied ones (start-up
+//!      gains, then those of the last applied reload) and sends changed gains to the engine as
+//!      [`Command::ReloadGains`] (the engine applies them without a jump); a refused file changes
+//!      nothing; keys that need a restart are named in a warning;
 //!    - SIGTERM / SIGINT: `STOPPING=1`, the ctl socket stops taking commands, the loop holds (a
 //!      clamped object stays clamped) and calls the engine's `safe_stop`, then events, the candump
 //!      log and telemetry are flushed, within `rt.shutdown_timeout_s`.
@@ -443,10 +446,68 @@ pub enum Reload {
     },
     /// The file is invalid: nothing changes.
     Invalid(ConfigError),
+    /// The file is not a whole configuration: nothing changes.
+    Incomplete(IncompleteReload),
 }
 
-/// Re-reads and validates the configuration at `path` against the running one.
+/// Why a reload file that may parse is still not taken: a reload replaces the live gains with
+/// the file's, so a file that does not spell out a configuration (empty, truncated, or without
+/// `[controller]`) would silently put the defaults in place of tuned gains.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum IncompleteReload {
+    /// Nothing but whitespace and comments.
+    #[error("{path}: the file is empty; a reload needs the complete configuration")]
+    Empty {
+        /// The file.
+        path: PathBuf,
+    },
+    /// No `[controller]` table, where the live gains are.
+    #[error(
+        "{path}: no [controller] table; a reload needs the complete configuration (the live gains are in [controller])"
+    )]
+    NoController {
+        /// The file.
+        path: PathBuf,
+    },
+}
+
+/// Checks that `path` holds a whole configuration: not empty, with a `[controller]` table.
+/// Unreadable or unparsable files pass here and are reported by [`Config::load`].
+fn check_complete(path: &Path) -> Result<(), IncompleteReload> {
+    use std::io::Read;
+    let mut text = String::new();
+    let read =
+        std::fs::File::open(path).and_then(|f| f.take(MAX_RELOAD_PEEK).read_to_string(&mut text));
+    if read.is_err() {
+        return Ok(());
+    }
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return Ok(());
+    };
+    if table.is_empty() {
+        return Err(IncompleteReload::Empty {
+            path: path.to_owned(),
+        });
+    }
+    if !table.get("controller").is_some_and(toml::Value::is_table) {
+        return Err(IncompleteReload::NoController {
+            path: path.to_owned(),
+        });
+    }
+    Ok(())
+}
+
+/// How much of a reload file the completeness check reads (a larger file is left to the loader).
+const MAX_RELOAD_PEEK: u64 = 1 << 20;
+
+/// Re-reads and validates the configuration at `path` against the applied one (the start-up
+/// configuration with the live gains of the last applied reload). The file must be a complete
+/// configuration ([`IncompleteReload`]) and pass every start-up check; then its live gains are
+/// compared with the applied ones, and its other changed keys are named as needing a restart.
 pub fn prepare_reload(running: &Config, path: &Path) -> Reload {
+    if let Err(e) = check_complete(path) {
+        return Reload::Incomplete(e);
+    }
     let new = match Config::load(path) {
         Ok(c) => c,
         Err(e) => return Reload::Invalid(e),
@@ -489,11 +550,12 @@ pub fn prepare_reload(running: &Config, path: &Path) -> Reload {
     }
 }
 
-struct Supervisor<'a> {
+struct Supervisor {
     notifier: Box<dyn Notifier>,
     monitor: LoopMonitor,
     shared: Arc<Shared>,
-    config: &'a Config,
+    /// The configuration in force: `config` with the live gains of the last applied reload.
+    applied: Config,
     config_path: PathBuf,
     health_every: Duration,
     watchdog: Option<Duration>,
@@ -507,7 +569,7 @@ struct Supervisor<'a> {
     overruns_suppressed: u64,
 }
 
-impl Supervisor<'_> {
+impl Supervisor {
     fn drain(
         &mut self,
         events: &mut rtrb::Consumer<rt::EventRecord>,
@@ -593,10 +655,14 @@ impl Supervisor<'_> {
     fn reload(&mut self) {
         self.notifier.notify(&[NotifyState::Reloading]);
         let path = self.config_path.display().to_string();
-        match prepare_reload(self.config, &self.config_path) {
+        match prepare_reload(&self.applied, &self.config_path) {
             Reload::Invalid(e) => {
                 self.reloads_refused += 1;
                 tracing::error!(config = %path, error = %e, "SIGHUP: configuration invalid, nothing changed");
+            }
+            Reload::Incomplete(e) => {
+                self.reloads_refused += 1;
+                tracing::error!(config = %path, error = %e, "SIGHUP: not a complete configuration, nothing changed");
             }
             Reload::Unchanged { restart_needed } => {
                 tracing::info!(config = %path, "SIGHUP: live gains unchanged");
@@ -609,6 +675,7 @@ impl Supervisor<'_> {
                 match self.shared.send(Command::ReloadGains(*gains)) {
                     Ok(()) => {
                         self.reloads_applied += 1;
+                        gains.apply_to(&mut self.applied.controller);
                         tracing::info!(config = %path, gains = ?gains, "SIGHUP: live gains reloaded");
                     }
                     Err(e) => {
@@ -804,7 +871,7 @@ where
         notifier: opts.notifier,
         monitor: monitor.clone(),
         shared: Arc::clone(&shared),
-        config: &config,
+        applied: config.clone(),
         config_path: opts.config_path.clone(),
         health_every: Duration::from_secs_f64(config.logging.health_interval_s),
         watchdog,
@@ -944,6 +1011,42 @@ mod tests {
             }
             other => panic!("expected Invalid, got {other:?}"),
         }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_empty_or_controllerless_reload_file_is_refused_by_name_and_changes_nothing() {
+        // Issue 21: an empty file on SIGHUP was applied as "the defaults" over tuned gains.
+        let dir = std::env::temp_dir().join(format!("clampd-reload-empty-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("clampd.toml");
+        let mut running = Config::default();
+        running.controller.internal_force.ki = 20.0;
+        for (text, empty) in [
+            ("", true),
+            ("\n# only a comment\n  \n", true),
+            ("urdf = \"/x.urdf\"\n", false),
+        ] {
+            std::fs::write(&path, text).expect("write");
+            match prepare_reload(&running, &path) {
+                Reload::Incomplete(e) => {
+                    assert_eq!(
+                        matches!(e, IncompleteReload::Empty { .. }),
+                        empty,
+                        "{text:?}: {e}"
+                    );
+                    assert!(e.to_string().contains("complete configuration"), "{e}");
+                }
+                other => panic!("{text:?}: expected Incomplete, got {other:?}"),
+            }
+        }
+        let mut t: toml::Table = toml::from_str(&running.to_toml_string()).expect("toml");
+        t.remove("controller");
+        std::fs::write(&path, toml::to_string(&t).expect("toml")).expect("write");
+        assert!(matches!(
+            prepare_reload(&running, &path),
+            Reload::Incomplete(IncompleteReload::NoController { .. })
+        ));
         let _ = std::fs::remove_dir_all(&dir);
     }
 

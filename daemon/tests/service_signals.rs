@@ -255,6 +255,45 @@ fn the_service_serves_commands_reloads_valid_gains_and_stops_cleanly_on_sigterm(
     assert_eq!(probe.reloads.load(Ordering::Acquire), 1);
     assert_eq!(probe.force_kp(), 0.9);
 
+    // Issue 21: SIGHUP with the start-up file again reverts the gain (the reload diffs against
+    // the applied gains, not the start-up ones, which it used to call "unchanged").
+    let reload = |n: usize| {
+        signal_hook::low_level::raise(SIGHUP).expect("raise SIGHUP");
+        wait_for("reload done", Duration::from_secs(5), || {
+            count(&log, "RELOADING=1") == n && count(&log, "READY=1") == n + 1
+        });
+    };
+    write_config(&dir.join("clampd.toml"), &config);
+    reload(3);
+    assert_eq!(
+        probe.reloads.load(Ordering::Acquire),
+        2,
+        "the revert was applied"
+    );
+    assert_eq!(probe.force_kp(), config.controller.internal_force.kp);
+
+    // Issue 21: an empty file, or one without [controller], is refused and the tuned gain stays
+    // (an empty file used to be applied as "the defaults").
+    write_config(&dir.join("clampd.toml"), &good);
+    reload(4);
+    assert_eq!(probe.force_kp(), 0.9);
+    std::fs::write(dir.join("clampd.toml"), "").expect("empty file");
+    reload(5);
+    assert_eq!(probe.force_kp(), 0.9, "an empty file changed the gains");
+    let no_controller: String = {
+        let mut t: toml::Table = toml::from_str(&good.to_toml_string()).expect("toml");
+        t.remove("controller");
+        toml::to_string(&t).expect("toml")
+    };
+    std::fs::write(dir.join("clampd.toml"), no_controller).expect("write");
+    reload(6);
+    assert_eq!(
+        probe.force_kp(),
+        0.9,
+        "a file without [controller] changed the gains"
+    );
+    assert_eq!(probe.reloads.load(Ordering::Acquire), 3);
+
     // SIGTERM: hold, safe stop, flush, clean exit within the bound.
     let t_term = Instant::now();
     signal_hook::low_level::raise(SIGTERM).expect("raise SIGTERM");
@@ -273,8 +312,8 @@ fn the_service_serves_commands_reloads_valid_gains_and_stops_cleanly_on_sigterm(
         exit.stats.summary()
     );
     assert!(exit.shutdown_time < Duration::from_secs_f64(config.rt.shutdown_timeout_s));
-    assert_eq!(exit.reloads_applied, 1);
-    assert_eq!(exit.reloads_refused, 1);
+    assert_eq!(exit.reloads_applied, 3);
+    assert_eq!(exit.reloads_refused, 3);
     assert_eq!(probe.safe_stops.load(Ordering::Acquire), 1);
     assert!(probe.hold_before_safe_stop.load(Ordering::Acquire));
     assert!(
