@@ -149,6 +149,11 @@ fn parse_args(raw: Vec<String>) -> Result<Args, String> {
                 let p: f64 = v
                     .parse()
                     .map_err(|_| format!("--pace = {v:?} is not a number"))?;
+                if !(p.is_finite() && p > 0.0 && p <= 1.0) {
+                    return Err(format!(
+                        "--pace = {v:?}: must be a number in (0, 1] (a fraction of cycle_rate_hz)"
+                    ));
+                }
                 a.pace = Some(p);
             }
             "--skip-files" => a.skip_files = true,
@@ -213,6 +218,12 @@ fn cmd_run(args: &Args) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    // The pace against the configured rate (a period over 10 s is refused): a usage error,
+    // before any bus is touched.
+    if let Err(e) = clampd::rt::LoopSettings::from_config(&config, args.pace.unwrap_or(1.0)) {
+        eprintln!("clampd: {e}\n{USAGE}");
+        return ExitCode::from(2);
+    }
     if let Err(e) = clampd::logging::init(&config.logging.level) {
         eprintln!("clampd: {e}");
         return ExitCode::from(2);

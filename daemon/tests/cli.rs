@@ -138,8 +138,26 @@ fn run_refuses_a_bad_pace_and_unknown_options() {
         "--pace",
         "2",
     ]);
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--pace"));
+    // Issue 21: `--pace 1e-30` panicked (exit 101) converting the period. Every out-of-range,
+    // non-finite or unparsable pace is a usage error naming the option, before any bus is touched.
+    for pace in [
+        "1e-30", "1e-300", "1e-5", "0", "-0", "-1", "nan", "inf", "-inf", "1e308", "1.0001", "",
+        "0x1", "1,5",
+    ] {
+        let out = clampd(&[
+            "run",
+            "--config",
+            cfg.to_str().expect("utf-8"),
+            "--pace",
+            pace,
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "--pace {pace}: {stderr}");
+        assert!(stderr.contains("--pace"), "--pace {pace}: {stderr}");
+        assert!(!stderr.contains("panicked"), "--pace {pace}: {stderr}");
+    }
     let out = clampd(&["run", "--turbo"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--turbo"));

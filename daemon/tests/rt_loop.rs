@@ -249,7 +249,25 @@ fn a_pace_below_one_slows_the_loop_and_bad_paces_are_refused() {
     let c = Config::default();
     let s = LoopSettings::from_config(&c, 0.1).expect("pace 0.1");
     assert_eq!(s.period, Duration::from_millis(10));
-    for bad in [0.0, -1.0, 1.5, f64::NAN] {
+    let slow = LoopSettings::from_config(&c, 2e-4).expect("pace 2e-4: a 5 s period");
+    assert!(
+        (slow.period.as_secs_f64() - 5.0).abs() < 1e-6,
+        "{:?}",
+        slow.period
+    );
+    // 1e-30 used to panic in `Duration::from_secs_f64` (issue 21); 1e-5 slows 1 kHz to 100 s.
+    for bad in [
+        0.0,
+        -1.0,
+        1.5,
+        f64::NAN,
+        f64::INFINITY,
+        1e-30,
+        1e-300,
+        f64::MIN_POSITIVE,
+        5e-324,
+        1e-5,
+    ] {
         let e = LoopSettings::from_config(&c, bad).expect_err("bad pace");
         assert!(e.to_string().contains("--pace"), "{e}");
     }

@@ -20,6 +20,9 @@ pub const MAX_COMMANDS_PER_CYCLE: usize = 4;
 /// Stack prefaulted before the loop starts.
 const PREFAULT_STACK_BYTES: usize = 256 * 1024;
 
+/// Longest cycle period the loop runs (a slowed `--pace` included).
+const MAX_PERIOD: Duration = Duration::from_secs(10);
+
 /// Capacity of the report queue.
 const REPORT_QUEUE: usize = 64;
 
@@ -58,7 +61,18 @@ impl LoopSettings {
             });
         }
         let rate = config.cycle_rate_hz * pace;
-        let period = Duration::from_secs_f64(1.0 / rate);
+        // `Duration::from_secs_f64` panics on a non-finite, negative or huge value: convert
+        // checked, and keep the period within what `check` accepts.
+        let period = match Duration::try_from_secs_f64(1.0 / rate) {
+            Ok(p) if rate.is_finite() && p <= MAX_PERIOD => p,
+            _ => {
+                return Err(RtError::Setting {
+                    key: "--pace",
+                    value: pace.to_string(),
+                    reason: "slows the loop to a period over 10 s (pace × cycle_rate_hz must be ≥ 0.1 Hz)",
+                });
+            }
+        };
         // One report per ~10 ms of loop time.
         let report_every = ((rate / 100.0).round() as u32).max(1);
         Ok(LoopSettings {
@@ -75,7 +89,7 @@ impl LoopSettings {
     }
 
     fn check(&self) -> Result<(), RtError> {
-        if self.period.is_zero() || self.period > Duration::from_secs(10) {
+        if self.period.is_zero() || self.period > MAX_PERIOD {
             return Err(RtError::Setting {
                 key: "period",
                 value: format!("{:?}", self.period),
