@@ -39,6 +39,27 @@ impl RxCounters {
     }
 }
 
+impl RxCounters {
+    /// Adds every counter of `other` into `self`, saturating (e.g. the counts of a receiver about
+    /// to be replaced, so totals never go down).
+    pub fn absorb(&mut self, other: &RxCounters) {
+        let pairs = [
+            (&mut self.unknown_id, other.unknown_id),
+            (&mut self.malformed_nmt, other.malformed_nmt),
+            (&mut self.malformed_heartbeat, other.malformed_heartbeat),
+            (&mut self.malformed_emcy, other.malformed_emcy),
+            (&mut self.malformed_sdo, other.malformed_sdo),
+            (&mut self.unexpected_sdo, other.unexpected_sdo),
+            (&mut self.malformed_pdo, other.malformed_pdo),
+            (&mut self.malformed_sync, other.malformed_sync),
+            (&mut self.unsupported_frame, other.unsupported_frame),
+        ];
+        for (mine, theirs) in pairs {
+            *mine = mine.saturating_add(theirs);
+        }
+    }
+}
+
 /// Increments a counter, saturating.
 pub(crate) fn bump(c: &mut u64) {
     *c = c.saturating_add(1);

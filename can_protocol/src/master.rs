@@ -275,7 +275,8 @@ impl<B: CanBus> BusMaster<B> {
         self.dropped_events
     }
 
-    /// Counters of unusable frames.
+    /// Counters of unusable frames since the master was built: monotonic (the counts of a node's
+    /// SDO client replaced at a reboot are kept).
     pub fn counters(&self) -> RxCounters {
         let mut c = self.counters;
         c.malformed_heartbeat = c
@@ -383,6 +384,10 @@ impl<B: CanBus> BusMaster<B> {
                     // A (re)boot loses the configuration: configure again.
                     let ops = self.nodes[i].seq.ops().to_vec();
                     self.nodes[i].seq = SdoSequence::new(ops);
+                    // The new client counts from zero: keep the old one's counts at the master,
+                    // so `counters()` never goes down across a reboot.
+                    let old = *self.nodes[i].client.counters();
+                    self.counters.absorb(&old);
                     self.nodes[i].client = SdoClient::new(node, self.config.sdo_timeout);
                     self.set_phase(i, NodePhase::Configuring, now);
                 }

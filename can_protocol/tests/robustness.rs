@@ -271,3 +271,49 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn rejected_frame_counts_survive_a_node_reboot() {
+    // Issue 21: `frames_rejected` fell 2050 → 1846 when a node rebooted: the unexpected-SDO count
+    // lived in the node's SDO client, which a boot-up replaces.
+    let bus = MemoryBus::new("can0");
+    let mut inject = bus.attach();
+    let mut m = BusMaster::new(bus.attach(), MasterConfig::default());
+    m.add_drive(DriveSpec {
+        joint: "j".into(),
+        node: NodeId::new(5).unwrap(),
+        units: JointUnits::default(),
+    })
+    .unwrap();
+    let f = |id: u16, data: &[u8]| Frame::new(CanId::new(id).unwrap(), data).unwrap();
+    let mut t = Instant::ZERO;
+    m.start(t).unwrap();
+    let mut last = 0;
+    for round in 0..3 {
+        // SDO responses nobody asked for (no transfer runs while the node is booting).
+        for _ in 0..20 {
+            inject
+                .send(&f(0x585, &[0x60, 0, 0x10, 0, 0, 0, 0, 0]))
+                .unwrap();
+        }
+        m.receive(t, &mut |_| {}).unwrap();
+        let before_boot = m.counters().total();
+        assert!(
+            before_boot >= last + 20,
+            "round {round}: {before_boot} after {last}"
+        );
+        // The node reboots (boot-up heartbeat): its SDO client is replaced.
+        inject.send(&f(0x705, &[0x00])).unwrap();
+        m.receive(t, &mut |_| {}).unwrap();
+        let after_boot = m.counters().total();
+        assert!(
+            after_boot >= before_boot,
+            "round {round}: counters went down at a reboot: {before_boot} → {after_boot}"
+        );
+        last = after_boot;
+        while m.next_event().is_some() {}
+        while inject.try_recv().unwrap().is_some() {}
+        t = t + Duration::from_millis(1);
+    }
+    assert_eq!(m.counters().unexpected_sdo + m.counters().malformed_sdo, 60);
+}

@@ -171,6 +171,7 @@ pub struct FtDriver {
     pending2: Option<Tpdo2>,
     pair: Option<Sample>,
     malformed: [Option<usize>; 2],
+    malformed_count: u64,
     last_counter: Option<u8>,
     cycles_since_sample: u32,
     reading: Reading,
@@ -194,6 +195,7 @@ impl FtDriver {
             pending2: None,
             pair: None,
             malformed: [None; 2],
+            malformed_count: 0,
             last_counter: None,
             cycles_since_sample: 0,
             reading: Reading::initial(),
@@ -245,6 +247,13 @@ impl FtDriver {
         }
     }
 
+    /// TPDOs of this sensor refused since the driver was built (wrong length: anything but 8
+    /// bytes), every one counted; the per-cycle [`Condition::MalformedTpdo`] reports only the last
+    /// of a cycle.
+    pub fn malformed_tpdos(&self) -> u64 {
+        self.malformed_count
+    }
+
     /// Whether both TPDOs of a sample (same counter) have arrived since the last
     /// [`FtDriver::finish_cycle`] (the master's "this cycle's PDOs are complete" check). A frozen
     /// device repeating its last sample also completes a pair; `finish_cycle` then reports it as
@@ -268,7 +277,10 @@ impl FtDriver {
                         self.pair = Some(s);
                     }
                 }
-                Err(_) => self.malformed[0] = Some(payload.len()),
+                Err(_) => {
+                    self.malformed[0] = Some(payload.len());
+                    self.malformed_count = self.malformed_count.saturating_add(1);
+                }
             },
             Tpdo::Second => match decode_tpdo2(payload) {
                 Ok(t2) => {
@@ -277,7 +289,10 @@ impl FtDriver {
                         self.pair = Some(s);
                     }
                 }
-                Err(_) => self.malformed[1] = Some(payload.len()),
+                Err(_) => {
+                    self.malformed[1] = Some(payload.len());
+                    self.malformed_count = self.malformed_count.saturating_add(1);
+                }
             },
         }
     }
@@ -579,6 +594,40 @@ mod tests {
         assert!(d.has_complete_sample());
         d.finish_cycle(&Rotation3::identity());
         assert!(!d.has_complete_sample(), "finish_cycle consumes the pair");
+    }
+
+    #[test]
+    fn every_wrong_length_tpdo_is_refused_and_counted() {
+        // Issue 21: 410 malformed F/T frames, 0 counted in `frames_rejected`.
+        use crate::profile::{FaultFlags, RawCounts, StateFlags, encode_sample};
+        let mut d = FtDriver::new(cfg(), Calibration::factory_default()).expect("valid");
+        let [id1, id2] = d.cob_ids();
+        let (good1, good2) = encode_sample(&RawCounts([1; 6]), 5, StateFlags(0), FaultFlags(0));
+        let mut sent = 0u64;
+        for k in 0..205 {
+            let len = k % 8; // 0..=7 bytes: every length a classic CAN frame can have but 8
+            assert!(
+                d.accept(id1, &good1[..len]),
+                "the sensor's TPDO1 is consumed"
+            );
+            assert!(
+                d.accept(id2, &good2[..len]),
+                "the sensor's TPDO2 is consumed"
+            );
+            sent += 2;
+            assert!(
+                !d.has_complete_sample(),
+                "a short TPDO never completes a sample"
+            );
+            let r = d.finish_cycle(&Rotation3::identity());
+            assert!(!r.fresh);
+        }
+        assert_eq!(sent, 410);
+        assert_eq!(d.malformed_tpdos(), 410);
+        d.accept(id1, &good1);
+        d.accept(id2, &good2);
+        assert!(d.has_complete_sample(), "well-formed TPDOs still decode");
+        assert_eq!(d.malformed_tpdos(), 410, "and are not counted");
     }
 
     #[test]

@@ -1152,6 +1152,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             .buses()
             .iter()
             .map(|b| b.counters().total())
+            .chain(self.sensors.iter().map(|s| s.driver.malformed_tpdos()))
             .fold(self.unknown_frames, u64::saturating_add);
         out.bus_events = self.bus_events;
     }
