@@ -82,9 +82,11 @@ fn parse_args() -> Result<Args, String> {
                 let x: f64 = v
                     .parse()
                     .map_err(|_| format!("--pace: `{v}` is not a number"))?;
-                if !(x.is_finite() && x > 0.0) {
+                // Below 1e-3 a 10 s scenario takes hours of wall clock (and the pacing clamps
+                // at 1e-6 anyway); above 1e3 pacing is indistinguishable from none.
+                if !(x.is_finite() && (1e-3..=1e3).contains(&x)) {
                     return Err(format!(
-                        "--pace: `{v}` must be a positive number (1 = real time)"
+                        "--pace: `{v}` must be a number in [0.001, 1000] (1 = real time)"
                     ));
                 }
                 a.pace = Some(x);
@@ -93,7 +95,9 @@ fn parse_args() -> Result<Args, String> {
                 let v = value("--decimate")?;
                 a.decimate = Some(
                     v.parse()
-                        .map_err(|_| format!("--decimate: `{v}` is not a positive integer"))?,
+                        .ok()
+                        .filter(|&n: &u32| n >= 1)
+                        .ok_or_else(|| format!("--decimate: `{v}` is not a positive integer"))?,
                 );
             }
             "--no-plots" => a.no_plots = true,
