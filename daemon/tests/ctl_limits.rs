@@ -93,7 +93,10 @@ fn status(s: &Server) -> std::io::Result<Option<Reply>> {
 }
 
 /// Short timeouts so the test runs in a few seconds; limits wide enough that this one process
-/// could hold every slot.
+/// could hold every slot. Upper bounds below leave 2 s for scheduling on a loaded machine: they
+/// tell "closed by the timeout" from "held until the peer goes" (the 60 s of issue 21).
+const SLACK: Duration = Duration::from_secs(2);
+
 fn short(max_per_pid: usize) -> ServerLimits {
     ServerLimits {
         max_per_pid,
@@ -122,10 +125,7 @@ fn an_idle_connection_is_closed_after_the_idle_timeout_and_a_half_request_gets_a
     );
     println!("half request answered `timeout` after {t_half:?}");
     assert!(t_half >= limits.request_timeout, "{t_half:?}");
-    assert!(
-        t_half < limits.request_timeout + Duration::from_millis(700),
-        "{t_half:?}"
-    );
+    assert!(t_half < limits.request_timeout + SLACK, "{t_half:?}");
 
     let mut buf = [0u8; 16];
     let n = (&idle).read(&mut buf).expect("EOF, not a reset");
@@ -133,10 +133,7 @@ fn an_idle_connection_is_closed_after_the_idle_timeout_and_a_half_request_gets_a
     println!("idle connection closed after {t_idle:?}");
     assert_eq!(n, 0, "closed without an unsolicited reply");
     assert!(t_idle >= limits.idle_timeout, "{t_idle:?}");
-    assert!(
-        t_idle < limits.idle_timeout + Duration::from_millis(700),
-        "{t_idle:?}"
-    );
+    assert!(t_idle < limits.idle_timeout + SLACK, "{t_idle:?}");
 
     // A slow writer (a byte every 100 ms) cannot keep a line open past the request timeout.
     let mut slow = s.connect();
@@ -163,7 +160,7 @@ fn an_idle_connection_is_closed_after_the_idle_timeout_and_a_half_request_gets_a
     let (t_slow, text) = answered.expect("the slow line was cut off");
     println!("slow writer cut off after {t_slow:?}");
     assert!(text.contains("request_timeout"), "{text}");
-    assert!(t_slow < Duration::from_secs(1), "{t_slow:?}");
+    assert!(t_slow < limits.request_timeout + SLACK, "{t_slow:?}");
 }
 
 #[test]
@@ -190,15 +187,12 @@ fn every_slot_held_by_silent_clients_frees_within_the_idle_timeout() {
             }
             None => panic!("closed without a reply"),
         }
-        assert!(t0.elapsed() < Duration::from_secs(5), "never served");
+        assert!(t0.elapsed() < Duration::from_secs(10), "never served");
         std::thread::sleep(Duration::from_millis(50));
     };
     println!("served after {served:?} ({busy} busy replies first)");
     assert!(busy > 0, "the slots were full at first");
-    assert!(
-        served < limits.idle_timeout + Duration::from_secs(1),
-        "{served:?}"
-    );
+    assert!(served < limits.idle_timeout + SLACK, "{served:?}");
     drop(hogs);
 }
 

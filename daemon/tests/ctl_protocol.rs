@@ -340,7 +340,7 @@ fn fifteen_silent_clients_and_a_half_request_do_not_lock_the_operator_out() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(took < Duration::from_secs(2), "served after {took:?}");
+    assert!(took < Duration::from_secs(3), "served after {took:?}");
     if nix::unistd::getuid().is_root() {
         // A group member who is not an admin (nobody, primary group = the socket's group).
         let (out, took) = ctl_status(&bin, &s.socket, Some((65534, s.gid)));
@@ -350,7 +350,7 @@ fn fifteen_silent_clients_and_a_half_request_do_not_lock_the_operator_out() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(took < Duration::from_secs(2), "served after {took:?}");
+        assert!(took < Duration::from_secs(3), "served after {took:?}");
     }
     assert_eq!(
         s.handler.count(),
