@@ -184,4 +184,29 @@ pub enum ModelError {
         /// The requested name.
         link: String,
     },
+    /// The URDF nests elements deeper than [`crate::MAX_XML_DEPTH`] (checked by a
+    /// non-recursive scan before the recursive XML parser runs, which would overflow the stack).
+    #[error(
+        "URDF {path}: elements nested {depth} deep at line {line}, more than the {limit} allowed"
+    )]
+    XmlTooDeep {
+        /// File path, or `<string>`.
+        path: String,
+        /// The depth reached.
+        depth: usize,
+        /// The bound.
+        limit: usize,
+        /// The line of the element that went beyond it.
+        line: usize,
+    },
+    /// The kinematic tree is deeper than [`crate::MAX_TREE_DEPTH`] links.
+    #[error("link `{link}` is {depth} joints below the root, more than the {limit} allowed")]
+    TreeTooDeep {
+        /// The first link beyond the bound.
+        link: String,
+        /// Its depth.
+        depth: usize,
+        /// The bound.
+        limit: usize,
+    },
 }

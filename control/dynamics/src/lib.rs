@@ -36,7 +36,10 @@ mod spatial;
 
 pub use algorithms::{Data, ExternalWrench};
 pub use error::ModelError;
-pub use model::{DualArmModel, FrameId, JointLimits, Model};
+pub use model::{
+    DualArmModel, FrameId, JointLimits, MAX_TREE_DEPTH, MAX_URDF_BYTES, MAX_XML_DEPTH, Model,
+    check_xml_depth,
+};
 pub use spatial::Vec6;
 /// The URDF parser the model is built with (for [`Model::from_robot`] on an edited robot).
 pub use urdf_rs;

@@ -82,6 +82,135 @@ pub type DualArmModel = Model<14>;
 /// Relative tolerance for the inertia checks (URDFs carry 6 significant digits).
 const INERTIA_RTOL: f64 = 1e-9;
 
+/// Largest URDF file read, bytes (the robot's is 8 KB; meshes are separate files).
+pub const MAX_URDF_BYTES: u64 = 4 << 20;
+
+/// Deepest element nesting accepted in a URDF (a URDF is `robot > link > inertial > origin`,
+/// four levels). urdf-rs parses recursively: a file nested 30 000 deep overflows the stack, so
+/// the depth is checked first by [`check_xml_depth`], without recursion.
+pub const MAX_XML_DEPTH: usize = 32;
+
+/// Deepest kinematic tree accepted, in joints from the root (the dual arm has 10).
+pub const MAX_TREE_DEPTH: usize = 64;
+
+/// Reads a URDF file with a size bound; refuses anything but a regular file (`/dev/zero`, a
+/// FIFO, a directory) before opening it.
+fn read_urdf(path: &Path) -> Result<String, ModelError> {
+    use std::io::Read;
+    let err = |message: String| ModelError::ReadFile {
+        path: path.display().to_string(),
+        message,
+    };
+    let meta = std::fs::metadata(path).map_err(|e| err(e.to_string()))?;
+    if !meta.is_file() {
+        return Err(err("not a regular file".into()));
+    }
+    if meta.len() > MAX_URDF_BYTES {
+        return Err(err(format!(
+            "{} bytes, more than the {MAX_URDF_BYTES} bytes a URDF may have",
+            meta.len()
+        )));
+    }
+    let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let mut text = String::new();
+    file.take(MAX_URDF_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(|e| err(e.to_string()))?;
+    if text.len() as u64 > MAX_URDF_BYTES {
+        return Err(err(format!(
+            "more than the {MAX_URDF_BYTES} bytes a URDF may have"
+        )));
+    }
+    Ok(text)
+}
+
+fn find(b: &[u8], from: usize, pat: &[u8]) -> Option<usize> {
+    b.get(from..)?
+        .windows(pat.len())
+        .position(|w| w == pat)
+        .map(|p| from + p)
+}
+
+/// Checks the element nesting depth of XML text against [`MAX_XML_DEPTH`] in one linear,
+/// non-recursive pass (comments, CDATA, processing instructions, declarations and quoted
+/// attribute values are skipped). Malformed XML is left to the parser.
+pub fn check_xml_depth(xml: &str, path: &str) -> Result<(), ModelError> {
+    let b = xml.as_bytes();
+    let (mut i, mut depth, mut line) = (0usize, 0usize, 1usize);
+    let lines = |from: usize, to: usize| {
+        b[from..to.min(b.len())]
+            .iter()
+            .filter(|&&c| c == b'\n')
+            .count()
+    };
+    while i < b.len() {
+        if b[i] != b'<' {
+            if b[i] == b'\n' {
+                line += 1;
+            }
+            i += 1;
+            continue;
+        }
+        let rest = &b[i..];
+        let end = if rest.starts_with(b"<!--") {
+            find(b, i + 4, b"-->").map(|e| e + 3)
+        } else if rest.starts_with(b"<![CDATA[") {
+            find(b, i + 9, b"]]>").map(|e| e + 3)
+        } else if rest.starts_with(b"<?") {
+            find(b, i + 2, b"?>").map(|e| e + 2)
+        } else if rest.starts_with(b"<!") {
+            // A declaration, possibly with an internal subset in brackets.
+            let mut k = i + 2;
+            let mut brackets = 0usize;
+            loop {
+                match b.get(k) {
+                    None => break None,
+                    Some(b'[') => brackets += 1,
+                    Some(b']') => brackets = brackets.saturating_sub(1),
+                    Some(b'>') if brackets == 0 => break Some(k + 1),
+                    _ => {}
+                }
+                k += 1;
+            }
+        } else if rest.starts_with(b"</") {
+            depth = depth.saturating_sub(1);
+            find(b, i + 2, b">").map(|e| e + 1)
+        } else {
+            // A start tag: to its '>' outside quotes; `/>` closes it at once.
+            let mut k = i + 1;
+            let mut quote = None;
+            loop {
+                match (b.get(k), quote) {
+                    (None, _) => break None,
+                    (Some(&q), Some(open)) if q == open => quote = None,
+                    (Some(_), Some(_)) => {}
+                    (Some(&q), None) if q == b'"' || q == b'\'' => quote = Some(q),
+                    (Some(b'>'), None) => break Some(k + 1),
+                    _ => {}
+                }
+                k += 1;
+            }
+            .inspect(|&e| {
+                if b[e - 2] != b'/' {
+                    depth += 1;
+                }
+            })
+        };
+        if depth > MAX_XML_DEPTH {
+            return Err(ModelError::XmlTooDeep {
+                path: path.to_owned(),
+                depth,
+                limit: MAX_XML_DEPTH,
+                line,
+            });
+        }
+        let Some(end) = end else { break };
+        line += lines(i, end);
+        i = end;
+    }
+    Ok(())
+}
+
 fn finite3(v: &[f64; 3], element: impl FnOnce() -> String) -> Result<(), ModelError> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(())
@@ -160,6 +289,7 @@ fn link_inertia(link: &urdf_rs::Link) -> Result<Option<SpatialInertia>, ModelErr
 impl<const N: usize> Model<N> {
     /// Parses URDF text. Parse errors report the path as `<string>`.
     pub fn from_urdf_str(xml: &str) -> Result<Self, ModelError> {
+        check_xml_depth(xml, "<string>")?;
         let robot = urdf_rs::read_from_string(xml).map_err(|e| ModelError::UrdfParse {
             path: "<string>".into(),
             message: e.to_string(),
@@ -170,10 +300,8 @@ impl<const N: usize> Model<N> {
     /// Reads and parses a URDF file; errors name the path.
     pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<Self, ModelError> {
         let path = path.as_ref();
-        let xml = std::fs::read_to_string(path).map_err(|e| ModelError::ReadFile {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        let xml = read_urdf(path)?;
+        check_xml_depth(&xml, &path.display().to_string())?;
         let robot = urdf_rs::read_from_string(&xml).map_err(|e| ModelError::UrdfParse {
             path: path.display().to_string(),
             message: e.to_string(),
@@ -279,6 +407,7 @@ impl<const N: usize> Model<N> {
             tool: SpatialInertia::ZERO,
         });
         link_frame[root] = Some(0);
+        let mut link_depth: Vec<usize> = vec![0; robot.links.len()];
         let mut stack: Vec<usize> = child_joints[root].iter().rev().copied().collect();
         while let Some(ji) = stack.pop() {
             let j = &robot.joints[ji];
@@ -295,6 +424,14 @@ impl<const N: usize> Model<N> {
                     link: j.parent.link.clone(),
                 });
             };
+            link_depth[c] = link_depth[pf] + 1;
+            if link_depth[c] > MAX_TREE_DEPTH {
+                return Err(ModelError::TreeTooDeep {
+                    link: j.child.link.clone(),
+                    depth: link_depth[c],
+                    limit: MAX_TREE_DEPTH,
+                });
+            }
             finite3(&j.origin.xyz, || format!("origin of joint {}", j.name))?;
             finite3(&j.origin.rpy, || format!("origin of joint {}", j.name))?;
             let pfr = &frames[parent_frame];

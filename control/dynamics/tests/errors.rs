@@ -378,3 +378,87 @@ fn edited_masses_in_a_parsed_robot_change_the_dynamics() {
     assert!(g2[0] < g1[0] - 1.0);
     assert_eq!(g1.fixed_rows::<7>(7), g2.fixed_rows::<7>(7));
 }
+
+/// Issue 21 item 8: a URDF nested 30 000 levels deep overflowed the stack of urdf-rs's recursive
+/// parser (the process aborted); it is refused by the depth pre-scan with the line and depth.
+#[test]
+fn a_urdf_nested_thirty_thousand_deep_is_refused_before_the_recursive_parser() {
+    let depth = 30_000;
+    let xml = format!(
+        "<?xml version=\"1.0\"?>\n<robot name=\"deep\">\n{}{}</robot>\n",
+        "<link name=\"l\">".repeat(depth),
+        "</link>".repeat(depth)
+    );
+    match Model::<2>::from_urdf_str(&xml) {
+        Err(ModelError::XmlTooDeep {
+            depth, limit, line, ..
+        }) => {
+            assert_eq!(depth, limit + 1);
+            assert_eq!(line, 3);
+        }
+        other => panic!("expected XmlTooDeep, got {other:?}"),
+    }
+    // Comments, attribute values with '>' and self-closing tags do not count as nesting.
+    let ok = format!(
+        "<robot name=\"t\"><!-- {} -->{}</robot>",
+        "<a>".repeat(100),
+        "<link name=\"a>b\"/>".repeat(100)
+    );
+    assert!(!matches!(
+        Model::<2>::from_urdf_str(&ok),
+        Err(ModelError::XmlTooDeep { .. })
+    ));
+}
+
+/// A chain of 100 fixed links under the base is refused by the kinematic depth bound.
+#[test]
+fn a_kinematic_tree_deeper_than_the_bound_is_named() {
+    let mut parts = vec![link("base", "")];
+    for i in 0..100 {
+        parts.push(link(&format!("f{i}"), ""));
+        let parent = if i == 0 {
+            "base".to_owned()
+        } else {
+            format!("f{}", i - 1)
+        };
+        parts.push(joint(
+            &format!("fj{i}"),
+            "fixed",
+            &parent,
+            &format!("f{i}"),
+            "",
+        ));
+    }
+    match err2(&robot(&parts)) {
+        ModelError::TreeTooDeep { link, depth, limit } => {
+            assert_eq!((depth, limit), (65, 64));
+            assert_eq!(link, "f64");
+        }
+        other => panic!("expected TreeTooDeep, got {other:?}"),
+    }
+}
+
+/// Issue 21 item 12: `urdf = "/dev/zero"` read until out of memory; non-regular files are refused
+/// before they are opened, and a file beyond the size bound is refused by its size.
+#[test]
+fn non_regular_and_oversized_urdf_files_are_refused_without_reading_them() {
+    for path in ["/dev/zero", "/tmp"] {
+        match Model::<2>::from_urdf_file(path) {
+            Err(ModelError::ReadFile { message, .. }) => {
+                assert!(message.contains("not a regular file"), "{message}")
+            }
+            other => panic!("{path}: expected ReadFile, got {other:?}"),
+        }
+    }
+    let big = std::env::temp_dir().join(format!("dyn-big-{}.urdf", std::process::id()));
+    let f = std::fs::File::create(&big).expect("create");
+    f.set_len(dynamics::MAX_URDF_BYTES + 1)
+        .expect("sparse file");
+    match Model::<2>::from_urdf_file(&big) {
+        Err(ModelError::ReadFile { message, .. }) => {
+            assert!(message.contains("more than the"), "{message}")
+        }
+        other => panic!("expected ReadFile, got {other:?}"),
+    }
+    let _ = std::fs::remove_file(&big);
+}
