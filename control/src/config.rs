@@ -545,72 +545,617 @@ impl Default for SafetyConfig {
     }
 }
 
-/// Collects checks with the dotted key of the field.
-struct Check;
+/// Where a numeric key's lower bound lies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lower {
+    /// The value must be `>=` the bound.
+    Closed,
+    /// The value must be `>` the bound.
+    Open,
+}
 
-impl Check {
-    fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
-        if v.is_finite() {
-            Ok(())
-        } else {
-            Err(ConfigError::invalid(key, v, "must be finite"))
-        }
+/// The physical range of one numeric key: one row of the configuration reference
+/// (`docs/configuration.md`). Every element of an array key must lie in the range.
+#[derive(Debug, Clone, Copy)]
+pub struct KeyRange {
+    /// Dotted key below `[controller]` (`contact.mu`).
+    pub key: &'static str,
+    /// SI unit (`N`, `N·s/m`, `1` for dimensionless).
+    pub unit: &'static str,
+    /// Lower bound.
+    pub min: f64,
+    /// Whether `min` itself is allowed.
+    pub lower: Lower,
+    /// Upper bound (inclusive).
+    pub max: f64,
+    /// The values of the key in a configuration (one for a scalar, every element of an array).
+    pub values: fn(&ControllerConfig) -> Vec<f64>,
+}
+
+impl KeyRange {
+    /// The range in interval notation, e.g. `(0, 80]`.
+    pub fn interval(&self) -> String {
+        let open = if self.lower == Lower::Open { '(' } else { '[' };
+        format!("{open}{}, {}]", self.min, self.max)
     }
-    fn positive(key: &str, v: f64) -> Result<(), ConfigError> {
-        if v.is_finite() && v > 0.0 {
-            Ok(())
-        } else {
-            Err(ConfigError::invalid(key, v, "must be finite and > 0"))
-        }
-    }
-    fn non_negative(key: &str, v: f64) -> Result<(), ConfigError> {
-        if v.is_finite() && v >= 0.0 {
-            Ok(())
-        } else {
-            Err(ConfigError::invalid(key, v, "must be finite and >= 0"))
-        }
-    }
-    fn range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
-        if v.is_finite() && v >= lo && v <= hi {
-            Ok(())
-        } else {
-            Err(ConfigError::invalid(
-                key,
-                v,
-                &format!("must be in [{lo}, {hi}]"),
-            ))
-        }
-    }
-    fn each(
-        key: &str,
-        vs: &[f64],
-        f: fn(&str, f64) -> Result<(), ConfigError>,
-    ) -> Result<(), ConfigError> {
-        for (i, &v) in vs.iter().enumerate() {
-            f(&format!("{key}[{i}]"), v)?;
-        }
-        Ok(())
+
+    fn contains(&self, v: f64) -> bool {
+        let above = match self.lower {
+            Lower::Closed => v >= self.min,
+            Lower::Open => v > self.min,
+        };
+        v.is_finite() && above && v <= self.max
     }
 }
 
+macro_rules! range {
+    ($key:literal, $unit:literal, $lower:ident, $lo:expr, $hi:expr, $get:expr) => {
+        KeyRange {
+            key: $key,
+            unit: $unit,
+            min: $lo,
+            lower: Lower::$lower,
+            max: $hi,
+            values: $get,
+        }
+    };
+}
+
+/// The physical range of every numeric `[controller]` key, in file order. The bounds are
+/// plausibility bounds for this robot (two 7-DOF arms, pads of a few cm, squeezes of tens of N,
+/// a 1 kHz cycle): a value outside is a typo or a unit error, never a tuning choice. Relations
+/// between keys (forces ≤ `contact.f_max`, cycle-related values against the period) are checked
+/// after the ranges by [`ControllerConfig::validate_all`]. A new numeric key gets a row here.
+pub static RANGES: &[KeyRange] = &[
+    range!("rate_hz", "Hz", Closed, 1.0, 4000.0, |c| vec![c.rate_hz]),
+    range!("max_dt", "s", Open, 0.0, 0.1, |c| vec![c.max_dt]),
+    range!("contact.mu", "1", Open, 0.0, 2.0, |c| c.contact.mu.to_vec()),
+    range!("contact.lambda", "m", Open, 0.0, 0.1, |c| c
+        .contact
+        .lambda
+        .to_vec()),
+    range!("contact.pad_dy", "m", Open, 0.0, 0.5, |c| c
+        .contact
+        .pad_dy
+        .to_vec()),
+    range!("contact.pad_dz", "m", Open, 0.0, 0.5, |c| c
+        .contact
+        .pad_dz
+        .to_vec()),
+    range!("contact.f_min", "N", Open, 0.0, 1000.0, |c| vec![
+        c.contact.f_min
+    ]),
+    range!("contact.f_max", "N", Open, 0.0, 1000.0, |c| vec![
+        c.contact.f_max
+    ]),
+    range!("contact.regularization", "1", Open, 0.0, 1.0, |c| vec![
+        c.contact.regularization
+    ]),
+    range!(
+        "internal_force.constant_force",
+        "N",
+        Open,
+        0.0,
+        1000.0,
+        |c| vec![c.internal_force.constant_force]
+    ),
+    range!(
+        "internal_force.optimal_margin",
+        "N",
+        Closed,
+        0.0,
+        1000.0,
+        |c| vec![c.internal_force.optimal_margin]
+    ),
+    range!(
+        "internal_force.min_target",
+        "N",
+        Open,
+        0.0,
+        1000.0,
+        |c| vec![c.internal_force.min_target]
+    ),
+    range!("internal_force.kp", "1", Closed, 0.0, 100.0, |c| vec![
+        c.internal_force.kp
+    ]),
+    range!("internal_force.ki", "1/s", Closed, 0.0, 1000.0, |c| vec![
+        c.internal_force.ki
+    ]),
+    range!("internal_force.kd", "N·s/m", Closed, 0.0, 1e5, |c| vec![
+        c.internal_force.kd
+    ]),
+    range!(
+        "internal_force.integral_limit",
+        "N",
+        Closed,
+        0.0,
+        1000.0,
+        |c| vec![c.internal_force.integral_limit]
+    ),
+    range!(
+        "internal_force.target_filter_tau",
+        "s",
+        Closed,
+        0.0,
+        60.0,
+        |c| vec![c.internal_force.target_filter_tau]
+    ),
+    range!(
+        "object_admittance.stiffness",
+        "N·m/rad ×3; N/m ×3",
+        Closed,
+        0.0,
+        1e5,
+        |c| c.object_admittance.stiffness.to_vec()
+    ),
+    range!(
+        "object_admittance.damping",
+        "N·m·s/rad ×3; N·s/m ×3",
+        Open,
+        0.0,
+        1e6,
+        |c| c.object_admittance.damping.to_vec()
+    ),
+    range!(
+        "object_admittance.weight_filter_tau",
+        "s",
+        Open,
+        0.0,
+        10.0,
+        |c| vec![c.object_admittance.weight_filter_tau]
+    ),
+    range!(
+        "object_admittance.max_pose_speed",
+        "m/s",
+        Open,
+        0.0,
+        1.0,
+        |c| vec![c.object_admittance.max_pose_speed]
+    ),
+    range!(
+        "object_admittance.max_pose_angular_speed",
+        "rad/s",
+        Open,
+        0.0,
+        5.0,
+        |c| vec![c.object_admittance.max_pose_angular_speed]
+    ),
+    range!(
+        "object_admittance.max_pose_offset",
+        "m",
+        Open,
+        0.0,
+        2.0,
+        |c| vec![c.object_admittance.max_pose_offset]
+    ),
+    range!(
+        "internal_admittance.stiffness",
+        "N·m/rad ×3; N/m ×3",
+        Closed,
+        0.0,
+        1e6,
+        |c| c.internal_admittance.stiffness.to_vec()
+    ),
+    range!(
+        "internal_admittance.damping",
+        "N·m·s/rad ×3; N·s/m ×3",
+        Open,
+        0.0,
+        1e6,
+        |c| c.internal_admittance.damping.to_vec()
+    ),
+    range!(
+        "internal_admittance.max_speed",
+        "m/s",
+        Open,
+        0.0,
+        1.0,
+        |c| vec![c.internal_admittance.max_speed]
+    ),
+    range!(
+        "joint_admittance.inertia",
+        "kg·m²",
+        Open,
+        0.0,
+        100.0,
+        |c| c.joint_admittance.inertia.to_vec()
+    ),
+    range!(
+        "joint_admittance.damping",
+        "N·m·s/rad",
+        Open,
+        0.0,
+        1e4,
+        |c| c.joint_admittance.damping.to_vec()
+    ),
+    range!(
+        "joint_admittance.stiffness",
+        "N·m/rad",
+        Closed,
+        0.0,
+        1e4,
+        |c| c.joint_admittance.stiffness.to_vec()
+    ),
+    range!(
+        "joint_admittance.deadband",
+        "N·m",
+        Closed,
+        0.0,
+        100.0,
+        |c| c.joint_admittance.deadband.to_vec()
+    ),
+    range!(
+        "joint_admittance.max_velocity",
+        "rad/s",
+        Open,
+        0.0,
+        10.0,
+        |c| vec![c.joint_admittance.max_velocity]
+    ),
+    range!("observer.gain", "1/s", Open, 0.0, 1e4, |c| c
+        .observer
+        .gain
+        .to_vec()),
+    range!("observer.coulomb", "N·m", Closed, 0.0, 100.0, |c| c
+        .observer
+        .coulomb
+        .to_vec()),
+    range!("observer.viscous", "N·m·s/rad", Closed, 0.0, 100.0, |c| c
+        .observer
+        .viscous
+        .to_vec()),
+    range!(
+        "observer.coulomb_velocity",
+        "rad/s",
+        Open,
+        0.0,
+        10.0,
+        |c| vec![c.observer.coulomb_velocity]
+    ),
+    range!(
+        "observer.velocity_cutoff_hz",
+        "Hz",
+        Open,
+        0.0,
+        1e4,
+        |c| vec![c.observer.velocity_cutoff_hz]
+    ),
+    range!("hqp.rho", "1", Open, 0.0, 1.0, |c| vec![c.hqp.rho]),
+    range!("hqp.weighted_qp_weight", "1", Open, 0.0, 1000.0, |c| vec![
+        c.hqp.weighted_qp_weight
+    ]),
+    range!("hqp.velocity_scale", "1", Closed, 1e-3, 1.0, |c| vec![
+        c.hqp.velocity_scale
+    ]),
+    range!("hqp.position_margin", "rad", Closed, 0.0, 0.5, |c| vec![
+        c.hqp.position_margin
+    ]),
+    range!("hqp.max_iter", "1", Closed, 1.0, 1000.0, |c| vec![
+        f64::from(c.hqp.max_iter)
+    ]),
+    range!("hqp.tolerance", "1", Closed, 1e-12, 1e-3, |c| vec![
+        c.hqp.tolerance
+    ]),
+    range!("approach.speed", "m/s", Open, 0.0, 0.5, |c| vec![
+        c.approach.speed
+    ]),
+    range!("approach.contact_force", "N", Open, 0.0, 1000.0, |c| vec![
+        c.approach.contact_force
+    ]),
+    range!("approach.max_distance", "m", Open, 0.0, 1.0, |c| vec![
+        c.approach.max_distance
+    ]),
+    range!("squeeze.ramp_rate", "N/s", Open, 0.0, 1e4, |c| vec![
+        c.squeeze.ramp_rate
+    ]),
+    range!("squeeze.tolerance", "N", Open, 0.0, 100.0, |c| vec![
+        c.squeeze.tolerance
+    ]),
+    range!("squeeze.settle_time", "s", Closed, 0.0, 60.0, |c| vec![
+        c.squeeze.settle_time
+    ]),
+    range!("squeeze.timeout", "s", Open, 0.0, 600.0, |c| vec![
+        c.squeeze.timeout
+    ]),
+    range!("squeeze.preload", "N", Open, 0.0, 1000.0, |c| vec![
+        c.squeeze.preload
+    ]),
+    range!("release.ramp_rate", "N/s", Open, 0.0, 1e4, |c| vec![
+        c.release.ramp_rate
+    ]),
+    range!("release.open_force", "N", Closed, 0.0, 1000.0, |c| vec![
+        c.release.open_force
+    ]),
+    range!("release.open_distance", "m", Closed, 0.0, 0.5, |c| vec![
+        c.release.open_distance
+    ]),
+    range!("release.speed", "m/s", Open, 0.0, 0.5, |c| vec![
+        c.release.speed
+    ]),
+    range!("grasp.max_condition", "1", Closed, 1.0, 1e12, |c| vec![
+        c.grasp.max_condition
+    ]),
+    range!("grasp.min_separation", "m", Open, 0.0, 2.0, |c| vec![
+        c.grasp.min_separation
+    ]),
+    range!("grasp.max_separation", "m", Open, 0.0, 2.0, |c| vec![
+        c.grasp.max_separation
+    ]),
+    range!(
+        "grasp.max_misalignment_deg",
+        "°",
+        Closed,
+        0.0,
+        90.0,
+        |c| vec![c.grasp.max_misalignment_deg]
+    ),
+    range!("safety.wrench_force_limit", "N", Open, 0.0, 1e4, |c| vec![
+        c.safety.wrench_force_limit
+    ]),
+    range!(
+        "safety.wrench_moment_limit",
+        "N·m",
+        Open,
+        0.0,
+        1000.0,
+        |c| vec![c.safety.wrench_moment_limit]
+    ),
+    range!(
+        "safety.torque_limit_factor",
+        "1",
+        Open,
+        0.0,
+        100.0,
+        |c| vec![c.safety.torque_limit_factor]
+    ),
+    range!(
+        "safety.position_tolerance",
+        "rad",
+        Closed,
+        0.0,
+        1.0,
+        |c| vec![c.safety.position_tolerance]
+    ),
+    range!("safety.tracking_limit", "rad", Open, 0.0, 3.2, |c| vec![
+        c.safety.tracking_limit
+    ]),
+    range!(
+        "safety.fault_cycles",
+        "cycles",
+        Closed,
+        1.0,
+        1000.0,
+        |c| vec![f64::from(c.safety.fault_cycles)]
+    ),
+    range!(
+        "safety.contact_lost_force",
+        "N",
+        Closed,
+        0.0,
+        1000.0,
+        |c| vec![c.safety.contact_lost_force]
+    ),
+];
+
+/// The longest a count of faulty cycles may tolerate a fault, s (`safety.fault_cycles` /
+/// `rate_hz`).
+pub const MAX_FAULT_TOLERANCE_S: f64 = 0.1;
+
 impl ControllerConfig {
-    /// Checks every field. The error names the dotted key (e.g. `contact.mu[1]`) and the bad value.
+    /// Checks every field and returns the first problem (see [`ControllerConfig::validate_all`]
+    /// for all of them). The error names the dotted key (e.g. `contact.mu[1]`) and the bad value.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        Check::positive("rate_hz", self.rate_hz)?;
-        Check::positive("max_dt", self.max_dt)?;
-        if self.max_dt < 1.0 / self.rate_hz {
-            return Err(ConfigError::invalid(
-                "max_dt",
-                self.max_dt,
-                "must be >= 1 / rate_hz",
-            ));
+        match self.validate_all().into_iter().next() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// Every problem of the configuration, each naming its key and value: first each numeric key
+    /// against its physical range ([`RANGES`]), then the relations between keys: every configured
+    /// force against `contact.f_max` (a force the contact may not carry is never a target),
+    /// cycle-related values against the period `1 / rate_hz`, and the frame names.
+    pub fn validate_all(&self) -> Vec<ConfigError> {
+        let mut out = Vec::new();
+        fn bad(out: &mut Vec<ConfigError>, key: &str, value: f64, reason: String) {
+            out.push(ConfigError::invalid(key, value, &reason));
+        }
+        for r in RANGES {
+            let vs = (r.values)(self);
+            let scalar = vs.len() == 1;
+            for (i, v) in vs.into_iter().enumerate() {
+                if !r.contains(v) {
+                    let key = if scalar {
+                        r.key.to_owned()
+                    } else {
+                        format!("{}[{i}]", r.key)
+                    };
+                    let unit = if r.unit == "1" { "" } else { r.unit };
+                    bad(
+                        &mut out,
+                        &key,
+                        v,
+                        format!("must be in {} {unit}", r.interval())
+                            .trim_end()
+                            .to_owned(),
+                    );
+                }
+            }
+        }
+        let c = &self.contact;
+        let f_max = c.f_max;
+        if c.f_max <= c.f_min {
+            bad(
+                &mut out,
+                "contact.f_max",
+                c.f_max,
+                "must be > contact.f_min".into(),
+            );
+        }
+        if c.f_max > self.safety.wrench_force_limit {
+            bad(
+                &mut out,
+                "contact.f_max",
+                c.f_max,
+                format!(
+                    "must be <= safety.wrench_force_limit = {} N (a squeeze the sensor check rejects cannot be controlled)",
+                    self.safety.wrench_force_limit
+                ),
+            );
+        }
+        let f = &self.internal_force;
+        if f.constant_force < c.f_min || f.constant_force > f_max {
+            bad(
+                &mut out,
+                "internal_force.constant_force",
+                f.constant_force,
+                format!(
+                    "must be within [contact.f_min, contact.f_max] = [{}, {f_max}] N",
+                    c.f_min
+                ),
+            );
+        }
+        // Every other configured force: at most what the contact may carry.
+        for (key, v, limit, what) in [
+            (
+                "internal_force.optimal_margin",
+                f.optimal_margin,
+                f_max - c.f_min,
+                "contact.f_max − contact.f_min",
+            ),
+            (
+                "internal_force.min_target",
+                f.min_target,
+                f_max,
+                "contact.f_max",
+            ),
+            (
+                "internal_force.integral_limit",
+                f.integral_limit,
+                f_max,
+                "contact.f_max",
+            ),
+            (
+                "approach.contact_force",
+                self.approach.contact_force,
+                f_max,
+                "contact.f_max",
+            ),
+            (
+                "squeeze.preload",
+                self.squeeze.preload,
+                f_max,
+                "contact.f_max",
+            ),
+            (
+                "squeeze.tolerance",
+                self.squeeze.tolerance,
+                f_max,
+                "contact.f_max",
+            ),
+            (
+                "release.open_force",
+                self.release.open_force,
+                f_max,
+                "contact.f_max",
+            ),
+        ] {
+            if v.is_finite() && limit.is_finite() && v > limit {
+                bad(&mut out, key, v, format!("must be <= {what} = {limit} N"));
+            }
+        }
+        if self.safety.contact_lost_force >= self.approach.contact_force {
+            bad(
+                &mut out,
+                "safety.contact_lost_force",
+                self.safety.contact_lost_force,
+                format!(
+                    "must be < approach.contact_force = {} N",
+                    self.approach.contact_force
+                ),
+            );
+        }
+        // Cycle-related values against the period.
+        let rate = self.rate_hz;
+        if rate.is_finite() && rate > 0.0 {
+            let period = 1.0 / rate;
+            if self.max_dt < period {
+                bad(
+                    &mut out,
+                    "max_dt",
+                    self.max_dt,
+                    format!("must be >= 1 / rate_hz = {period} s"),
+                );
+            }
+            let tolerated = f64::from(self.safety.fault_cycles) * period;
+            if tolerated > MAX_FAULT_TOLERANCE_S {
+                bad(
+                    &mut out,
+                    "safety.fault_cycles",
+                    f64::from(self.safety.fault_cycles),
+                    format!(
+                        "tolerates a fault for {tolerated} s at rate_hz = {rate}: must be at most {MAX_FAULT_TOLERANCE_S} s"
+                    ),
+                );
+            }
+            for (i, &k) in self.observer.gain.iter().enumerate() {
+                if k.is_finite() && k > rate {
+                    bad(
+                        &mut out,
+                        &format!("observer.gain[{i}]"),
+                        k,
+                        format!(
+                            "must be <= rate_hz = {rate} (K Δt <= 1 for the discrete observer, eq. 12)"
+                        ),
+                    );
+                }
+            }
+            if self.observer.velocity_cutoff_hz >= rate / 2.0 {
+                bad(
+                    &mut out,
+                    "observer.velocity_cutoff_hz",
+                    self.observer.velocity_cutoff_hz,
+                    format!(
+                        "must be below the Nyquist frequency rate_hz / 2 = {} Hz",
+                        rate / 2.0
+                    ),
+                );
+            }
+            if self.squeeze.settle_time > 0.0 && self.squeeze.settle_time < period {
+                bad(
+                    &mut out,
+                    "squeeze.settle_time",
+                    self.squeeze.settle_time,
+                    format!("must be 0 or at least one period = {period} s"),
+                );
+            }
+        }
+        if self.squeeze.timeout <= self.squeeze.settle_time {
+            bad(
+                &mut out,
+                "squeeze.timeout",
+                self.squeeze.timeout,
+                format!(
+                    "must be > squeeze.settle_time = {} s",
+                    self.squeeze.settle_time
+                ),
+            );
+        }
+        let g = &self.grasp;
+        if g.max_separation <= g.min_separation {
+            bad(
+                &mut out,
+                "grasp.max_separation",
+                g.max_separation,
+                format!("must be > grasp.min_separation = {} m", g.min_separation),
+            );
         }
         for (key, name) in [
             ("frames.left_pad", &self.frames.left_pad),
             ("frames.right_pad", &self.frames.right_pad),
         ] {
             if name.is_empty() {
-                return Err(ConfigError::Invalid {
+                out.push(ConfigError::Invalid {
                     key: key.into(),
                     value: "\"\"".into(),
                     reason: "must name a URDF link".into(),
@@ -618,149 +1163,12 @@ impl ControllerConfig {
             }
         }
         if self.frames.left_pad == self.frames.right_pad {
-            return Err(ConfigError::Invalid {
+            out.push(ConfigError::Invalid {
                 key: "frames.right_pad".into(),
                 value: self.frames.right_pad.clone(),
                 reason: "must differ from frames.left_pad".into(),
             });
         }
-        let c = &self.contact;
-        Check::each("contact.mu", &c.mu, Check::positive)?;
-        Check::each("contact.lambda", &c.lambda, Check::positive)?;
-        Check::each("contact.pad_dy", &c.pad_dy, Check::positive)?;
-        Check::each("contact.pad_dz", &c.pad_dz, Check::positive)?;
-        Check::positive("contact.f_min", c.f_min)?;
-        Check::positive("contact.f_max", c.f_max)?;
-        if c.f_max <= c.f_min {
-            return Err(ConfigError::invalid(
-                "contact.f_max",
-                c.f_max,
-                "must be > contact.f_min",
-            ));
-        }
-        Check::positive("contact.regularization", c.regularization)?;
-        let f = &self.internal_force;
-        Check::positive("internal_force.constant_force", f.constant_force)?;
-        if f.constant_force < c.f_min || f.constant_force > c.f_max {
-            return Err(ConfigError::invalid(
-                "internal_force.constant_force",
-                f.constant_force,
-                "must be within [contact.f_min, contact.f_max]",
-            ));
-        }
-        Check::non_negative("internal_force.optimal_margin", f.optimal_margin)?;
-        Check::positive("internal_force.min_target", f.min_target)?;
-        if f.min_target > c.f_max {
-            return Err(ConfigError::invalid(
-                "internal_force.min_target",
-                f.min_target,
-                "must be <= contact.f_max",
-            ));
-        }
-        Check::non_negative("internal_force.kp", f.kp)?;
-        Check::non_negative("internal_force.ki", f.ki)?;
-        Check::non_negative("internal_force.kd", f.kd)?;
-        Check::non_negative("internal_force.integral_limit", f.integral_limit)?;
-        Check::non_negative("internal_force.target_filter_tau", f.target_filter_tau)?;
-        let a = &self.object_admittance;
-        Check::each(
-            "object_admittance.stiffness",
-            &a.stiffness,
-            Check::non_negative,
-        )?;
-        Check::each("object_admittance.damping", &a.damping, Check::positive)?;
-        Check::positive("object_admittance.weight_filter_tau", a.weight_filter_tau)?;
-        Check::positive("object_admittance.max_pose_speed", a.max_pose_speed)?;
-        Check::positive(
-            "object_admittance.max_pose_angular_speed",
-            a.max_pose_angular_speed,
-        )?;
-        Check::positive("object_admittance.max_pose_offset", a.max_pose_offset)?;
-        let r = &self.internal_admittance;
-        Check::each(
-            "internal_admittance.stiffness",
-            &r.stiffness,
-            Check::non_negative,
-        )?;
-        Check::each("internal_admittance.damping", &r.damping, Check::positive)?;
-        Check::positive("internal_admittance.max_speed", r.max_speed)?;
-        let j = &self.joint_admittance;
-        Check::each("joint_admittance.inertia", &j.inertia, Check::positive)?;
-        Check::each("joint_admittance.damping", &j.damping, Check::positive)?;
-        Check::each(
-            "joint_admittance.stiffness",
-            &j.stiffness,
-            Check::non_negative,
-        )?;
-        Check::each(
-            "joint_admittance.deadband",
-            &j.deadband,
-            Check::non_negative,
-        )?;
-        Check::positive("joint_admittance.max_velocity", j.max_velocity)?;
-        let o = &self.observer;
-        Check::each("observer.gain", &o.gain, Check::positive)?;
-        Check::each("observer.coulomb", &o.coulomb, Check::non_negative)?;
-        Check::each("observer.viscous", &o.viscous, Check::non_negative)?;
-        Check::positive("observer.coulomb_velocity", o.coulomb_velocity)?;
-        Check::positive("observer.velocity_cutoff_hz", o.velocity_cutoff_hz)?;
-        let h = &self.hqp;
-        Check::positive("hqp.rho", h.rho)?;
-        Check::positive("hqp.weighted_qp_weight", h.weighted_qp_weight)?;
-        Check::range("hqp.velocity_scale", h.velocity_scale, 1e-3, 1.0)?;
-        Check::range("hqp.position_margin", h.position_margin, 0.0, 0.5)?;
-        if h.max_iter == 0 || h.max_iter > 1000 {
-            return Err(ConfigError::Invalid {
-                key: "hqp.max_iter".into(),
-                value: h.max_iter.to_string(),
-                reason: "must be in [1, 1000]".into(),
-            });
-        }
-        Check::range("hqp.tolerance", h.tolerance, 1e-12, 1e-3)?;
-        Check::positive("approach.speed", self.approach.speed)?;
-        Check::positive("approach.contact_force", self.approach.contact_force)?;
-        Check::positive("approach.max_distance", self.approach.max_distance)?;
-        Check::positive("squeeze.ramp_rate", self.squeeze.ramp_rate)?;
-        Check::positive("squeeze.tolerance", self.squeeze.tolerance)?;
-        Check::non_negative("squeeze.settle_time", self.squeeze.settle_time)?;
-        Check::positive("squeeze.timeout", self.squeeze.timeout)?;
-        Check::positive("squeeze.preload", self.squeeze.preload)?;
-        Check::positive("release.ramp_rate", self.release.ramp_rate)?;
-        Check::non_negative("release.open_force", self.release.open_force)?;
-        Check::non_negative("release.open_distance", self.release.open_distance)?;
-        Check::positive("release.speed", self.release.speed)?;
-        let g = &self.grasp;
-        Check::positive("grasp.max_condition", g.max_condition)?;
-        Check::positive("grasp.min_separation", g.min_separation)?;
-        Check::positive("grasp.max_separation", g.max_separation)?;
-        if g.max_separation <= g.min_separation {
-            return Err(ConfigError::invalid(
-                "grasp.max_separation",
-                g.max_separation,
-                "must be > grasp.min_separation",
-            ));
-        }
-        Check::range(
-            "grasp.max_misalignment_deg",
-            g.max_misalignment_deg,
-            0.0,
-            90.0,
-        )?;
-        let s = &self.safety;
-        Check::positive("safety.wrench_force_limit", s.wrench_force_limit)?;
-        Check::positive("safety.wrench_moment_limit", s.wrench_moment_limit)?;
-        Check::positive("safety.torque_limit_factor", s.torque_limit_factor)?;
-        Check::non_negative("safety.position_tolerance", s.position_tolerance)?;
-        Check::positive("safety.tracking_limit", s.tracking_limit)?;
-        Check::non_negative("safety.contact_lost_force", s.contact_lost_force)?;
-        if s.contact_lost_force >= self.approach.contact_force {
-            return Err(ConfigError::invalid(
-                "safety.contact_lost_force",
-                s.contact_lost_force,
-                "must be < approach.contact_force",
-            ));
-        }
-        Check::finite("rate_hz", self.rate_hz)?;
-        Ok(())
+        out
     }
 }

@@ -22,9 +22,19 @@ impl ConfigError {
     pub(crate) fn invalid(key: &str, value: f64, reason: &str) -> Self {
         Self::Invalid {
             key: key.to_string(),
-            value: value.to_string(),
+            value: short_number(value),
             reason: reason.to_string(),
         }
+    }
+}
+
+/// A number as an error quotes it: plain decimal, but scientific beyond 1e9 (`1e300`, not 301
+/// digits), so a message stays short whatever the value.
+pub fn short_number(v: f64) -> String {
+    if v.is_finite() && v.abs() >= 1e9 {
+        format!("{v:e}")
+    } else {
+        v.to_string()
     }
 }
 

@@ -122,3 +122,130 @@ fn controller_refuses_bad_config_and_unknown_frames_by_name() {
         other => panic!("expected a frame error, got {other:?}"),
     }
 }
+
+/// Issue 21 item 11: `kp = -1` and `ki = -10` were reported as `kp` only.
+#[test]
+fn every_invalid_key_is_reported_not_only_the_first() {
+    let mut c = ControllerConfig::default();
+    c.internal_force.kp = -1.0;
+    c.internal_force.ki = -10.0;
+    let keys: Vec<(String, String)> = c.validate_all().into_iter().map(key_of).collect();
+    assert_eq!(
+        keys,
+        vec![
+            ("internal_force.kp".to_string(), "-1".to_string()),
+            ("internal_force.ki".to_string(), "-10".to_string())
+        ]
+    );
+}
+
+/// Issue 21 item 6 and issue 14 item 4: finite nonsense and forces the contact may not carry.
+#[test]
+fn non_physical_values_and_forces_beyond_f_max_are_refused_by_key() {
+    let cases: Vec<Case> = vec![
+        (
+            Box::new(|c| c.approach.contact_force = 500.0),
+            "approach.contact_force",
+            "500",
+        ),
+        (
+            Box::new(|c| c.squeeze.preload = 90.0),
+            "squeeze.preload",
+            "90",
+        ),
+        (
+            Box::new(|c| c.internal_force.optimal_margin = 79.0),
+            "internal_force.optimal_margin",
+            "79",
+        ),
+        (
+            Box::new(|c| c.internal_force.constant_force = 81.0),
+            "internal_force.constant_force",
+            "81",
+        ),
+        (
+            Box::new(|c| c.internal_force.integral_limit = 100.0),
+            "internal_force.integral_limit",
+            "100",
+        ),
+        (
+            Box::new(|c| c.release.open_force = 80.5),
+            "release.open_force",
+            "80.5",
+        ),
+        (Box::new(|c| c.max_dt = 1e9), "max_dt", "1000000000"),
+        (
+            Box::new(|c| c.safety.fault_cycles = 0),
+            "safety.fault_cycles",
+            "0",
+        ),
+        (
+            Box::new(|c| c.safety.fault_cycles = 500),
+            "safety.fault_cycles",
+            "500",
+        ),
+        (
+            Box::new(|c| c.contact.mu[0] = 1e9),
+            "contact.mu[0]",
+            "1000000000",
+        ),
+        (
+            Box::new(|c| c.internal_force.kp = 1e300),
+            "internal_force.kp",
+            "1e300",
+        ),
+        (
+            Box::new(|c| c.contact.f_max = 1e12),
+            "contact.f_max",
+            "1000000000000",
+        ),
+        (
+            Box::new(|c| c.joint_admittance.max_velocity = 1e9),
+            "joint_admittance.max_velocity",
+            "1000000000",
+        ),
+        (
+            Box::new(|c| c.observer.gain[2] = 5000.0),
+            "observer.gain[2]",
+            "5000",
+        ),
+        (
+            Box::new(|c| c.observer.velocity_cutoff_hz = 600.0),
+            "observer.velocity_cutoff_hz",
+            "600",
+        ),
+    ];
+    for (edit, key, value) in cases {
+        let mut c = ControllerConfig::default();
+        edit(&mut c);
+        let all = c.validate_all();
+        let found: Vec<(String, String)> = all.into_iter().map(key_of).collect();
+        assert!(
+            found.iter().any(|(k, v)| k == key
+                && (v == value || v.parse::<f64>().ok() == value.parse::<f64>().ok())),
+            "{key} = {value}: got {found:?}"
+        );
+    }
+    // Within the limits: the defaults with every force at f_max are accepted.
+    let mut c = ControllerConfig::default();
+    c.approach.contact_force = 80.0;
+    c.squeeze.preload = 80.0;
+    c.internal_force.constant_force = 80.0;
+    c.internal_force.min_target = 80.0;
+    assert!(c.validate_all().is_empty(), "{:?}", c.validate_all());
+}
+
+/// Every numeric key of the reference table is documented in docs/configuration.md with its
+/// unit and range, so the table and the docs cannot drift apart.
+#[test]
+fn every_ranged_key_is_in_the_configuration_reference() {
+    let doc = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../docs/configuration.md"
+    ))
+    .expect("docs/configuration.md");
+    for r in control::config::RANGES {
+        let row = format!("| `controller.{}` | {} | {} |", r.key, r.unit, r.interval());
+        assert!(doc.contains(&row), "missing row {row}");
+    }
+}
