@@ -104,10 +104,24 @@ impl Issues {
         reason: impl Into<String>,
     ) {
         self.0.push(ConfigIssue {
-            key: key.into(),
-            value: value.to_string(),
-            reason: reason.into(),
+            key: truncate(&key.into(), MAX_QUOTED_BYTES),
+            value: truncate(&value.to_string(), MAX_QUOTED_BYTES),
+            reason: truncate(&reason.into(), MAX_MESSAGE_BYTES),
         });
+    }
+
+    /// A finite number `lo < v <= hi` (`unit` for the message).
+    pub(crate) fn range(&mut self, key: impl Into<String>, v: f64, lo: f64, hi: f64, unit: &str) {
+        if !(v.is_finite() && v > lo && v <= hi) {
+            let shown = control::error::short_number(v);
+            self.push(
+                key,
+                shown,
+                format!("must be a finite number > {lo} and <= {hi} {unit}")
+                    .trim_end()
+                    .to_owned(),
+            );
+        }
     }
 
     /// A finite number strictly greater than zero.
@@ -116,6 +130,65 @@ impl Issues {
             self.push(key, v, "must be a finite number > 0");
         }
     }
+}
+
+/// Largest configuration file read, bytes (the commented example is 14 KB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// Longest value (or key) an error quotes, bytes; longer ones are cut with a marker that says
+/// how long they were, so a 50 MB junk line yields a short message.
+pub const MAX_QUOTED_BYTES: usize = 200;
+
+/// Longest parser message kept, bytes (it quotes the offending line).
+pub const MAX_MESSAGE_BYTES: usize = 1000;
+
+/// `text`, cut at a character boundary to at most `max` bytes plus a marker naming the full
+/// length.
+pub fn truncate(text: &str, max: usize) -> String {
+    if text.len() <= max {
+        return text.to_owned();
+    }
+    let mut end = max;
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}… [truncated, {} bytes in all]", &text[..end], text.len())
+}
+
+/// Reads a text file of at most `limit` bytes; refuses anything but a regular file (a device
+/// such as `/dev/zero`, a FIFO, a directory) before opening it. `what` names the file's role in
+/// the message.
+pub fn read_bounded(path: &Path, limit: u64, what: &str) -> std::io::Result<String> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(std::io::Error::other(format!(
+            "not a regular file (a {what} must be one)"
+        )));
+    }
+    let too_big =
+        || std::io::Error::other(format!("larger than the {limit} bytes a {what} may have"));
+    if meta.len() > limit {
+        return Err(too_big());
+    }
+    let mut text = String::new();
+    std::fs::File::open(path)?
+        .take(limit + 1)
+        .read_to_string(&mut text)?;
+    if text.len() as u64 > limit {
+        return Err(too_big());
+    }
+    Ok(text)
+}
+
+/// A parser message, each line and the whole bounded (the TOML parser quotes the bad line).
+fn bounded_message(message: &str) -> String {
+    let lines: Vec<String> = message
+        .trim_end()
+        .lines()
+        .map(|l| truncate(l, MAX_QUOTED_BYTES))
+        .collect();
+    truncate(&lines.join("\n"), MAX_MESSAGE_BYTES)
 }
 
 /// The whole configuration file.
@@ -329,6 +402,44 @@ impl Default for LoggingConfig {
 /// The log levels accepted on their own in `logging.level`.
 const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
 
+/// Checks a `logging.level`: a comma-separated list of directives, each a level (`info`) or
+/// `target=level` (`clampd::rt=debug`), every level one of [`LEVELS`]. `tracing`'s own filter
+/// syntax also takes a bare word as a *target* enabled at every level, so a misspelt level
+/// (`inof`) is a valid filter that silences every log line, faults included: refused here.
+fn check_log_filter(filter: &str) -> Result<(), String> {
+    let levels = "one of off, error, warn, info, debug, trace";
+    if filter.trim().is_empty() {
+        return Err(format!(
+            "must be a level ({levels}) or target=level directives"
+        ));
+    }
+    for d in filter.split(',') {
+        let d = d.trim();
+        let (target, level) = match d.split_once('=') {
+            Some((t, l)) => (Some(t.trim()), l.trim()),
+            None => (None, d),
+        };
+        if let Some(t) = target
+            && (t.is_empty()
+                || !t.split("::").all(|part| {
+                    !part.is_empty() && part.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+                }))
+        {
+            return Err(format!(
+                "directive {d:?}: the target must be a module path (clampd::rt)"
+            ));
+        }
+        if !LEVELS.contains(&level.to_ascii_lowercase().as_str()) {
+            return Err(format!(
+                "directive {d:?}: {level:?} is not a level ({levels})"
+            ));
+        }
+    }
+    tracing_subscriber::EnvFilter::try_new(filter)
+        .map(|_| ())
+        .map_err(|e| format!("not a tracing filter: {e}"))
+}
+
 /// The CAN bitrates accepted (the CiA 301 bit timing table).
 pub const BITRATES: [u32; 8] = [
     10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000,
@@ -339,16 +450,19 @@ impl Config {
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Config, ConfigError> {
         toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: path.to_owned(),
-            message: e.to_string().trim_end().to_owned(),
+            message: bounded_message(&e.to_string()),
         })
     }
 
     /// Reads, parses and validates the file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text =
+            read_bounded(path, MAX_CONFIG_BYTES, "configuration file").map_err(|source| {
+                ConfigError::Io {
+                    path: path.to_owned(),
+                    source,
+                }
+            })?;
         let config = Config::from_toml_str(&text, path)?;
         config.validate().map_err(|issues| ConfigError::Invalid {
             path: path.to_owned(),
@@ -477,6 +591,24 @@ impl Config {
                 "must be in 1..=1000 cycles",
             );
         }
+        let period_s = 1.0 / self.cycle_rate_hz;
+        for (key, cycles) in [
+            ("faults.pdo_missing_cycles", f.pdo_missing_cycles),
+            ("faults.ft_stale_cycles", f.ft_stale_cycles),
+        ] {
+            let t = f64::from(cycles) * period_s;
+            if t.is_finite() && t > control::config::MAX_FAULT_TOLERANCE_S {
+                is.push(
+                    key,
+                    cycles,
+                    format!(
+                        "is {t} s at cycle_rate_hz = {}: a fault must be noticed within {} s",
+                        self.cycle_rate_hz,
+                        control::config::MAX_FAULT_TOLERANCE_S
+                    ),
+                );
+            }
+        }
         if !(f.joint_limit_margin_rad.is_finite()
             && (0.0..=0.5).contains(&f.joint_limit_margin_rad))
         {
@@ -564,16 +696,8 @@ impl Config {
 
     fn validate_logging(&self, is: &mut Issues) {
         let l = &self.logging;
-        let lower = l.level.to_ascii_lowercase();
-        let plain_level = LEVELS.contains(&lower.as_str());
-        if !plain_level && tracing_subscriber::EnvFilter::try_new(&l.level).is_err()
-            || l.level.trim().is_empty()
-        {
-            is.push(
-                "logging.level",
-                format!("{:?}", l.level),
-                "must be one of off/error/warn/info/debug/trace or a tracing filter directive",
-            );
+        if let Err(reason) = check_log_filter(&l.level) {
+            is.push("logging.level", format!("{:?}", l.level), reason);
         }
         if let Some(p) = &l.candump
             && p.as_os_str().is_empty()
@@ -599,33 +723,6 @@ impl Config {
     /// The nominal cycle period.
     pub fn period(&self) -> Duration {
         Duration::from_secs_f64(1.0 / self.cycle_rate_hz)
-    }
-
-    /// Checks the files the configuration refers to (the URDF exists and names the 14 joints of
-    /// the configuration). Separate from [`Config::validate`] so a configuration can be checked on
-    /// another machine.
-    pub fn check_files(&self) -> Result<(), Vec<ConfigIssue>> {
-        let mut is = Issues::default();
-        match std::fs::read_to_string(&self.urdf) {
-            Err(e) => is.push(
-                "urdf",
-                self.urdf.display(),
-                format!("cannot read the robot description: {e}"),
-            ),
-            Ok(text) => {
-                for (i, j) in self.joint.iter().enumerate() {
-                    let needle = format!("<joint name=\"{}\"", j.name);
-                    if !text.contains(&needle) {
-                        is.push(
-                            format!("joint[{i}].name"),
-                            format!("{:?}", j.name),
-                            format!("no such joint in {}", self.urdf.display()),
-                        );
-                    }
-                }
-            }
-        }
-        if is.0.is_empty() { Ok(()) } else { Err(is.0) }
     }
 
     /// The resolved configuration as TOML (defaults filled in), as `check-config` prints it.

@@ -7,6 +7,7 @@ pub mod ctl;
 pub mod engine;
 pub mod logging;
 pub mod plot;
+pub mod preflight;
 pub mod rt;
 pub mod service;
 pub mod telemetry;

@@ -33,8 +33,11 @@ usage:
       Run the daemon. --pace X (0 < X <= 1) runs the loop at X times the configured
       cycle rate (e.g. 0.1: a 1 kHz configuration at 100 Hz), for tests on loaded machines.
   clampd check-config [--config FILE] [--skip-files]
-      Validate the configuration, print it with every default filled in and the bus-load
-      table; exit 2 on any error. --skip-files does not check that the URDF exists.
+      Run every check `clampd run` runs before its first CAN frame (the file, the URDF loaded
+      and the model built, frames, ctl.group, directories, rt.cpu), print the configuration
+      with every default filled in and the bus-load table; exit 2 on any error, listing all.
+      --skip-files checks the file alone (not the URDF, groups, directories or CPUs of this
+      machine).
   clampd ctl [--config FILE | --socket PATH] COMMAND
       COMMAND: status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW]
                | tare-object | squeeze optimized|constant | reset-fault
@@ -204,12 +207,21 @@ fn config_path(args: &Args) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG_PATH))
 }
 
+/// Prints a configuration error and each of its issues on its own line.
+fn print_config_error(e: &clampd::config::ConfigError) {
+    eprintln!("clampd: {e}");
+    for issue in e.issues() {
+        eprintln!("  {issue}");
+    }
+}
+
 fn cmd_run(args: &Args) -> ExitCode {
     let path = config_path(args);
-    let config = match Config::load(&path) {
-        Ok(c) => c,
+    // Every check of check-config, before the first CAN frame (before NMT, enable and tare).
+    let config = match clampd::preflight::check_file(&path) {
+        Ok(c) => c.config,
         Err(e) => {
-            eprintln!("clampd: {e}");
+            print_config_error(&e);
             return ExitCode::from(2);
         }
     };
@@ -240,24 +252,18 @@ fn cmd_run(args: &Args) -> ExitCode {
 
 fn cmd_check(args: &Args) -> ExitCode {
     let path = config_path(args);
-    let config = match Config::load(&path) {
+    let checked = if args.skip_files {
+        Config::load(&path)
+    } else {
+        clampd::preflight::check_file(&path).map(|c| c.config)
+    };
+    let config = match checked {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("clampd: {e}");
-            for issue in e.issues() {
-                eprintln!("  {issue}");
-            }
+            print_config_error(&e);
             return ExitCode::from(2);
         }
     };
-    if !args.skip_files
-        && let Err(issues) = config.check_files()
-    {
-        for issue in issues {
-            eprintln!("clampd: {}: {issue}", path.display());
-        }
-        return ExitCode::from(2);
-    }
     println!("# {}: valid. Resolved configuration:\n", path.display());
     print!("{}", config.to_toml_string());
     match config.bus_load_table() {

@@ -42,6 +42,11 @@ fn local_config(dir: &Path) -> PathBuf {
             "socket = \"/run/clampd/ctl.sock\"",
             &format!("socket = \"{}\"", dir.join("ctl.sock").display()),
         )
+        .replace("group = \"clampd\"", "group = \"root\"")
+        .replace(
+            "dir = \"/var/lib/clampd/telemetry\"",
+            &format!("dir = \"{}\"", dir.join("telemetry").display()),
+        )
         .replacen("interface = \"can0\"", "interface = \"can9\"", 1);
     let p = dir.join("clampd.toml");
     std::fs::write(&p, text).expect("write config");
@@ -193,4 +198,84 @@ fn logs_go_to_stderr_with_the_start_up_sequence_and_fall_back_from_an_absent_jou
         assert!(text.contains("engine start-up"), "{text}");
     }
     assert!(text.contains("interface can9"), "{text}");
+}
+
+/// Issue 21 item 7: a missing `ctl.group` made `clampd run` fail 13 s in, after NMT, SDO, enable
+/// and tare (then a restart loop). `clampd run` now runs check-config's checks first: it exits 2
+/// naming the key before the engine start-up, and check-config refuses the same file.
+#[test]
+fn run_and_check_config_refuse_a_missing_group_before_the_engine_starts() {
+    let dir = temp_dir("group");
+    let cfg = local_config(&dir);
+    let text = std::fs::read_to_string(&cfg)
+        .expect("read")
+        .replace("group = \"root\"", "group = \"no_such_group_clampd\"");
+    std::fs::write(&cfg, text).expect("write");
+    let out = clampd(&["check-config", "--config", cfg.to_str().expect("utf-8")]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("ctl.group = \"no_such_group_clampd\""),
+        "{stderr}"
+    );
+    let t = Instant::now();
+    let out = clampd(&[
+        "run",
+        "--config",
+        cfg.to_str().expect("utf-8"),
+        "--pace",
+        "0.1",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("ctl.group = \"no_such_group_clampd\""),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("engine start-up"), "{stderr}");
+    assert!(t.elapsed() < Duration::from_secs(5));
+}
+
+/// Issue 21 item 5: `logging.level = "inof"` passed check-config and silenced every log line.
+#[test]
+fn a_misspelt_log_level_is_refused_naming_the_key() {
+    let dir = temp_dir("level");
+    let cfg = local_config(&dir);
+    let text = std::fs::read_to_string(&cfg)
+        .expect("read")
+        .replace("level = \"info\"", "level = \"inof\"");
+    std::fs::write(&cfg, text).expect("write");
+    for cmd in ["check-config", "run"] {
+        let out = clampd(&[cmd, "--config", cfg.to_str().expect("utf-8")]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {stderr}");
+        assert!(
+            stderr.contains("logging.level = \"inof\""),
+            "{cmd}: {stderr}"
+        );
+    }
+}
+
+/// Issue 21 item 12: a 50 MB junk line gave a 100 MB error message; the file is refused by its
+/// size, and a junk line within the size bound is quoted truncated.
+#[test]
+fn a_huge_junk_file_gets_a_short_error() {
+    let dir = temp_dir("junk");
+    let big = dir.join("big.toml");
+    std::fs::write(&big, "x".repeat(50 << 20)).expect("write");
+    let small = dir.join("small.toml");
+    std::fs::write(&small, format!("urdf = \"{}\"\n", "y".repeat(500_000))).expect("write");
+    let junk = dir.join("junk.toml");
+    std::fs::write(&junk, "z".repeat(900_000)).expect("write");
+    for (file, needle) in [
+        (&big, "larger than the 1048576 bytes"),
+        (&small, "truncated"),
+        (&junk, "truncated"),
+    ] {
+        let out = clampd(&["check-config", "--config", file.to_str().expect("utf-8")]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{stderr:.300}");
+        assert!(stderr.len() < 8192, "{} bytes of error", stderr.len());
+        assert!(stderr.contains(needle), "{stderr}");
+    }
 }

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use clampd::config::{Config, ConfigError, JOINT_NAMES};
+use clampd::preflight;
 
 fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -80,21 +81,93 @@ fn the_commented_example_is_valid_and_has_the_default_topology_and_service_setti
     assert_eq!((c.sensor[1].bus.as_str(), c.sensor[1].node), ("can7", 41));
 }
 
-#[test]
-fn the_example_names_only_joints_that_exist_in_the_repository_urdf() {
+/// A configuration that passes the machine checks here: the repository's URDF, the group
+/// `root`, the socket and telemetry in a temporary directory.
+fn machine_config(tag: &str) -> (Config, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("clampd-cfgerr-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
     let mut c = Config {
         urdf: repo_root().join("config/robot/dual_arm.urdf"),
         ..Config::default()
     };
-    c.check_files().expect("all 14 joints are in the URDF");
+    c.ctl.group = "root".to_owned();
+    c.ctl.socket = dir.join("ctl.sock");
+    c.telemetry.dir = dir.join("telemetry");
+    (c, dir)
+}
+
+fn machine_keys(c: Config) -> Vec<(String, String)> {
+    match preflight::check_machine(c, Path::new("t.toml")) {
+        Ok(_) => Vec::new(),
+        Err(e) => e
+            .issues()
+            .iter()
+            .map(|i| (i.key.clone(), i.value.clone()))
+            .collect(),
+    }
+}
+
+#[test]
+fn the_example_names_only_joints_that_exist_in_the_repository_urdf() {
+    let (mut c, _dir) = machine_config("joints");
+    assert_eq!(
+        machine_keys(c.clone()),
+        vec![],
+        "all 14 joints are in the URDF"
+    );
     c.joint[0].name = "left_j9".to_owned();
-    let issues = c.check_files().expect_err("left_j9 is not in the URDF");
-    assert_eq!(issues[0].key, "joint[0].name");
-    assert_eq!(issues[0].value, "\"left_j9\"");
+    assert_eq!(
+        machine_keys(c.clone()),
+        vec![("joint[0].name".to_owned(), "\"left_j9\"".to_owned())]
+    );
     c.urdf = PathBuf::from("/nonexistent/robot.urdf");
-    let issues = c.check_files().expect_err("missing URDF");
-    assert_eq!(issues[0].key, "urdf");
-    assert!(issues[0].value.contains("/nonexistent/robot.urdf"));
+    let keys = machine_keys(c);
+    assert_eq!(keys.len(), 1, "{keys:?}");
+    assert_eq!(keys[0].0, "urdf");
+    assert!(keys[0].1.contains("/nonexistent/robot.urdf"));
+}
+
+/// Issue 21 item 7: check-config grepped the URDF for `<joint name="…"`, so names inside an XML
+/// comment passed; a `controller.frames` link that does not exist passed; a missing `ctl.group`
+/// failed only 13 s into `clampd run`, after NMT, SDO, enable and tare. All are refused by the
+/// check `clampd run` now runs before its first frame.
+#[test]
+fn the_machine_check_loads_the_urdf_resolves_frames_group_and_directories() {
+    let (c, dir) = machine_config("machine");
+    // The joints of the right arm only in a comment: the real loader sees 7 revolute joints.
+    let urdf = std::fs::read_to_string(&c.urdf).expect("urdf");
+    let start = urdf.find("<joint name=\"right_j1\"").expect("right_j1");
+    let commented = format!(
+        "{}<!-- {} -->\n</robot>\n",
+        &urdf[..start],
+        &urdf[start..].replace("</robot>", "").replace("--", "-")
+    );
+    let urdf_path = dir.join("commented.urdf");
+    std::fs::write(&urdf_path, commented).expect("write");
+    let mut bad = c.clone();
+    bad.urdf = urdf_path;
+    let keys = machine_keys(bad);
+    assert_eq!(
+        keys.iter().map(|k| k.0.as_str()).collect::<Vec<_>>(),
+        vec!["urdf"],
+        "{keys:?}"
+    );
+
+    let mut bad = c.clone();
+    bad.controller.frames.left_pad = "left_pda".to_owned();
+    bad.ctl.group = "no_such_group_clampd".to_owned();
+    bad.ctl.socket = dir.join("missing/ctl.sock");
+    bad.rt.cpu = Some(1000);
+    let keys: Vec<String> = machine_keys(bad).into_iter().map(|k| k.0).collect();
+    assert_eq!(
+        keys,
+        vec![
+            "controller.frames.left_pad",
+            "ctl.group",
+            "ctl.socket",
+            "rt.cpu"
+        ]
+    );
 }
 
 /// (what is wrong, the file, substrings the message must contain).

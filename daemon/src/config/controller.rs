@@ -85,9 +85,10 @@ impl LiveGains {
     }
 }
 
-/// Runs `control`'s validation; its error (dotted key below `controller.`) becomes an issue.
+/// Runs `control`'s validation; every error (dotted key below `controller.`) becomes an issue.
 pub(crate) fn validate_into(c: &ControllerConfig, is: &mut Issues) {
-    if let Err(control::ConfigError::Invalid { key, value, reason }) = c.validate() {
+    for e in c.validate_all() {
+        let control::ConfigError::Invalid { key, value, reason } = e;
         is.push(format!("controller.{key}"), value, reason);
     }
 }

@@ -317,7 +317,21 @@ pub(super) fn validate(c: &Config, is: &mut Issues) {
         if j.counts_per_rev < 4 {
             is.push(k("counts_per_rev"), j.counts_per_rev, "must be at least 4");
         }
-        is.positive(k("gear_ratio"), j.gear_ratio);
+        is.range(k("gear_ratio"), j.gear_ratio, 0.1, 10_000.0, "");
+        // One joint turn must fit the drive's 32-bit position (0x607A / 0x6064).
+        let counts_per_turn = f64::from(j.counts_per_rev) * j.gear_ratio;
+        let gear_in_range =
+            j.gear_ratio.is_finite() && j.gear_ratio > 0.1 && j.gear_ratio <= 10_000.0;
+        if gear_in_range && counts_per_turn > f64::from(i32::MAX) {
+            is.push(
+                k("gear_ratio"),
+                j.gear_ratio,
+                format!(
+                    "one joint turn is {counts_per_turn:e} counts with counts_per_rev = {}: more than a 32-bit position holds",
+                    j.counts_per_rev
+                ),
+            );
+        }
         if j.direction != 1 && j.direction != -1 {
             is.push(k("direction"), j.direction, "must be 1 or -1");
         }
@@ -328,10 +342,20 @@ pub(super) fn validate(c: &Config, is: &mut Issues) {
                 "must be finite with |offset| <= 2π",
             );
         }
-        if j.rated_current_ma == 0 {
-            is.push(k("rated_current_ma"), j.rated_current_ma, "must be > 0 mA");
+        if !(1..=200_000).contains(&j.rated_current_ma) {
+            is.push(
+                k("rated_current_ma"),
+                j.rated_current_ma,
+                "must be in 1..=200000 mA",
+            );
         }
-        is.positive(k("torque_constant_nm_per_a"), j.torque_constant_nm_per_a);
+        is.range(
+            k("torque_constant_nm_per_a"),
+            j.torque_constant_nm_per_a,
+            0.0,
+            10.0,
+            "N·m/A",
+        );
         if !(j.efficiency.is_finite() && j.efficiency > 0.0 && j.efficiency <= 1.0) {
             is.push(k("efficiency"), j.efficiency, "must be in (0, 1]");
         }

@@ -1,0 +1,240 @@
+//! The checks `clampd check-config` and `clampd run` share: everything `clampd run` would
+//! refuse before its first CAN frame, run before any frame is sent (so a bad file never gets as
+//! far as NMT, SDO, enable and tare).
+//!
+//! [`check_file`] reads and validates the file ([`Config::load`]: bounded read, unknown keys,
+//! every value against its range and the cross-checks), then [`check_machine`]:
+//! - the URDF is loaded with the real loader (`dynamics`, with its size and depth bounds) and the
+//!   dual-arm model built; the engine is then built on it exactly as `clampd run` builds it, over
+//!   buses that carry no frame: every `[[joint]]` matched to a URDF joint, the units converted,
+//!   the F/T sensor and pad frames and `controller.frames` resolved, the controller and its
+//!   solvers set up;
+//! - `ctl.group` resolved to a group id, the directories of `ctl.socket`, `telemetry.dir` and
+//!   `logging.candump` checked;
+//! - `rt.cpu` below the number of CPUs online.
+//!
+//! Every problem is reported (not the first), each as a [`ConfigIssue`] naming the key.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+use can_protocol::{CanBus, Frame, Received};
+use control::model::DualArmModel;
+
+use crate::config::{Config, ConfigError, ConfigIssue, Issues};
+use crate::engine::{Engine, WallPump};
+
+/// A bus for the pre-flight engine: it counts what would have been sent and receives nothing.
+#[derive(Debug)]
+struct NoFrames {
+    name: String,
+    sent: Arc<AtomicUsize>,
+}
+
+impl CanBus for NoFrames {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn send(&mut self, _frame: &Frame) -> can_protocol::Result<()> {
+        self.sent.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    fn recv(&mut self, _timeout: Duration) -> can_protocol::Result<Option<Received>> {
+        Ok(None)
+    }
+}
+
+/// A configuration that passed every check, and the robot model built from its URDF.
+#[derive(Debug)]
+pub struct Checked {
+    /// The validated configuration.
+    pub config: Config,
+    /// The dual-arm model of `config.urdf`.
+    pub model: DualArmModel,
+}
+
+/// Reads, validates and checks `path` against this machine (see the module docs). The one
+/// function `clampd check-config` and `clampd run` call.
+pub fn check_file(path: &Path) -> Result<Checked, ConfigError> {
+    let config = Config::load(path)?;
+    check_machine(config, path)
+}
+
+/// The checks of a valid configuration against the files and the machine (see the module docs).
+pub fn check_machine(config: Config, path: &Path) -> Result<Checked, ConfigError> {
+    let mut is = Issues::default();
+    let model = match DualArmModel::dual_arm_from_urdf_file(&config.urdf) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            is.push("urdf", config.urdf.display(), e.to_string());
+            None
+        }
+    };
+    if let Some(m) = &model {
+        check_engine(&config, m, &mut is);
+    }
+    check_ctl(&config, &mut is);
+    check_dirs(&config, &mut is);
+    check_cpu(&config, &mut is);
+    match model {
+        Some(model) if is.0.is_empty() => Ok(Checked { config, model }),
+        _ => Err(ConfigError::Invalid {
+            path: path.to_owned(),
+            issues: is.0,
+        }),
+    }
+}
+
+/// Builds the engine as `clampd run` does, on buses that carry no frame.
+fn check_engine(config: &Config, model: &DualArmModel, is: &mut Issues) {
+    // Joints first, each by its key: the engine stops at the first.
+    let names = model.joint_names();
+    for (i, j) in config.joint.iter().enumerate() {
+        if !names.iter().any(|n| n == &j.name) {
+            is.push(
+                format!("joint[{i}].name"),
+                format!("{:?}", j.name),
+                format!("no such joint in {}", config.urdf.display()),
+            );
+        }
+    }
+    for (key, frame) in [
+        (
+            "controller.frames.left_pad",
+            &config.controller.frames.left_pad,
+        ),
+        (
+            "controller.frames.right_pad",
+            &config.controller.frames.right_pad,
+        ),
+    ] {
+        if model.frame(frame).is_err() {
+            is.push(
+                key,
+                format!("{frame:?}"),
+                format!("no such link in {}", config.urdf.display()),
+            );
+        }
+    }
+    if !is.0.is_empty() {
+        return;
+    }
+    let sent = Arc::new(AtomicUsize::new(0));
+    let buses = config
+        .bus
+        .iter()
+        .map(|b| NoFrames {
+            name: b.name.clone(),
+            sent: Arc::clone(&sent),
+        })
+        .collect();
+    let built = Engine::new(
+        config,
+        config.controller.clone(),
+        model.clone(),
+        buses,
+        WallPump::new(std::time::Instant::now()),
+    );
+    if let Err(e) = built {
+        is.push(
+            "urdf",
+            config.urdf.display(),
+            format!("the engine refuses it: {e}"),
+        );
+    }
+    debug_assert_eq!(sent.load(Ordering::Relaxed), 0, "pre-flight sent a frame");
+}
+
+fn check_ctl(config: &Config, is: &mut Issues) {
+    if let Err(e) = crate::ctl::AccessPolicy::for_group(&config.ctl.group) {
+        is.push(
+            "ctl.group",
+            format!("{:?}", config.ctl.group),
+            e.to_string(),
+        );
+    }
+    dir_of("ctl.socket", &config.ctl.socket, is);
+}
+
+/// The directory a file will be created in must exist.
+fn dir_of(key: &str, file: &Path, is: &mut Issues) {
+    let Some(dir) = file.parent().filter(|d| !d.as_os_str().is_empty()) else {
+        return;
+    };
+    if !dir.is_dir() {
+        is.push(
+            key,
+            file.display(),
+            format!("the directory {} does not exist", dir.display()),
+        );
+    }
+}
+
+fn check_dirs(config: &Config, is: &mut Issues) {
+    let t = &config.telemetry.dir;
+    if t.exists() && !t.is_dir() {
+        is.push(
+            "telemetry.dir",
+            t.display(),
+            "exists and is not a directory",
+        );
+    } else if !t.exists() {
+        // The recorder creates the directory itself; its parent must exist.
+        dir_of("telemetry.dir", t, is);
+    }
+    if let Some(c) = &config.logging.candump {
+        dir_of("logging.candump", c, is);
+    }
+}
+
+/// The CPUs online (`/sys/devices/system/cpu/online`, e.g. `0-3,6`); `None` if unknown.
+pub fn cpus_online() -> Option<Vec<usize>> {
+    let text = std::fs::read_to_string("/sys/devices/system/cpu/online").ok()?;
+    let mut cpus = Vec::new();
+    for part in text.trim().split(',') {
+        let (a, b) = part.split_once('-').unwrap_or((part, part));
+        let (a, b): (usize, usize) = (a.parse().ok()?, b.parse().ok()?);
+        if b < a || b > 1 << 16 {
+            return None;
+        }
+        cpus.extend(a..=b);
+    }
+    Some(cpus)
+}
+
+fn check_cpu(config: &Config, is: &mut Issues) {
+    if let Some(cpu) = config.rt.cpu {
+        let online = cpus_online().unwrap_or_else(|| {
+            (0..std::thread::available_parallelism().map_or(1, usize::from)).collect()
+        });
+        if !online.contains(&cpu) {
+            is.push(
+                "rt.cpu",
+                cpu,
+                format!(
+                    "is not a CPU online on this machine ({} online, highest {})",
+                    online.len(),
+                    online.iter().max().copied().unwrap_or(0)
+                ),
+            );
+        }
+    }
+}
+
+/// The issues of an error, or the error itself as one issue (`key` `(file)`), for callers that
+/// list them.
+pub fn issues_of(e: &ConfigError) -> Vec<ConfigIssue> {
+    if e.issues().is_empty() {
+        vec![ConfigIssue {
+            key: "(file)".to_owned(),
+            value: String::new(),
+            reason: e.to_string(),
+        }]
+    } else {
+        e.issues().to_vec()
+    }
+}

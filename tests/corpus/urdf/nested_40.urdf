@@ -1,0 +1,4 @@
+<?xml version="1.0"?>
+<robot name="deep">
+<link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"><link name="l"></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link></link>
+</robot>
