@@ -39,6 +39,67 @@ use std::path::Path;
 
 use serde::Deserialize;
 
+/// Largest box edge, m.
+pub const MAX_BOX_SIZE_M: f64 = 1.0;
+/// Largest box mass and largest single added load, kg.
+pub const MAX_MASS_KG: f64 = 50.0;
+/// Largest friction coefficient.
+pub const MAX_MU: f64 = 2.0;
+/// Largest force of a push, a pull or a squeeze, N.
+pub const MAX_FORCE_N: f64 = 1000.0;
+/// Largest moment of a wrench on the box, N·m.
+pub const MAX_MOMENT_NM: f64 = 100.0;
+/// Largest scenario file read, bytes.
+pub const MAX_SCENARIO_BYTES: u64 = 1 << 20;
+
+/// A number as errors quote it: scientific beyond 1e9 (`1e300`, not 301 digits).
+fn short_number(v: f64) -> String {
+    if v.is_finite() && v.abs() >= 1e9 {
+        format!("{v:e}")
+    } else {
+        v.to_string()
+    }
+}
+
+/// A parser message cut to 1000 bytes (it quotes the offending line, which may be huge).
+fn bounded(message: &str) -> String {
+    const MAX: usize = 1000;
+    if message.len() <= MAX {
+        return message.to_owned();
+    }
+    let mut end = MAX;
+    while !message.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!(
+        "{}… [truncated, {} bytes in all]",
+        &message[..end],
+        message.len()
+    )
+}
+
+/// Reads a file of at most `limit` bytes; anything but a regular file is refused unopened.
+fn read_bounded(path: &Path, limit: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(std::io::Error::other("not a regular file"));
+    }
+    let too_big =
+        || std::io::Error::other(format!("larger than the {limit} bytes a scenario may have"));
+    if meta.len() > limit {
+        return Err(too_big());
+    }
+    let mut text = String::new();
+    std::fs::File::open(path)?
+        .take(limit + 1)
+        .read_to_string(&mut text)?;
+    if text.len() as u64 > limit {
+        return Err(too_big());
+    }
+    Ok(text)
+}
+
 /// A scenario file could not be used. Each variant names the key and the value.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
@@ -409,7 +470,7 @@ impl Scenario {
     /// Reads and validates a scenario file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, ScenarioError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+        let text = read_bounded(path, MAX_SCENARIO_BYTES).map_err(|source| ScenarioError::Io {
             path: path.display().to_string(),
             source,
         })?;
@@ -420,7 +481,7 @@ impl Scenario {
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
         let raw: RawScenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
             path: origin.to_string(),
-            message: e.to_string(),
+            message: bounded(&e.to_string()),
         })?;
         let bad = |key: String, value: String, reason: &'static str| ScenarioError::Invalid {
             path: origin.to_string(),
@@ -445,6 +506,24 @@ impl Scenario {
                 None => Ok(()),
             }
         };
+        // A physical range: finite values are not enough (a 1e300 N push overflowed the
+        // physics to inf and the report to null).
+        let within = |key: &str, v: f64, lo: f64, hi: f64, reason: &'static str| {
+            if v.is_finite() && v > lo && v <= hi {
+                Ok(())
+            } else {
+                Err(bad(key.to_string(), short_number(v), reason))
+            }
+        };
+        let norm_within = |key: &str, v: &[f64], hi: f64, reason: &'static str| {
+            finite(key, v)?;
+            let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if n.is_finite() && n <= hi {
+                Ok(())
+            } else {
+                Err(bad(key.to_string(), format!("{v:?}"), reason))
+            }
+        };
         if raw.name.trim().is_empty()
             || !raw
                 .name
@@ -467,21 +546,80 @@ impl Scenario {
         }
         for (i, s) in raw.object.size.iter().enumerate() {
             positive(&format!("object.size[{i}]"), *s)?;
+            within(
+                &format!("object.size[{i}]"),
+                *s,
+                0.0,
+                MAX_BOX_SIZE_M,
+                "must lie within (0, 1] m",
+            )?;
         }
         positive("object.mass", raw.object.mass)?;
+        within(
+            "object.mass",
+            raw.object.mass,
+            0.0,
+            MAX_MASS_KG,
+            "must lie within (0, 50] kg",
+        )?;
         positive("object.mu", raw.object.mu)?;
-        finite("object.position", &raw.object.position)?;
+        within(
+            "object.mu",
+            raw.object.mu,
+            0.0,
+            MAX_MU,
+            "must lie within (0, 2]",
+        )?;
+        norm_within(
+            "object.position",
+            &raw.object.position,
+            2.0,
+            "must lie within 2 m of the base",
+        )?;
         positive(
             "controller.constant_squeeze",
             raw.controller.constant_squeeze,
         )?;
+        within(
+            "controller.constant_squeeze",
+            raw.controller.constant_squeeze,
+            0.0,
+            MAX_FORCE_N,
+            "must lie within (0, 1000] N",
+        )?;
         positive("mismatch.link_mass_scale", raw.mismatch.link_mass_scale)?;
+        within(
+            "mismatch.link_mass_scale",
+            raw.mismatch.link_mass_scale,
+            0.0,
+            10.0,
+            "must lie within (0, 10]",
+        )?;
         positive("mismatch.friction_scale", raw.mismatch.friction_scale)?;
+        within(
+            "mismatch.friction_scale",
+            raw.mismatch.friction_scale,
+            0.0,
+            100.0,
+            "must lie within (0, 100]",
+        )?;
         positive(
             "mismatch.torque_constant_scale",
             raw.mismatch.torque_constant_scale,
         )?;
-        finite("mismatch.com_offset", &raw.mismatch.com_offset)?;
+        within(
+            "mismatch.torque_constant_scale",
+            raw.mismatch.torque_constant_scale,
+            0.0,
+            10.0,
+            "must lie within (0, 10]",
+        )?;
+        norm_within(
+            "mismatch.com_offset",
+            &raw.mismatch.com_offset,
+            0.5,
+            "must be at most 0.5 m long",
+        )?;
         if let Some(m) = raw.controller.position_margin
             && !(m.is_finite() && (0.0..=0.5).contains(&m))
         {
@@ -504,6 +642,13 @@ impl Scenario {
             }
         }
         finite("mismatch.ft_bias_drift", &[raw.mismatch.ft_bias_drift])?;
+        within(
+            "mismatch.ft_bias_drift",
+            raw.mismatch.ft_bias_drift.abs(),
+            -1.0,
+            10.0,
+            "must lie within [-10, 10] N/s",
+        )?;
 
         let mut events = Vec::with_capacity(raw.events.len());
         for (i, e) in raw.events.into_iter().enumerate() {
@@ -561,12 +706,31 @@ impl Scenario {
                     need("mass", e.mass.is_some())?;
                     let mass = e.mass.unwrap_or_default();
                     positive(&key("mass"), mass)?;
+                    within(
+                        &key("mass"),
+                        mass,
+                        0.0,
+                        MAX_MASS_KG,
+                        "must lie within (0, 50] kg",
+                    )?;
                     EventKind::AddLoad { mass }
                 }
                 "box_wrench" => {
                     need("wrench", e.wrench.is_some())?;
                     let wrench = e.wrench.unwrap_or_default();
                     finite(&key("wrench"), &wrench)?;
+                    norm_within(
+                        &key("wrench"),
+                        &wrench[..3],
+                        MAX_MOMENT_NM,
+                        "moment must be at most 100 N·m",
+                    )?;
+                    norm_within(
+                        &key("wrench"),
+                        &wrench[3..],
+                        MAX_FORCE_N,
+                        "force must be at most 1000 N",
+                    )?;
                     EventKind::BoxWrench { wrench }
                 }
                 "link_force" => {
@@ -576,6 +740,13 @@ impl Scenario {
                     let point = e.point.unwrap_or_default();
                     finite(&key("force"), &force)?;
                     finite(&key("point"), &point)?;
+                    norm_within(&key("force"), &force, MAX_FORCE_N, "must be at most 1000 N")?;
+                    norm_within(
+                        &key("point"),
+                        &point,
+                        1.0,
+                        "must lie within 1 m of the link origin",
+                    )?;
                     EventKind::LinkForce {
                         link: e.link.unwrap_or_default(),
                         point,

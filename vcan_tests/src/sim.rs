@@ -53,6 +53,13 @@ pub enum SimError {
     /// The scenario file is invalid.
     #[error("{0}")]
     ScenarioFile(#[from] crate::scenario::ScenarioError),
+    /// A measure of the run is not a finite number (the physics diverged): the report is not
+    /// written with `null` in its place.
+    #[error("report: `{field}` is not a finite number (the simulation diverged)")]
+    NonFinite {
+        /// The report field, e.g. `max_box_displacement_box_push_m`.
+        field: String,
+    },
     /// The scenario does not fit the robot (e.g. an unknown link).
     #[error("scenario: key `{key}` = {value}: {reason}")]
     Scenario {
@@ -1319,14 +1326,53 @@ pub fn run_file(
     let s = Scenario::from_file(scenario)?;
     let mut sim = Simulation::new(cfg, &s)?;
     let r = sim.run(opts)?;
+    if let Some(field) = non_finite_fields(&r).into_iter().next() {
+        return Err(SimError::NonFinite { field });
+    }
     if let Some(path) = report {
         write_json(path, &r)?;
     }
     Ok(r)
 }
 
-/// Writes a report as pretty JSON.
+/// The fields of a report that are not finite numbers (JSON writes NaN and ±inf as `null`),
+/// by their JSON path (`tau_ext_rmse_nm[1]`).
+pub fn non_finite_fields(r: &Report) -> Vec<String> {
+    fn walk(v: &serde_json::Value, at: &str, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::Null => out.push(at.to_owned()),
+            serde_json::Value::Array(a) => {
+                for (i, x) in a.iter().enumerate() {
+                    walk(x, &format!("{at}[{i}]"), out);
+                }
+            }
+            serde_json::Value::Object(o) => {
+                for (k, x) in o {
+                    let key = if at.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{at}.{k}")
+                    };
+                    walk(x, &key, out);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    match serde_json::to_value(r) {
+        Ok(v) => walk(&v, "", &mut out),
+        Err(e) => out.push(format!("(report: {e})")),
+    }
+    out
+}
+
+/// Writes a report as pretty JSON. A report with a non-finite measure is refused, naming the
+/// field, rather than written with `null` in it.
 pub fn write_json(path: &Path, r: &Report) -> Result<(), SimError> {
+    if let Some(field) = non_finite_fields(r).into_iter().next() {
+        return Err(SimError::NonFinite { field });
+    }
     let text = serde_json::to_string_pretty(r).map_err(|e| SimError::Io {
         path: path.display().to_string(),
         source: std::io::Error::other(e),
