@@ -7,6 +7,8 @@
 //!   torque estimates τ̂_l (eq. (12)) over the disturbance windows (paper Fig. 7).
 //! - `fig9_joint6_limit.png`: left joint 6 against its 0.8 rad upper limit (paper Fig. 9).
 //! - `comparison.png`: HQP vs baselines from run reports (JSON), one bar group per metric.
+//! - `capacity_map.png`: held / slipped / lost per box mass × true μ with the capacity lines, one
+//!   panel per loading (`clampd-sim sweep`, [`plot_capacity_map`]).
 //!
 //! Drawn with `plotters`' bitmap backend; text uses the DejaVu Sans font compiled into the binary
 //! (`src/plot/fonts/`, Bitstream Vera license), so no system font is needed.
@@ -1021,6 +1023,247 @@ pub fn plot_comparison(reports: &[RunReport], path: &Path, opts: &PlotOptions) -
         }
     }
     root.present().map_err(draw_err(path))?;
+    Ok(())
+}
+
+/// What happened to the box in one cell of a capacity map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CapacityOutcome {
+    /// Slipped at most 5 mm, still in the grip.
+    Held,
+    /// Slipped more than 5 mm, still in the grip.
+    Slipped,
+    /// Left the grip.
+    Lost,
+}
+
+/// One cell of a capacity map.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CapacityPoint {
+    /// True friction coefficient (x).
+    pub mu: f64,
+    /// Box mass (kg, y).
+    pub mass_kg: f64,
+    /// Held, slipped or lost.
+    pub outcome: CapacityOutcome,
+    /// Friction can hold it (m g ≤ factor · 2 μ f_max); a holdable cell not held is ringed.
+    pub holdable: bool,
+}
+
+/// One panel (loading) of a capacity map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CapacityPanel {
+    /// Panel caption.
+    pub title: String,
+    /// Its cells.
+    pub points: Vec<CapacityPoint>,
+}
+
+/// The lines of a capacity map: physical capacity m = 2 μ f_max / g, its `holdable_factor`
+/// fraction, and the modelled capacity 2 μ_model f_max / g (independent of the true μ).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CapacityLines {
+    /// Largest normal force per contact (N).
+    pub f_max_n: f64,
+    /// Friction coefficient the controller models.
+    pub mu_model: f64,
+    /// Gravity (m/s²).
+    pub g: f64,
+    /// The holdable fraction of the physical capacity (e.g. 0.9).
+    pub holdable_factor: f64,
+}
+
+/// `capacity_map.png`: x = true μ, y = box mass, a marker per cell coloured by outcome (held green,
+/// slipped orange, lost red; holdable cells that were not held ringed in black), with the physical
+/// capacity line m = 2 μ f_max / g, its holdable fraction and the modelled capacity; one panel per
+/// loading.
+pub fn plot_capacity_map(
+    panels: &[CapacityPanel],
+    lines: &CapacityLines,
+    path: &Path,
+    opts: &PlotOptions,
+) -> Result<()> {
+    register_fonts()?;
+    let points = panels.iter().flat_map(|p| p.points.iter());
+    let (mut mu_lo, mut mu_hi, mut m_hi) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
+    for p in points {
+        mu_lo = mu_lo.min(p.mu);
+        mu_hi = mu_hi.max(p.mu);
+        m_hi = m_hi.max(p.mass_kg);
+    }
+    if !mu_lo.is_finite() {
+        return Err(PlotError::Usage("no capacity-map cell given".into()));
+    }
+    let pad = ((mu_hi - mu_lo) * 0.08).max(0.02);
+    let x = ((mu_lo - pad).max(0.0), mu_hi + pad);
+    let y = (0.0, m_hi * 1.12 + 0.1);
+    let scale = (f64::from(opts.height) / 900.0).clamp(0.4, 3.0);
+    let px = |v: f64| (v * scale).round().max(8.0) as u32;
+    let root = BitMapBackend::new(path, (opts.width, opts.height)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err(path))?;
+    let title = format!(
+        "Capacity map: f_max {:.0} N per contact, modelled μ {:.2}",
+        lines.f_max_n, lines.mu_model
+    );
+    let root = root
+        .margin(px(12.0), 0, 0, 0)
+        .titled(&title, (FONT, px(30.0)))
+        .map_err(draw_err(path))?;
+    let (legend, body) = root.split_vertically(px(46.0));
+    let areas = body.split_evenly((1, panels.len().max(1)));
+    let orange = RGBColor(255, 127, 14);
+    let held_label = "held (slip ≤ 5 mm)".to_string();
+    draw_capacity_legend(
+        &legend,
+        path,
+        scale,
+        &[
+            (LegendMark::Line(C_LIMIT, false), "capacity 2 μ f_max / g"),
+            (
+                LegendMark::Line(C_LIMIT, true),
+                &format!("{} × capacity: holdable below", lines.holdable_factor),
+            ),
+            (
+                LegendMark::Line(C_ACTUAL, true),
+                "modelled 2 μ_model f_max / g",
+            ),
+            (LegendMark::Dot(C_TRUTH), &held_label),
+            (LegendMark::Dot(orange), "slipped (> 5 mm)"),
+            (LegendMark::Dot(C_DESIRED), "lost"),
+            (LegendMark::Ring, "holdable, not held"),
+        ],
+    )?;
+    let capacity = |mu: f64| 2.0 * mu * lines.f_max_n / lines.g;
+    // The line m = k · 2 μ f_max / g inside the plot (cut where it leaves the top).
+    let curve = |k: f64| -> Vec<(f64, f64)> {
+        let top = y.1 * lines.g / (2.0 * k * lines.f_max_n);
+        [x.0, x.1.min(top)]
+            .into_iter()
+            .filter(|&mu| mu >= x.0)
+            .map(|mu| (mu, k * capacity(mu)))
+            .collect()
+    };
+    let modelled = capacity(lines.mu_model);
+    for (area, panel) in areas.iter().zip(panels) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, (FONT, px(22.0)))
+            .margin(px(14.0))
+            .x_label_area_size(px(55.0))
+            .y_label_area_size(px(70.0))
+            .build_cartesian_2d(x.0..x.1, y.0..y.1)
+            .map_err(draw_err(path))?;
+        chart
+            .configure_mesh()
+            .x_desc("true friction μ")
+            .y_desc("box mass [kg]")
+            .label_style((FONT, px(18.0)))
+            .axis_desc_style((FONT, px(20.0)))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(draw_err(path))?;
+        let mut line = |points: Vec<(f64, f64)>, color: RGBColor, dashed: bool| {
+            let style = color.stroke_width(2);
+            if dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(points, 12, 6, style))
+                    .map(|_| ())
+            } else {
+                chart
+                    .draw_series(LineSeries::new(points, style))
+                    .map(|_| ())
+            }
+        };
+        line(curve(1.0), C_LIMIT, false).map_err(draw_err(path))?;
+        line(curve(lines.holdable_factor), C_LIMIT, true).map_err(draw_err(path))?;
+        if modelled < y.1 {
+            line(vec![(x.0, modelled), (x.1, modelled)], C_ACTUAL, true).map_err(draw_err(path))?;
+        }
+        let radius = px(9.0) as i32;
+        for (outcome, color) in [
+            (CapacityOutcome::Held, C_TRUTH),
+            (CapacityOutcome::Slipped, orange),
+            (CapacityOutcome::Lost, C_DESIRED),
+        ] {
+            chart
+                .draw_series(
+                    panel
+                        .points
+                        .iter()
+                        .filter(|p| p.outcome == outcome)
+                        .map(|p| Circle::new((p.mu, p.mass_kg), radius, color.filled())),
+                )
+                .map_err(draw_err(path))?;
+        }
+        let ring = px(13.0) as i32;
+        chart
+            .draw_series(
+                panel
+                    .points
+                    .iter()
+                    .filter(|p| p.holdable && p.outcome != CapacityOutcome::Held)
+                    .map(|p| Circle::new((p.mu, p.mass_kg), ring, BLACK.stroke_width(2))),
+            )
+            .map_err(draw_err(path))?;
+    }
+    root.present().map_err(draw_err(path))?;
+    Ok(())
+}
+
+/// A legend entry's mark in [`draw_capacity_legend`].
+enum LegendMark {
+    Line(RGBColor, bool),
+    Dot(RGBColor),
+    Ring,
+}
+
+/// One row of legend entries across `area` (the capacity map's, above its panels).
+fn draw_capacity_legend(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    file: &Path,
+    scale: f64,
+    entries: &[(LegendMark, &str)],
+) -> Result<()> {
+    let px = |v: f64| (v * scale).round().max(8.0) as i32;
+    let font = (FONT, px(19.0) as u32).into_font();
+    let (w, h) = area.dim_in_pixel();
+    let slot = w as i32 / entries.len().max(1) as i32;
+    let y = h as i32 / 2;
+    for (i, (mark, label)) in entries.iter().enumerate() {
+        let x = slot * i as i32 + px(20.0);
+        match mark {
+            LegendMark::Line(c, dashed) => {
+                let style = c.stroke_width(2);
+                if *dashed {
+                    area.draw(&PathElement::new(vec![(x, y), (x + px(10.0), y)], style))
+                        .map_err(draw_err(file))?;
+                    area.draw(&PathElement::new(
+                        vec![(x + px(18.0), y), (x + px(30.0), y)],
+                        style,
+                    ))
+                    .map_err(draw_err(file))?;
+                } else {
+                    area.draw(&PathElement::new(vec![(x, y), (x + px(30.0), y)], style))
+                        .map_err(draw_err(file))?;
+                }
+            }
+            LegendMark::Dot(c) => area
+                .draw(&Circle::new((x + px(15.0), y), px(9.0), c.filled()))
+                .map_err(draw_err(file))?,
+            LegendMark::Ring => area
+                .draw(&Circle::new(
+                    (x + px(15.0), y),
+                    px(13.0),
+                    BLACK.stroke_width(2),
+                ))
+                .map_err(draw_err(file))?,
+        }
+        area.draw(&Text::new(
+            label.to_string(),
+            (x + px(38.0), y - px(10.0)),
+            font.clone(),
+        ))
+        .map_err(draw_err(file))?;
+    }
     Ok(())
 }
 

@@ -12,5 +12,6 @@ pub mod error;
 pub mod physics;
 pub mod scenario;
 pub mod sim;
+pub mod sweep;
 
 pub use error::{EmulatorError, Result};

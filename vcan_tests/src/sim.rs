@@ -361,6 +361,11 @@ pub struct Report {
     /// The object is held: clamped, both pads in contact at the end, and it slipped less than
     /// [`HELD_MAX_SLIP_M`] relative to the pads.
     pub held: bool,
+    /// The controller reached the clamped phase at some point of the run.
+    pub clamped: bool,
+    /// Both pads touch the box at the end (emulator truth: normal force above 0.5 N on each); a
+    /// clamped box without it has left the grip.
+    pub contact_final: bool,
     /// Largest slip of the box relative to either pad after the clamp was established (m).
     pub max_slip_m: f64,
     /// Largest fall of the box below its height at the clamp (m), capped at 1 m (the emulator has
@@ -1288,6 +1293,8 @@ impl Metrics {
             held: self.clamped_at.is_some()
                 && self.contact_final
                 && self.max_slip < HELD_MAX_SLIP_M,
+            clamped: self.clamped_at.is_some(),
+            contact_final: self.contact_final,
             max_slip_m: self.max_slip,
             box_drop_m: drop.min(1.0),
             max_box_displacement_arm_only_m: self.windows.arm_only_max(),

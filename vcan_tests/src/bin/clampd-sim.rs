@@ -5,13 +5,20 @@
 //! clampd-sim                         # the paper's experiments → out/ (reports, telemetry, figures)
 //! clampd-sim SCENARIO.toml [--report R.json] [--telemetry T.csv] [--pace X]
 //! options: --config FILE (default config/clampd.toml)   --urdf FILE   --out DIR   --decimate N
+//! clampd-sim sweep [--grid small|full] [--masses ..] [--mu ..] [--loadings ..] [--jobs N] [--out DIR]
 //! ```
+//!
+//! `sweep` is the capacity map (`vcan_tests::sweep`, `docs/capacity.md`): box mass × true μ ×
+//! loading, each cell a closed-loop run, held / slipped / lost against the friction capacity; it
+//! writes `DIR/sweep/{sweep.json, capacity_map.png, scenarios/}` and exits 1 if a holdable cell was
+//! not held.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clampd::config::Config;
 use vcan_tests::sim::{self, Report, SimOptions};
+use vcan_tests::sweep::{self, Grid, Squeeze};
 
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
@@ -50,7 +57,8 @@ struct Args {
 fn usage() -> &'static str {
     "usage: clampd-sim [SCENARIO.toml ...] [--config FILE] [--urdf FILE] [--report FILE] \
      [--telemetry FILE] [--out DIR] [--pace X] [--decimate N] [--no-plots]\n\
-     With no scenario: runs the paper's experiments and the HQP-vs-baselines comparison into --out (default out/)."
+     With no scenario: runs the paper's experiments and the HQP-vs-baselines comparison into --out (default out/).\n\
+     clampd-sim sweep --help: the capacity map."
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -106,9 +114,13 @@ fn parse_args() -> Result<Args, String> {
 }
 
 fn load_config(a: &Args) -> Result<Config, String> {
-    let mut cfg = Config::load(&a.config).map_err(|e| e.to_string())?;
-    cfg.urdf = match &a.urdf {
-        Some(u) => u.clone(),
+    load_config_from(&a.config, a.urdf.as_deref())
+}
+
+fn load_config_from(config: &Path, urdf: Option<&Path>) -> Result<Config, String> {
+    let mut cfg = Config::load(config).map_err(|e| e.to_string())?;
+    cfg.urdf = match urdf {
+        Some(u) => u.to_path_buf(),
         // The shipped configuration names the installed path; in the repository use the repo's URDF.
         None if !cfg.urdf.exists() => Path::new(REPO).join("config/robot/dual_arm.urdf"),
         None => cfg.urdf.clone(),
@@ -301,7 +313,181 @@ fn plot_comparison(reports: &[PathBuf], out: &Path) -> Result<(), String> {
         .map_err(|e| format!("comparison plot: {e}"))
 }
 
+struct SweepArgs {
+    grid: Grid,
+    config: PathBuf,
+    urdf: Option<PathBuf>,
+    out: PathBuf,
+    jobs: usize,
+    squeeze: Squeeze,
+    no_plots: bool,
+}
+
+fn sweep_usage() -> &'static str {
+    "usage: clampd-sim sweep [--grid small|full] [--masses LIST] [--mu LIST] \
+     [--loadings lifted,gradual,stacked] [--constant-squeeze N] [--config FILE] [--urdf FILE] \
+     [--out DIR] [--jobs N] [--no-plots]\n\
+     LIST: a,b,c or start:stop:step. --masses, --mu and --loadings replace the preset's (default small).\n\
+     Writes DIR/sweep/sweep.json, capacity_map.png and the cells' scenarios (DIR default out/);\n\
+     exits 1 if a holdable cell (m g <= 0.9 * 2 mu f_max) was not held."
+}
+
+fn parse_sweep_args(args: impl Iterator<Item = String>) -> Result<SweepArgs, String> {
+    let mut grid = None;
+    let (mut masses, mut mus, mut loadings) = (None, None, None);
+    let mut a = SweepArgs {
+        grid: Grid::small(),
+        config: Path::new(REPO).join("config/clampd.toml"),
+        urdf: None,
+        out: PathBuf::from("out"),
+        jobs: sweep::default_jobs(),
+        squeeze: Squeeze::Optimized,
+        no_plots: false,
+    };
+    let mut it = args;
+    while let Some(arg) = it.next() {
+        let mut value = |name: &str| {
+            it.next()
+                .ok_or_else(|| format!("{name} needs a value\n{}", sweep_usage()))
+        };
+        let e = |e: sweep::SweepError| e.to_string();
+        match arg.as_str() {
+            "--grid" => grid = Some(Grid::preset(&value("--grid")?).map_err(e)?),
+            "--masses" => {
+                masses = Some(
+                    sweep::parse_values("--masses", &value("--masses")?, 0.01, 50.0).map_err(e)?,
+                )
+            }
+            "--mu" => {
+                mus = Some(sweep::parse_values("--mu", &value("--mu")?, 0.01, 2.0).map_err(e)?)
+            }
+            "--loadings" => {
+                loadings = Some(sweep::parse_loadings(&value("--loadings")?).map_err(e)?)
+            }
+            "--constant-squeeze" => {
+                let v = value("--constant-squeeze")?;
+                let f = sweep::parse_values("--constant-squeeze", &v, 0.1, 1000.0).map_err(e)?;
+                if f.len() != 1 {
+                    return Err(format!("--constant-squeeze: `{v}`: one force in N"));
+                }
+                a.squeeze = Squeeze::Constant(f[0]);
+            }
+            "--config" => a.config = PathBuf::from(value("--config")?),
+            "--urdf" => a.urdf = Some(PathBuf::from(value("--urdf")?)),
+            "--out" => a.out = PathBuf::from(value("--out")?),
+            "--jobs" => {
+                let v = value("--jobs")?;
+                a.jobs = match v.parse::<usize>() {
+                    Ok(n) if (1..=256).contains(&n) => n,
+                    _ => return Err(format!("--jobs: `{v}` is not a whole number in 1..=256")),
+                };
+            }
+            "--no-plots" => a.no_plots = true,
+            "-h" | "--help" => return Err(sweep_usage().to_string()),
+            s => return Err(format!("sweep: unknown argument `{s}`\n{}", sweep_usage())),
+        }
+    }
+    if let Some(g) = grid {
+        a.grid = g;
+    }
+    if let Some(m) = masses {
+        a.grid.masses = m;
+    }
+    if let Some(m) = mus {
+        a.grid.mus = m;
+    }
+    if let Some(l) = loadings {
+        a.grid.loadings = l;
+    }
+    Ok(a)
+}
+
+/// `clampd-sim sweep`: Ok(true) if every holdable cell was held.
+fn sweep_main(a: &SweepArgs) -> Result<bool, String> {
+    let cfg = load_config_from(&a.config, a.urdf.as_deref())?;
+    let dir = a.out.join("sweep");
+    let scenarios = dir.join("scenarios");
+    std::fs::create_dir_all(&scenarios).map_err(|e| format!("{}: {e}", scenarios.display()))?;
+    let cells = a.grid.cells();
+    println!(
+        "sweep: {} cells ({} masses × {} μ × {} loadings), {} jobs, {:?} squeeze",
+        cells.len(),
+        a.grid.masses.len(),
+        a.grid.mus.len(),
+        a.grid.loadings.len(),
+        a.jobs.min(cells.len()),
+        a.squeeze
+    );
+    // Each cell's scenario, so that any cell can be re-run: clampd-sim DIR/sweep/scenarios/NAME.toml
+    for spec in &cells {
+        let toml = spec.scenario_toml(a.squeeze, cfg.controller.object_admittance.max_pose_speed);
+        let path = scenarios.join(format!("{}.toml", spec.name()));
+        std::fs::write(&path, toml).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let n = cells.len();
+    let settings = sweep::Settings {
+        jobs: a.jobs,
+        squeeze: a.squeeze,
+    };
+    let report = sweep::run(&cfg, &a.config, &a.grid, &settings, |c| {
+        let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        eprintln!(
+            "[{k:>3}/{n}] {:<28} {:<8} slip {:>7.1} mm  squeeze final {:>5.1} N peak {:>5.1} N  {}",
+            c.name,
+            c.outcome.name(),
+            c.max_slip_mm,
+            c.squeeze_final_n,
+            c.squeeze_peak_n,
+            c.warnings
+                .iter()
+                .chain(&c.faults)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(",")
+        );
+    })
+    .map_err(|e| e.to_string())?;
+    let json = dir.join("sweep.json");
+    report.write_json(&json).map_err(|e| e.to_string())?;
+    if !a.no_plots {
+        report
+            .plot(&dir.join("capacity_map.png"))
+            .map_err(|e| e.to_string())?;
+    }
+    println!("{}", report.table());
+    println!("outputs in {}", dir.display());
+    if report.failures.is_empty() {
+        println!("every holdable cell was held");
+        Ok(true)
+    } else {
+        eprintln!(
+            "clampd-sim sweep: {} holdable cell(s) not held:\n  {}",
+            report.failures.len(),
+            report.failures.join("\n  ")
+        );
+        Ok(false)
+    }
+}
+
 fn main() -> ExitCode {
+    if std::env::args().nth(1).as_deref() == Some("sweep") {
+        let a = match parse_sweep_args(std::env::args().skip(2)) {
+            Ok(a) => a,
+            Err(e) => {
+                eprintln!("clampd-sim: {e}");
+                return ExitCode::from(2);
+            }
+        };
+        return match sweep_main(&a) {
+            Ok(true) => ExitCode::SUCCESS,
+            Ok(false) => ExitCode::FAILURE,
+            Err(e) => {
+                eprintln!("clampd-sim sweep: {e}");
+                ExitCode::from(2)
+            }
+        };
+    }
     let a = match parse_args() {
         Ok(a) => a,
         Err(e) => {
