@@ -1033,6 +1033,8 @@ pub enum CapacityOutcome {
     Held,
     /// Slipped more than 5 mm, still in the grip.
     Slipped,
+    /// Still resting on its support at the end: never lifted.
+    NotLifted,
     /// Left the grip.
     Lost,
 }
@@ -1074,7 +1076,7 @@ pub struct CapacityLines {
 }
 
 /// `capacity_map.png`: x = true μ, y = box mass, a marker per cell coloured by outcome (held green,
-/// slipped orange, lost red; holdable cells that were not held ringed in black), with the physical
+/// slipped orange, not lifted grey, lost red; holdable cells that were not held ringed in black), with the physical
 /// capacity line m = 2 μ f_max / g, its holdable fraction and the modelled capacity; one panel per
 /// loading.
 pub fn plot_capacity_map(
@@ -1129,6 +1131,7 @@ pub fn plot_capacity_map(
             ),
             (LegendMark::Dot(C_TRUTH), &held_label),
             (LegendMark::Dot(orange), "slipped (> 5 mm)"),
+            (LegendMark::Dot(C_COMMAND), "not lifted off the table"),
             (LegendMark::Dot(C_DESIRED), "lost"),
             (LegendMark::Ring, "holdable, not held"),
         ],
@@ -1182,6 +1185,7 @@ pub fn plot_capacity_map(
         for (outcome, color) in [
             (CapacityOutcome::Held, C_TRUTH),
             (CapacityOutcome::Slipped, orange),
+            (CapacityOutcome::NotLifted, C_COMMAND),
             (CapacityOutcome::Lost, C_DESIRED),
         ] {
             chart

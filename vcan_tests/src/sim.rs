@@ -339,7 +339,14 @@ pub struct SimOptions {
     pub telemetry_decimation: Option<u32>,
     /// Pace the simulation to `pace` × real time (None: as fast as possible).
     pub pace: Option<f64>,
+    /// End the run early once the box has left the grip: clamped before, and neither pad has
+    /// touched it for [`LOST_AFTER_S`] (it is falling; the report is that of the shorter run).
+    pub stop_when_lost: bool,
 }
+
+/// Time without contact at either pad after which [`SimOptions::stop_when_lost`] ends a run (s):
+/// a box falling freely has dropped 20 cm by then.
+pub const LOST_AFTER_S: f64 = 0.2;
 
 /// Outcome measures of one run (the JSON `--report`).
 #[derive(Debug, Clone, Serialize)]
@@ -387,6 +394,8 @@ pub struct Report {
     pub internal_force_final_n: f64,
     /// True normal force (emulator), final, mean of the pads (N).
     pub true_normal_force_final_n: f64,
+    /// True normal force of the table on the box at the end (N; 0 once it is lifted off or removed).
+    pub support_force_final_n: f64,
     /// RMSE of τ̂_ext against the ground truth, left and right arm (N·m), while clamped.
     pub tau_ext_rmse_nm: [f64; 2],
     /// Controller step time p50, p99, max (µs).
@@ -462,6 +471,8 @@ pub struct Simulation {
     profile: SimProfile,
 }
 
+/// True normal force of a pad above which it touches the box (N).
+pub const CONTACT_N: f64 = 0.5;
 /// Pieces a load is placed in (a hand sets a load down over a moment, not in one instant).
 pub const LOAD_STEPS: usize = 3;
 /// Slip of the box relative to the pads up to which it counts as held (m).
@@ -972,12 +983,23 @@ impl Simulation {
         let mut metrics = Metrics::new(&self.scenario, self.engine.controller().model());
         let mut next_event = 0;
         let wall = std::time::Instant::now();
+        let lost_cycles = (LOST_AFTER_S / self.cycle.as_secs_f64()).round() as u64;
+        let mut out_of_grip = 0u64;
+        let mut run = cycles;
         for k in 0..cycles {
             let (t, outcome) = self.scenario_cycle(k, &mut next_event)?;
             let out = self.engine.output();
             let truth = self.emulator().truth();
             let step_us = outcome.step_time.as_secs_f64() * 1e6;
             metrics.observe(t, out, truth, self.engine.state(), step_us, &outcome);
+            if opts.stop_when_lost && metrics.clamped_at.is_some() {
+                let touching = truth.normal_force.iter().any(|&f| f > CONTACT_N);
+                out_of_grip = if touching { 0 } else { out_of_grip + 1 };
+                if out_of_grip >= lost_cycles {
+                    run = k + 1;
+                    break;
+                }
+            }
             if let Some(w) = writer.as_mut()
                 && k % decimate == 0
             {
@@ -996,7 +1018,14 @@ impl Simulation {
             w.finish()?;
         }
         let wall_s = wall.elapsed().as_secs_f64();
-        Ok(metrics.report(&self.scenario, cycles, wall_s, self.engine.state()))
+        let simulated_s = run as f64 * self.cycle.as_secs_f64();
+        Ok(metrics.report(
+            &self.scenario,
+            run,
+            simulated_s,
+            wall_s,
+            self.engine.state(),
+        ))
     }
 }
 
@@ -1146,6 +1175,7 @@ struct Metrics {
     force_max: f64,
     force_final: f64,
     true_force_final: f64,
+    support_final: f64,
     contact_final: bool,
     sq_err: [f64; 2],
     n_err: u64,
@@ -1178,6 +1208,7 @@ impl Metrics {
             force_max: f64::NEG_INFINITY,
             force_final: 0.0,
             true_force_final: 0.0,
+            support_final: 0.0,
             contact_final: false,
             sq_err: [0.0; 2],
             n_err: 0,
@@ -1242,11 +1273,19 @@ impl Metrics {
         }
         self.force_final = out.diag.squeeze_force;
         self.true_force_final = 0.5 * (truth.normal_force[0] + truth.normal_force[1]);
-        self.contact_final = truth.normal_force[0] > 0.5 && truth.normal_force[1] > 0.5;
+        self.support_final = truth.support_force;
+        self.contact_final = truth.normal_force[0] > CONTACT_N && truth.normal_force[1] > CONTACT_N;
         self.windows.observe(t, &p);
     }
 
-    fn report(mut self, s: &Scenario, cycles: u64, wall_s: f64, state: EngineState) -> Report {
+    fn report(
+        mut self,
+        s: &Scenario,
+        cycles: u64,
+        simulated_s: f64,
+        wall_s: f64,
+        state: EngineState,
+    ) -> Report {
         self.steps.sort_by(f64::total_cmp);
         let pct = |q: f64| -> f64 {
             if self.steps.is_empty() {
@@ -1260,7 +1299,6 @@ impl Metrics {
         } else {
             0.0
         };
-        let simulated_s = cycles as f64 * s.duration / cycles.max(1) as f64;
         let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
         let rmse = |arm: usize| {
             if self.n_err > 0 {
@@ -1305,6 +1343,7 @@ impl Metrics {
             internal_force_max_n: finite(self.force_max),
             internal_force_final_n: self.force_final,
             true_normal_force_final_n: self.true_force_final,
+            support_force_final_n: self.support_final,
             tau_ext_rmse_nm: [rmse(0), rmse(1)],
             step_us_p50: pct(0.5),
             step_us_p99: pct(0.99),

@@ -380,6 +380,9 @@ pub enum Outcome {
     Held,
     /// Slipped more than 5 mm but still in the grip.
     Slipped,
+    /// Slipped at most 5 mm but still resting on the table at the end: the grip never lifted it
+    /// (gradual lift; e.g. the object admittance's sag m g / K_a exceeding the lift).
+    NotLifted,
     /// Left the grip (or was never clamped).
     Lost,
 }
@@ -391,6 +394,8 @@ impl Outcome {
             Outcome::Lost
         } else if r.max_slip_m > HELD_MAX_SLIP_M {
             Outcome::Slipped
+        } else if r.support_force_final_n > crate::sim::CONTACT_N {
+            Outcome::NotLifted
         } else {
             Outcome::Held
         }
@@ -401,6 +406,7 @@ impl Outcome {
         match self {
             Outcome::Held => "held",
             Outcome::Slipped => "slipped",
+            Outcome::NotLifted => "not_lifted",
             Outcome::Lost => "lost",
         }
     }
@@ -433,6 +439,8 @@ pub struct CellResult {
     pub squeeze_peak_n: f64,
     /// True normal force at the end, mean of the pads (N).
     pub true_normal_final_n: f64,
+    /// True normal force of the table on the box at the end (N).
+    pub support_force_final_n: f64,
     /// Warnings the daemon raised, each name once, in order of first occurrence.
     pub warnings: Vec<String>,
     /// Faults the daemon raised, each name once, in order of first occurrence.
@@ -583,6 +591,7 @@ impl SweepReport {
                                 Outcome::Held => format!("held {:.1}", c.max_slip_mm),
                                 Outcome::Slipped => format!("slip {:.0}", c.max_slip_mm),
                                 Outcome::Lost => "LOST".to_string(),
+                                Outcome::NotLifted => "on table".to_string(),
                             };
                             format!("{o}{mark}")
                         }
@@ -594,12 +603,13 @@ impl SweepReport {
         }
         let count = |o: Outcome| self.cells.iter().filter(|c| c.outcome == o).count();
         s += &format!(
-            "\n{} cells: {} held, {} slipped (> {} mm), {} lost; {} holdable (* : m g ≤ {} · 2 μ f_max), {} of them not held (!)\n\
+            "\n{} cells: {} held, {} slipped (> {} mm), {} not lifted off the table, {} lost; {} holdable (* : m g ≤ {} · 2 μ f_max), {} of them not held (!)\n\
              squeeze {:?}, f_max {} N, modelled mu {:?} (modelled capacity {:.2} kg); {} jobs, {:.1} s wall for {:.0} s simulated",
             self.cells.len(),
             count(Outcome::Held),
             count(Outcome::Slipped),
             self.slip_threshold_mm,
+            count(Outcome::NotLifted),
             count(Outcome::Lost),
             self.cells.iter().filter(|c| c.holdable).count(),
             self.holdable_factor,
@@ -642,6 +652,7 @@ impl SweepReport {
                             Outcome::Held => CapacityOutcome::Held,
                             Outcome::Slipped => CapacityOutcome::Slipped,
                             Outcome::Lost => CapacityOutcome::Lost,
+                            Outcome::NotLifted => CapacityOutcome::NotLifted,
                         },
                         holdable: c.holdable,
                     })
@@ -671,6 +682,20 @@ pub fn cell_scenario(
     spec: &CellSpec,
     squeeze: Squeeze,
 ) -> Result<Scenario, SweepError> {
+    let pieces = spec.stack().1.len() * crate::sim::LOAD_STEPS;
+    if spec.loading == Loading::Stacked && pieces > crate::physics::rigid_box::MAX_LOADS {
+        return Err(SweepError::Option {
+            option: "--masses",
+            value: format!("{}", spec.mass),
+            reason: format!(
+                "{}: a stack of more than {} loads (the emulator holds {} load pieces, {} per load)",
+                spec.name(),
+                crate::physics::rigid_box::MAX_LOADS / crate::sim::LOAD_STEPS,
+                crate::physics::rigid_box::MAX_LOADS,
+                crate::sim::LOAD_STEPS,
+            ),
+        });
+    }
     let toml = spec.scenario_toml(squeeze, cfg.controller.object_admittance.max_pose_speed);
     Scenario::from_toml(&toml, &spec.name()).map_err(|e| SweepError::Cell {
         cell: spec.name(),
@@ -695,7 +720,12 @@ pub fn run_cell(
         // Another cell runs on the other cores; the physics worker thread would only compete.
         let _ = sim.set_pipelined(false);
     }
-    let r = sim.run(&SimOptions::default()).map_err(cell_err)?;
+    // A box out of the grip is lost for good: stop its cell there.
+    let opts = SimOptions {
+        stop_when_lost: true,
+        ..SimOptions::default()
+    };
+    let r = sim.run(&opts).map_err(cell_err)?;
     let f_max = cfg.controller.contact.f_max;
     Ok(CellResult {
         name: spec.name(),
@@ -710,6 +740,7 @@ pub fn run_cell(
         squeeze_final_n: r.internal_force_final_n,
         squeeze_peak_n: r.internal_force_max_n,
         true_normal_final_n: r.true_normal_force_final_n,
+        support_force_final_n: r.support_force_final_n,
         warnings: unique(&r.warnings),
         faults: unique(&r.faults),
         final_state: r.final_state.clone(),
@@ -733,6 +764,10 @@ pub fn run(
     each: impl Fn(&CellResult) + Sync,
 ) -> Result<SweepReport, SweepError> {
     let cells = grid.cells();
+    // Every cell's scenario is valid before any runs.
+    for spec in &cells {
+        cell_scenario(cfg, spec, settings.squeeze)?;
+    }
     let jobs = settings.jobs.clamp(1, cells.len().max(1));
     // Pipelining uses a second core per cell: worth it only when the cells leave cores free.
     let pipelined = jobs < default_jobs();
@@ -878,6 +913,19 @@ mod tests {
         let e = parse_loadings("lifted,dropped").unwrap_err().to_string();
         assert!(e.contains("dropped"), "{e}");
         assert!(Grid::preset("huge").is_err());
+        let cfg = crate::sim::shipped_config().expect("shipped config");
+        let heavy = CellSpec {
+            loading: Loading::Stacked,
+            mass: 12.0,
+            mu: 0.3,
+        };
+        let e = cell_scenario(&cfg, &heavy, Squeeze::Optimized)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--masses") && e.contains("stacked_mu0p30_m12p00"),
+            "{e}"
+        );
         assert_eq!(
             parse_values("--mu", "0.1:0.3:0.1", 0.01, 2.0).unwrap(),
             vec![0.1, 0.2, 0.3]

@@ -152,6 +152,7 @@ fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
             telemetry: Some(run_dir.join("telemetry.csv")),
             telemetry_decimation: a.decimate,
             pace: a.pace,
+            stop_when_lost: false,
         };
         let report_path = run_dir.join("report.json");
         let r = run_one(
@@ -186,6 +187,7 @@ fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
                 telemetry: None,
                 telemetry_decimation: None,
                 pace: a.pace,
+                stop_when_lost: false,
             };
             let r = simulation.run(&opts).map_err(|e| format!("{tag}: {e}"))?;
             println!("{}", r.summary());
@@ -509,6 +511,7 @@ fn main() -> ExitCode {
             telemetry: a.telemetry.clone(),
             telemetry_decimation: a.decimate,
             pace: a.pace,
+            stop_when_lost: false,
         };
         a.scenarios
             .iter()

@@ -4,8 +4,9 @@ use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
 use crate::error::{EmulatorError, Result, finite, non_negative, positive};
 
-/// Maximum number of loads that can be attached to the box.
-pub const MAX_LOADS: usize = 16;
+/// Maximum number of loads that can be attached to the box (ten stacked loads of three pieces each,
+/// `clampd-sim sweep`'s heaviest stacks).
+pub const MAX_LOADS: usize = 32;
 
 /// Geometry and mass of the box (before any added load).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
