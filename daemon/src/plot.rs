@@ -1046,7 +1046,7 @@ pub struct CapacityPoint {
     pub mu: f64,
     /// Box mass (kg, y).
     pub mass_kg: f64,
-    /// Held, slipped or lost.
+    /// Held, slipped, not lifted or lost.
     pub outcome: CapacityOutcome,
     /// Friction can hold it (m g ≤ factor · 2 μ f_max); a holdable cell not held is ringed.
     pub holdable: bool,
@@ -1114,7 +1114,7 @@ pub fn plot_capacity_map(
     let (legend, body) = root.split_vertically(px(46.0));
     let areas = body.split_evenly((1, panels.len().max(1)));
     let orange = RGBColor(255, 127, 14);
-    let held_label = "held (slip ≤ 5 mm)".to_string();
+    let held_label = "held (≤ 5 mm slip)".to_string();
     draw_capacity_legend(
         &legend,
         path,
@@ -1123,15 +1123,12 @@ pub fn plot_capacity_map(
             (LegendMark::Line(C_LIMIT, false), "capacity 2 μ f_max / g"),
             (
                 LegendMark::Line(C_LIMIT, true),
-                &format!("{} × capacity: holdable below", lines.holdable_factor),
+                &format!("{} × capacity (holdable)", lines.holdable_factor),
             ),
-            (
-                LegendMark::Line(C_ACTUAL, true),
-                "modelled 2 μ_model f_max / g",
-            ),
+            (LegendMark::Line(C_ACTUAL, true), "modelled 2 μ_m f_max / g"),
             (LegendMark::Dot(C_TRUTH), &held_label),
-            (LegendMark::Dot(orange), "slipped (> 5 mm)"),
-            (LegendMark::Dot(C_COMMAND), "not lifted off the table"),
+            (LegendMark::Dot(orange), "slipped > 5 mm"),
+            (LegendMark::Dot(C_COMMAND), "not lifted"),
             (LegendMark::Dot(C_DESIRED), "lost"),
             (LegendMark::Ring, "holdable, not held"),
         ],
@@ -1181,7 +1178,7 @@ pub fn plot_capacity_map(
         if modelled < y.1 {
             line(vec![(x.0, modelled), (x.1, modelled)], C_ACTUAL, true).map_err(draw_err(path))?;
         }
-        let radius = px(9.0) as i32;
+        let radius = px(8.0) as i32;
         for (outcome, color) in [
             (CapacityOutcome::Held, C_TRUTH),
             (CapacityOutcome::Slipped, orange),
@@ -1198,7 +1195,7 @@ pub fn plot_capacity_map(
                 )
                 .map_err(draw_err(path))?;
         }
-        let ring = px(13.0) as i32;
+        let ring = px(12.0) as i32;
         chart
             .draw_series(
                 panel
@@ -1228,7 +1225,7 @@ fn draw_capacity_legend(
     entries: &[(LegendMark, &str)],
 ) -> Result<()> {
     let px = |v: f64| (v * scale).round().max(8.0) as i32;
-    let font = (FONT, px(19.0) as u32).into_font();
+    let font = (FONT, px(17.0) as u32).into_font();
     let (w, h) = area.dim_in_pixel();
     let slot = w as i32 / entries.len().max(1) as i32;
     let y = h as i32 / 2;

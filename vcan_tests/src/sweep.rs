@@ -19,14 +19,15 @@
 //! A cell is *holdable* if m g ≤ 0.9 · 2 μ_true f_max (`contact.f_max` of the configuration used):
 //! two contacts, each carrying at most μ_true f_max of tangential force. The outcome: *lost* when
 //! the box left the grip (no pad touches it at the end, or the clamp never closed), else *slipped*
-//! when it slid more than 5 mm relative to a pad, else *held*.
+//! when it slid more than 5 mm relative to a pad, else *not lifted* when the table still carries
+//! it, else *held*. Grid, options, wall time and the map on main: `docs/capacity.md`.
 
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use clampd::config::Config;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::scenario::Scenario;
 use crate::sim::{HELD_MAX_SLIP_M, LOAD_PLACING_S, Report, SimError, SimOptions, Simulation};
@@ -49,7 +50,7 @@ pub const LOAD_INTERVAL_S: f64 = 2.0;
 pub const HOLD_S: f64 = 2.0;
 
 /// How the box comes to be held.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Loading {
     /// Clamped on the table, the table removed at once.
@@ -243,7 +244,7 @@ pub fn parse_loadings(text: &str) -> Result<Vec<Loading>, SweepError> {
 }
 
 /// The squeeze the cells run with: the configuration's mode or the paper's constant squeeze.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "mode", content = "force_n")]
 pub enum Squeeze {
     /// The optimized squeeze of eq. (9).
@@ -373,7 +374,7 @@ impl CellSpec {
 }
 
 /// What happened to the box (emulator ground truth).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Outcome {
     /// Slipped at most 5 mm relative to the pads and still in the grip at the end.
@@ -413,7 +414,7 @@ impl Outcome {
 }
 
 /// One row of `sweep.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CellResult {
     /// Scenario name of the cell.
     pub name: String,
@@ -484,7 +485,7 @@ fn unique(names: &[String]) -> Vec<String> {
 }
 
 /// The configuration values the sweep used (in `sweep.json`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ConfigUsed {
     /// The configuration file.
     pub file: String,
@@ -512,7 +513,7 @@ pub struct Settings {
 }
 
 /// The whole sweep (`sweep.json`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SweepReport {
     /// The configuration values used.
     pub config: ConfigUsed,
@@ -543,6 +544,16 @@ pub struct SweepReport {
 }
 
 impl SweepReport {
+    /// Reads a `sweep.json` back (e.g. to redraw its figure).
+    pub fn read_json(path: &Path) -> Result<SweepReport, SweepError> {
+        let io = |reason: String| SweepError::Io {
+            path: path.display().to_string(),
+            reason,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
+        serde_json::from_str(&text).map_err(|e| io(format!("not a sweep report: {e}")))
+    }
+
     /// Writes `sweep.json`.
     pub fn write_json(&self, path: &Path) -> Result<(), SweepError> {
         let io = |reason: String| SweepError::Io {
@@ -666,7 +677,7 @@ impl SweepReport {
             holdable_factor: HOLDABLE_FACTOR,
         };
         let opts = clampd::plot::PlotOptions {
-            width: 600 * panels.len().max(1) as u32,
+            width: 640 * panels.len().max(1) as u32,
             height: 700,
         };
         clampd::plot::plot_capacity_map(&panels, &lines, path, &opts).map_err(|e| SweepError::Io {

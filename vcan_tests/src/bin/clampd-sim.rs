@@ -323,12 +323,14 @@ struct SweepArgs {
     jobs: usize,
     squeeze: Squeeze,
     no_plots: bool,
+    replot: Option<PathBuf>,
 }
 
 fn sweep_usage() -> &'static str {
     "usage: clampd-sim sweep [--grid small|full] [--masses LIST] [--mu LIST] \
      [--loadings lifted,gradual,stacked] [--constant-squeeze N] [--config FILE] [--urdf FILE] \
      [--out DIR] [--jobs N] [--no-plots]\n\
+     clampd-sim sweep --replot DIR/sweep/sweep.json: redraws its capacity_map.png and table.\n\
      LIST: a,b,c or start:stop:step. --masses, --mu and --loadings replace the preset's (default small).\n\
      Writes DIR/sweep/sweep.json, capacity_map.png and the cells' scenarios (DIR default out/);\n\
      exits 1 if a holdable cell (m g <= 0.9 * 2 mu f_max) was not held."
@@ -345,6 +347,7 @@ fn parse_sweep_args(args: impl Iterator<Item = String>) -> Result<SweepArgs, Str
         jobs: sweep::default_jobs(),
         squeeze: Squeeze::Optimized,
         no_plots: false,
+        replot: None,
     };
     let mut it = args;
     while let Some(arg) = it.next() {
@@ -385,6 +388,7 @@ fn parse_sweep_args(args: impl Iterator<Item = String>) -> Result<SweepArgs, Str
                 };
             }
             "--no-plots" => a.no_plots = true,
+            "--replot" => a.replot = Some(PathBuf::from(value("--replot")?)),
             "-h" | "--help" => return Err(sweep_usage().to_string()),
             s => return Err(format!("sweep: unknown argument `{s}`\n{}", sweep_usage())),
         }
@@ -406,6 +410,13 @@ fn parse_sweep_args(args: impl Iterator<Item = String>) -> Result<SweepArgs, Str
 
 /// `clampd-sim sweep`: Ok(true) if every holdable cell was held.
 fn sweep_main(a: &SweepArgs) -> Result<bool, String> {
+    if let Some(json) = &a.replot {
+        let report = sweep::SweepReport::read_json(json).map_err(|e| e.to_string())?;
+        let png = json.with_file_name("capacity_map.png");
+        report.plot(&png).map_err(|e| e.to_string())?;
+        println!("{}\n{}", report.table(), png.display());
+        return Ok(report.failures.is_empty());
+    }
     let cfg = load_config_from(&a.config, a.urdf.as_deref())?;
     let dir = a.out.join("sweep");
     let scenarios = dir.join("scenarios");
