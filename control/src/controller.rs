@@ -206,7 +206,7 @@ impl Controller {
             observer: MomentumObserver::new(&cfg.observer),
             grasp: GraspMaps::new(),
             object: ObjectAdmittance::new(&cfg.object_admittance),
-            pid: InternalForcePid::new(&cfg.internal_force),
+            pid: InternalForcePid::new(&cfg.internal_force).with_ceiling(cfg.contact.f_max),
             internal: InternalAdmittance::new(&cfg.internal_admittance),
             joint: JointAdmittance::new(&cfg.joint_admittance),
             phase: Phase::Idle,
@@ -930,6 +930,7 @@ impl Controller {
         let xd_r_c = self
             .internal
             .command(w_r, &w_star, &d.x_r_err, &Vector6::zeros());
+        self.pid.set_saturated(self.internal.saturation(&xd_r_c));
         d.xd_r_c = xd_r_c;
         xd_r_c
     }

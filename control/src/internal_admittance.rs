@@ -38,7 +38,22 @@ pub fn relative_pose(pad1: &Isometry3<f64>, pad2: &Isometry3<f64>) -> Isometry3<
     pad2.inverse() * pad1
 }
 
-/// Eq. (10): PID on the normal internal force.
+/// Eq. (10): PID on the normal internal force, with the squeeze ceiling `contact.f_max`.
+///
+/// **Ceiling (beyond the paper).** The output W*_r,dx is bounded by the ceiling (f_max): with eq.
+/// (11), ẋ_r,c,x = (W*_r,dx − W_r,x)/B_r,x ≤ (f_max − W_r,x)/B_r,x, so the commanded internal
+/// motion can close the pads only while the *measured* squeeze is below f_max, and opens them at
+/// once, at the rate (W_r,x − f_max)/B_r,x, when a disturbance pushes it above. The proportional
+/// part, the integral and the target cannot add up beyond it.
+///
+/// **Anti-windup.** The integral is held (conditional integration) while integrating would drive
+/// the output further into a limit: the output at the ceiling with a positive error, the previous
+/// cycle's internal-admittance command at its speed limit (`max_speed`) in the direction of the
+/// error ([`InternalForcePid::set_saturated`]), or an error larger than `integral_limit` (a target
+/// step: the proportional path's job, not a residual offset; integral separation). Unwinding is
+/// always allowed. A large target step is then tracked by the
+/// proportional path alone and the integral does not carry a wound-up surplus into an overshoot
+/// (measured in the emulator: 5–9 % overshoot on 20/50/80 N steps before, see docs/controller.md).
 #[derive(Debug, Clone)]
 pub struct InternalForcePid {
     kp: f64,
@@ -46,6 +61,9 @@ pub struct InternalForcePid {
     kd: f64,
     limit: f64,
     integral: f64,
+    ceiling: f64,
+    /// Sign of the previous cycle's saturated command (+1 closing, −1 opening, 0 none).
+    saturated: f64,
 }
 
 impl InternalForcePid {
@@ -57,7 +75,22 @@ impl InternalForcePid {
             kd: cfg.kd,
             limit: cfg.integral_limit,
             integral: 0.0,
+            ceiling: f64::INFINITY,
+            saturated: 0.0,
         }
+    }
+
+    /// The same PID with its output W*_r,dx bounded by `ceiling` (the controller uses
+    /// `contact.f_max`).
+    pub fn with_ceiling(mut self, ceiling: f64) -> Self {
+        self.ceiling = ceiling;
+        self
+    }
+
+    /// Tells the PID that the command built from its last output was limited (+1: the closing
+    /// speed, −1: the opening speed, 0: not limited): the integral is held in that direction.
+    pub fn set_saturated(&mut self, direction: f64) {
+        self.saturated = direction.signum() * f64::from(direction != 0.0);
     }
 
     /// Changes k_p, k_i, k_d of eq. (10) (live gain reload); the integral k_i ∫f̃ dt is kept, so the
@@ -68,9 +101,10 @@ impl InternalForcePid {
         self.kd = kd;
     }
 
-    /// Clears the integral.
+    /// Clears the integral (and the saturation memory).
     pub fn reset(&mut self) {
         self.integral = 0.0;
+        self.saturated = 0.0;
     }
 
     /// Current k_i ∫f̃ dt term, N.
@@ -80,7 +114,8 @@ impl InternalForcePid {
 
     /// Eq. (10): returns W*_r,d = W_r,d + S_x(k_p f̃ + k_i ∫f̃ − k_d ẋ_r,x) for the desired internal
     /// wrench `w_r_d` (its x component is the target W*_r,dx), the measured W_r,x and ẋ_r,x.
-    /// The integral is clamped to ±`integral_limit` (anti-windup).
+    /// The integral is clamped to ±`integral_limit` and held while the output is limited (see the
+    /// type's documentation); the output's x component is at most the ceiling.
     pub fn update(
         &mut self,
         w_r_d: &Vector6<f64>,
@@ -89,11 +124,22 @@ impl InternalForcePid {
         dt: f64,
     ) -> Vector6<f64> {
         let err = w_r_d[FX] - w_r_x;
-        self.integral = (self.integral + self.ki * err * dt)
+        let base = w_r_d[FX] + self.kp * err - self.kd * xd_r_x;
+        let candidate = (self.integral + self.ki * err * dt)
             .max(-self.limit)
             .min(self.limit);
+        // Conditional integration: integrate unless that pushes a limited output further.
+        let into_ceiling = err > 0.0 && base + candidate > self.ceiling;
+        let into_speed_limit = self.saturated * err > 0.0;
+        // Integral separation: an error larger than the integral's own bound is the proportional
+        // path's (a target step), not a residual offset the integral has to remove.
+        let transient = err.abs() > self.limit;
+        if !(into_ceiling || into_speed_limit || transient) || candidate.abs() < self.integral.abs()
+        {
+            self.integral = candidate;
+        }
         let mut out = *w_r_d;
-        out[FX] += self.kp * err + self.integral - self.kd * xd_r_x;
+        out[FX] = (base + self.integral).min(self.ceiling);
         out
     }
 }
@@ -120,6 +166,17 @@ impl InternalAdmittance {
     pub fn set_gains(&mut self, stiffness: &[f64; 6], damping: &[f64; 6]) {
         self.k = Vector6::from_column_slice(stiffness);
         self.b = Vector6::from_column_slice(damping);
+    }
+
+    /// Whether the linear part of this command is at `max_speed`, and the sign of its normal
+    /// component (+1 closing, −1 opening; 0 when not limited), for the PID's anti-windup.
+    pub fn saturation(&self, v: &Vector6<f64>) -> f64 {
+        let lin = v.fixed_rows::<3>(3).norm();
+        if lin >= self.max_speed * (1.0 - 1e-9) && v[3] != 0.0 {
+            v[3].signum()
+        } else {
+            0.0
+        }
     }
 
     /// ẋ_r,c = ẋ_r,d + B_r⁻¹(W*_r,d − W_r − K_r x̃_r), linear part limited to `max_speed`.
