@@ -49,6 +49,21 @@ fn time<F: FnMut()>(mut f: F) -> u64 {
     t.elapsed().as_nanos() as u64
 }
 
+/// Times `Controller::step` only, over `steps` cycles of the disturbed scenario (with the box
+/// weight fixed at `weight` kg when given: 4 kg is beyond the modelled capacity, eq. (9) is
+/// infeasible every cycle and the squeeze sits at f_max).
+fn step_times_with(
+    ctl_solvers: Option<(
+        Box<dyn HqpSolver + Send>,
+        Box<dyn InternalForceSolver + Send>,
+    )>,
+    steps: usize,
+    cfg: control::ControllerConfig,
+    weight: Option<f64>,
+) -> Vec<u64> {
+    step_times_inner(ctl_solvers, steps, cfg, weight)
+}
+
 /// Times `Controller::step` only, over `steps` cycles of the disturbed scenario.
 fn step_times(
     ctl_solvers: Option<(
@@ -57,6 +72,18 @@ fn step_times(
     )>,
     steps: usize,
     cfg: control::ControllerConfig,
+) -> Vec<u64> {
+    step_times_inner(ctl_solvers, steps, cfg, None)
+}
+
+fn step_times_inner(
+    ctl_solvers: Option<(
+        Box<dyn HqpSolver + Send>,
+        Box<dyn InternalForceSolver + Send>,
+    )>,
+    steps: usize,
+    cfg: control::ControllerConfig,
+    weight: Option<f64>,
 ) -> Vec<u64> {
     let (hqp, force): (
         Box<dyn HqpSolver + Send>,
@@ -75,6 +102,9 @@ fn step_times(
     let mut v = Vec::with_capacity(steps);
     for k in 0..steps {
         fast_support::apply_disturbance(&mut rig, k);
+        if let Some(w) = weight {
+            rig.weight_kg = w;
+        }
         let qd = rig.ctl.output().qd_cmd;
         let m = rig.measure(qd);
         let ctl: &mut Controller = &mut rig.ctl;
@@ -210,6 +240,21 @@ fn main() {
         snp,
         (clar_steps, steps),
     );
+    let mut sc = step_times_with(None, clar_steps, cfg.clone(), Some(4.0));
+    let mut so = step_times_with(
+        Some(fast_solvers(&cfg).unwrap()),
+        steps,
+        cfg.clone(),
+        Some(4.0),
+    );
+    let sop = pct(&mut so);
+    row(
+        "full step in overload (4 kg: eq. (9) infeasible, squeeze at f_max)",
+        pct(&mut sc),
+        sop,
+        (clar_steps, steps),
+    );
+    println!("overload step p99 {:.2} µs (target ≤ 30)", sop.1);
     let worst = sf.last().copied().unwrap_or(0) as f64 / 1000.0;
     println!(
         "\nfast path: both HQP levels p50 {:.2} µs (target ≤ 10), full step p99 {:.2} µs over {steps} steps (target ≤ 30), max {worst:.1} µs; Clarabel fallbacks in eq. (9): {}; with eq. (9) normal only: full step p99 {:.2} µs\n",

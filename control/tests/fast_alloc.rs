@@ -92,3 +92,60 @@ fn full_controller_with_fast_solvers_allocates_nothing_over_a_disturbed_clamping
     assert_eq!(solves, [cycles; 3], "all three problems solved every cycle");
     assert_eq!(total, 0, "heap allocations on the cyclic path");
 }
+
+#[test]
+fn full_controller_allocates_nothing_at_f_max_and_in_overload() {
+    // The box weight of the clamped rig is stepped through the modelled capacity 2 μ f_max / g =
+    // 2.45 kg (μ 0.15, f_max 80 N): just below (the optimum near f_max), at it, just above, and far
+    // beyond (eq. 9 infeasible: squeeze at f_max), with the arm disturbances running. Eq. (9) must
+    // give its verdict without Clarabel (which allocates once per solve).
+    let cfg = fast_support::scenario_config();
+    let f_max = cfg.contact.f_max;
+    let (hqp, force) = control::fast::fast_solvers(&cfg).unwrap();
+    let mut rig = fast_support::clamped_rig(cfg, hqp, force);
+    let weights = [2.2, 2.35, 2.42, 2.45, 2.5, 3.0, 4.0, 6.0, 2.0, 4.0, 2.4];
+    let mut total = 0;
+    let (mut infeasible, mut near) = (0, 0);
+    let mut k = 0;
+    for &w in &weights {
+        for _ in 0..800 {
+            fast_support::apply_disturbance(&mut rig, k);
+            rig.weight_kg = w;
+            let qd = rig.ctl.output().qd_cmd;
+            let m = rig.measure(qd);
+            let before = ALLOCS.load(Ordering::Relaxed);
+            COUNTING.with(|c| c.set(true));
+            let out = *rig.ctl.step(&m);
+            COUNTING.with(|c| c.set(false));
+            let n = ALLOCS.load(Ordering::Relaxed) - before;
+            if n > 0 {
+                println!(
+                    "cycle {k} ({w} kg): {n} allocations, eq. (9) report {:?}",
+                    out.diag.qp_force
+                );
+            }
+            total += n;
+            rig.q = out.q_target;
+            let s = out.diag.qp_force.status;
+            assert!(
+                s.is_ok() || s == QpStatus::Infeasible,
+                "cycle {k} ({w} kg): eq. (9) {s:?}"
+            );
+            infeasible += usize::from(s == QpStatus::Infeasible);
+            near += usize::from(s.is_ok() && out.diag.w_r_opt[3] > 0.9 * f_max);
+            assert!(out.diag.qp_level1.status.is_ok(), "cycle {k}: level 1");
+            k += 1;
+        }
+    }
+    println!(
+        "{total} allocations in {k} cycles at and beyond f_max: {infeasible} cycles eq. (9) \
+         infeasible, {near} solved with the optimum above 0.9 f_max"
+    );
+    assert_eq!(rig.ctl.phase(), Phase::Clamped, "stays clamped");
+    assert!(infeasible > 3000, "overload cycles: {infeasible}");
+    assert!(near > 500, "cycles near f_max: {near}");
+    assert_eq!(
+        total, 0,
+        "heap allocations on the cyclic path at f_max and in overload"
+    );
+}

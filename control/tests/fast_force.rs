@@ -33,6 +33,11 @@ fn configs() -> Vec<ContactConfig> {
 /// A random clamp: box centre and clamp axis near the reference, width 0.1–0.3 m, pads rolled, and
 /// a random held load (weight up to 2 kg with an offset centre of mass, pushes, torques).
 fn random_instance(rng: &mut SmallRng) -> InternalForceProblem {
+    random_instance_up_to(rng, 2.0)
+}
+
+/// [`random_instance`] with weights up to `max_mass` kg.
+fn random_instance_up_to(rng: &mut SmallRng, max_mass: f64) -> InternalForceProblem {
     let c = Vector3::new(
         rng.gen_range(0.3..0.5),
         rng.gen_range(-0.1..0.1),
@@ -48,7 +53,7 @@ fn random_instance(rng: &mut SmallRng) -> InternalForceProblem {
     );
     let mut g = GraspMaps::new();
     g.update(&pads[0], &pads[1], &GraspConfig::default());
-    let m = rng.gen_range(0.0..2.0);
+    let m = rng.gen_range(0.0..max_mass);
     let f = Vector3::new(rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0), m * 9.81);
     let com = Vector3::new(
         rng.gen_range(-0.03..0.03),
@@ -348,5 +353,104 @@ fn slowly_varying_loads_that_change_the_active_constraints_are_followed_by_the_w
             fast.barrier_solves()
         );
         assert_eq!(fast.fallbacks(), 0);
+    }
+}
+
+/// Largest normal force of the two contacts of a solution.
+fn max_normal(p: &InternalForceProblem, w: &Vector6<f64>) -> f64 {
+    p.local_wrench(0, w)[FX].max(p.local_wrench(1, w)[FX])
+}
+
+#[test]
+fn loads_at_and_beyond_f_max_get_the_verdict_of_clarabel_without_calling_it() {
+    // Weights up to 5 kg against the modelled capacity 2 μ f_max / g = 2.4 kg: about half of the
+    // instances need more than f_max, many sit near it.
+    for cfg in configs() {
+        let mut rng = SmallRng::seed_from_u64(14);
+        let mut fast = FastInternalForce::new(&cfg, 100, 1e-10).unwrap();
+        let mut clar = ClarabelInternalForce::new(&cfg, 200, 1e-10).unwrap();
+        let (mut infeasible, mut near, mut worst) = (0, 0, 0.0_f64);
+        for n in 0..1500 {
+            let p = random_instance_up_to(&mut rng, 5.0);
+            let mut a = InternalForceSolution::default();
+            let mut b = InternalForceSolution::default();
+            let rf = fast.solve(&p, &mut a).status;
+            let rc = clar.solve(&p, &mut b).status;
+            let what = format!("{:?}/{:?} overload instance {n}", cfg.cone, cfg.components);
+            worst = worst.max(check(&cfg, &p, &a, rf, &b, rc, 1e-8, &what));
+            if rf == QpStatus::Infeasible {
+                infeasible += 1;
+                // The best distribution within f_max: the more loaded pad exactly at f_max.
+                let top = max_normal(&p, &a.w_r);
+                assert!(
+                    (top - cfg.f_max).abs() <= 1e-6 * cfg.f_max,
+                    "{what}: infeasible answer has its top pad at {top} N"
+                );
+            } else if max_normal(&p, &b.w_r) > 0.9 * cfg.f_max {
+                near += 1;
+            }
+        }
+        println!(
+            "{:?}/{:?}: {infeasible} infeasible, {near} solved above 0.9 f_max, max |Δs| = \
+             {worst:.2e}, {} verdicts Infeasible, {} Clarabel fallbacks",
+            cfg.cone,
+            cfg.components,
+            fast.infeasible_verdicts(),
+            fast.fallbacks()
+        );
+        assert!(infeasible > 300, "overload instances: {infeasible}");
+        assert!(near > 20, "instances near f_max: {near}");
+        assert_eq!(fast.fallbacks(), 0, "no Clarabel in overload");
+    }
+}
+
+#[test]
+fn a_load_growing_through_the_capacity_and_back_is_followed_without_clarabel() {
+    // 1 kHz: the weight of a symmetric clamp grows 0.2 → 4 kg over 4 s, stays, and returns, with a
+    // slow sideways push; the instances cross f_max twice. Every cycle agrees with Clarabel.
+    for cfg in configs() {
+        let pads = common::facing_pads(
+            Vector3::new(0.4, 0.0, 0.2),
+            Vector3::new(0.05, 1.0, 0.02).normalize(),
+            0.16,
+            [0.1, -0.2],
+        );
+        let mut g = GraspMaps::new();
+        g.update(&pads[0], &pads[1], &GraspConfig::default());
+        let mut fast = FastInternalForce::new(&cfg, 100, 1e-10).unwrap();
+        let mut clar = ClarabelInternalForce::new(&cfg, 200, 1e-10).unwrap();
+        let (mut infeasible, mut worst) = (0, 0.0_f64);
+        let mut newton = Vec::new();
+        for k in 0..10_000 {
+            let t = k as f64 * 1e-3;
+            let m = 0.2 + 3.8 * (t / 4.0).min(1.0) - 3.8 * ((t - 6.0) / 4.0).clamp(0.0, 1.0);
+            let push = 2.0 * (0.5 * t).sin();
+            let w_a = Vector6::new(0.01 * push, 0.0, 0.0, push, 0.0, m * 9.81);
+            let p = InternalForceProblem::from_grasp(&g, &w_a);
+            let mut a = InternalForceSolution::default();
+            let mut b = InternalForceSolution::default();
+            let r = fast.solve(&p, &mut a);
+            let rc = clar.solve(&p, &mut b).status;
+            let what = format!("{:?}/{:?} cycle {k} ({m:.2} kg)", cfg.cone, cfg.components);
+            worst = worst.max(check(&cfg, &p, &a, r.status, &b, rc, 1e-8, &what));
+            infeasible += usize::from(r.status == QpStatus::Infeasible);
+            newton.push(r.iterations);
+        }
+        newton.sort_unstable();
+        println!(
+            "{:?}/{:?}: {infeasible} of 10000 cycles beyond f_max, max |Δs| = {worst:.2e}, \
+             Newton steps median {} p99 {} max {}, {} Clarabel fallbacks",
+            cfg.cone,
+            cfg.components,
+            newton[5000],
+            newton[9900],
+            newton[9999],
+            fast.fallbacks()
+        );
+        assert!(
+            infeasible > 2000,
+            "the load crosses the capacity: {infeasible}"
+        );
+        assert_eq!(fast.fallbacks(), 0, "no Clarabel on the cyclic path");
     }
 }

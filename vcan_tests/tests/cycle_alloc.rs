@@ -35,8 +35,12 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// The counter sees every thread: the tests of this file run one at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn the_clamped_cyclic_path_of_engine_controller_and_bus_allocates_nothing() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cfg = shipped_config().expect("config");
     let s = Scenario::from_toml(
         "name = \"alloc\"\nduration = 3.0\n[[event]]\nat = 0.0\nkind = \"clamp\"\n",
@@ -59,4 +63,61 @@ fn the_clamped_cyclic_path_of_engine_controller_and_bus_allocates_nothing() {
     let n = ALLOCS.load(Ordering::Relaxed) - before;
     assert_eq!(sim.engine().state(), EngineState::Clamped);
     assert_eq!(n, 0, "{n} heap allocations in 3000 clamped cycles");
+}
+
+#[test]
+fn the_cyclic_path_allocates_nothing_with_the_squeeze_at_f_max_and_eq9_in_overload() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // A 3.5 kg box on a grippy surface (true μ 0.5) against the modelled μ 0.15: its weight is
+    // beyond the modelled capacity 2 μ f_max / g = 2.45 kg, so eq. (9) is infeasible every cycle
+    // and the squeeze sits at f_max (80 N), which the true friction holds. Before issue 14 the
+    // dense eq. (9) fell back to Clarabel here (one allocation per cycle).
+    let cfg = shipped_config().expect("config");
+    let s = Scenario::from_toml(
+        "name = \"alloc_overload\"\nduration = 10.0\n\
+         [object]\nmass = 3.5\nmu = 0.5\n\
+         [[event]]\nat = 0.0\nkind = \"clamp\"\n\
+         [[event]]\nat = 1.5\nkind = \"remove_support\"\n\
+         [[event]]\nat = 2.5\nkind = \"tare_object\"\n",
+        "alloc_overload",
+    )
+    .expect("scenario");
+    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+    sim.run_cycles(3500).expect("runs");
+    assert_eq!(sim.engine().state(), EngineState::Clamped, "clamped");
+    let before = ALLOCS.load(Ordering::Relaxed);
+    let mut infeasible = 0;
+    let mut squeeze_sum = 0.0_f64;
+    for k in 0..3000 {
+        let b = ALLOCS.load(Ordering::Relaxed);
+        sim.run_bare_cycles(1);
+        let a = ALLOCS.load(Ordering::Relaxed) - b;
+        let d = &sim.engine().output().diag;
+        if a > 0 {
+            println!(
+                "cycle {k}: {a} allocations, eq. (9) {:?}, squeeze {:.2} N, flags {:#x}",
+                d.qp_force,
+                d.squeeze_force,
+                sim.engine().output().flags.0
+            );
+        }
+        infeasible += usize::from(d.qp_force.status == control::qp::QpStatus::Infeasible);
+        squeeze_sum += d.squeeze_force;
+    }
+    let n = ALLOCS.load(Ordering::Relaxed) - before;
+    let f_max = sim.engine().controller().config().contact.f_max;
+    let mean = squeeze_sum / 3000.0;
+    println!(
+        "{n} allocations in 3000 cycles; eq. (9) infeasible in {infeasible}, mean squeeze {mean:.2} N"
+    );
+    assert_eq!(sim.engine().state(), EngineState::Clamped);
+    assert!(
+        infeasible > 2900,
+        "eq. (9) infeasible in {infeasible} of 3000 cycles"
+    );
+    assert!(
+        (0.95 * f_max..=1.05 * f_max).contains(&mean),
+        "squeeze at f_max: mean {mean:.2} N"
+    );
+    assert_eq!(n, 0, "{n} heap allocations in 3000 overload cycles");
 }

@@ -31,10 +31,29 @@
 //!   solution names a working set (dual estimate above the slack), which the active-set method then
 //!   polishes to a KKT point and keeps for the next cycle.
 //!
-//! When no strictly feasible squeeze-only start exists (the interval is empty or a single point —
-//! infeasible problems, or loads that only a tangential internal force can balance), the solver
-//! falls back to an embedded [`ClarabelInternalForce`] for that cycle (counted by
-//! [`FastInternalForce::fallbacks`]; Clarabel allocates once per solve, see docs/cycle_time.md).
+//! **At f_max and in overload (issue 14): a verdict without Clarabel.** When the methods above find
+//! no strictly feasible squeeze-only start (the interval is empty or a single point: the load needs
+//! more than `f_max`, or sits exactly at it) or do not settle, the *relaxed* problem — the same
+//! problem without the two rows f_x ≤ f_max — is solved by the same active-set / barrier path
+//! (without the upper rows the squeeze-only interval is [s_lo, ∞), so a strictly feasible start
+//! exists whenever squeezing harder helps at all). Its optimum x_R decides:
+//! * x_R satisfies f_x ≤ f_max at both contacts → it is optimal for eq. (9) itself (a relaxation's
+//!   optimum that is feasible for the original problem is its optimum): `Solved`.
+//! * otherwise the active-set method is run on eq. (9) from x_R with the violated f_max rows added to
+//!   the working set; a KKT point it reaches is the optimum (certified, as always): `Solved`.
+//! * otherwise `Infeasible`, with the best distribution within f_max as the answer: x_R with its
+//!   squeeze lowered until the more loaded pad is at f_max (the other five components keep the
+//!   relaxed optimum's load sharing). For grasps with parallel pad normals f_x,i depends on W_r only
+//!   through W_r,x, so the relaxation minimizes max_i f_x,i with the objective and the verdict is
+//!   exact; for misaligned pads an `Infeasible` that Clarabel would still solve within f_max is
+//!   possible in principle (not seen in the agreement tests): the controller then squeezes at f_max,
+//!   the safe side. Counted by [`FastInternalForce::infeasible_verdicts`].
+//!
+//! The relaxed problem keeps its own warm start, and while the load stays beyond f_max the solver
+//! goes to it directly, so an overload cycle costs about what a normal one does. The embedded
+//! [`ClarabelInternalForce`] is only reached when even the relaxed problem has no strictly feasible
+//! start (counted by [`FastInternalForce::fallbacks`]: 0 in every test; Clarabel allocates once per
+//! solve, see docs/cycle_time.md).
 
 use nalgebra::{Matrix6, Vector6};
 
@@ -116,7 +135,16 @@ pub struct FastInternalForce {
     fallback: ClarabelInternalForce,
     fallbacks: u64,
     barrier_solves: u64,
+    /// Warm start of the relaxed problem (without the f_max rows).
+    kkt_warm_relaxed: Option<KktPoint>,
+    /// The last verdict was `Infeasible`: go to the relaxed problem first.
+    overloaded: bool,
+    infeasible_verdicts: u64,
 }
+
+/// Slack added to the f_max rows for the relaxed problem (N): far above any squeeze, small enough
+/// to keep the barrier's terms well scaled.
+const RELAXED_SLACK: f64 = 1e4;
 
 /// A point with its working set: bit j < m is linear row j, bit m + i is cone i.
 #[derive(Debug, Clone, Copy)]
@@ -186,12 +214,21 @@ impl FastInternalForce {
             fallback,
             fallbacks: 0,
             barrier_solves: 0,
+            kkt_warm_relaxed: None,
+            overloaded: false,
+            infeasible_verdicts: 0,
         })
     }
 
     /// Number of solves that needed the Clarabel fallback since construction.
     pub fn fallbacks(&self) -> u64 {
         self.fallbacks
+    }
+
+    /// Number of solves since construction whose verdict was `Infeasible` (the load needs more than
+    /// f_max; see the module documentation).
+    pub fn infeasible_verdicts(&self) -> u64 {
+        self.infeasible_verdicts
     }
 
     /// Number of [`InternalComponents::All`] solves since construction that the warm active set
@@ -786,6 +823,80 @@ impl FastInternalForce {
     }
 }
 
+impl FastInternalForce {
+    /// Indices of the two f_x ≤ f_max rows in the loaded rows.
+    fn fmax_rows(&self) -> [usize; 2] {
+        [1, self.n_local + 1]
+    }
+
+    /// The verdict at f_max and in overload (module documentation): the relaxed problem without
+    /// the f_max rows, then `Solved` if its optimum (or the active set from it) is a KKT point of
+    /// eq. (9), else `Infeasible` with the best distribution within f_max. None only if even the
+    /// relaxed problem has no strictly feasible start.
+    fn solve_saturated(
+        &mut self,
+        pr: &InternalForceProblem,
+    ) -> Option<(QpStatus, u32, Vector6<f64>)> {
+        let rows = self.fmax_rows();
+        for &r in &rows {
+            self.h[r] += RELAXED_SLACK;
+        }
+        std::mem::swap(&mut self.kkt_warm, &mut self.kkt_warm_relaxed);
+        let relaxed = self.solve_all();
+        std::mem::swap(&mut self.kkt_warm, &mut self.kkt_warm_relaxed);
+        for &r in &rows {
+            self.h[r] -= RELAXED_SLACK;
+        }
+        let (_, mut it, x) = relaxed?;
+        let mut violated = 0u64;
+        for &r in &rows {
+            let (c, scale) = self.constraint(r, &x);
+            if c > KKT_FEAS_TOL * scale {
+                violated |= 1 << r;
+            }
+        }
+        if violated == 0 {
+            // The relaxation's optimum is feasible: optimal for eq. (9). Its working set (no
+            // f_max row in it) is a warm start for the original problem too.
+            self.kkt_warm = self.kkt_warm_relaxed;
+            self.overloaded = false;
+            return Some((QpStatus::Solved, it, x));
+        }
+        // A KKT point of eq. (9) with the violated f_max rows held, if there is one.
+        let start = KktPoint {
+            active: self.kkt_warm_relaxed.map_or(0, |p| p.active) | violated,
+            x,
+            nu: self.kkt_warm_relaxed.map_or([0.0; 2], |p| p.nu),
+        };
+        match self.active_set(start) {
+            Ok((p, n)) => {
+                self.kkt_warm = Some(p);
+                self.overloaded = false;
+                Some((QpStatus::Solved, it + n, p.x))
+            }
+            Err(n) => {
+                it += n;
+                self.kkt_warm = None;
+                self.overloaded = true;
+                self.infeasible_verdicts += 1;
+                // Best distribution within f_max: lower the squeeze until the more loaded pad
+                // is at f_max (∂f_x,i/∂W_r,x = l_i[(FX, FX)] > 0 for facing pads).
+                let mut best = x;
+                let mut shift = 0.0_f64;
+                for i in 0..2 {
+                    let fx = pr.local_wrench(i, &x)[FX];
+                    let k = pr.l[i][(FX, FX)];
+                    if k > 1e-9 {
+                        shift = shift.max((fx - self.cfg.f_max) / k);
+                    }
+                }
+                best[FX] -= shift;
+                Some((QpStatus::Infeasible, it, best))
+            }
+        }
+    }
+}
+
 /// `aᵀb` for 6-vectors, written out (nalgebra's generic `dot` is several times slower here).
 #[inline(always)]
 fn dot6(a: &Vector6<f64>, b: &Vector6<f64>) -> f64 {
@@ -870,14 +981,44 @@ impl InternalForceSolver for FastInternalForce {
                         Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0),
                     ))
                 }
-                None => Some((QpStatus::Infeasible, 0, Vector6::zeros())),
+                // Closed form: the squeeze-only interval is empty, so no squeeze within f_max
+                // satisfies every constraint. The answer is the largest squeeze within f_max (the
+                // more loaded pad at f_max).
+                None => {
+                    self.infeasible_verdicts += 1;
+                    let mut s = self.cfg.f_max;
+                    for i in 0..2 {
+                        let k = problem.l[i][(FX, FX)];
+                        if k > 1e-9 {
+                            s = s.min((self.cfg.f_max - problem.c[i][FX]) / k);
+                        }
+                    }
+                    Some((
+                        QpStatus::Infeasible,
+                        0,
+                        Vector6::new(0.0, 0.0, 0.0, s, 0.0, 0.0),
+                    ))
+                }
             },
-            InternalComponents::All => self.solve_all(),
+            InternalComponents::All => {
+                let direct = if self.overloaded {
+                    None
+                } else {
+                    self.solve_all()
+                };
+                match direct {
+                    Some(r) => Some(r),
+                    None => self.solve_saturated(problem),
+                }
+            }
         };
-        let Some((status, iterations, x)) = result.filter(|r| r.0.is_ok()) else {
+        let result = result.filter(|r| r.0.is_ok() || r.0 == QpStatus::Infeasible);
+        let Some((status, iterations, x)) = result else {
             // No strictly feasible start, or the barrier failed: Clarabel decides this instance.
             self.warm = None;
             self.kkt_warm = None;
+            self.kkt_warm_relaxed = None;
+            self.overloaded = false;
             self.fallbacks += 1;
             return self.fallback.solve(problem, out);
         };
