@@ -1,5 +1,6 @@
 //! The CANopen master of one bus ([`BusMaster`]) and of several ([`Master`]): brings nodes from
 //! boot-up to Operational (NMT reset communication, SDO set-up in pre-operational, NMT start),
+//! adopting drives that already hold (see [`BusMaster::start`]),
 //! tracks them (heartbeat consumer, EMCY), produces SYNC, and runs the cyclic exchange with the
 //! CiA 402 drives (TPDO1 in, RPDO1 out) allocation-free.
 //!
@@ -81,6 +82,9 @@ pub struct NodeSpec {
 /// Bring-up phase of a node.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum NodePhase {
+    /// A drive's CiA 402 state being read by SDO before any NMT command (see
+    /// [`BusMaster::start`]).
+    Probing,
     /// Reset communication sent; waiting for boot-up.
     WaitingBootUp,
     /// Running the SDO set-up.
@@ -133,7 +137,70 @@ struct NodeSlot {
     since: Instant,
     client: SdoClient,
     seq: SdoSequence,
+    probe: Option<SdoSequence>,
     drive: Option<usize>,
+}
+
+/// What the start-up read from a drive by SDO before any NMT command (0x6041, 0x6061, 0x6064,
+/// 0x607A), and what the master did with it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DriveProbe {
+    /// Statusword 0x6041.
+    pub statusword: u16,
+    /// Modes of operation display 0x6061.
+    pub mode: i8,
+    /// Position actual value 0x6064 (counts).
+    pub position: i32,
+    /// Target position 0x607A (counts): the demand a holding drive holds.
+    pub target: i32,
+    /// The drive held (Operation enabled or Quick stop active): it was adopted with its own
+    /// target and brought up without NMT reset communication.
+    pub adopted: bool,
+}
+
+impl DriveProbe {
+    /// The CiA 402 state decoded from the statusword.
+    pub fn state(&self) -> crate::cia402::DriveState {
+        crate::cia402::DriveState::from_statusword(self.statusword)
+    }
+}
+
+/// The SDO reads of a drive's probe, in the order [`DriveProbe::from_reads`] expects.
+fn probe_ops() -> Vec<SdoOp> {
+    use crate::cia402::obj;
+    [
+        obj::STATUSWORD,
+        obj::MODES_OF_OPERATION_DISPLAY,
+        obj::POSITION_ACTUAL,
+        obj::TARGET_POSITION,
+    ]
+    .into_iter()
+    .map(|index| SdoOp::Read { index, sub: 0 })
+    .collect()
+}
+
+impl DriveProbe {
+    fn from_reads(seq: &SdoSequence) -> Option<Self> {
+        use crate::cia402::obj;
+        let u16_of = |i| {
+            let b = seq.read_value(i, 0)?;
+            Some(u16::from_le_bytes([*b.first()?, *b.get(1)?]))
+        };
+        let i32_of = |i| {
+            let b = seq.read_value(i, 0)?;
+            Some(i32::from_le_bytes(b.get(..4)?.try_into().ok()?))
+        };
+        let mode = seq
+            .read_value(obj::MODES_OF_OPERATION_DISPLAY, 0)
+            .and_then(|b| b.first().map(|&m| m as i8))?;
+        Some(Self {
+            statusword: u16_of(obj::STATUSWORD)?,
+            mode,
+            position: i32_of(obj::POSITION_ACTUAL)?,
+            target: i32_of(obj::TARGET_POSITION)?,
+            adopted: false,
+        })
+    }
 }
 
 #[derive(Debug)]
@@ -146,6 +213,7 @@ struct DriveSlot {
     fresh: bool,
     missed: u64,
     command: DriveCommand,
+    probe: Option<DriveProbe>,
 }
 
 /// The master of one bus.
@@ -229,6 +297,7 @@ impl<B: CanBus> BusMaster<B> {
             fresh: false,
             missed: 0,
             command: DriveCommand::default(),
+            probe: None,
         });
         self.push_node(spec.joint, spec.node, ops, Some(idx));
         Ok(idx)
@@ -253,6 +322,7 @@ impl<B: CanBus> BusMaster<B> {
             since: Instant::ZERO,
             client: SdoClient::new(node, self.config.sdo_timeout),
             seq: SdoSequence::new(ops),
+            probe: None,
             drive,
         });
     }
@@ -292,15 +362,72 @@ impl<B: CanBus> BusMaster<B> {
         c
     }
 
-    /// Starts the bring-up: NMT reset communication to every node.
+    /// Starts the bring-up. Other nodes (sensors) get NMT reset communication at once. A drive
+    /// is first probed by SDO (statusword 0x6041, mode 0x6061, actual position 0x6064, target
+    /// 0x607A; SDO works in pre-operational and operational) before any NMT command:
+    /// - a drive that holds (Operation enabled or Quick stop active) is adopted
+    ///   ([`DriveMaster::adopt`](crate::cia402::DriveMaster::adopt) with its own 0x607A) and gets
+    ///   NMT *enter pre-operational*, the SDO set-up, NMT start — never reset communication,
+    ///   which restores the power-on PDO mapping (a real drive re-runs its communication boot)
+    ///   and is one of the events a drive's abort-connection option 0x6007 reacts to (fault,
+    ///   disable voltage or quick stop; CiA 402-2), while entering pre-operational only stops the
+    ///   PDOs: the drive keeps its CiA 402 state and its last target;
+    /// - a drive that holds nothing (any other state), or that does not answer within the SDO
+    ///   timeout (booting, NMT stopped, absent), gets NMT reset communication as before.
+    ///
+    /// What was read is [`drive_probe`](Self::drive_probe).
     pub fn start(&mut self, now: Instant) -> Result<()> {
         self.started = true;
         for i in 0..self.nodes.len() {
             let node = self.nodes[i].node;
-            self.bus
-                .send(&nmt_frame(NmtCommand::ResetCommunication, Some(node)))?;
-            self.set_phase(i, NodePhase::WaitingBootUp, now);
+            if let Some(d) = self.nodes[i].drive {
+                self.drives[d].probe = None;
+                self.nodes[i].client = SdoClient::new(node, self.config.sdo_timeout);
+                self.nodes[i].probe = Some(SdoSequence::new(probe_ops()));
+                self.set_phase(i, NodePhase::Probing, now);
+            } else {
+                self.reset_communication(i, now)?;
+            }
         }
+        Ok(())
+    }
+
+    fn reset_communication(&mut self, i: usize, now: Instant) -> Result<()> {
+        let node = self.nodes[i].node;
+        self.nodes[i].probe = None;
+        self.bus
+            .send(&nmt_frame(NmtCommand::ResetCommunication, Some(node)))?;
+        self.set_phase(i, NodePhase::WaitingBootUp, now);
+        Ok(())
+    }
+
+    /// What the start-up probe read from drive `i` (`None` if it did not answer, or before).
+    pub fn drive_probe(&self, i: usize) -> Option<DriveProbe> {
+        self.drives.get(i).and_then(|d| d.probe)
+    }
+
+    /// A drive's probe finished: adopt it if it holds, else reset its communication.
+    fn probed(&mut self, i: usize, now: Instant) -> Result<()> {
+        let node = self.nodes[i].node;
+        let probe = self.nodes[i].probe.take();
+        let (Some(d), Some(mut p)) = (
+            self.nodes[i].drive,
+            probe.as_ref().and_then(DriveProbe::from_reads),
+        ) else {
+            return self.reset_communication(i, now);
+        };
+        use crate::cia402::DriveState as S;
+        p.adopted = matches!(p.state(), S::OperationEnabled | S::QuickStopActive);
+        self.drives[d].probe = Some(p);
+        if !p.adopted {
+            return self.reset_communication(i, now);
+        }
+        self.drives[d].master.adopt(p.target);
+        self.bus
+            .send(&nmt_frame(NmtCommand::EnterPreOperational, Some(node)))?;
+        let ops = self.nodes[i].seq.ops().to_vec();
+        self.nodes[i].seq = SdoSequence::new(ops);
+        self.set_phase(i, NodePhase::Configuring, now);
         Ok(())
     }
 
@@ -427,6 +554,19 @@ impl<B: CanBus> BusMaster<B> {
             return Ok(());
         }
         for i in 0..self.nodes.len() {
+            let node = self.nodes[i].node;
+            if self.nodes[i].phase == NodePhase::Starting
+                && self.monitor.state(node) == Some(NmtState::Operational)
+                && self
+                    .monitor
+                    .last_seen(node)
+                    .is_some_and(|t| t > self.nodes[i].since)
+            {
+                // An Operational heartbeat after the NMT start. An adopted node that was
+                // Operational before its short pre-operational set-up may report no state
+                // change at all (no heartbeat fell inside the set-up).
+                self.set_phase(i, NodePhase::Operational, now);
+            }
             let phase = self.nodes[i].phase;
             let waited = now.saturating_duration_since(self.nodes[i].since);
             match phase {
@@ -445,6 +585,32 @@ impl<B: CanBus> BusMaster<B> {
                         what,
                         timeout: self.config.boot_timeout,
                     }));
+                }
+                NodePhase::Probing => {
+                    let slot = &mut self.nodes[i];
+                    slot.client.poll(now);
+                    let st = match slot.probe.as_mut() {
+                        Some(p) => p.step(&mut slot.client, now),
+                        None => SequenceStatus::Failed(Error::NodeTimeout {
+                            node: slot.node,
+                            what: "probe",
+                            timeout: self.config.sdo_timeout,
+                        }),
+                    };
+                    while let Some(f) = slot.client.poll_transmit() {
+                        self.bus.send(&f)?;
+                    }
+                    match st {
+                        SequenceStatus::Running => {}
+                        SequenceStatus::Done => self.probed(i, now)?,
+                        // No answer (booting, NMT stopped, absent) or an abort: nothing is
+                        // known to hold, the plain bring-up follows.
+                        SequenceStatus::Failed(_) => {
+                            self.nodes[i].client =
+                                SdoClient::new(self.nodes[i].node, self.config.sdo_timeout);
+                            self.reset_communication(i, now)?;
+                        }
+                    }
                 }
                 NodePhase::Configuring => {
                     let slot = &mut self.nodes[i];
@@ -497,6 +663,18 @@ impl<B: CanBus> BusMaster<B> {
             }
             None => Ok(false),
         }
+    }
+
+    /// Sends a SYNC now, off the schedule (the next scheduled one is unchanged): the safe stop
+    /// uses it so the drives apply the quick-stop RPDO just sent (synchronous RPDOs take effect
+    /// at the next SYNC) instead of keeping it pending for whoever sends the next SYNC.
+    pub fn sync_now(&mut self) -> Result<()> {
+        self.bus.send(&crate::sync::sync_frame())?;
+        self.cycles += 1;
+        for d in &mut self.drives {
+            d.fresh = false;
+        }
+        Ok(())
     }
 
     /// SYNC cycles started.
@@ -650,6 +828,12 @@ impl<B: CanBus> Master<B> {
         }
     }
 
+    /// The buses, taking the masters apart (e.g. a test that restarts the master on the same
+    /// transports).
+    pub fn into_buses(self) -> Vec<B> {
+        self.buses.into_iter().map(|b| b.bus).collect()
+    }
+
     /// Adds a bus master; returns its index.
     pub fn add_bus(&mut self, bus: BusMaster<B>) -> usize {
         self.buses.push(bus);
@@ -731,6 +915,12 @@ impl<B: CanBus> Master<B> {
     pub fn feedback(&self, j: usize) -> Option<(DriveFeedback, bool)> {
         let (b, l) = *self.drives.get(j)?;
         self.buses[b].feedback(l)
+    }
+
+    /// What the start-up probe read from global drive `j` (see [`BusMaster::start`]).
+    pub fn drive_probe(&self, j: usize) -> Option<DriveProbe> {
+        let (b, l) = *self.drives.get(j)?;
+        self.buses[b].drive_probe(l)
     }
 
     /// Drive master of global drive `j`.

@@ -606,7 +606,14 @@ fn a_node_that_never_boots_fails_with_a_timeout_naming_it() {
     })
     .unwrap();
     m.start(Instant::ZERO).unwrap();
-    m.receive(Instant::from_millis(2001), &mut |_| {}).unwrap();
+    // The drive's probe (SDO, before any NMT) is not answered: after the SDO timeout it gets
+    // reset communication, then the boot-up wait times out.
+    m.receive(Instant::from_millis(1), &mut |_| {}).unwrap();
+    assert_eq!(m.phase(n(5)), Some(NodePhase::Probing));
+    m.receive(Instant::from_millis(102), &mut |_| {}).unwrap();
+    assert_eq!(m.phase(n(5)), Some(NodePhase::WaitingBootUp));
+    assert_eq!(m.drive_probe(0), None);
+    m.receive(Instant::from_millis(2103), &mut |_| {}).unwrap();
     let mut seen = false;
     while let Some(e) = m.next_event() {
         if let MasterEvent::Error(Error::NodeTimeout { node, what, .. }) = e {

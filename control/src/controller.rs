@@ -83,7 +83,46 @@ pub struct Controller {
     tare: bool,
     /// The previous cycle was skipped: no finite difference across it.
     sample_gap: bool,
+    /// The targets the drives hold at start-up (see [`Controller::set_start_targets`]).
+    start_target: Option<JointVec>,
     out: Output,
+}
+
+/// What [`Controller::adopt_clamp`] found and took over.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdoptedClamp {
+    /// The measured squeeze W_r,x (N) the clamp continues from.
+    pub squeeze: f64,
+    /// The measured normal force of each pad (N, pad frame x).
+    pub pad_force: [f64; 2],
+    /// The object pose estimate x_a from the pad poses (eq. 3–4), the new object setpoint.
+    pub object_pose: Isometry3<f64>,
+}
+
+/// Why [`Controller::adopt_clamp`] did not take over a clamp.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum AdoptError {
+    /// A pad does not press (or its wrench is unusable): nothing is clamped.
+    #[error(
+        "no clamped object: pad normal forces {left:.2} N (left), {right:.2} N (right); both must reach approach.contact_force {threshold} N"
+    )]
+    NotClamped {
+        /// Left pad normal force (N; NaN if the wrench is unusable).
+        left: f64,
+        /// Right pad normal force (N).
+        right: f64,
+        /// `approach.contact_force`.
+        threshold: f64,
+    },
+    /// Both pads press, but their poses give no valid grasp (eq. 3–6).
+    #[error("both pads press, but the pad poses give no valid grasp")]
+    GraspInvalid,
+    /// The controller already runs a phase other than Idle/Hold.
+    #[error("adopting a clamp is only possible before the first clamp, in phase {phase:?}")]
+    Busy {
+        /// The phase.
+        phase: Phase,
+    },
 }
 
 impl std::fmt::Debug for Controller {
@@ -235,6 +274,7 @@ impl Controller {
             fault_count: 0,
             tare: false,
             sample_gap: false,
+            start_target: None,
             out: Output::default(),
             pads: [left, right],
             model,
@@ -313,6 +353,109 @@ impl Controller {
     /// The pad frames (left, right).
     pub fn pad_frames(&self) -> [FrameId; 2] {
         self.pads
+    }
+
+    /// The joint targets the drives hold at start-up (their 0x607A, or the position at the
+    /// enable): the first step starts from them instead of the measured position. A position
+    /// servo under load deflects, so the measured position differs from the target it holds (the
+    /// gravity sag of the arm, the squeeze of a clamped object); stepping the target to the
+    /// measured position would remove that deflection — a jump, then a sag. Effective before the
+    /// first [`step`](Self::step) only; non-finite entries fall back to the measurement.
+    pub fn set_start_targets(&mut self, q: &JointVec) {
+        if !self.ready {
+            self.start_target = Some(*q);
+        }
+    }
+
+    /// Takes over an object that is already clamped (the daemon restarted while the drives kept
+    /// holding it): from the measured pad wrenches `m.wrench` at the pad poses of `m.q`, the
+    /// controller enters Clamped directly, as the Squeeze → Clamped transition would, without
+    /// approach or squeeze ramp: object setpoint and clamp pose = the current object pose
+    /// estimate (eq. 3–4), internal reference = the current relative pad pose (eq. 11), the
+    /// squeeze target and its filter start at the measured squeeze W_r,x (eq. 9–10 continue from
+    /// it, so the squeeze does not drop), the PID integral is cleared (eq. 10), the weight
+    /// feed-forward latches the measured object wrench, the joint admittance's reference is `m.q`
+    /// (eq. 13), and the joint targets start from [`set_start_targets`](Self::set_start_targets).
+    /// Refused (nothing changes) unless both pads press with at least
+    /// `approach.contact_force` — the controller's own definition of contact — and the grasp is
+    /// valid. Only before the first clamp (phase Idle or Hold).
+    pub fn adopt_clamp(&mut self, m: &Measurements) -> Result<AdoptedClamp, AdoptError> {
+        if !matches!(self.phase, Phase::Idle | Phase::Hold) {
+            return Err(AdoptError::Busy { phase: self.phase });
+        }
+        let threshold = self.cfg.approach.contact_force;
+        let fx = |i: usize| {
+            let w = &m.wrench[i];
+            if m.wrench_valid[i] && w.iter().all(|v| v.is_finite()) {
+                w[FX]
+            } else {
+                f64::NAN
+            }
+        };
+        let (left, right) = (fx(0), fx(1));
+        if !(left >= threshold && right >= threshold && m.q.iter().all(|v| v.is_finite())) {
+            return Err(AdoptError::NotClamped {
+                left,
+                right,
+                threshold,
+            });
+        }
+        self.model.update_kinematics(&mut self.data, &m.q);
+        let pose = [
+            self.model.frame_pose(&self.data, self.pads[0]),
+            self.model.frame_pose(&self.data, self.pads[1]),
+        ];
+        let grasp = self.grasp.update(&pose[0], &pose[1], &self.cfg.grasp);
+        if !grasp.is_valid() {
+            return Err(AdoptError::GraspInvalid);
+        }
+        let w_c = [
+            pad_to_base(&pose[0], &m.wrench[0]),
+            pad_to_base(&pose[1], &m.wrench[1]),
+        ];
+        let mut w_c12 = Vec12::zeros();
+        w_c12.fixed_rows_mut::<6>(0).copy_from(&w_c[0]);
+        w_c12.fixed_rows_mut::<6>(6).copy_from(&w_c[1]);
+        let (w_a, w_r) = self.grasp.split_wrench(&w_c12);
+        let x_a = self.grasp.object_pose();
+        let squeeze = w_r[FX];
+        // The joint targets: what the drives hold, as for the first step.
+        let start = self.start_target.take().unwrap_or(m.q);
+        let start = JointVec::from_fn(|i, _| {
+            if start[i].is_finite() {
+                start[i]
+            } else {
+                m.q[i]
+            }
+        });
+        self.ready = true;
+        self.q_target = start.sup(&self.q_lo).inf(&self.q_hi);
+        self.q_hold = self.q_target;
+        self.q_prev = m.q;
+        self.qd_est = JointVec::zeros();
+        self.sample_gap = true;
+        // The Squeeze entry and the Squeeze → Clamped transition in one.
+        self.setpoint = PoseSetpoint::at(x_a);
+        self.clamp_pose = x_a;
+        self.rel_ref = relative_pose(&pose[0], &pose[1]);
+        self.pid.reset();
+        self.object.reset_weight(&w_a);
+        self.object.latch_weight();
+        self.ramp = squeeze.max(0.0);
+        self.force_target = squeeze.max(self.cfg.internal_force.min_target);
+        self.force_w_r_ok = Vector6::new(0.0, 0.0, 0.0, squeeze, 0.0, 0.0);
+        self.settle = 0.0;
+        self.q_d = m.q;
+        self.joint.reset();
+        self.fault_count = 0;
+        self.phase = Phase::Clamped;
+        self.entering = false;
+        self.phase_time = 0.0;
+        Ok(AdoptedClamp {
+            squeeze,
+            pad_force: [left, right],
+            object_pose: x_a,
+        })
     }
 
     fn enter(&mut self, phase: Phase) {
@@ -521,7 +664,15 @@ impl Controller {
         };
         if !self.ready {
             self.ready = true;
-            self.q_target = inp.q.sup(&self.q_lo).inf(&self.q_hi);
+            let start = self.start_target.take().unwrap_or(inp.q);
+            let start = JointVec::from_fn(|i, _| {
+                if start[i].is_finite() {
+                    start[i]
+                } else {
+                    inp.q[i]
+                }
+            });
+            self.q_target = start.sup(&self.q_lo).inf(&self.q_hi);
             self.q_hold = self.q_target;
             self.qd_est = JointVec::zeros();
         }

@@ -55,6 +55,6 @@ pub mod qp;
 pub mod types;
 
 pub use config::ControllerConfig;
-pub use controller::Controller;
+pub use controller::{AdoptError, AdoptedClamp, Controller};
 pub use error::{CommandError, ConfigError, ControlError};
 pub use types::{Command, Diagnostics, Flags, Measurements, Output, Phase};

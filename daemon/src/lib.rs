@@ -9,4 +9,5 @@ pub mod logging;
 pub mod plot;
 pub mod rt;
 pub mod service;
+pub mod state;
 pub mod telemetry;

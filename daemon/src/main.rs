@@ -114,7 +114,26 @@ fn start_engine(ctx: EngineContext<'_>) -> Result<Started<RobotEngine>, StartupE
     let (recording, producer) = TelemetryRecording::spawn(cfg, Schema::clampd(false))
         .map_err(|e| format!("telemetry: {e}"))?;
     engine.set_telemetry(producer);
+    // The F/T biases of the last tare: used only if start-up adopts a clamped object.
+    let state_dir = clampd::state::state_dir();
+    if let Some(dir) = &state_dir {
+        match clampd::state::load_ft_biases(dir) {
+            Ok(Some(b)) => {
+                if let Err(e) = engine.restore_ft_biases(&b) {
+                    tracing::warn!(error = %e, "kept F/T biases unusable; ignored");
+                }
+            }
+            Ok(None) => {}
+            Err(e) => tracing::warn!(error = %e, "kept F/T biases unreadable; ignored"),
+        }
+    }
     engine.start_up()?;
+    if let Some(dir) = &state_dir
+        && engine.adopted_clamp().is_none()
+        && let Err(e) = clampd::state::save_ft_biases(dir, &engine.ft_biases())
+    {
+        tracing::warn!(error = %e, "cannot keep the F/T biases for a restart");
+    }
     Ok(Started {
         engine,
         recorder: Some(Box::new(recording)),

@@ -165,6 +165,10 @@ pub enum EngineState {
     Approach,
     /// Internal force target ramping up.
     Squeeze,
+    /// Start-up found drives that hold (a restart while holding): measuring the pad forces
+    /// with every holding drive at its own target, before deciding between Clamped (an object
+    /// is clamped) and the normal start-up to Hold.
+    Adopting,
     /// The full compliant controller holds the object.
     Clamped,
     /// Squeeze ramping down, pads opening.
@@ -183,6 +187,7 @@ impl EngineState {
             EngineState::Hold => "hold",
             EngineState::Approach => "approach",
             EngineState::Squeeze => "squeeze",
+            EngineState::Adopting => "adopting",
             EngineState::Clamped => "clamped",
             EngineState::Release => "release",
             EngineState::Fault => "fault",

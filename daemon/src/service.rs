@@ -740,7 +740,8 @@ where
     }
     match setup.initial_hold {
         Some(Err(e)) => tracing::warn!(error = %e, "the engine refused the initial hold"),
-        _ => tracing::info!("holding position until told to clamp"),
+        Some(Ok(())) => tracing::info!("holding position until told to clamp"),
+        None => tracing::info!("start-up adopted a clamped object: clamped"),
     }
 
     let shared = Arc::new(Shared {

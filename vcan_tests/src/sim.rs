@@ -457,6 +457,23 @@ pub struct Simulation {
     profile: SimProfile,
 }
 
+/// How the daemon died before [`Simulation::restart`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kill {
+    /// SIGKILL between two cycles: the engine simply stops sending; the drives keep their state
+    /// and their last target.
+    Sigkill,
+    /// SIGTERM: the engine's safe stop ([`Engine::stop`]: quick stop with hold, applied by a
+    /// SYNC), then the process exits.
+    Sigterm,
+    /// The watchdog's kill in the middle of a cycle: that cycle's SYNC went out (the drives
+    /// sampled and answered), its RPDOs never did.
+    WatchdogMidCycle,
+    /// The PC lost power: nothing more is sent, and the drives (on their own supply) hold their
+    /// last target with no SYNC for the seconds the PC takes to boot.
+    PowerCut,
+}
+
 /// Pieces a load is placed in (a hand sets a load down over a moment, not in one instant).
 pub const LOAD_STEPS: usize = 3;
 /// Slip of the box relative to the pads up to which it counts as held (m).
@@ -683,6 +700,79 @@ impl Simulation {
             next_k: 0,
             next_event: 0,
             profile: SimProfile::default(),
+        })
+    }
+
+    /// The daemon dies as `kill` says, `gap` passes with no master (the physics runs on: the box
+    /// hangs in the grip of drives holding their last targets), then a new engine starts on the
+    /// same buses with `cfg` — as a restarted `clampd` opens new sockets — and runs its start-up
+    /// (adopting the drives that hold). With `keep_ft_bias` the new engine gets the old one's
+    /// F/T biases, as the daemon keeps them in its state directory. The physics worker is turned
+    /// off. Scenario cycles continue where they stopped.
+    pub fn restart(
+        self,
+        kill: Kill,
+        gap: Duration,
+        cfg: &Config,
+        keep_ft_bias: bool,
+    ) -> Result<Simulation, SimError> {
+        let Simulation {
+            mut engine,
+            scenario,
+            cycle,
+            current,
+            next_k,
+            next_event,
+            profile,
+            ..
+        } = self;
+        let biases = engine.ft_biases();
+        if kill == Kill::Sigterm {
+            engine.stop();
+        }
+        let (mut buses, mut pump) = engine.into_parts();
+        let _ = pump.emulator.set_pipelined(false);
+        if kill == Kill::WatchdogMidCycle {
+            for b in buses.iter_mut() {
+                let _ = can_protocol::CanBus::send(b, &can_protocol::sync::sync_frame());
+            }
+        }
+        // The devices process what the dying master sent (the safe stop's RPDO and SYNC, the
+        // killed cycle's SYNC).
+        let t = current + cycle;
+        pump.advance_to(t);
+        pump.emulator.poll(t);
+        let gap_cycles = (gap.as_secs_f64() / cycle.as_secs_f64()).round() as u64;
+        pump.emulator.run_without_master(gap_cycles);
+        // A new process: new sockets, nothing of the old receive queues.
+        for b in buses.iter_mut() {
+            while let Ok(Some(_)) = can_protocol::CanBus::try_recv(b) {}
+        }
+        pump.advance_to(t + gap);
+        pump.cycle_k = None;
+        pump.ahead_before = 0;
+        let urdf_path = cfg.urdf.to_string_lossy().to_string();
+        let robot = setup::load_robot(&urdf_path)?;
+        let model = DualArmModel::dual_arm_from_robot(&robot)?;
+        let ctl_cfg = controller_config(&cfg.controller, &scenario);
+        let mut engine = Engine::new(cfg, ctl_cfg, model, buses, pump)?;
+        if keep_ft_bias {
+            engine.restore_ft_biases(&biases)?;
+        }
+        engine.start_up()?;
+        let now = engine.pump_mut().now();
+        let us = cycle.as_micros() as u64;
+        let next = Instant::from_micros(now.as_micros().div_ceil(us) * us);
+        let t0 = Instant::from_micros(next.as_micros() - us * next_k);
+        Ok(Simulation {
+            engine,
+            scenario,
+            cycle,
+            t0,
+            current: next,
+            next_k,
+            next_event,
+            profile,
         })
     }
 

@@ -31,6 +31,33 @@ fn decode(c: u16) -> Command {
     }
 }
 
+/// The controlwords a drive applied while it held (Operation enabled or Quick stop active),
+/// counted per command (one count per cycle the command was applied): emulated drives record
+/// them so tests can assert that no master ever dropped the torque of a holding drive.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct HoldingCommands {
+    /// Disable voltage (→ Switch on disabled: torque off).
+    pub disable_voltage: u64,
+    /// Shutdown (→ Ready to switch on: torque off).
+    pub shutdown: u64,
+    /// Switch on / disable operation (→ Switched on: torque off).
+    pub switch_on: u64,
+    /// Fault reset (bit 7 set).
+    pub fault_reset: u64,
+    /// Quick stop.
+    pub quick_stop: u64,
+    /// Enable operation.
+    pub enable_operation: u64,
+}
+
+impl HoldingCommands {
+    /// Commands that take the torque off a holding drive (disable voltage, shutdown, switch
+    /// on / disable operation, fault reset).
+    pub fn torque_off(&self) -> u64 {
+        self.disable_voltage + self.shutdown + self.switch_on + self.fault_reset
+    }
+}
+
 /// The drive's power state machine (device side).
 ///
 /// Call [`Cia402Drive::apply`] once per cycle with the active controlword; it returns the
@@ -44,6 +71,7 @@ pub struct Cia402Drive {
     last_cw: u16,
     fault_condition: bool,
     extra_status: u16,
+    holding_commands: HoldingCommands,
 }
 
 impl Default for Cia402Drive {
@@ -61,6 +89,7 @@ impl Cia402Drive {
             last_cw: 0,
             fault_condition: false,
             extra_status: 0,
+            holding_commands: HoldingCommands::default(),
         }
     }
 
@@ -71,7 +100,13 @@ impl Cia402Drive {
             last_cw: 0,
             fault_condition: matches!(state, DriveState::Fault | DriveState::FaultReactionActive),
             extra_status: 0,
+            holding_commands: HoldingCommands::default(),
         }
+    }
+
+    /// The controlwords applied while the drive held, per command.
+    pub fn holding_commands(&self) -> HoldingCommands {
+        self.holding_commands
     }
 
     /// The current state.
@@ -133,6 +168,18 @@ impl Cia402Drive {
         self.last_cw = control;
         let cmd = decode(control);
         use DriveState as S;
+        if matches!(self.state, S::OperationEnabled | S::QuickStopActive) {
+            let h = &mut self.holding_commands;
+            let n = match cmd {
+                _ if control & cw::FAULT_RESET != 0 => &mut h.fault_reset,
+                Command::DisableVoltage => &mut h.disable_voltage,
+                Command::Shutdown => &mut h.shutdown,
+                Command::SwitchOn => &mut h.switch_on,
+                Command::QuickStop => &mut h.quick_stop,
+                Command::EnableOperation | Command::None => &mut h.enable_operation,
+            };
+            *n = n.saturating_add(1);
+        }
         self.state = match self.state {
             S::NotReadyToSwitchOn => S::SwitchOnDisabled,
             S::FaultReactionActive => S::Fault,

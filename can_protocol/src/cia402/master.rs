@@ -1,5 +1,16 @@
 //! The master-side CiA 402 state machine of one joint: to Operation enabled in cyclic
 //! synchronous position mode from any start state, quick stop, disable; allocation-free per cycle.
+//!
+//! **Holding drives.** A drive in Operation enabled or Quick stop active has torque on and holds
+//! a position demand (with the quick-stop option codes 5–8 of 0x605A a drive stays in Quick stop
+//! active, holding where its quick-stop ramp ended). The master never sends such a drive a
+//! command that drops torque on its own initiative: from Quick stop active, "enable" is the
+//! controlword *enable operation* (CiA 402 transition 16), not *disable voltage* and the path
+//! through Switch on disabled; a drive that quick-stops by itself is kept in quick stop. The
+//! target sent to a holding drive is the one it holds (set when the master enabled it, or
+//! [`DriveMaster::adopt`]ed from the drive's 0x607A at start-up), never the actual position:
+//! stepping the target to the actual position removes the servo's deflection under load, i.e.
+//! the squeeze of a clamped object and the gravity preload of the arm.
 
 use super::units::JointUnits;
 use super::{DriveCommand, DriveFeedback, DriveState, cw};
@@ -86,6 +97,9 @@ pub struct DriveMaster {
     last_cw: u16,
     reached: bool,
     timed_out: bool,
+    /// `target` is a position demand the drive holds (kept while it is in Operation enabled or
+    /// Quick stop active); otherwise the target follows the actual position.
+    hold_valid: bool,
 }
 
 impl DriveMaster {
@@ -104,6 +118,7 @@ impl DriveMaster {
             last_cw: cw::DISABLE_VOLTAGE,
             reached: false,
             timed_out: false,
+            hold_valid: false,
         })
     }
 
@@ -144,6 +159,23 @@ impl DriveMaster {
     /// Drive towards Operation enabled (resetting a fault if needed).
     pub fn enable(&mut self) {
         self.set_goal(DriveGoal::Enabled);
+    }
+
+    /// Takes over a drive that already holds (Operation enabled or Quick stop active, e.g. left
+    /// by a previous master): the goal becomes Enabled and `target_counts` (the drive's own
+    /// target 0x607A, read back) is sent from the first RPDO on, so neither the enable nor the
+    /// first target moves the joint. A drive in Quick stop active is brought back with *enable
+    /// operation* (transition 16). If the drive turns out not to hold, the target follows the
+    /// actual position as for [`enable`](Self::enable).
+    pub fn adopt(&mut self, target_counts: i32) {
+        self.set_goal(DriveGoal::Enabled);
+        self.target = target_counts;
+        self.hold_valid = true;
+    }
+
+    /// Whether the target is a demand the drive holds (see the module docs).
+    pub fn holds_target(&self) -> bool {
+        self.hold_valid
     }
 
     /// Drive towards Switch on disabled.
@@ -202,8 +234,10 @@ impl DriveMaster {
                 S::NotReadyToSwitchOn | S::FaultReactionActive | S::Unknown => cw::DISABLE_VOLTAGE,
                 S::SwitchOnDisabled => cw::SHUTDOWN,
                 S::ReadyToSwitchOn => cw::SWITCH_ON,
-                S::SwitchedOn | S::OperationEnabled => cw::ENABLE_OPERATION,
-                S::QuickStopActive => cw::DISABLE_VOLTAGE,
+                // Transition 16 (quick stop active → operation enabled), allowed with the
+                // quick-stop option codes 5–8 under which a drive stays in quick stop; never
+                // disable voltage, which would drop the torque of a drive that holds.
+                S::SwitchedOn | S::OperationEnabled | S::QuickStopActive => cw::ENABLE_OPERATION,
             },
             DriveGoal::Disabled => cw::DISABLE_VOLTAGE,
             DriveGoal::QuickStop => match s {
@@ -240,7 +274,13 @@ impl DriveMaster {
         if self.reached && self.goal == DriveGoal::Enabled && s != DriveState::OperationEnabled {
             // The drive left Operation enabled without being told to (fault, reboot, local
             // disable): report once and fall back to Disabled; re-enabling is the caller's call.
-            self.goal = DriveGoal::Disabled;
+            // A drive that quick-stopped by itself (a local quick-stop input) still holds: it is
+            // kept in quick stop, never sent disable voltage.
+            self.goal = if s == DriveState::QuickStopActive {
+                DriveGoal::QuickStop
+            } else {
+                DriveGoal::Disabled
+            };
             self.reached = false;
             event = Some(if faulty {
                 DriveEvent::Faulted {
@@ -252,11 +292,23 @@ impl DriveMaster {
                 }
             });
         }
-        if s != DriveState::OperationEnabled || !self.reached || self.goal != DriveGoal::Enabled {
-            // Not (yet) enabled: hold the actual position so the enable is jump-free.
+        if !matches!(
+            s,
+            DriveState::OperationEnabled | DriveState::QuickStopActive
+        ) {
+            // No torque: the drive holds nothing, so the target follows the actual position and
+            // the enable is jump-free.
+            self.hold_valid = false;
+        }
+        if !self.hold_valid {
             self.target = fb.position;
         }
         let reached = self.goal_reached(s);
+        if reached && self.goal == DriveGoal::Enabled {
+            // Enabled: from here the target is the demand the drive holds (the position at the
+            // enable, then what the caller sets), also through a quick stop.
+            self.hold_valid = true;
+        }
         if reached && !self.reached {
             event = event.or(Some(match self.goal {
                 DriveGoal::Enabled => DriveEvent::Enabled {
@@ -448,5 +500,80 @@ mod tests {
             d.apply(c.command.controlword);
         }
         assert_eq!(d.state(), DriveState::SwitchOnDisabled);
+    }
+
+    /// Runs `m` against `d` for `n` cycles with the actual position `actual`; returns every
+    /// controlword and target sent.
+    fn run(m: &mut DriveMaster, d: &mut Cia402Drive, actual: i32, n: u64) -> Vec<(u16, i32)> {
+        let mut sent = Vec::new();
+        for k in 0..n {
+            let fb = DriveFeedback {
+                statusword: d.statusword(),
+                position: actual,
+                current: 0,
+            };
+            let c = m.cycle(&fb, Instant::from_millis(k)).unwrap();
+            sent.push((c.command.controlword, c.command.target));
+            d.apply(c.command.controlword);
+        }
+        sent
+    }
+
+    #[test]
+    fn an_adopted_drive_keeps_its_own_target_and_is_never_sent_a_torque_off_command() {
+        for start in [DriveState::OperationEnabled, DriveState::QuickStopActive] {
+            let mut m =
+                DriveMaster::new("left_j1", JointUnits::default(), Duration::from_millis(50))
+                    .unwrap();
+            let mut d = Cia402Drive::in_state(start);
+            // The drive holds 10_000 counts and sags to 9_000 under its load.
+            m.adopt(10_000);
+            let sent = run(&mut m, &mut d, 9_000, 5);
+            for &(c, t) in &sent {
+                assert_eq!(t, 10_000, "from {start:?}: target must stay the held one");
+                assert_eq!(c, cw::ENABLE_OPERATION, "from {start:?}: sent {c:#06x}");
+            }
+            assert_eq!(d.state(), DriveState::OperationEnabled, "from {start:?}");
+            assert!(m.is_enabled());
+            m.set_target_counts(10_010);
+            assert_eq!(
+                run(&mut m, &mut d, 9_000, 1)[0],
+                (cw::ENABLE_OPERATION, 10_010)
+            );
+        }
+    }
+
+    #[test]
+    fn a_quick_stop_keeps_the_held_target_and_enable_returns_by_transition_16() {
+        let (_, mut m, mut d) = run_to_enabled(DriveState::SwitchOnDisabled);
+        m.set_target_counts(1500);
+        m.quick_stop();
+        let sent = run(&mut m, &mut d, 1234, 3);
+        assert!(
+            sent.iter().all(|&(c, t)| c == cw::QUICK_STOP && t == 1500),
+            "{sent:?}"
+        );
+        assert_eq!(d.state(), DriveState::QuickStopActive);
+        m.enable();
+        let sent = run(&mut m, &mut d, 1234, 3);
+        assert!(
+            sent.iter()
+                .all(|&(c, t)| c == cw::ENABLE_OPERATION && t == 1500),
+            "{sent:?}"
+        );
+        assert_eq!(d.state(), DriveState::OperationEnabled);
+    }
+
+    #[test]
+    fn a_drive_that_quick_stops_by_itself_stays_in_quick_stop() {
+        let (_, mut m, _) = run_to_enabled(DriveState::SwitchOnDisabled);
+        let mut d = Cia402Drive::in_state(DriveState::QuickStopActive);
+        let sent = run(&mut m, &mut d, 1234, 3);
+        assert!(
+            sent.iter().all(|&(c, _)| c == cw::QUICK_STOP),
+            "never disable voltage to a drive in quick stop: {sent:?}"
+        );
+        assert_eq!(d.state(), DriveState::QuickStopActive);
+        assert_eq!(m.goal(), DriveGoal::QuickStop);
     }
 }

@@ -7,7 +7,7 @@ mod master;
 mod units;
 
 pub use device::{DEVICE_TYPE_SERVO, DriveDevice};
-pub use drive::Cia402Drive;
+pub use drive::{Cia402Drive, HoldingCommands};
 pub use master::{DriveCycle, DriveEvent, DriveGoal, DriveMaster};
 pub use units::JointUnits;
 

@@ -201,6 +201,12 @@ pub struct Engine<B: CanBus, P: Pump> {
     /// Received frames with an id nothing on their bus uses (the master's own counters hold the
     /// malformed ones).
     unknown_frames: u64,
+    /// The targets the drives held at the end of start-up (the controller's first targets).
+    start_targets: SVector<f64, NJ>,
+    /// The clamp start-up took over, if any.
+    adopted_clamp: Option<control::AdoptedClamp>,
+    /// `restore_ft_biases` was called.
+    biases_restored: bool,
     /// Bus condition events received (error frames, TX queue full).
     bus_events: u64,
 }
@@ -396,6 +402,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             recording: false,
             unknown_frames: 0,
             bus_events: 0,
+            start_targets: SVector::zeros(),
+            adopted_clamp: None,
+            biases_restored: false,
         })
     }
 
@@ -517,9 +526,31 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         Instant::from_micros(u64::try_from(us).unwrap_or(u64::MAX))
     }
 
-    /// Start-up (not real-time; may take seconds): NMT bring-up with the SDO set-up of every node,
-    /// SYNC, CiA 402 enable of every drive (targets = actual positions first), then the F/T tare with
-    /// the arms at rest. Ends in [`EngineState::Hold`]. Every failure names the node or joint.
+    /// Start-up (not real-time; may take seconds). Ends in [`EngineState::Hold`], or in
+    /// [`EngineState::Clamped`] when it adopted a clamped object. Every failure names the node
+    /// or joint.
+    ///
+    /// 1. NMT bring-up ([`can_protocol::master::BusMaster::start`]): each drive's CiA 402 state,
+    ///    mode, actual position and target are read by SDO *before any NMT command*; a drive in
+    ///    Operation enabled or Quick stop active is adopted with its own target 0x607A and
+    ///    brought up without reset communication (enter pre-operational, SDO set-up, start);
+    ///    the others are reset as on a fresh robot.
+    /// 2. Sensor calibrations read back.
+    /// 3. Adopted drives ([`EngineState::Adopting`]): SYNC exchange with every adopted drive at
+    ///    its own target (a drive in quick stop returns to Operation enabled by transition 16,
+    ///    never through disable voltage), until they are enabled and both F/T sensors delivered
+    ///    a wrench. If both pads press with at least `approach.contact_force` (the controller's
+    ///    contact threshold), the object is clamped: the F/T bias of the previous run is kept
+    ///    (restored with [`Engine::restore_ft_biases`], else zero — never a tare, which would
+    ///    subtract the squeeze), the controller takes over the clamp from the measured pad
+    ///    forces ([`Controller::adopt_clamp`]) and start-up ends in Clamped. A drive that holds
+    ///    nothing while an object is clamped (disabled, braked, faulted) is not touched: start-up
+    ///    fails naming it, and no drive is sent a command that drops torque.
+    /// 4. Otherwise the CiA 402 enable of the other drives (target = actual before the enable),
+    ///    the F/T tare with the arms at rest, Hold.
+    ///
+    /// In every case the controller's first targets are the ones the drives hold
+    /// ([`Controller::set_start_targets`]), not the measured positions: no step at the start.
     pub fn start_up(&mut self) -> Result<(), EngineError> {
         let mut now = self.pump.now();
         self.master.start(now)?;
@@ -538,6 +569,60 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             self.drain_startup_events()?;
         }
         self.apply_device_calibrations()?;
+        let adopted: Vec<usize> = (0..NJ)
+            .filter(|&j| self.master.drive_probe(j).is_some_and(|p| p.adopted))
+            .collect();
+        for j in 0..NJ {
+            if let Some(p) = self.master.drive_probe(j) {
+                tracing::info!(
+                    joint = %self.model.joint_names()[j],
+                    state = p.state().name(),
+                    statusword = p.statusword,
+                    mode = p.mode,
+                    position_counts = p.position,
+                    target_counts = p.target,
+                    adopted = p.adopted,
+                    "drive found at start-up"
+                );
+            }
+        }
+        if !adopted.is_empty() {
+            self.state = EngineState::Adopting;
+            now = self.measure_adopted(now, &adopted)?;
+            self.set_start_targets();
+            match self.controller.adopt_clamp(&self.meas) {
+                Ok(c) => {
+                    let braked: Vec<String> = (0..NJ)
+                        .filter(|j| !adopted.contains(j))
+                        .map(|j| self.joint_description(j))
+                        .collect();
+                    if !braked.is_empty() {
+                        return Err(EngineError::Startup(format!(
+                            "an object is clamped (pad forces {:.1} N left, {:.1} N right) but these drives hold no torque: {}; not enabling them (enabling needs shutdown and switch on), no drive was sent a command that drops torque",
+                            c.pad_force[0],
+                            c.pad_force[1],
+                            braked.join(", ")
+                        )));
+                    }
+                    tracing::info!(
+                        squeeze_n = c.squeeze,
+                        left_pad_n = c.pad_force[0],
+                        right_pad_n = c.pad_force[1],
+                        object = ?c.object_pose.translation.vector.as_slice(),
+                        ft_bias = ?self.ft_bias_source(),
+                        "adopted a clamped object: clamp continues from the measured squeeze"
+                    );
+                    self.adopted_clamp = Some(c);
+                    self.q_hold = self.controller_start_targets();
+                    self.targets_valid = true;
+                    self.state = EngineState::Clamped;
+                    return Ok(());
+                }
+                Err(e) => {
+                    tracing::info!(reason = %e, "no clamped object: normal start-up");
+                }
+            }
+        }
         // Cyclic exchange from here on: enable the drives in lockstep with SYNC.
         self.master.enable_all();
         let enable_timeout = self.params.enable_timeout.div_f64(self.pace);
@@ -551,13 +636,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             if now >= until {
                 let pending: Vec<String> = (0..NJ)
                     .filter(|&j| !self.master.drive(j).is_some_and(|d| d.is_enabled()))
-                    .map(|j| {
-                        format!(
-                            "{} ({:?})",
-                            self.model.joint_names()[j],
-                            self.master.drive(j).map(|d| d.state())
-                        )
-                    })
+                    .map(|j| self.joint_description(j))
                     .collect();
                 return Err(EngineError::StartupTimeout {
                     what: "CiA 402 enable",
@@ -593,8 +672,124 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 });
             }
         }
+        // Defect 14 of issue 21: the hold starts from the targets the drives hold (the position
+        // at the enable), not from the measured positions, which sag under gravity.
+        self.set_start_targets();
+        self.q_hold = self.controller_start_targets();
+        self.targets_valid = true;
         self.state = EngineState::Hold;
         Ok(())
+    }
+
+    /// "left_j3 (operation enabled)" for messages.
+    fn joint_description(&self, j: usize) -> String {
+        format!(
+            "{} ({})",
+            self.model.joint_names()[j],
+            self.master
+                .drive(j)
+                .map_or("no drive", |d| d.state().name())
+        )
+    }
+
+    /// The joint targets (rad) the drives hold: the master's target of each drive.
+    fn held_targets_rad(&self) -> SVector<f64, NJ> {
+        SVector::from_fn(|j, _| {
+            self.master.drive(j).map_or(self.meas.q[j], |d| {
+                d.units().counts_to_rad(d.target_counts())
+            })
+        })
+    }
+
+    fn set_start_targets(&mut self) {
+        let q = self.held_targets_rad();
+        self.controller.set_start_targets(&q);
+        self.start_targets = q;
+    }
+
+    fn controller_start_targets(&self) -> SVector<f64, NJ> {
+        self.start_targets
+    }
+
+    /// Step 3 of [`start_up`](Self::start_up): SYNC exchange until every adopted drive is in
+    /// Operation enabled at its own target and both sensors delivered a complete sample (then a
+    /// few more cycles, so the F/T filter settles on the held wrench). The other drives keep the
+    /// goal Disabled (disable voltage to a drive that holds nothing changes nothing).
+    fn measure_adopted(
+        &mut self,
+        mut now: Instant,
+        adopted: &[usize],
+    ) -> Result<Instant, EngineError> {
+        const SETTLE_CYCLES: u32 = 20;
+        let timeout = self.params.enable_timeout.div_f64(self.pace);
+        let until = now + timeout;
+        let mut ready_cycles = 0;
+        loop {
+            now = self.run_exchange(now)?;
+            self.drain_startup_events()?;
+            let enabled = adopted
+                .iter()
+                .all(|&j| self.master.drive(j).is_some_and(|d| d.is_enabled()));
+            let sensed = self.meas.wrench_valid.iter().all(|&v| v);
+            if enabled && sensed {
+                ready_cycles += 1;
+                if ready_cycles >= SETTLE_CYCLES {
+                    return Ok(now);
+                }
+            }
+            if now >= until {
+                let pending: Vec<String> = adopted
+                    .iter()
+                    .filter(|&&j| !self.master.drive(j).is_some_and(|d| d.is_enabled()))
+                    .map(|&j| self.joint_description(j))
+                    .collect();
+                return Err(EngineError::StartupTimeout {
+                    what: "adopting the holding drives",
+                    timeout,
+                    pending: if pending.is_empty() {
+                        format!("F/T wrench valid: {:?}", self.meas.wrench_valid)
+                    } else {
+                        pending.join(", ")
+                    },
+                });
+            }
+        }
+    }
+
+    /// The clamp taken over at start-up, if any.
+    pub fn adopted_clamp(&self) -> Option<&control::AdoptedClamp> {
+        self.adopted_clamp.as_ref()
+    }
+
+    /// The F/T biases in use (left, right; sensor frame `[m; f]`, SI), e.g. to keep for the next
+    /// start-up ([`Engine::restore_ft_biases`]).
+    pub fn ft_biases(&self) -> [nalgebra::Vector6<f64>; 2] {
+        [
+            *self.sensors[0].driver.bias(),
+            *self.sensors[1].driver.bias(),
+        ]
+    }
+
+    /// Biases of a previous run (from [`Engine::ft_biases`]), used when start-up adopts a clamped
+    /// object and cannot tare (a tare would subtract the squeeze). A normal start-up tares
+    /// anyway. A non-finite bias is refused (key `bias`).
+    pub fn restore_ft_biases(
+        &mut self,
+        b: &[nalgebra::Vector6<f64>; 2],
+    ) -> Result<(), EngineError> {
+        for (s, b) in self.sensors.iter_mut().zip(b) {
+            s.driver.set_bias(*b)?;
+        }
+        self.biases_restored = true;
+        Ok(())
+    }
+
+    fn ft_bias_source(&self) -> &'static str {
+        if self.biases_restored {
+            "restored from the previous run"
+        } else {
+            "none (zero): the sensor offsets are in the adopted squeeze"
+        }
     }
 
     /// Each F/T sensor's calibration as its set-up sequence read it back (0x2000, 0x2001,
@@ -836,7 +1031,10 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
 
         match self.state {
-            EngineState::Fault | EngineState::Stopped | EngineState::Starting => {
+            EngineState::Fault
+            | EngineState::Stopped
+            | EngineState::Starting
+            | EngineState::Adopting => {
                 // Hold: keep sending the last targets (or, before any, the actual positions).
                 if !self.targets_valid {
                     self.q_hold = self.meas.q;
@@ -1022,7 +1220,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     pub fn apply_command(&mut self, cmd: &Command) -> Result<(), CommandError> {
         let name = cmd.name();
         match (self.state, cmd) {
-            (EngineState::Starting, _) => Err(CommandError::NotAllowed {
+            (EngineState::Starting | EngineState::Adopting, _) => Err(CommandError::NotAllowed {
                 command: name,
                 state: self.state,
             }),
@@ -1156,7 +1354,12 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         out.bus_events = self.bus_events;
     }
 
-    /// Hold the current targets and quick-stop the drives with hold (shutdown).
+    /// Safe stop (SIGTERM): hold the current targets and quick-stop the drives with hold. The
+    /// RPDO carries the quick-stop controlword with the held target (never the actual position:
+    /// that would unload the squeeze), and a SYNC follows at once so the drives apply it now
+    /// (synchronous RPDOs take effect at the next SYNC) rather than keep it pending for whoever
+    /// sends the next one. The drives then stay in Quick stop active holding position (0x605A
+    /// option codes 5–8), which the next start-up adopts.
     pub fn stop(&mut self) {
         let _ = self.controller.command(control::Command::Hold);
         for b in self.master.buses_mut() {
@@ -1164,7 +1367,16 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
         let now = self.pump.now();
         let _ = self.master.transmit(now);
+        for b in self.master.buses_mut() {
+            let _ = b.sync_now();
+        }
         self.set_state(EngineState::Stopped);
+    }
+
+    /// Takes the engine apart (a test's "the process died"): the buses and the pump. Nothing is
+    /// sent.
+    pub fn into_parts(self) -> (Vec<B>, P) {
+        (self.master.into_buses(), self.pump)
     }
 
     /// Transport errors (TX queue full, bus-off, I/O) counted since start.

@@ -10,7 +10,8 @@ use rtrb::{Consumer, Producer, RingBuffer};
 use super::stats::CycleStats;
 use super::sys;
 use super::{
-    Command, CommandError, Cyclic, Event, EventRecord, RtError, StatsSummary, StatusSnapshot,
+    Command, CommandError, Cyclic, EngineState, Event, EventRecord, RtError, StatsSummary,
+    StatusSnapshot,
 };
 use crate::config::Config;
 
@@ -368,7 +369,12 @@ fn run<E: Cyclic>(
     // Everything the loop needs is allocated here, before the first cycle.
     let mut stats = Box::new(CycleStats::new(s.period));
     let mut report = LoopReport::default();
-    setup.initial_hold = Some(engine.apply(&Command::Hold));
+    // Hold until told to clamp, unless start-up adopted a clamped object (a restart while
+    // clamping): then the clamp goes on, a hold would give up its compliance.
+    let mut first = StatusSnapshot::default();
+    engine.snapshot(&mut first);
+    setup.initial_hold =
+        (first.state != EngineState::Clamped).then(|| engine.apply(&Command::Hold));
     shared.running.store(true, Ordering::Release);
     // The receiver only goes away if `spawn` itself is gone; the loop runs anyway.
     let _ = setup_tx.send(setup);

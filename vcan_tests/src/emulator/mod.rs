@@ -112,6 +112,9 @@ struct JointDevice {
     bus: usize,
     units: JointUnits,
     fault_state: u8,
+    /// The position demand (rad) the servo followed in the last round it was on: where a quick
+    /// stop holds.
+    demand: Option<f64>,
 }
 
 #[derive(Debug)]
@@ -154,9 +157,21 @@ impl EmulatorTiming {
     }
 }
 
+/// One recorded cycle of the emulated robot (see [`Emulator::record_rounds`]).
+#[derive(Debug, Clone)]
+pub struct RoundRecord {
+    /// The ground truth after the cycle.
+    pub truth: GroundTruth,
+    /// The joint targets (rad) active for the next cycle.
+    pub targets: crate::physics::JVec,
+    /// A SYNC round (true) or a cycle without a master ([`Emulator::run_without_master`]).
+    pub with_master: bool,
+}
+
 /// The emulated robot on `B` buses (one endpoint per bus).
 #[derive(Debug)]
 pub struct Emulator<B: CanBus> {
+    round_log: Option<Vec<RoundRecord>>,
     /// The physics, shared with the physics worker (which write-locks it only while stepping).
     world: Arc<RwLock<World>>,
     worker: Option<pipeline::PhysicsWorker>,
@@ -278,6 +293,7 @@ impl<B: CanBus> Emulator<B> {
                 bus: p.bus,
                 units,
                 fault_state: 0,
+                demand: None,
             });
         }
         let mut fts = Vec::with_capacity(2);
@@ -307,6 +323,7 @@ impl<B: CanBus> Emulator<B> {
         let time = world.time();
         let truth = world.truth().clone();
         Ok(Self {
+            round_log: None,
             world: Arc::new(RwLock::new(world)),
             worker: None,
             time,
@@ -476,6 +493,42 @@ impl<B: CanBus> Emulator<B> {
         injector: can_protocol::bus::FaultInjector,
     ) -> bool {
         self.bus_faults.set_injector(bus, injector)
+    }
+
+    /// The master is gone (killed, the PC switched off): `cycles` cycles of physics pass with
+    /// no CANopen traffic. Every drive keeps its CiA 402 state and its last target (a drive with
+    /// no heartbeat consumer configured does not notice that SYNC and RPDOs stopped; in CSP it
+    /// holds the last target), every brake stays engaged. With rounds recorded
+    /// ([`record_rounds`](Self::record_rounds)) each cycle is recorded too.
+    pub fn run_without_master(&mut self, cycles: u64) {
+        for _ in 0..cycles {
+            let mut world = write(&self.world);
+            world.begin_targets();
+            let started = std::time::Instant::now();
+            world.step_cycle();
+            self.timing.physics += started.elapsed();
+            self.timing.steps += 1;
+            self.time = world.time();
+            self.truth.clone_from(world.truth());
+            if let Some(log) = self.round_log.as_mut() {
+                log.push(RoundRecord {
+                    truth: world.truth().clone(),
+                    targets: *world.targets(),
+                    with_master: false,
+                });
+            }
+        }
+    }
+
+    /// Records every round (the ground truth and the active joint targets) from now on
+    /// (`true`), or stops and clears the record (`false`). For tests; it allocates.
+    pub fn record_rounds(&mut self, on: bool) {
+        self.round_log = on.then(Vec::new);
+    }
+
+    /// The rounds recorded since [`record_rounds`](Self::record_rounds)`(true)`.
+    pub fn recorded_rounds(&self) -> &[RoundRecord] {
+        self.round_log.as_deref().unwrap_or(&[])
     }
 
     /// The drive device of joint `j` (statusword, OD, NMT state).
@@ -737,18 +790,39 @@ impl<B: CanBus> Emulator<B> {
         }
         // targets and modes for the next cycle
         world.begin_targets();
-        for j in &self.joints {
-            let mode = if j.dev.operation_enabled() {
+        for j in self.joints.iter_mut() {
+            // Operation enabled in CSP: the servo follows 0x607A. Quick stop active: the drive
+            // stays there holding position with the servo on (quick-stop option codes 5–8 of
+            // 0x605A, the default here 6: slow down on the quick-stop ramp, stay in quick stop):
+            // from a still demand the ramp ends where it starts, so it holds the last demand and
+            // ignores 0x607A until enabled again (transition 16). Every other state: torque off,
+            // the holding brake engaged.
+            let demand = if j.dev.operation_enabled() {
+                Some(j.units.counts_to_rad(j.dev.target_position()))
+            } else if j.dev.drive().state() == can_protocol::cia402::DriveState::QuickStopActive {
+                j.demand.or(Some(truth_q[j.joint]))
+            } else {
+                None
+            };
+            let mode = if demand.is_some() {
                 JointMode::Servo
             } else {
                 JointMode::Brake
             };
             let _ = world.set_joint_mode(j.joint, mode);
-            if mode == JointMode::Servo {
-                let q = j.units.counts_to_rad(j.dev.target_position());
+            if let Some(q) = demand {
                 world.set_target(j.joint, q);
             }
+            j.demand = demand;
         }
+        if let Some(log) = self.round_log.as_mut() {
+            log.push(RoundRecord {
+                truth: self.truth.clone(),
+                targets: *world.targets(),
+                with_master: true,
+            });
+        }
+        drop(world);
         self.sync_seen.fill(false);
         self.sync_lost.fill(false);
         self.counters.rounds += 1;

@@ -1,0 +1,192 @@
+//! Issue 21, deliverable 1: a restart never drops the object. The daemon dies while it clamps a
+//! hanging 400 g box (SIGKILL, SIGTERM, the watchdog's kill mid-cycle, a power cut of the PC),
+//! the drives keep holding, and a new engine starts on the same buses: its start-up must adopt
+//! the holding drives and the clamp. Asserted on the emulator's ground truth for every cycle
+//! from the kill to 2 s after the restart: the box stays in the grip (slip ≤ 1.5 mm, no drop),
+//! both pad forces stay ≥ 80 % of their value at the kill, the joint targets never step by more
+//! than the bound below, and no drive that held was ever sent a controlword that drops torque
+//! (disable voltage, shutdown, switch on / disable operation, fault reset; recorded by the
+//! emulated drives).
+
+use std::time::Duration;
+
+use clampd::rt::EngineState;
+use vcan_tests::emulator::RoundRecord;
+use vcan_tests::physics::NJ;
+use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
+use vcan_tests::sim::{Kill, Simulation, shipped_config};
+
+/// Cycles before the kill: clamp at 0 s, support removed at 1.5 s, weight re-latched at 2.5 s,
+/// the box hangs in the grip from then on.
+const CLAMPED_CYCLES: u64 = 3500;
+/// Cycles run after the restart.
+const AFTER_CYCLES: u64 = 2000;
+/// Largest joint target step per cycle allowed at any time (rad). The defect it excludes: the
+/// old start-up stepped every target to its measured position, 4 mrad on j1 at once (53 190
+/// counts); the clamp's own motion in the second before the kill is well below this bound (the
+/// test prints it), and the controller's own last-line limit |Δq| ≤ q̇_max Δt is far above
+/// it, so only a jump of the start-up can break it.
+const MAX_TARGET_STEP: f64 = 2e-4;
+/// Largest slip of the box in the pads during the restart (m).
+const MAX_SLIP: f64 = 1.5e-3;
+/// Pad forces never below this fraction of their value at the kill.
+const MIN_FORCE_FRACTION: f64 = 0.8;
+
+fn clamped() -> Simulation {
+    let cfg = shipped_config().expect("config");
+    let s = Scenario::from_toml(&clamped_timeline_toml("restart", 60.0, ""), "restart")
+        .expect("scenario");
+    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+    sim.set_pipelined(false).expect("sequential");
+    sim.run_cycles(CLAMPED_CYCLES).expect("clamp");
+    assert_eq!(sim.engine().state(), EngineState::Clamped);
+    sim
+}
+
+fn max_target_step(rounds: &[RoundRecord]) -> (f64, usize, usize) {
+    let mut worst = (0.0, 0, 0);
+    for (k, w) in rounds.windows(2).enumerate() {
+        for j in 0..NJ {
+            let d = (w[1].targets[j] - w[0].targets[j]).abs();
+            if d > worst.0 {
+                worst = (d, j, k);
+            }
+        }
+    }
+    worst
+}
+
+fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
+    let cfg = shipped_config().expect("config");
+    let mut sim = clamped();
+    // The clamp's own motion before the kill, for comparison with the bound.
+    sim.emulator_mut().record_rounds(true);
+    sim.run_cycles(1000).expect("clamped");
+    let (before, _, _) = max_target_step(sim.emulator().recorded_rounds());
+    let truth = sim.emulator().truth().clone();
+    let force0 = truth.normal_force;
+    let slip0 = truth.slip_distance;
+    let z0 = truth.box_pose.translation.z;
+    let squeeze0 = sim.engine().output().diag.squeeze_force;
+    sim.emulator_mut().record_rounds(true);
+
+    let mut sim = sim.restart(kill, gap, &cfg, keep_ft_bias).expect("restart");
+    let state_at_start = sim.engine().state();
+    let adopted_squeeze = sim.engine().adopted_clamp().map_or(f64::NAN, |c| c.squeeze);
+    sim.run_cycles(AFTER_CYCLES).expect("after the restart");
+
+    let rounds = sim.emulator().recorded_rounds();
+    let n = rounds.len();
+    let mut min_force = [f64::INFINITY; 2];
+    let mut max_slip = 0.0f64;
+    let mut max_drop = 0.0f64;
+    for r in rounds {
+        for i in 0..2 {
+            min_force[i] = min_force[i].min(r.truth.normal_force[i]);
+            max_slip = max_slip.max(r.truth.slip_distance[i] - slip0[i]);
+        }
+        max_drop = max_drop.max(z0 - r.truth.box_pose.translation.z);
+    }
+    let (step, step_j, step_k) = max_target_step(rounds);
+    let last = &rounds[n - 1].truth;
+    let squeeze1 = sim.engine().output().diag.squeeze_force;
+    println!(
+        "{kill:?} gap {gap:?} bias kept {keep_ft_bias}: {n} cycles recorded; pad forces at the kill {:.2}/{:.2} N, min {:.2}/{:.2} N, end {:.2}/{:.2} N; adopted squeeze {:.2} N (controller before {:.2} N, after {:.2} N); slip {:.3} mm, box drop {:.3} mm; max target step {:.2e} rad (joint {step_j}, cycle {step_k}; before the kill {:.2e})",
+        force0[0],
+        force0[1],
+        min_force[0],
+        min_force[1],
+        last.normal_force[0],
+        last.normal_force[1],
+        adopted_squeeze,
+        squeeze0,
+        squeeze1,
+        max_slip * 1e3,
+        max_drop * 1e3,
+        step,
+        before,
+    );
+    // The physical facts first (they are what a broken start-up breaks), then the states.
+    for i in 0..2 {
+        assert!(
+            min_force[i] >= MIN_FORCE_FRACTION * force0[i],
+            "{kill:?}: pad {i} force fell to {:.2} N (was {:.2} N at the kill)",
+            min_force[i],
+            force0[i]
+        );
+    }
+    assert!(
+        max_slip <= MAX_SLIP,
+        "{kill:?}: slip {:.3} mm",
+        max_slip * 1e3
+    );
+    assert!(
+        max_drop < 2e-3,
+        "{kill:?}: box dropped {:.3} mm",
+        max_drop * 1e3
+    );
+    assert!(
+        step <= MAX_TARGET_STEP,
+        "{kill:?}: joint {step_j} target stepped {step:.2e} rad in one cycle (cycle {step_k})"
+    );
+    assert!(
+        (squeeze1 - squeeze0).abs() < 0.2 * squeeze0,
+        "{kill:?}: squeeze {squeeze1:.2} N after, {squeeze0:.2} N before"
+    );
+    assert_eq!(
+        state_at_start,
+        EngineState::Clamped,
+        "{kill:?}: the restarted engine adopts the clamp"
+    );
+    assert_eq!(sim.engine().state(), EngineState::Clamped, "{kill:?}");
+    assert!(
+        sim.engine().fault().is_none(),
+        "{kill:?}: {:?}",
+        sim.engine().fault()
+    );
+    for j in 0..NJ {
+        let h = sim
+            .emulator()
+            .drive(j)
+            .expect("drive")
+            .drive()
+            .holding_commands();
+        assert_eq!(
+            h.torque_off(),
+            0,
+            "{kill:?}: drive {j} was sent a torque-off command while holding: {h:?}"
+        );
+        assert!(
+            h.enable_operation > 0,
+            "{kill:?}: drive {j} never enabled: {h:?}"
+        );
+        if kill == Kill::Sigterm {
+            assert!(
+                h.quick_stop > 0,
+                "the safe stop quick-stops drive {j}: {h:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn sigkill_while_clamped_the_restart_keeps_the_box() {
+    restart(Kill::Sigkill, Duration::from_secs(2), true);
+}
+
+#[test]
+fn sigterm_while_clamped_the_restart_keeps_the_box() {
+    restart(Kill::Sigterm, Duration::from_secs(2), true);
+}
+
+#[test]
+fn a_watchdog_kill_mid_cycle_the_restart_keeps_the_box() {
+    restart(Kill::WatchdogMidCycle, Duration::from_secs(2), true);
+}
+
+#[test]
+fn a_power_cut_of_the_pc_the_restart_keeps_the_box() {
+    // The drives hold for 10 s with no SYNC while the PC boots; the F/T biases written to the
+    // state directory at the last tare survive the power cut.
+    restart(Kill::PowerCut, Duration::from_secs(10), true);
+}
