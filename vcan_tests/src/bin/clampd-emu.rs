@@ -165,13 +165,14 @@ impl CanBus for OneSyncPerPoll {
 
 fn usage() -> &'static str {
     "usage: clampd-emu [--config FILE] [--vcan] [--urdf FILE] [--scenario FILE] [--truth FILE]\n\
-     \x20                 [--fault SPEC]... [--start-on-signal]\n\
+     \x20                 [--fault SPEC]... [--start-on-signal] [--watch-from S]\n\
      Runs the emulated robot on the configuration's CAN interfaces until SIGTERM/SIGINT.\n\
      SPEC: kind=heartbeat_stop,node=N,at=S[,until=S] | kind=drive_fault,node=N,code=0x2310,at=S[,until=S]\n\
      \x20     | kind=ft_stale,sensor=0|1,at=S,until=S | kind=ft_saturate,sensor=0|1,force=N,at=S,until=S\n\
      \x20     | kind=drop_frames|corrupt_frames,bus=NAME|INDEX,probability=P,at=S,until=S\n\
      Times are simulated seconds from the timeline start (first physics cycle, or the first after\n\
-     SIGUSR1 with --start-on-signal)."
+     SIGUSR1 with --start-on-signal). --watch-from S: from timeline time S on, the truth file\n\
+     keeps the smallest pad normal forces and the largest joint-target step of a cycle (`watch`)."
 }
 
 struct Args {
@@ -182,6 +183,7 @@ struct Args {
     truth: Option<PathBuf>,
     faults: Vec<String>,
     start_on_signal: bool,
+    watch_from: Option<f64>,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -193,6 +195,7 @@ fn parse_args() -> Result<Args, String> {
         truth: None,
         faults: Vec::new(),
         start_on_signal: false,
+        watch_from: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
@@ -208,6 +211,15 @@ fn parse_args() -> Result<Args, String> {
             "--fault" => a.faults.push(value("--fault")?),
             "--vcan" => a.vcan = true,
             "--start-on-signal" => a.start_on_signal = true,
+            "--watch-from" => {
+                let v = value("--watch-from")?;
+                let t: f64 = v
+                    .parse()
+                    .ok()
+                    .filter(|t: &f64| t.is_finite() && *t >= 0.0)
+                    .ok_or_else(|| format!("--watch-from `{v}`: not a time >= 0 s\n{}", usage()))?;
+                a.watch_from = Some(t);
+            }
             "-h" | "--help" => return Err(usage().to_string()),
             s => return Err(format!("unknown argument `{s}`\n{}", usage())),
         }
@@ -751,11 +763,71 @@ struct Truth {
     bus_outages: u64,
     /// SYNCs a down bus's devices got from the emulator itself.
     synthetic_syncs: u64,
+    /// Controlwords that drop torque (disable voltage, shutdown, switch on, fault reset) the
+    /// drives applied while they held (Operation enabled or Quick stop active), all drives.
+    holding_torque_off_commands: u64,
+    /// Quick stops the drives applied while holding, all drives.
+    holding_quick_stops: u64,
+    /// What `--watch-from` tracks (null without it, or before its time).
+    watch: Option<Watch>,
 }
 
-fn truth_of(e: &Emulator<OneSyncPerPoll>, tl: &Timeline, share: &SyncShare) -> Truth {
+/// Extremes from the `--watch-from` time on, every physics cycle.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Watch {
+    /// Timeline time the watch started (s).
+    from_s: f64,
+    /// Physics cycles watched.
+    cycles: u64,
+    /// Smallest normal force of each pad (N).
+    min_normal_force_n: [f64; 2],
+    /// Largest change of one joint's target between two cycles (rad).
+    max_target_step_rad: f64,
+    /// The joint of that step (model order).
+    max_target_step_joint: usize,
+    #[serde(skip)]
+    last_targets: Option<vcan_tests::physics::JVec>,
+}
+
+impl Watch {
+    fn observe<B: CanBus>(&mut self, e: &Emulator<B>) {
+        let t = e.truth();
+        for i in 0..2 {
+            self.min_normal_force_n[i] = self.min_normal_force_n[i].min(t.normal_force[i]);
+        }
+        let targets = *e.world().targets();
+        if let Some(last) = self.last_targets {
+            for j in 0..targets.len() {
+                let d = (targets[j] - last[j]).abs();
+                if d > self.max_target_step_rad {
+                    self.max_target_step_rad = d;
+                    self.max_target_step_joint = j;
+                }
+            }
+        }
+        self.last_targets = Some(targets);
+        self.cycles += 1;
+    }
+}
+
+fn truth_of(
+    e: &Emulator<OneSyncPerPoll>,
+    tl: &Timeline,
+    share: &SyncShare,
+    watch: Option<Watch>,
+) -> Truth {
     let t = e.truth();
     let c = e.counters();
+    let mut held = can_protocol::cia402::HoldingCommands::default();
+    for j in 0..vcan_tests::physics::NJ {
+        if let Some(h) = e.drive(j).map(|d| d.drive().holding_commands()) {
+            held.disable_voltage += h.disable_voltage;
+            held.shutdown += h.shutdown;
+            held.switch_on += h.switch_on;
+            held.fault_reset += h.fault_reset;
+            held.quick_stop += h.quick_stop;
+        }
+    }
     let p = t.box_pose.translation.vector;
     let q = t.box_pose.rotation.into_inner();
     let w6 = |w: &nalgebra::Vector6<f64>| [w[0], w[1], w[2], w[3], w[4], w[5]];
@@ -782,6 +854,9 @@ fn truth_of(e: &Emulator<OneSyncPerPoll>, tl: &Timeline, share: &SyncShare) -> T
         heartbeats_suppressed: c.heartbeats_suppressed,
         bus_outages: share.outages.get(),
         synthetic_syncs: share.synthetic_syncs.get(),
+        holding_torque_off_commands: held.torque_off(),
+        holding_quick_stops: held.quick_stop,
+        watch,
     }
 }
 
@@ -877,6 +952,7 @@ fn run(a: &Args, p: Prepared) -> Result<(), String> {
 
     let epoch = std::time::Instant::now();
     let mut next_report = STATUS_EVERY;
+    let mut watch: Option<Watch> = None;
     let mut result = Ok(());
     while !stop.load(Ordering::Relaxed) {
         let elapsed = epoch.elapsed();
@@ -893,6 +969,20 @@ fn run(a: &Args, p: Prepared) -> Result<(), String> {
         let rounds = emulator.poll(now);
         if rounds > 0 {
             timeline.after_cycle(&emulator);
+            if let (Some(from), Some(t)) = (a.watch_from, timeline.time(&emulator))
+                && t >= from
+            {
+                watch
+                    .get_or_insert(Watch {
+                        from_s: t,
+                        cycles: 0,
+                        min_normal_force_n: [f64::INFINITY; 2],
+                        max_target_step_rad: 0.0,
+                        max_target_step_joint: 0,
+                        last_targets: None,
+                    })
+                    .observe(&emulator);
+            }
         } else if emulator.counters() == before {
             std::thread::sleep(IDLE);
         }
@@ -914,11 +1004,11 @@ fn run(a: &Args, p: Prepared) -> Result<(), String> {
                 c.bus_events
             );
             if let Some(path) = &a.truth {
-                write_truth(path, &truth_of(&emulator, &timeline, &share))?;
+                write_truth(path, &truth_of(&emulator, &timeline, &share, watch))?;
             }
         }
     }
-    let truth = truth_of(&emulator, &timeline, &share);
+    let truth = truth_of(&emulator, &timeline, &share, watch);
     eprintln!(
         "clampd-emu: stopped after {} cycles; normal force {:.2} / {:.2} N, slip {:.2} / {:.2} mm",
         truth.cycles,

@@ -79,14 +79,19 @@ impl Proc {
     }
 
     pub fn terminate_and_wait(&mut self, bound: Duration) -> ExitStatus {
-        signal(self.pid(), "-TERM");
+        self.signal_and_wait("-TERM", bound)
+    }
+
+    /// Sends `sig` (`-TERM`, `-KILL`, ...) and waits for the exit.
+    pub fn signal_and_wait(&mut self, sig: &str, bound: Duration) -> ExitStatus {
+        signal(self.pid(), sig);
         let t0 = Instant::now();
         let child = self.child.as_mut().expect("child present");
         loop {
             if let Some(status) = child.try_wait().expect("try_wait") {
                 self.child = None;
                 eprintln!(
-                    "{} exited {status} {:.1} s after SIGTERM",
+                    "{} exited {status} {:.1} s after {sig}",
                     self.name,
                     t0.elapsed().as_secs_f64()
                 );
@@ -94,7 +99,7 @@ impl Proc {
             }
             assert!(
                 t0.elapsed() < bound,
-                "{} did not exit within {bound:?} of SIGTERM; its log:\n{}",
+                "{} did not exit within {bound:?} of {sig}; its log:\n{}",
                 self.name,
                 self.log_text()
             );
@@ -253,6 +258,8 @@ pub struct RigOptions {
     pub faults: Vec<String>,
     /// Enable the daemon's candump log (`<dir>/bus.log`).
     pub candump: bool,
+    /// More `clampd-emu` arguments (e.g. `--watch-from 1.1`).
+    pub emu_args: Vec<String>,
 }
 
 /// A controller command announced by `clampd-emu` and what `clampd ctl` answered.
@@ -270,6 +277,7 @@ pub struct SentCommand {
 
 /// The running pair: `clampd-emu` and `clampd run` on vcan0..vcan7, in a temporary directory.
 pub struct Rig {
+    pub config: PathBuf,
     pub dir: PathBuf,
     pub socket: PathBuf,
     pub truth: PathBuf,
@@ -313,7 +321,39 @@ fn ctl_args(clampd: &Path, socket: &Path, words: &[&str]) -> Result<Vec<String>,
     }
 }
 
+/// `clampd run` on the rig's configuration, at the HIL pace, with the rig's directory as its
+/// state directory (as systemd's `StateDirectory=`), output to `log` (appended: a restarted
+/// daemon's lines follow the old one's).
+fn spawn_daemon(clampd: &Path, config: &Path, dir: &Path, log: &Path) -> Child {
+    let log_file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .expect("clampd log");
+    Command::new(clampd)
+        .arg("run")
+        .arg("--config")
+        .arg(config)
+        .arg("--pace")
+        .arg(PACE)
+        .env("STATE_DIRECTORY", dir)
+        .stdout(log_file.try_clone().expect("log fd"))
+        .stderr(log_file)
+        .spawn()
+        .expect("spawn clampd")
+}
+
 impl Rig {
+    /// Kills the daemon with `sig` (`-KILL`, `-TERM`) and starts a new one on the same buses and
+    /// configuration, as systemd's `Restart=` does; returns the old one's exit status.
+    pub fn restart_daemon(&mut self, sig: &str) -> ExitStatus {
+        let status = self.daemon.signal_and_wait(sig, EXIT_DEADLINE);
+        eprintln!("clampd {sig}: {status}; starting a new clampd");
+        let child = spawn_daemon(&self.clampd, &self.config, &self.dir, &self.daemon.log);
+        self.daemon.child = Some(child);
+        status
+    }
+
     /// Starts the emulator, waits for its `ready` line, starts the daemon and waits for `hold`
     /// with all 16 nodes operational.
     pub fn start(tag: &str, opts: &RigOptions) -> Rig {
@@ -340,6 +380,7 @@ impl Rig {
         if opts.scenario.is_none() && !opts.faults.is_empty() {
             cmd.arg("--start-on-signal");
         }
+        cmd.args(&opts.emu_args);
         let mut emu_child = cmd
             .stdout(Stdio::piped())
             .stderr(std::fs::File::create(&emu_log).expect("emu log"))
@@ -410,18 +451,9 @@ impl Rig {
         }
 
         let daemon_log = dir.join("clampd.log");
-        let log_file = std::fs::File::create(&daemon_log).expect("clampd log");
-        let daemon_child = Command::new(&clampd)
-            .arg("run")
-            .arg("--config")
-            .arg(&config)
-            .arg("--pace")
-            .arg(PACE)
-            .stdout(log_file.try_clone().expect("log fd"))
-            .stderr(log_file)
-            .spawn()
-            .expect("spawn clampd");
+        let daemon_child = spawn_daemon(&clampd, &config, &dir, &daemon_log);
         let mut rig = Rig {
+            config,
             dir,
             socket,
             truth,
