@@ -142,10 +142,11 @@ fn the_real_engine_runs_in_the_rt_loop_with_the_robot_in_another_thread() {
         "every loop cycle is one engine cycle"
     );
     // One SYNC round of the robot per SYNC (start-up exchanges and loop cycles): no SYNC round
-    // is lost or merged (the last may be incomplete at the stop).
+    // is lost or merged (the last loop cycle's and the safe stop's SYNC, which makes the drives
+    // apply the quick stop, may be unprocessed when the robot thread stops).
     assert!(o.syncs >= s.cycles);
     assert!(
-        o.robot_rounds + 1 >= o.syncs && o.robot_rounds <= o.syncs,
+        o.robot_rounds + 2 >= o.syncs && o.robot_rounds <= o.syncs,
         "{} robot rounds for {} SYNCs",
         o.robot_rounds,
         o.syncs
