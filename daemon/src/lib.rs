@@ -10,4 +10,5 @@ pub mod plot;
 pub mod preflight;
 pub mod rt;
 pub mod service;
+pub mod state;
 pub mod telemetry;
