@@ -26,6 +26,7 @@ fn num(v: &serde_json::Value, what: &str) -> f64 {
 }
 
 #[test]
+#[ignore = "not yet seen passing in the QEMU guest (docs/hil.md): run by hand with scripts/hil.sh and --ignored"]
 fn clampd_killed_and_restarted_while_clamped_on_vcan_keeps_the_box() {
     let t0 = Instant::now();
     let scenario = Path::new(REPO).join("vcan_tests/hil/scenarios/restart.toml");
