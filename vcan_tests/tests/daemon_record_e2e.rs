@@ -199,6 +199,14 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
         },
     );
     assert!(reply.ok, "record stop: {:?}", reply.error);
+    // The status is the engine's snapshot, published once per cycle: the stop shows in it at the
+    // latest a cycle after the real-time thread applied the command (a loaded machine may take
+    // several of its 1 ms cycles to get there).
+    wait_for(
+        "the status to show the recording stopped",
+        Duration::from_secs(5),
+        || status(&socket).is_some_and(|s| !s.recording),
+    );
     let after = status(&socket).expect("status");
     println!(
         "after the recording: state {}, squeeze {:.2} N, fault {:?}",
