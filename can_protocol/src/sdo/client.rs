@@ -297,6 +297,17 @@ impl SdoClient {
             }
             return;
         }
+        // An initiate response (upload 0x4x, download 0x60) for another object is a stale answer
+        // to an earlier request (one that timed out, or a probe before a node's reset), not a
+        // malformed frame: counted as unexpected, like a stale abort.
+        let initiate_response = cs & 0xE0 == 0x40 || cs == 0x60;
+        if initiate_response
+            && matches!(self.state, State::DownloadInit { .. } | State::UploadInit)
+            && mux(&d) != (self.index, self.sub)
+        {
+            bump(&mut self.counters.unexpected_sdo);
+            return;
+        }
         // The timeout restarts only when the transfer progresses (a request goes out), so a
         // stream of malformed responses cannot keep it alive.
         let progress_deadline = now + self.timeout;

@@ -264,3 +264,28 @@ fn malformed_responses_do_not_keep_a_transfer_alive_past_its_timeout() {
     ));
     assert_eq!(c.counters().malformed_sdo, 20);
 }
+
+#[test]
+fn a_stale_initiate_response_for_another_object_is_unexpected_not_malformed() {
+    let mut c = SdoClient::new(node(), Duration::from_millis(100));
+    c.start_download(0x1800, 1, &[1, 2, 3, 4], Instant::ZERO)
+        .unwrap();
+    c.poll_transmit();
+    // The answer to an earlier upload of 0x6041 (a start-up probe) arrives late.
+    let stale = crate::Frame::new(
+        crate::node::sdo_tx_id(node()),
+        &[0x4B, 0x41, 0x60, 0, 0x37, 0x02, 0, 0],
+    )
+    .unwrap();
+    c.on_frame(&stale, Instant::from_millis(1));
+    assert_eq!(c.counters().unexpected_sdo, 1);
+    assert_eq!(c.counters().malformed_sdo, 0);
+    // The transfer in progress still completes with its own response.
+    let ok = crate::Frame::new(
+        crate::node::sdo_tx_id(node()),
+        &[0x60, 0x00, 0x18, 1, 0, 0, 0, 0],
+    )
+    .unwrap();
+    c.on_frame(&ok, Instant::from_millis(2));
+    assert!(matches!(c.take_result(), Some(Ok(_))));
+}
