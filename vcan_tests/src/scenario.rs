@@ -52,54 +52,6 @@ pub const MAX_MOMENT_NM: f64 = 100.0;
 /// Largest scenario file read, bytes.
 pub const MAX_SCENARIO_BYTES: u64 = 1 << 20;
 
-/// A number as errors quote it: scientific beyond 1e9 (`1e300`, not 301 digits).
-fn short_number(v: f64) -> String {
-    if v.is_finite() && v.abs() >= 1e9 {
-        format!("{v:e}")
-    } else {
-        v.to_string()
-    }
-}
-
-/// A parser message cut to 1000 bytes (it quotes the offending line, which may be huge).
-fn bounded(message: &str) -> String {
-    const MAX: usize = 1000;
-    if message.len() <= MAX {
-        return message.to_owned();
-    }
-    let mut end = MAX;
-    while !message.is_char_boundary(end) {
-        end -= 1;
-    }
-    format!(
-        "{}… [truncated, {} bytes in all]",
-        &message[..end],
-        message.len()
-    )
-}
-
-/// Reads a file of at most `limit` bytes; anything but a regular file is refused unopened.
-fn read_bounded(path: &Path, limit: u64) -> std::io::Result<String> {
-    use std::io::Read;
-    let meta = std::fs::metadata(path)?;
-    if !meta.is_file() {
-        return Err(std::io::Error::other("not a regular file"));
-    }
-    let too_big =
-        || std::io::Error::other(format!("larger than the {limit} bytes a scenario may have"));
-    if meta.len() > limit {
-        return Err(too_big());
-    }
-    let mut text = String::new();
-    std::fs::File::open(path)?
-        .take(limit + 1)
-        .read_to_string(&mut text)?;
-    if text.len() as u64 > limit {
-        return Err(too_big());
-    }
-    Ok(text)
-}
-
 /// A scenario file could not be used. Each variant names the key and the value.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
@@ -470,10 +422,12 @@ impl Scenario {
     /// Reads and validates a scenario file.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Self, ScenarioError> {
         let path = path.as_ref();
-        let text = read_bounded(path, MAX_SCENARIO_BYTES).map_err(|source| ScenarioError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = clampd::config::read_bounded(path, MAX_SCENARIO_BYTES, "scenario").map_err(
+            |source| ScenarioError::Io {
+                path: path.display().to_string(),
+                source,
+            },
+        )?;
         Self::from_toml(&text, &path.display().to_string())
     }
 
@@ -481,7 +435,7 @@ impl Scenario {
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
         let raw: RawScenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
             path: origin.to_string(),
-            message: bounded(&e.to_string()),
+            message: clampd::config::truncate(&e.to_string(), clampd::config::MAX_MESSAGE_BYTES),
         })?;
         let bad = |key: String, value: String, reason: &'static str| ScenarioError::Invalid {
             path: origin.to_string(),
@@ -512,7 +466,11 @@ impl Scenario {
             if v.is_finite() && v > lo && v <= hi {
                 Ok(())
             } else {
-                Err(bad(key.to_string(), short_number(v), reason))
+                Err(bad(
+                    key.to_string(),
+                    control::error::short_number(v),
+                    reason,
+                ))
             }
         };
         let norm_within = |key: &str, v: &[f64], hi: f64, reason: &'static str| {
