@@ -13,10 +13,7 @@ use vcan_tests::sim::{Report, SimOptions, Simulation};
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
 fn config() -> Config {
-    let mut cfg = Config::load(&Path::new(REPO).join("config/clampd.toml"))
-        .expect("shipped configuration is valid");
-    cfg.urdf = Path::new(REPO).join("config/robot/dual_arm.urdf");
-    cfg
+    vcan_tests::sim::shipped_config().expect("shipped configuration is valid")
 }
 
 fn scenario(name: &str) -> Scenario {
