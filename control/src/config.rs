@@ -54,6 +54,8 @@ pub struct ControllerConfig {
     pub grasp: GraspConfig,
     /// Input checks and fault reactions.
     pub safety: SafetyConfig,
+    /// Slip guard: fast squeeze rise, slip onsets, μ̂ (beyond the paper).
+    pub slip: crate::slip::SlipConfig,
 }
 
 /// URDF frame names of the contacts Σ1 (left) and Σ2 (right).
@@ -379,6 +381,7 @@ impl Default for ControllerConfig {
             release: ReleaseConfig::default(),
             grasp: GraspConfig::default(),
             safety: SafetyConfig::default(),
+            slip: crate::slip::SlipConfig::default(),
         }
     }
 }
@@ -935,6 +938,34 @@ pub static RANGES: &[KeyRange] = &[
         1000.0,
         |c| vec![c.safety.contact_lost_force]
     ),
+    range!("slip.mu_low", "1", Open, 0.0, 2.0, |c| vec![c.slip.mu_low]),
+    range!("slip.mu_safety", "1", Open, 0.0, 1.0, |c| vec![
+        c.slip.mu_safety
+    ]),
+    range!("slip.decay_tau", "s", Closed, 0.0, 60.0, |c| vec![
+        c.slip.decay_tau
+    ]),
+    range!("slip.settle_time", "s", Open, 0.0, 5.0, |c| vec![
+        c.slip.settle_time
+    ]),
+    range!("slip.load_rise", "N", Open, 0.0, 100.0, |c| vec![
+        c.slip.load_rise
+    ]),
+    range!("slip.onset_drop", "1", Open, 0.0, 0.5, |c| vec![
+        c.slip.onset_drop
+    ]),
+    range!("slip.event_distance", "m", Open, 0.0, 0.1, |c| vec![
+        c.slip.event_distance
+    ]),
+    range!("slip.lost_time", "s", Open, 0.0, 10.0, |c| vec![
+        c.slip.lost_time
+    ]),
+    range!("slip.mu_relax_tau", "s", Closed, 0.0, 3600.0, |c| vec![
+        c.slip.mu_relax_tau
+    ]),
+    range!("slip.filter_tau", "s", Closed, 0.0, 0.1, |c| vec![
+        c.slip.filter_tau
+    ]),
 ];
 
 /// The longest a count of faulty cycles may tolerate a fault, s (`safety.fault_cycles` /

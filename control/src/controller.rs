@@ -27,6 +27,7 @@ use crate::model::{Data, FrameId, Model};
 use crate::object_admittance::{ObjectAdmittance, PoseSetpoint, pose_error};
 use crate::observer::{MomentumObserver, arm_disturbance};
 use crate::qp::{QpReport, QpStatus};
+use crate::slip::SlipGuard;
 use crate::types::{Command, Diagnostics, Flags, Measurements, Output, Phase};
 
 /// Velocity overshoot of a solver beyond its bounds that is clipped silently (solver tolerance), rad/s.
@@ -54,6 +55,8 @@ pub struct Controller {
     pid: InternalForcePid,
     internal: InternalAdmittance,
     joint: JointAdmittance,
+    /// Slip guard: fast rise, slip onsets, μ̂ (beyond the paper, `slip` module).
+    slip: SlipGuard,
     // --- state ---
     phase: Phase,
     entering: bool,
@@ -247,6 +250,7 @@ impl Controller {
             object: ObjectAdmittance::new(&cfg.object_admittance),
             pid: InternalForcePid::new(&cfg.internal_force).with_ceiling(cfg.contact.f_max),
             internal: InternalAdmittance::new(&cfg.internal_admittance),
+            slip: SlipGuard::new(&cfg.slip, cfg.contact.mu, cfg.contact.f_max),
             joint: JointAdmittance::new(&cfg.joint_admittance),
             phase: Phase::Idle,
             entering: false,
@@ -439,6 +443,7 @@ impl Controller {
         self.clamp_pose = x_a;
         self.rel_ref = relative_pose(&pose[0], &pose[1]);
         self.pid.reset();
+        self.slip.adopt();
         self.object.reset_weight(&w_a);
         self.object.latch_weight();
         self.ramp = squeeze.max(0.0);
@@ -809,6 +814,7 @@ impl Controller {
                     self.clamp_pose = d.x_a;
                     self.rel_ref = relative_pose(&pose[0], &pose[1]);
                     self.pid.reset();
+                    self.slip.reset();
                     self.object.reset_weight(&w_a);
                     self.ramp = w_r[FX].max(0.0);
                     self.settle = 0.0;
@@ -875,6 +881,28 @@ impl Controller {
                     serious = true;
                 }
                 let goal = self.squeeze_goal(&w_a, &mut d, dt);
+                let action = self.slip.update(
+                    &inp.wrench,
+                    &w_a,
+                    w_r[FX],
+                    goal,
+                    self.cfg.internal_force.optimal_margin,
+                    self.force_mode == ForceMode::Optimized,
+                    dt,
+                );
+                if action.latch_weight {
+                    self.object.latch_weight();
+                }
+                let st = *self.slip.status();
+                if st.event {
+                    self.out.flags.insert(Flags::SLIP);
+                }
+                if st.lost {
+                    self.out.flags.insert(Flags::SLIP_LOST);
+                    serious = true;
+                }
+                d.slip = st;
+                let goal = goal.max(action.floor).min(self.cfg.contact.f_max);
                 self.ramp = goal;
                 let xd_r_c = self.internal_loop(goal, &w_r, &xd_r, &pose, &mut d, dt);
                 let xd_a_d = self.setpoint.advance(
@@ -1012,7 +1040,22 @@ impl Controller {
                 f.constant_force
             }
             ForceMode::Optimized => {
-                let problem = InternalForceProblem::from_grasp(&self.grasp, w_a);
+                let mut problem = InternalForceProblem::from_grasp(&self.grasp, w_a);
+                // μ_used = min(μ_cfg, s μ̂) (slip guard): |f_t| ≤ μ_used f_n is |k f_t| ≤ μ_cfg f_n
+                // with k = μ_cfg / μ_used, so the tangential rows are scaled by k (exact; the
+                // solvers keep their μ_cfg).
+                for i in 0..2 {
+                    let used = self.slip.mu_used(i);
+                    if used > 0.0 && used < c.mu[i] {
+                        let k = c.mu[i] / used;
+                        for r in 4..6 {
+                            problem.c[i][r] *= k;
+                            for col in 0..6 {
+                                problem.l[i][(r, col)] *= k;
+                            }
+                        }
+                    }
+                }
                 let report = self.force_solver.solve(&problem, &mut self.force_sol);
                 d.qp_force = report;
                 if report.status.is_ok() {

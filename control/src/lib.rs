@@ -52,6 +52,7 @@ pub mod joint_admittance;
 pub mod object_admittance;
 pub mod observer;
 pub mod qp;
+pub mod slip;
 pub mod types;
 
 pub use config::ControllerConfig;

@@ -102,6 +102,11 @@ flags! {
     /// Eq. (9) has no solution within `contact.f_max` (the load exceeds the modelled friction
     /// capacity): squeeze at `f_max` (with `FORCE_LIMITED`).
     FORCE_INFEASIBLE = 20;
+    /// A slip episode's estimated slide passed `slip.event_distance` (raised once per episode).
+    SLIP = 21;
+    /// Sliding with the squeeze at `contact.f_max` for `slip.lost_time`: the object cannot be
+    /// held (serious).
+    SLIP_LOST = 22;
 }
 
 impl Flags {
@@ -205,6 +210,8 @@ pub struct Diagnostics {
     pub redundancy: Redundancy,
     /// In Release: true once the pads are opening.
     pub opening: bool,
+    /// Slip guard: floor, μ̂, ratios, slip estimate (Clamped; the last values otherwise).
+    pub slip: crate::slip::SlipStatus,
 }
 
 impl Default for Diagnostics {
@@ -244,6 +251,7 @@ impl Default for Diagnostics {
             force_mode: ForceMode::Optimized,
             redundancy: Redundancy::Hqp,
             opening: false,
+            slip: crate::slip::SlipStatus::default(),
         }
     }
 }

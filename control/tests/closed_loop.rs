@@ -458,9 +458,11 @@ fn optimized_squeeze_follows_added_load_while_constant_mode_stays_at_12_n() {
     clamp(&mut rig);
     rig.run_until(1000, |_| false);
     let light = rig.ctl.output().diag.squeeze_force;
-    // +800 g (Fig. 5): the optimum rises with the measured weight, the loop follows.
+    // +800 g (Fig. 5): the optimum rises with the measured weight, the loop follows. The slip
+    // guard first raises the squeeze (a new load is squeezed for `slip.mu_low`) and then lets it
+    // decay with `slip.decay_tau` (1 s) onto eq. (9)'s optimum: 6 s leave e^-6 of the excess.
     rig.weight_kg = 1.2;
-    rig.run_until(1500, |_| false);
+    rig.run_until(6000, |_| false);
     let heavy = rig.ctl.output().diag.squeeze_force;
     let expect = 1.2 * 9.81 / (2.0 * cfg.contact.mu[0]) + cfg.internal_force.optimal_margin;
     assert!(heavy > light + 20.0, "{light} → {heavy}");

@@ -153,15 +153,21 @@ fn force_optimization_failure_keeps_the_last_squeeze_target() {
     let (mut rig, faults) = rig(cfg);
     let target = rig.ctl.output().diag.squeeze_target;
     faults.force.store(true, Ordering::Relaxed);
-    // The load triples while the optimizer is down: the target must stay where it was (no guessing).
+    // The load triples while the optimizer is down: eq. (9)'s target stays where it was (nothing
+    // is guessed from the failed solve); the squeeze target is that or the slip guard's floor,
+    // which rises on the load without eq. (9) (`control::slip`).
     rig.weight_kg = 1.2;
+    let mut raised = false;
     for _ in 0..300 {
         let out = rig.step();
         assert!(out.flags.contains(Flags::QP_FORCE), "{:?}", out.flags);
         assert!(!out.flags.contains(Flags::FORCE_INFEASIBLE));
         assert_eq!(out.phase, Phase::Clamped);
-        assert_eq!(out.diag.squeeze_target, target);
+        let d = &out.diag;
+        assert_eq!(d.squeeze_target, target.max(d.slip.floor).min(80.0));
+        raised |= d.slip.floor > target;
     }
+    assert!(raised, "the guard raised the squeeze for the new load");
     // Recovery: the optimizer comes back and the target follows the new load.
     faults.force.store(false, Ordering::Relaxed);
     let out = rig.step();

@@ -189,6 +189,21 @@ pub fn describe_event(e: &Event, nodes: &[NodeRef], buses: &[String]) -> String 
                 if *arm == 0 { "left" } else { "right" }
             )
         }
+        Event::Slip {
+            arm,
+            distance,
+            speed,
+            squeeze,
+        } => format!(
+            "slip: the object slid in the grip ({} pad), estimated {:.1} mm at {:.0} mm/s, squeeze {squeeze:.1} N",
+            if *arm == 0 { "left" } else { "right" },
+            distance * 1e3,
+            speed * 1e3
+        ),
+        Event::ObjectLost { distance } => format!(
+            "object lost: still sliding with the squeeze at contact.f_max (estimated {:.1} mm); holding",
+            distance * 1e3
+        ),
         Event::GraspInvalid => "grasp invalid: Q (eq. 5) is ill-conditioned".to_owned(),
         Event::SqueezeLimited {
             limit,

@@ -305,6 +305,24 @@ pub enum Event {
         /// 0 left, 1 right.
         arm: u8,
     },
+    /// The object slid in the grip (a warning, once per slip episode; `control::slip`): the
+    /// estimated slide passed `slip.event_distance`.
+    Slip {
+        /// The pad with the larger tangential/normal ratio: 0 left, 1 right.
+        arm: u8,
+        /// Estimated slip distance of the episode (a lower bound), m.
+        distance: f64,
+        /// Estimated slip speed, m/s.
+        speed: f64,
+        /// Measured squeeze at the time, N.
+        squeeze: f64,
+    },
+    /// The object keeps sliding with the squeeze at `contact.f_max` for `slip.lost_time`: the
+    /// grip cannot hold it (a fault; the controller holds).
+    ObjectLost {
+        /// Estimated slip distance so far, m.
+        distance: f64,
+    },
     /// The grasp matrix Q (eq. 5) is ill-conditioned: the pad poses do not form a valid grasp.
     GraspInvalid,
     /// The squeeze target is held at `contact.f_max` (a warning, raised once per episode): eq. (9)'s
@@ -385,6 +403,8 @@ impl Event {
             Event::FtRestored { .. } => "ft_restored",
             Event::JointNearLimit { .. } => "joint_near_limit",
             Event::ContactLost { .. } => "contact_lost",
+            Event::Slip { .. } => "slip",
+            Event::ObjectLost { .. } => "object_lost",
             Event::GraspInvalid => "grasp_invalid",
             Event::SqueezeLimited { .. } => "squeeze_limited",
             Event::SqueezeWithinLimit => "squeeze_within_limit",
@@ -409,6 +429,7 @@ impl Event {
             | Event::FaultCleared => Severity::Info,
             Event::BusErrorPassive { .. }
             | Event::SqueezeLimited { .. }
+            | Event::Slip { .. }
             | Event::TxQueueFull { .. }
             | Event::JointNearLimit { .. }
             | Event::Overrun { .. }
@@ -422,6 +443,7 @@ impl Event {
             | Event::FtStale { .. }
             | Event::FtSaturated { .. }
             | Event::ContactLost { .. }
+            | Event::ObjectLost { .. }
             | Event::GraspInvalid
             | Event::SolverFailed { .. }
             | Event::ControllerHold { .. } => Severity::Fault,
@@ -661,6 +683,12 @@ pub struct StatusSnapshot {
     pub internal_force_target_n: f64,
     /// How the squeeze target is chosen.
     pub squeeze_mode: control::config::ForceMode,
+    /// The slip guard's friction estimate μ̂ per pad (left, right).
+    pub mu_hat: [f64; 2],
+    /// The μ eq. (9) uses per pad: min(μ_cfg, s μ̂).
+    pub mu_used: [f64; 2],
+    /// Slide estimate of the current or last slip episode, m.
+    pub slip_distance_m: f64,
     /// Object pose estimate (midpoint of the pads).
     pub object_pose: ObjectPose,
     /// Desired object pose.

@@ -582,8 +582,9 @@ fn the_clampd_schema_holds_the_engine_column_contract() {
         assert!(sim.index_of(name).is_some(), "sim schema lacks {name}");
         assert!(robot.index_of(name).is_none(), "robot schema has {name}");
     }
-    // 11 scalars + 5 × 14 joint columns + step time; ground truth adds 5 + 14 + 1.
-    assert_eq!(robot.len(), 11 + 70 + 1);
+    // 11 scalars + 5 × 14 joint columns + step time + 8 slip-guard columns; ground truth adds
+    // 5 + 14 + 1.
+    assert_eq!(robot.len(), 11 + 70 + 1 + 8);
     assert_eq!(sim.len(), robot.len() + 20);
     // The engine fills rows by position (`Engine::telemetry_row`): the order is part of the
     // contract. Blocks of 14 joints in the project's joint order, left arm first.
@@ -616,12 +617,14 @@ fn the_clampd_schema_holds_the_engine_column_contract() {
         }
     }
     assert_eq!(robot.index_of("step_us"), Some(81));
-    assert_eq!(sim.index_of("gt_box_x"), Some(82));
-    assert_eq!(sim.index_of("gt_tau_ext_left_j1"), Some(87));
-    assert_eq!(sim.index_of("gt_squeeze"), Some(101));
+    assert_eq!(robot.index_of("slip_floor"), Some(82));
+    assert_eq!(robot.index_of("slip_distance"), Some(89));
+    assert_eq!(sim.index_of("gt_box_x"), Some(90));
+    assert_eq!(sim.index_of("gt_tau_ext_left_j1"), Some(95));
+    assert_eq!(sim.index_of("gt_squeeze"), Some(109));
     assert_eq!(
         robot.columns(),
-        &sim.columns()[..82],
+        &sim.columns()[..90],
         "the robot schema is a prefix"
     );
 }

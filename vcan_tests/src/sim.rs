@@ -399,6 +399,9 @@ pub struct Report {
     pub internal_force_max_n: f64,
     /// See `internal_force_min_n`.
     pub internal_force_final_n: f64,
+    /// The slip guard's friction estimate μ̂ per pad at the end (`control::slip`; the prior
+    /// μ_cfg / s when no slip onset was measured).
+    pub mu_hat_final: [f64; 2],
     /// True normal force (emulator), final, mean of the pads (N).
     pub true_normal_force_final_n: f64,
     /// True normal force of the table on the box at the end (N; 0 once it is lifted off or removed).
@@ -1272,6 +1275,7 @@ struct Metrics {
     force_min: f64,
     force_max: f64,
     force_final: f64,
+    mu_hat_final: [f64; 2],
     true_force_final: f64,
     support_final: f64,
     contact_final: bool,
@@ -1305,6 +1309,7 @@ impl Metrics {
             force_min: f64::INFINITY,
             force_max: f64::NEG_INFINITY,
             force_final: 0.0,
+            mu_hat_final: [0.0; 2],
             true_force_final: 0.0,
             support_final: 0.0,
             contact_final: false,
@@ -1370,6 +1375,7 @@ impl Metrics {
             self.n_err += 1;
         }
         self.force_final = out.diag.squeeze_force;
+        self.mu_hat_final = out.diag.slip.mu_hat;
         self.true_force_final = 0.5 * (truth.normal_force[0] + truth.normal_force[1]);
         self.support_final = truth.support_force;
         self.contact_final = truth.normal_force[0] > CONTACT_N && truth.normal_force[1] > CONTACT_N;
@@ -1440,6 +1446,7 @@ impl Metrics {
             internal_force_min_n: finite(self.force_min),
             internal_force_max_n: finite(self.force_max),
             internal_force_final_n: self.force_final,
+            mu_hat_final: self.mu_hat_final,
             true_normal_force_final_n: self.true_force_final,
             support_force_final_n: self.support_final,
             tau_ext_rmse_nm: [rmse(0), rmse(1)],

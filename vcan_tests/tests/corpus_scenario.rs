@@ -106,6 +106,7 @@ fn a_report_with_a_non_finite_measure_is_refused_not_written_as_null() {
         internal_force_min_n: 10.0,
         internal_force_max_n: 20.0,
         internal_force_final_n: 15.0,
+        mu_hat_final: [0.1875; 2],
         true_normal_force_final_n: 15.0,
         support_force_final_n: 0.0,
         tau_ext_rmse_nm: [0.1, 0.1],

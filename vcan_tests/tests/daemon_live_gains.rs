@@ -9,10 +9,11 @@ use clampd::rt::{Command, CommandError, EngineState};
 use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
 use vcan_tests::sim::{SimOptions, Simulation, shipped_config};
 
-/// Clamp a 400 g box and lift it off its support; the scenario ends clamped at 3.9 s.
+/// Clamp a 400 g box and lift it off its support; the scenario ends clamped at 8 s, after the
+/// slip guard's floor from the lift has decayed onto eq. (9)'s target.
 fn clamped() -> (Config, Simulation) {
     let cfg = shipped_config().expect("config");
-    let s = Scenario::from_toml(&clamped_timeline_toml("live_gains", 3.9, ""), "live_gains")
+    let s = Scenario::from_toml(&clamped_timeline_toml("live_gains", 8.0, ""), "live_gains")
         .expect("scenario");
     let mut sim = Simulation::new(&cfg, &s).expect("start-up");
     let r = sim.run(&SimOptions::default()).expect("run");

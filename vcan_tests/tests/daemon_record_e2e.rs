@@ -216,7 +216,21 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
 
     // The Fig. 5 switch on the robot: `clampd ctl squeeze constant|optimized`.
     assert_eq!(after.squeeze_mode, ForceMode::Optimized);
-    let optimized_target = after.internal_force_target_n;
+    // Eq. (9)'s target once the slip guard's floor (raised by the lift) has decayed onto it:
+    // steady within 0.2 N over a second of status reads.
+    let mut last = after.internal_force_target_n;
+    let mut steady = 0;
+    wait_for("a steady optimized target", Duration::from_secs(30), || {
+        let t = status(&socket).map_or(f64::NAN, |s| s.internal_force_target_n);
+        steady = if (t - last).abs() < 0.2 {
+            steady + 1
+        } else {
+            0
+        };
+        last = t;
+        steady >= 20
+    });
+    let optimized_target = last;
     let reply = ask(
         &socket,
         Request::SetSqueeze {

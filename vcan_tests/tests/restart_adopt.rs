@@ -17,8 +17,10 @@ use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
 use vcan_tests::sim::{Kill, Simulation, shipped_config};
 
 /// Cycles before the kill: clamp at 0 s, support removed at 1.5 s, weight re-latched at 2.5 s,
-/// the box hangs in the grip from then on.
-const CLAMPED_CYCLES: u64 = 3500;
+/// the box hangs in the grip from then on; by 6.5 s the slip guard's squeeze floor (raised by the
+/// lift, decaying with `slip.decay_tau` = 1 s) has settled onto eq. (9)'s optimum, so the kill
+/// finds the squeeze the clamp keeps (a kill during the decay would compare against a transient).
+const CLAMPED_CYCLES: u64 = 6500;
 /// Cycles run after the restart.
 const AFTER_CYCLES: u64 = 2000;
 /// Largest joint target step per cycle allowed at any time (rad). The defect it excludes: the

@@ -251,6 +251,15 @@ pub struct StatusView {
     pub internal_force_target_n: f64,
     /// How the squeeze target is chosen (`optimized`: eq. (9); `constant`).
     pub squeeze_mode: control::config::ForceMode,
+    /// Friction estimate μ̂ per pad `[left, right]` (the slip guard; the prior until a slip onset).
+    #[serde(default)]
+    pub mu_hat: [f64; 2],
+    /// The μ eq. (9) uses per pad: min(configured μ, s μ̂).
+    #[serde(default)]
+    pub mu_used: [f64; 2],
+    /// Slide estimate of the current or last slip episode, m.
+    #[serde(default)]
+    pub slip_distance_m: f64,
     /// Object pose estimate.
     pub object_pose: PoseView,
     /// Desired object pose.
@@ -311,6 +320,9 @@ impl StatusView {
             internal_force_n: s.internal_force_n,
             internal_force_target_n: s.internal_force_target_n,
             squeeze_mode: s.squeeze_mode,
+            mu_hat: s.mu_hat,
+            mu_used: s.mu_used,
+            slip_distance_m: s.slip_distance_m,
             object_pose: s.object_pose.into(),
             object_pose_desired: s.object_pose_desired.into(),
             recording: s.recording,

@@ -1046,6 +1046,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 let (ready, q_target, flags, fault_joint) =
                     (out.ready, out.q_target, out.flags, out.fault_joint);
                 let out_level1_status = out.diag.qp_level1.status as u8;
+                let slip = out.diag.slip;
                 let phase = out.phase;
                 if ready {
                     self.q_hold = q_target;
@@ -1061,6 +1062,19 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 if flags.contains(Flags::CONTACT_LOST) {
                     self.outcome.events.push(Event::ContactLost { arm: 0 });
                 }
+                if flags.contains(Flags::SLIP) {
+                    self.outcome.events.push(Event::Slip {
+                        arm: slip.arm,
+                        distance: slip.distance,
+                        speed: slip.speed,
+                        squeeze: slip.event_squeeze,
+                    });
+                }
+                let lost = flags
+                    .contains(Flags::SLIP_LOST)
+                    .then_some(Event::ObjectLost {
+                        distance: slip.distance,
+                    });
                 // An invalid grasp is tolerated by the controller for `safety.fault_cycles` (a
                 // transient is only flagged in the telemetry); when it gives up, the FAULT_HOLD
                 // branch below latches `GraspInvalid`.
@@ -1068,6 +1082,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     self.enter_fault(f);
                 } else if flags.contains(Flags::CONTACT_LOST) {
                     self.enter_fault(Event::ContactLost { arm: 0 });
+                } else if let Some(e) = lost {
+                    self.outcome.events.push(e);
+                    self.enter_fault(e);
                 } else if flags.contains(Flags::FAULT_HOLD) {
                     // The controller gave up on its own (after `safety.fault_cycles`, before the
                     // engine's solver count): latch and name it, never a silent hold.
@@ -1342,6 +1359,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         out.internal_force_n = d.squeeze_force;
         out.internal_force_target_n = d.squeeze_target;
         out.squeeze_mode = d.force_mode;
+        out.mu_hat = d.slip.mu_hat;
+        out.mu_used = d.slip.mu_used;
+        out.slip_distance_m = d.slip.distance;
         out.object_pose = pose_of(&d.x_a);
         out.object_pose_desired = pose_of(&d.x_a_d);
         out.recording = self.recording;
@@ -1388,7 +1408,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     /// Fills the controller part of a telemetry row in the column order of
     /// [`crate::telemetry::Schema::clampd`] (everything before the ground-truth columns): time `t`
     /// (s), phase code, squeeze, target, PID command, object pose and its setpoint, τ̂_ext, τ̂_l, q,
-    /// q_target, upper limits, step time. Returns the number of values written. Allocation-free.
+    /// q_target, upper limits, step time, the slip guard's columns. Returns the number of values
+    /// written. Allocation-free.
     pub fn telemetry_row(&self, row: &mut [f64], t: f64, step_us: f64) -> usize {
         let out = self.controller.output();
         let d = &out.diag;
@@ -1434,6 +1455,15 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             put(lim.upper[j]);
         }
         put(step_us);
+        let sl = &d.slip;
+        put(sl.floor);
+        put(sl.load);
+        put(sl.verified_load);
+        put(sl.mu_hat[0]);
+        put(sl.mu_hat[1]);
+        put(sl.ratio[0]);
+        put(sl.ratio[1]);
+        put(sl.distance);
         i
     }
 

@@ -139,7 +139,8 @@ impl Schema {
     /// eq. (10)), `obj_x|y|z[m]` (object position estimate), `obj_d_x|y|z[m]` (desired),
     /// `tau_ext_<joint>[Nm]` (eq. (12) estimate of τ_ext), `tau_l_<joint>[Nm]` (eq. (12) estimate
     /// of the load torque τ_l), `q_<joint>[rad]`, `q_target_<joint>[rad]`, `qlim_hi_<joint>[rad]`,
-    /// `step_us[us]`; with `ground_truth` (simulation) also `gt_box_x|y|z[m]`,
+    /// `step_us[us]`, the slip guard's `slip_floor[N]`, `slip_load[N]`, `slip_verified_load[N]`,
+    /// `mu_hat_left|right[-]`, `slip_ratio_left|right[-]`, `slip_distance[m]`; with `ground_truth` (simulation) also `gt_box_x|y|z[m]`,
     /// `gt_slip_left[m]`, `gt_slip_right[m]`, `gt_tau_ext_<joint>[Nm]`, `gt_squeeze[N]`.
     pub fn clampd(ground_truth: bool) -> Self {
         let mut pairs: Vec<(String, &str)> = vec![
@@ -165,6 +166,18 @@ impl Schema {
             pairs.extend(JOINT_NAMES.iter().map(|j| (joint_column(prefix, j), unit)));
         }
         pairs.push(("step_us".into(), "us"));
+        // The slip guard (`control::slip`): squeeze floor, carried and verified load, μ̂ and the
+        // tangential/normal ratio per pad, the episode's slide estimate.
+        pairs.extend([
+            ("slip_floor".into(), "N"),
+            ("slip_load".into(), "N"),
+            ("slip_verified_load".into(), "N"),
+            ("mu_hat_left".into(), "-"),
+            ("mu_hat_right".into(), "-"),
+            ("slip_ratio_left".into(), "-"),
+            ("slip_ratio_right".into(), "-"),
+            ("slip_distance".into(), "m"),
+        ]);
         if ground_truth {
             pairs.extend([
                 ("gt_box_x".into(), "m"),

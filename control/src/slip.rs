@@ -1,0 +1,580 @@
+//! The slip guard: a squeeze that rises fast on a new load and decays slowly, slip onsets found
+//! from the carried load, the online friction estimate μ̂, and slip as a named condition (beyond
+//! the paper; issue 14).
+//!
+//! **Why eq. (9) alone loses boxes.** Eq. (9) is fed the *measured* object wrench W_a. While a
+//! contact sticks its tangential force is its share of the load; while it slides it is capped at
+//! μ_true f_n. A sliding box therefore shows eq. (9) a load of at most 2 μ_true f, and with a
+//! modelled μ ≥ μ_true the optimum only asks for the squeeze it already has.
+//!
+//! **What the guard does** (per Clamped cycle, after eq. (9)):
+//! * *Load rise → fast rise.* When the carried load L = |f_a| (the force part of W_a) rises above
+//!   the last verified load L_v by more than max(`load_rise`, 10 % L_v), the squeeze floor jumps to
+//!   F_up = min(f_max, max(2 f, max_i |f_t,i| / μ_low + margin)) and keeps rising with it while the
+//!   load rises: f_t,i are the pads' tangential forces and μ_low (`slip.mu_low`) the lowest
+//!   friction the pads may meet. A sticking load needs at most max_i |f_t,i| / μ_low; a sliding
+//!   one shows |f_t,i| = μ_true f_n,i, so F_up ≥ (μ_true / μ_low) f grows until it sticks.
+//! * *Verified.* When L stayed within ±max(`load_rise`, 5 %) for `settle_time` the load is
+//!   verified: L_v = L, and (`auto_tare`) the object weight feed-forward of eq. (8) is latched —
+//!   the weight prior from the lift. The floor then decays with `decay_tau` towards eq. (9)'s
+//!   target.
+//! * *Onset.* A verified load does not change when only the squeeze falls; if L falls below
+//!   L_v − max(0.15 N, `onset_drop` L_v) while the floor decays, friction stopped carrying it: the
+//!   contacts began to slide at the ratios ρ_i = |f_t,i| / f_n,i of the cycle before. μ̂_i = ρ_i
+//!   (the larger ratio of the two pads, i.e. the one that slid), the floor goes back to the squeeze
+//!   of the onset divided by the safety factor s (`mu_safety`) and the decay stops there: eq. (9)
+//!   from now on uses μ_used,i = min(μ_cfg,i, s μ̂_i), which asks the same.
+//! * *μ̂ recovery.* A μ̂ that was too low only costs squeeze. While the contacts stick with margin
+//!   (ρ < 0.8 μ_used) μ̂ relaxes towards the configured prior μ_cfg / s with `mu_relax_tau`; the
+//!   next onset measures it again. A contact seen sticking at a ratio above μ̂ raises μ̂ to that
+//!   ratio at once.
+//! * *Slip estimate and event.* The robot does not see the box. From the first rise of an episode
+//!   the guard integrates a = g − L / m̂ (m̂ = the largest L / g seen: a lower bound of the mass, so
+//!   a lower bound of the slide) to a slip speed and distance; the episode ends when the load is
+//!   verified. Distance above `event_distance` → [`SlipStatus::event`] once per episode. Sliding
+//!   with the squeeze at f_max for `lost_time` is [`SlipStatus::lost`].
+//!
+//! Allocation-free: fixed-size state updated once per cycle.
+
+use nalgebra::Vector6;
+use serde::{Deserialize, Serialize};
+
+use crate::internal_force::FX;
+
+/// Standard gravity (m/s²) of the slip estimate.
+const G: f64 = 9.81;
+/// Normal force (N) below which a pad's ratio is not evaluated.
+const MIN_NORMAL: f64 = 1.0;
+/// How long the carried load must stay below the verified one to be a slip onset, s.
+const ONSET_TIME: f64 = 0.01;
+
+/// Configuration of the slip guard (`[controller.slip]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlipConfig {
+    /// Run the guard (default true). Off, the squeeze is eq. (9) on the measured W_a with the
+    /// configured μ (the paper), and no slip is detected.
+    pub enabled: bool,
+    /// μ_low: the lowest pad–object friction coefficient the robot may meet (default 0.09). The
+    /// fast rise squeezes for it; below it a box can be lost.
+    pub mu_low: f64,
+    /// s: eq. (9) uses μ_used = min(μ_cfg, s μ̂) (default 0.8).
+    pub mu_safety: f64,
+    /// Time constant of the floor's decay towards eq. (9)'s target once a load is verified, s
+    /// (default 1.0).
+    pub decay_tau: f64,
+    /// A load steady this long is verified, s (default 0.15).
+    pub settle_time: f64,
+    /// Load rise (N) above the verified load that starts a fast rise (default 0.5).
+    pub load_rise: f64,
+    /// Fraction of the verified load whose loss while the squeeze decays is a slip onset
+    /// (default 0.02; at least 0.15 N).
+    pub onset_drop: f64,
+    /// Estimated slip (m) of an episode that raises the slip event (default 0.001).
+    pub event_distance: f64,
+    /// Sliding this long (s) with the squeeze at f_max: the object cannot be held (default 0.3).
+    pub lost_time: f64,
+    /// Latch the object weight of eq. (8) when a new load is verified (default true).
+    pub auto_tare: bool,
+    /// Time constant (s) of μ̂'s relaxation towards the prior while sticking with margin
+    /// (default 30).
+    pub mu_relax_tau: f64,
+    /// Low-pass time constant of the load and the pad forces, s (default 0.005).
+    pub filter_tau: f64,
+}
+
+impl Default for SlipConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            mu_low: 0.09,
+            mu_safety: 0.8,
+            decay_tau: 1.0,
+            settle_time: 0.15,
+            load_rise: 0.5,
+            onset_drop: 0.02,
+            event_distance: 0.001,
+            lost_time: 0.3,
+            auto_tare: true,
+            mu_relax_tau: 30.0,
+            filter_tau: 0.005,
+        }
+    }
+}
+
+/// What the guard knows this cycle (in [`crate::Diagnostics`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SlipStatus {
+    /// The squeeze floor (N; 0 when inactive).
+    pub floor: f64,
+    /// μ̂ per pad (the prior μ_cfg / s until an onset is measured).
+    pub mu_hat: [f64; 2],
+    /// μ eq. (9) uses per pad: min(μ_cfg, s μ̂).
+    pub mu_used: [f64; 2],
+    /// |f_t| / f_n per pad (filtered).
+    pub ratio: [f64; 2],
+    /// Carried load L = |f_a| (N, filtered).
+    pub load: f64,
+    /// The last verified load L_v (N).
+    pub verified_load: f64,
+    /// An episode (a load not yet verified, or a slide after an onset) is open.
+    pub episode: bool,
+    /// Estimated slip distance of the current (or last) episode, m (a lower bound).
+    pub distance: f64,
+    /// Estimated slip speed now, m/s.
+    pub speed: f64,
+    /// This cycle the episode's estimate passed `event_distance` (once per episode).
+    pub event: bool,
+    /// The pad with the larger ratio in the episode (0 left, 1 right).
+    pub arm: u8,
+    /// The squeeze (N) when the event was raised.
+    pub event_squeeze: f64,
+    /// Sliding with the squeeze at f_max for `lost_time` (latched until the next clamp).
+    pub lost: bool,
+    /// Slip onsets measured since the clamp.
+    pub onsets: u32,
+}
+
+/// The per-clamp slip guard. [`SlipGuard::reset`] at each new clamp, [`SlipGuard::update`] every
+/// Clamped cycle.
+#[derive(Debug, Clone)]
+pub struct SlipGuard {
+    cfg: SlipConfig,
+    mu_cfg: [f64; 2],
+    f_max: f64,
+    fresh: bool,
+    f_n: [f64; 2],
+    f_t: [f64; 2],
+    load: f64,
+    steady_ref: f64,
+    steady_time: f64,
+    verified: f64,
+    rising: bool,
+    floor: f64,
+    held_floor: bool,
+    rise_squeeze: f64,
+    rise_ratio: f64,
+    ratio_verified: f64,
+    adopted: bool,
+    onset_time: f64,
+    mu_hat: [f64; 2],
+    ratio_prev: [f64; 2],
+    // Episode and its slide estimate.
+    episode: bool,
+    mass: f64,
+    ep_time: f64,
+    ep_i1: f64,
+    ep_i2: f64,
+    slide_seen: bool,
+    plateau_ratio: f64,
+    plateau_squeeze: f64,
+    speed: f64,
+    distance: f64,
+    event_raised: bool,
+    lost_time: f64,
+    status: SlipStatus,
+}
+
+/// What [`SlipGuard::update`] tells the controller to do this cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlipAction {
+    /// The squeeze floor (N; 0: none).
+    pub floor: f64,
+    /// Latch the object weight (a load was verified, `auto_tare`).
+    pub latch_weight: bool,
+}
+
+impl SlipGuard {
+    /// A guard for the configured μ per pad and the squeeze limit.
+    pub fn new(cfg: &SlipConfig, mu_cfg: [f64; 2], f_max: f64) -> Self {
+        let mut g = Self {
+            cfg: *cfg,
+            mu_cfg,
+            f_max,
+            fresh: true,
+            f_n: [0.0; 2],
+            f_t: [0.0; 2],
+            load: 0.0,
+            steady_ref: 0.0,
+            steady_time: 0.0,
+            verified: 0.0,
+            rising: false,
+            floor: 0.0,
+            held_floor: false,
+            rise_squeeze: 0.0,
+            rise_ratio: 0.0,
+            ratio_verified: 0.0,
+            adopted: false,
+            onset_time: 0.0,
+            mu_hat: [0.0; 2],
+            ratio_prev: [0.0; 2],
+            episode: false,
+            mass: 0.0,
+            ep_time: 0.0,
+            ep_i1: 0.0,
+            ep_i2: 0.0,
+            slide_seen: false,
+            plateau_ratio: 0.0,
+            plateau_squeeze: 0.0,
+            speed: 0.0,
+            distance: 0.0,
+            event_raised: false,
+            lost_time: 0.0,
+            status: SlipStatus::default(),
+        };
+        g.reset();
+        g
+    }
+
+    /// The prior μ̂ of pad `i`: μ_cfg / s (so that μ_used = μ_cfg until an onset says otherwise).
+    fn prior(&self, i: usize) -> f64 {
+        self.mu_cfg[i] / self.cfg.mu_safety
+    }
+
+    /// Forgets the previous object (a new clamp): μ̂ back to the prior, no floor.
+    pub fn reset(&mut self) {
+        self.fresh = true;
+        self.adopted = false;
+        self.steady_time = 0.0;
+        self.rising = false;
+        self.floor = 0.0;
+        self.held_floor = false;
+        self.mu_hat = [self.prior(0), self.prior(1)];
+        self.episode = false;
+        self.mass = 0.0;
+        self.speed = 0.0;
+        self.distance = 0.0;
+        self.event_raised = false;
+        self.lost_time = 0.0;
+        self.status = SlipStatus {
+            mu_hat: self.mu_hat,
+            mu_used: self.mu_cfg,
+            ..SlipStatus::default()
+        };
+    }
+
+    /// A clamp taken over from a previous instance (start-up adoption): it held, so the pads
+    /// were seen sticking at any ratio up to the modelled cone; only a new load or a slip onset
+    /// starts a rise.
+    pub fn adopt(&mut self) {
+        self.reset();
+        self.ratio_verified = self.mu_cfg[0].max(self.mu_cfg[1]);
+        self.adopted = true;
+    }
+
+    /// Changes the configuration (live reload); μ̂ and the episode are kept.
+    pub fn set_config(&mut self, cfg: &SlipConfig, mu_cfg: [f64; 2], f_max: f64) {
+        self.cfg = *cfg;
+        self.mu_cfg = mu_cfg;
+        self.f_max = f_max;
+    }
+
+    /// Whether the guard runs.
+    pub fn enabled(&self) -> bool {
+        self.cfg.enabled
+    }
+
+    /// μ eq. (9) uses for pad `i`: min(μ_cfg, s μ̂).
+    pub fn mu_used(&self, i: usize) -> f64 {
+        let i = i.min(1);
+        if self.cfg.enabled {
+            self.mu_cfg[i].min(self.cfg.mu_safety * self.mu_hat[i])
+        } else {
+            self.mu_cfg[i]
+        }
+    }
+
+    /// The last status.
+    pub fn status(&self) -> &SlipStatus {
+        &self.status
+    }
+
+    /// One Clamped cycle. `local`: the two pad wrenches W_i in their pad frames (`[m; f]`, x the
+    /// normal); `w_a`: the object wrench (base axes); `squeeze`: the measured W_r,x; `target`:
+    /// eq. (9)'s squeeze target this cycle (with μ_used); `margin`: `optimal_margin`; `reflex`:
+    /// whether the floor may act (optimized squeeze).
+    #[allow(clippy::too_many_arguments)]
+    pub fn update(
+        &mut self,
+        local: &[Vector6<f64>; 2],
+        w_a: &Vector6<f64>,
+        squeeze: f64,
+        target: f64,
+        margin: f64,
+        reflex: bool,
+        dt: f64,
+    ) -> SlipAction {
+        let mut action = SlipAction {
+            floor: 0.0,
+            latch_weight: false,
+        };
+        if !self.cfg.enabled {
+            self.status = SlipStatus {
+                mu_hat: self.mu_hat,
+                mu_used: self.mu_cfg,
+                ..SlipStatus::default()
+            };
+            return action;
+        }
+        let cfg = self.cfg;
+        let cfg = &cfg;
+        let a = if cfg.filter_tau > 0.0 {
+            1.0 - (-dt / cfg.filter_tau).exp()
+        } else {
+            1.0
+        };
+        let load_now = w_a.fixed_rows::<3>(3).norm();
+        let mut ratio = [0.0; 2];
+        for i in 0..2 {
+            let f_n = local[i][FX].max(0.0);
+            let f_t = local[i][4].hypot(local[i][5]);
+            if self.fresh {
+                self.f_n[i] = f_n;
+                self.f_t[i] = f_t;
+            } else {
+                self.f_n[i] += a * (f_n - self.f_n[i]);
+                self.f_t[i] += a * (f_t - self.f_t[i]);
+            }
+            ratio[i] = if self.f_n[i] > MIN_NORMAL {
+                self.f_t[i] / self.f_n[i]
+            } else {
+                0.0
+            };
+        }
+        if self.fresh {
+            self.fresh = false;
+            self.load = load_now;
+            self.steady_ref = load_now;
+            self.verified = load_now;
+            if !self.adopted {
+                self.ratio_verified = ratio[0].max(ratio[1]);
+            }
+            self.ratio_prev = ratio;
+        } else {
+            self.load += a * (load_now - self.load);
+        }
+        let load = self.load;
+        let band = cfg.load_rise.max(0.05 * load.abs());
+        let rise = cfg.load_rise.max(0.1 * self.verified);
+        let margin = margin.max(0.0);
+        // A new load, or a pad ratio that rose into the range where friction may give (≥ μ_low)
+        // beyond the ratio last seen sticking: fast rise, the floor follows the load up, and
+        // doubles while the ratio does not fall (a sliding contact keeps |f_t| / f_n = μ_true
+        // as the squeeze rises; a sticking one's ratio falls).
+        let rho = ratio[0].max(ratio[1]);
+        let decaying_floor = !self.rising && !self.held_floor && self.floor > target;
+        let ratio_up = rho >= cfg.mu_low && rho > 1.1 * self.ratio_verified && !decaying_floor;
+        if load > self.verified + rise || (ratio_up && !self.rising) {
+            if !self.rising {
+                self.rising = true;
+                self.held_floor = false;
+                // A new load is verified only after a full `settle_time` of its own.
+                self.steady_ref = load;
+                self.steady_time = 0.0;
+                self.rise_squeeze = squeeze.max(0.0);
+                self.rise_ratio = rho;
+                if !self.episode {
+                    self.start_episode(&ratio, false);
+                }
+            }
+            let need = self.f_t[0].max(self.f_t[1]) / cfg.mu_low + margin;
+            let f_up = need.max(2.0 * self.rise_squeeze).min(self.f_max);
+            self.floor = self.floor.max(f_up);
+        }
+        if self.rising
+            && squeeze >= 0.8 * self.floor
+            && rho >= 0.9 * self.rise_ratio
+            && rho >= 0.5 * cfg.mu_low
+        {
+            self.floor = (2.0 * self.floor.max(squeeze)).min(self.f_max);
+        }
+        // Steadiness of the load.
+        if (load - self.steady_ref).abs() > band {
+            self.steady_ref = load;
+            self.steady_time = 0.0;
+        } else {
+            self.steady_time += dt;
+        }
+        let mut verified_now = false;
+        if self.steady_time >= cfg.settle_time && (self.rising || self.episode) {
+            // Verified: the load is carried; the floor decays from here.
+            self.rising = false;
+            self.held_floor = false;
+            self.verified = load;
+            if self.episode && self.mass <= 0.0 {
+                self.mass = load / G;
+            }
+            self.episode = false;
+            self.lost_time = 0.0;
+            self.ratio_verified = rho;
+            verified_now = true;
+            action.latch_weight = cfg.auto_tare;
+        } else if self.steady_time >= cfg.settle_time
+            && load < self.verified - band
+            && !decaying_floor
+            && !self.held_floor
+        {
+            // The load fell at a steady squeeze (a support or a hand took part of it): verify it.
+            self.verified = load;
+        }
+
+        // Onset: the verified load is lost while the floor lowers the squeeze. Until then every
+        // ratio the decay passes is a ratio seen sticking.
+        let decaying = !self.rising && !self.held_floor && self.floor > target;
+        if decaying {
+            self.ratio_verified = self.ratio_verified.max(rho);
+        }
+        let drop = 0.15_f64.max(cfg.onset_drop * self.verified);
+        // The drop must last `ONSET_TIME`: an acceleration of the pads (a weight latch, a pose
+        // command) changes the carried load for a few cycles without any slide.
+        if decaying && load < self.verified - drop {
+            self.onset_time += dt;
+        } else {
+            self.onset_time = 0.0;
+        }
+        if decaying && self.onset_time >= ONSET_TIME {
+            self.onset_time = 0.0;
+            let k = if self.ratio_prev[0] >= self.ratio_prev[1] {
+                0
+            } else {
+                1
+            };
+            let rho = self.ratio_prev[k];
+            if rho > 0.0 {
+                self.mu_hat[k] = rho;
+                // The other pad slides with it (one body): its ratio bounds its μ̂ too.
+                let o = 1 - k;
+                if self.ratio_prev[o] > 0.0 {
+                    self.mu_hat[o] = self.mu_hat[o].min(self.ratio_prev[o].max(rho));
+                }
+            }
+            self.status.onsets = self.status.onsets.saturating_add(1);
+            self.floor = (squeeze / cfg.mu_safety + margin).min(self.f_max);
+            self.held_floor = true;
+            if !self.episode {
+                let r = self.ratio_prev;
+                self.start_episode(&r, true);
+            }
+        }
+
+        // Decay towards eq. (9)'s target once verified.
+        if !self.rising && !self.held_floor && self.floor > 0.0 {
+            let k = if cfg.decay_tau > 0.0 {
+                1.0 - (-dt / cfg.decay_tau).exp()
+            } else {
+                1.0
+            };
+            self.floor += k * (target - self.floor);
+            if self.floor <= target + 1e-3 {
+                self.floor = 0.0;
+            }
+        }
+
+        // μ̂: sticking at a ratio above μ̂ raises it; sticking with margin relaxes it.
+        if !self.episode && !self.rising {
+            for i in 0..2 {
+                let used = self.mu_cfg[i].min(cfg.mu_safety * self.mu_hat[i]);
+                if ratio[i] > self.mu_hat[i] && self.steady_time >= cfg.settle_time {
+                    self.mu_hat[i] = ratio[i];
+                } else if ratio[i] < 0.8 * used && cfg.mu_relax_tau > 0.0 {
+                    let prior = self.mu_cfg[i] / cfg.mu_safety;
+                    let r = 1.0 - (-dt / cfg.mu_relax_tau).exp();
+                    self.mu_hat[i] += r * (prior - self.mu_hat[i]);
+                }
+            }
+        }
+
+        // Slide estimate of the episode: a = g − L / m̂ integrated from its start (the box's
+        // equation of motion along the load, m̂ = the verified load / g). With the mass known (an
+        // onset after a verified load) it runs in real time; after a new load it is evaluated
+        // when the load is verified (m̂ is then known).
+        self.status.event = false;
+        if self.episode {
+            // The kinetic signature: the larger pad ratio stays level (within 7 %) while the
+            // squeeze rises by a fifth — a sliding contact's |f_t| follows μ f_n, a sticking
+            // one's does not. Only an episode that shows it is a slide.
+            if (rho - self.plateau_ratio).abs() <= 0.07 * self.plateau_ratio && rho > 0.0 {
+                if squeeze >= 1.2 * self.plateau_squeeze && self.plateau_squeeze > MIN_NORMAL {
+                    self.slide_seen = true;
+                }
+            } else {
+                self.plateau_ratio = rho;
+                self.plateau_squeeze = squeeze;
+            }
+            self.ep_time += dt;
+            self.ep_i1 += load * dt;
+            self.ep_i2 += self.ep_i1 * dt;
+            if self.mass > 0.0 {
+                self.slide_estimate(squeeze);
+            }
+            if self.slide_seen
+                && self.speed > 0.0
+                && self.distance > 5.0 * cfg.event_distance
+                && squeeze >= 0.95 * self.f_max
+            {
+                self.lost_time += dt;
+            } else {
+                self.lost_time = 0.0;
+            }
+            if self.lost_time >= cfg.lost_time {
+                self.status.lost = true;
+            }
+        } else if verified_now {
+            self.slide_estimate(squeeze);
+            self.speed = 0.0;
+        }
+
+        self.ratio_prev = ratio;
+        // While a new load rises the weight estimate follows it (through eq. (8)'s weight filter):
+        // an untared heavy box would sag at K_a,z, and the arms' motion shakes the squeeze so
+        // the load never settles to be verified.
+        if cfg.auto_tare && self.rising {
+            action.latch_weight = true;
+        }
+        action.floor = if reflex { self.floor } else { 0.0 };
+        self.status.floor = action.floor;
+        self.status.mu_hat = self.mu_hat;
+        self.status.mu_used = [self.mu_used(0), self.mu_used(1)];
+        self.status.ratio = ratio;
+        self.status.load = load;
+        self.status.verified_load = self.verified;
+        self.status.episode = self.episode;
+        self.status.distance = self.distance;
+        self.status.speed = self.speed;
+        action
+    }
+
+    /// Opens an episode. The mass is known (m̂ = L_v / g) when a verified load is being lost (an
+    /// onset); after a new load it is known only once that load is verified.
+    fn start_episode(&mut self, ratio: &[f64; 2], mass_known: bool) {
+        self.episode = true;
+        self.mass = if mass_known { self.verified / G } else { 0.0 };
+        self.ep_time = 0.0;
+        self.ep_i1 = 0.0;
+        self.ep_i2 = 0.0;
+        self.speed = 0.0;
+        self.distance = 0.0;
+        self.event_raised = false;
+        self.lost_time = 0.0;
+        self.slide_seen = false;
+        self.plateau_ratio = ratio[0].max(ratio[1]);
+        self.plateau_squeeze = 0.0;
+        self.status.arm = if ratio[0] >= ratio[1] { 0 } else { 1 };
+    }
+
+    /// v = g T − ∫L dt / m̂, d = ½ g T² − ∬L dt² / m̂ since the episode began (≥ 0); raises the
+    /// event once per episode when d passes `event_distance`.
+    fn slide_estimate(&mut self, squeeze: f64) {
+        if self.mass <= 0.0 || !self.slide_seen {
+            return;
+        }
+        let t = self.ep_time;
+        self.speed = (G * t - self.ep_i1 / self.mass).max(0.0);
+        self.distance = self.distance.max(0.5 * G * t * t - self.ep_i2 / self.mass);
+        if !self.event_raised && self.distance > self.cfg.event_distance {
+            self.event_raised = true;
+            self.status.event = true;
+            self.status.event_squeeze = squeeze;
+        }
+    }
+}

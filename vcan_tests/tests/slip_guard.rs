@@ -1,0 +1,109 @@
+//! The slip guard (`control::slip`, issue 14) in closed loop against the emulator, with the shipped
+//! configuration (modelled μ 0.15, `contact.f_max` 80 N, optimized squeeze):
+//!
+//! * a grid of boxes on pads of true μ from 0.1 (below the modelled 0.15, where eq. (9) alone
+//!   loses every box: the carried load is capped at 2 μ_true f and the optimum never catches up)
+//!   to 0.3, lifted off the table at once, lifted gradually and loaded by stacking: every cell is
+//!   held (slip ≤ 5 mm), the measured squeeze stays within f_max + 5 %;
+//! * μ̂ from the slip onset of a box lifted at μ 0.1 comes within 15 % of the true μ;
+//! * a box beyond the capacity in every loading ends with a named fault or a named slip warning,
+//!   never silently.
+//!
+//! On main before the guard (9ee8c10 … 2e98e17) the small grid of `clampd-sim sweep` lost the
+//! 0.8 kg box at μ 0.1 lifted and stacked (86 mm, `contact_lost`) and let it slide 49.5 mm in the
+//! gradual lift, silently.
+
+use vcan_tests::scenario::Scenario;
+use vcan_tests::sim::{SimOptions, Simulation, shipped_config};
+use vcan_tests::sweep::{self, CellSpec, Grid, Loading, Outcome, Settings, Squeeze};
+
+fn sweep_grid(grid: &Grid) -> sweep::SweepReport {
+    let cfg = shipped_config().expect("shipped configuration");
+    let settings = Settings {
+        jobs: std::thread::available_parallelism().map_or(2, |n| n.get()),
+        squeeze: Squeeze::Optimized,
+    };
+    sweep::run(
+        &cfg,
+        std::path::Path::new("config/clampd.toml"),
+        grid,
+        &settings,
+        |_| {},
+    )
+    .expect("sweep runs")
+}
+
+#[test]
+fn boxes_below_and_above_the_modelled_mu_are_held_lifted_gradually_lifted_and_stacked() {
+    let r = sweep_grid(&Grid {
+        masses: vec![0.4, 0.8],
+        mus: vec![0.1, 0.15, 0.2, 0.3],
+        loadings: vec![Loading::Lifted, Loading::Gradual, Loading::Stacked],
+    });
+    assert_eq!(r.cells.len(), 24);
+    let f_max = 80.0;
+    let mut bad = Vec::new();
+    for c in &r.cells {
+        assert!(c.holdable, "{} is within 0.9 of the capacity", c.name);
+        if c.outcome != Outcome::Held || c.max_slip_mm > 5.0 || c.squeeze_peak_n > 1.05 * f_max {
+            bad.push(format!(
+                "{}: {:?}, slip {:.1} mm, squeeze peak {:.1} N, {:?} {:?}",
+                c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
+            ));
+        }
+    }
+    assert!(bad.is_empty(), "not held: {bad:#?}");
+    assert!(r.failures.is_empty(), "{:?}", r.failures);
+}
+
+#[test]
+fn a_lift_at_mu_0_1_measures_mu_hat_within_15_percent_from_the_slip_onset() {
+    let cell = CellSpec {
+        loading: Loading::Lifted,
+        mass: 0.8,
+        mu: 0.1,
+    };
+    let cfg = shipped_config().expect("shipped configuration");
+    let toml = cell.scenario_toml(
+        Squeeze::Optimized,
+        cfg.controller.object_admittance.max_pose_speed,
+    );
+    let s = Scenario::from_toml(&toml, "lifted_mu0p10_m0p80").expect("cell scenario");
+    let mut sim = Simulation::new(&cfg, &s).expect("simulation starts up");
+    let r = sim.run(&SimOptions::default()).expect("runs");
+    println!("{}", r.summary());
+    assert!(r.held, "held: slip {:.2} mm", r.max_slip_m * 1e3);
+    let mu_hat = r.mu_hat_final[0].min(r.mu_hat_final[1]);
+    assert!(
+        (mu_hat - 0.1).abs() <= 0.015,
+        "μ̂ {:?} against the true 0.1 (prior {:.4})",
+        r.mu_hat_final,
+        0.15 / 0.8
+    );
+    // Eq. (9) now squeezes for μ_used = s μ̂ < μ_cfg: at least m g / (2 s μ̂) at the end.
+    let need = 0.8 * 9.81 / (2.0 * 0.8 * mu_hat);
+    assert!(
+        r.internal_force_final_n >= 0.97 * need,
+        "final squeeze {:.1} N, eq. (9) with μ̂ asks {need:.1} N",
+        r.internal_force_final_n
+    );
+}
+
+#[test]
+fn boxes_beyond_the_capacity_end_with_a_named_fault_or_slip_never_silently() {
+    let r = sweep_grid(&Grid {
+        masses: vec![2.4],
+        mus: vec![0.1],
+        loadings: vec![Loading::Lifted, Loading::Gradual, Loading::Stacked],
+    });
+    for c in &r.cells {
+        assert!(!c.holdable, "{}", c.name);
+        assert_ne!(c.outcome, Outcome::Held, "{}", c.name);
+        let named = c
+            .faults
+            .iter()
+            .any(|f| f == "contact_lost" || f == "object_lost")
+            || c.warnings.iter().any(|w| w == "slip");
+        assert!(named, "{}: {:?} {:?}", c.name, c.warnings, c.faults);
+    }
+}
