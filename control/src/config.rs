@@ -44,6 +44,9 @@ pub struct ControllerConfig {
     pub observer: ObserverConfig,
     /// Inverse kinematics: HQP eq. (14)–(15) and the baselines.
     pub hqp: HqpConfig,
+    /// The joints' position servos (stiffness, gravity feed-forward): where the true joint settles
+    /// for a target, for the position bounds of eq. (14)–(15).
+    pub servo: ServoConfig,
     /// Approach phase.
     pub approach: ApproachConfig,
     /// Squeeze phase.
@@ -257,6 +260,11 @@ pub struct HqpConfig {
     pub velocity_scale: f64,
     /// Margin inside the URDF position limits for the targets, rad (default 0.02).
     pub position_margin: f64,
+    /// Time constant T_b with which a target approaches a position bound, s (default 0: one
+    /// period, the paper's b_M = (q_max − q)/Δt, which stops a joint from full speed within one
+    /// cycle). b_M = min(q̇_max, (q_max − q)/max(Δt, T_b)): the target brakes smoothly, so an
+    /// underdamped servo does not overshoot it.
+    pub limit_approach_time: f64,
     /// Clarabel iteration limit per solve (default 50).
     pub max_iter: u32,
     /// Clarabel gap and feasibility tolerances (default 1e-8).
@@ -264,6 +272,44 @@ pub struct HqpConfig {
     /// Which solvers run eq. (9), (14), (15) (default `dense`: `control::fast`, checked against
     /// Clarabel in `control/tests/fast_*.rs`; `clarabel`: the reference interior-point path).
     pub solver: SolverChoice,
+}
+
+/// The joints' position servos as the controller models them, for the position bounds of
+/// eq. (14)–(15): a drive holding a target under a load torque τ_load settles its true joint
+/// δ = τ_load / k away from the target (`docs/controller.md`, "Bounds").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServoConfig {
+    /// Static stiffness k of each joint's position loop, N·m/rad, joint order of
+    /// `docs/CONVENTIONS.md` (default absent: rigid servos, no deflection is predicted and the
+    /// bounds keep only the targets inside the limits, the paper's eq. (14)–(15)).
+    pub stiffness: Option<[f64; NJ]>,
+    /// Whether the drives' position loops add a gravity feed-forward, so that their spring carries
+    /// only the external torque (default false: the spring also carries the arm's weight).
+    pub gravity_feedforward: bool,
+    /// Time constant of the low-pass on the load torque the deflection is predicted from, s
+    /// (default 0.002): eq. (12)'s one-cycle estimate τ̄_ext filtered this fast instead of the
+    /// observer's own 1/K (20 ms), whose lag let a rising push carry the true joint past the limit.
+    pub load_filter_tau: f64,
+    /// Fastest rise of a bound's shift by the predicted deflection (tightening), rad/s (default 1,
+    /// i.e. 1 mrad per 1 ms cycle: a glitch cannot make the bound jump further).
+    pub tighten_rate: f64,
+    /// Fastest fall of a bound's shift (loosening), rad/s (default 0.02): the shift follows rises
+    /// of the prediction at once and its falls slowly, so it sits on the upper envelope of the
+    /// estimate's noise instead of letting the target follow every dip.
+    pub release_rate: f64,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        Self {
+            stiffness: None,
+            gravity_feedforward: false,
+            load_filter_tau: 0.002,
+            tighten_rate: 1.0,
+            release_rate: 0.02,
+        }
+    }
 }
 
 /// The QP solvers of the cycle.
@@ -374,6 +420,7 @@ impl Default for ControllerConfig {
             joint_admittance: JointAdmittanceConfig::default(),
             observer: ObserverConfig::default(),
             hqp: HqpConfig::default(),
+            servo: ServoConfig::default(),
             approach: ApproachConfig::default(),
             squeeze: SqueezeConfig::default(),
             release: ReleaseConfig::default(),
@@ -480,6 +527,7 @@ impl Default for HqpConfig {
             weighted_qp_weight: 1e-2,
             velocity_scale: 0.8,
             position_margin: 0.02,
+            limit_approach_time: 0.0,
             max_iter: 50,
             tolerance: 1e-8,
             solver: SolverChoice::Dense,
@@ -830,11 +878,27 @@ pub static RANGES: &[KeyRange] = &[
     range!("hqp.position_margin", "rad", Closed, 0.0, 0.5, |c| vec![
         c.hqp.position_margin
     ]),
+    range!("hqp.limit_approach_time", "s", Closed, 0.0, 1.0, |c| vec![
+        c.hqp.limit_approach_time
+    ]),
     range!("hqp.max_iter", "1", Closed, 1.0, 1000.0, |c| vec![
         f64::from(c.hqp.max_iter)
     ]),
     range!("hqp.tolerance", "1", Closed, 1e-12, 1e-3, |c| vec![
         c.hqp.tolerance
+    ]),
+    range!("servo.stiffness", "N·m/rad", Closed, 1.0, 1e7, |c| c
+        .servo
+        .stiffness
+        .map_or_else(Vec::new, |k| k.to_vec())),
+    range!("servo.load_filter_tau", "s", Closed, 0.0, 1.0, |c| vec![
+        c.servo.load_filter_tau
+    ]),
+    range!("servo.tighten_rate", "rad/s", Open, 0.0, 10.0, |c| vec![
+        c.servo.tighten_rate
+    ]),
+    range!("servo.release_rate", "rad/s", Open, 0.0, 10.0, |c| vec![
+        c.servo.release_rate
     ]),
     range!("approach.speed", "m/s", Open, 0.0, 0.5, |c| vec![
         c.approach.speed

@@ -46,6 +46,16 @@ pub struct Controller {
     q_hi: JointVec,
     qd_max: JointVec,
     effort: JointVec,
+    /// Servo stiffness k per joint (`servo.stiffness`; None: rigid, no deflection predicted).
+    servo_stiffness: Option<JointVec>,
+    /// Largest predicted deflection per joint (keeps the shifted box non-empty), rad.
+    deflection_cap: JointVec,
+    /// Rate-limited shifts of the upper and lower position bound by the predicted deflection
+    /// towards each limit (≥ 0), rad.
+    shift_hi: JointVec,
+    shift_lo: JointVec,
+    /// τ̄_ext low-passed at `servo.load_filter_tau` (N·m).
+    load_ext: JointVec,
     hqp: Box<dyn HqpSolver + Send>,
     force_solver: Box<dyn InternalForceSolver + Send>,
     observer: MomentumObserver,
@@ -231,6 +241,16 @@ impl Controller {
         let q_hi = lim.upper;
         let qd_max = lim.velocity * cfg.hqp.velocity_scale;
         let effort = lim.effort;
+        let servo_stiffness = cfg.servo.stiffness.map(|k| JointVec::from_column_slice(&k));
+        // A deflection beyond what the drive's torque limit can hold is not a deflection any more
+        // (the joint is pushed away); the cap also keeps the shifted box at least half its size.
+        let deflection_cap = JointVec::from_fn(|i, _| {
+            let range = lim.upper[i] - lim.lower[i] - 2.0 * margin;
+            let held = servo_stiffness.map_or(0.0, |k| {
+                cfg.safety.torque_limit_factor * effort[i].abs() / k[i]
+            });
+            held.min(0.25 * range).max(0.0)
+        });
         let data = model.new_data();
         Ok(Self {
             period: 1.0 / cfg.rate_hz,
@@ -240,6 +260,11 @@ impl Controller {
             q_hi,
             qd_max,
             effort,
+            servo_stiffness,
+            deflection_cap,
+            shift_hi: JointVec::zeros(),
+            shift_lo: JointVec::zeros(),
+            load_ext: JointVec::zeros(),
             hqp,
             force_solver,
             observer: MomentumObserver::new(&cfg.observer),
@@ -933,13 +958,17 @@ impl Controller {
         d.qd_c = qd_c;
         d.weight = self.object.weight();
 
-        // Redundancy resolution (eq. 14–15 or a baseline) and integration.
-        let bounds = JointBounds::compute(
+        // Redundancy resolution (eq. 14–15 or a baseline) and integration. The position box is
+        // shifted by the predicted servo deflection, so the true joint stays inside it.
+        self.update_deflection(dt);
+        d.deflection = self.shift_hi - self.shift_lo;
+        let bounds = JointBounds::compute_braking(
             &self.q_target,
-            &self.q_lo_margin,
-            &self.q_hi_margin,
+            &(self.q_lo_margin + self.shift_lo),
+            &(self.q_hi_margin - self.shift_hi),
             &self.qd_max,
             self.period,
+            self.cfg.hqp.limit_approach_time,
         );
         d.bound_lower = bounds.lower;
         d.bound_upper = bounds.upper;
@@ -1000,6 +1029,52 @@ impl Controller {
         self.out.phase = self.phase;
         self.out.diag = d;
         &self.out
+    }
+
+    /// The predicted static deflection of each servo and the shifts of the position bounds of
+    /// eq. (14)–(15) it implies (`docs/controller.md`, "Bounds"). A position servo of stiffness k
+    /// holding its target against a load settles at q = q_target + δ with
+    /// δ = (τ_ext − G(q)) / k — or τ_ext / k if the drive adds a gravity feed-forward
+    /// (`servo.gravity_feedforward`). τ_ext comes from eq. (12): its one-cycle estimate τ̄_ext
+    /// low-passed at `servo.load_filter_tau` (the observer's τ̂_ext lags by 1/K, 20 ms, too slow
+    /// for a rising push); it already contains the contact wrenches (−J_cᵀW_c, eq. 2) and any push
+    /// on the arm. G(q) is the observer's; in steady state τ_ext − G = −τ (the measured drive
+    /// torque), so a wrong model mass cancels. δ > 0 tightens the upper bound by δ, δ < 0 the lower
+    /// bound by −δ; the other bound is never loosened. Each shift rises towards its value at most
+    /// `servo.tighten_rate` and falls at most `servo.release_rate` per second (an envelope of the
+    /// estimate's noise; a glitch cannot make the bounds jump), and is capped (`deflection_cap`). A non-finite estimate keeps the last shifts. A few flops per joint.
+    fn update_deflection(&mut self, dt: f64) {
+        let Some(k) = self.servo_stiffness else {
+            return;
+        };
+        let s = &self.cfg.servo;
+        let a = if s.load_filter_tau > 0.0 {
+            1.0 - (-dt / s.load_filter_tau).exp()
+        } else {
+            1.0
+        };
+        let raw = self.observer.instantaneous();
+        let g = self.observer.gravity();
+        let (up, down) = (s.tighten_rate * dt, s.release_rate * dt);
+        for i in 0..NJ {
+            let next = self.load_ext[i] + a * (raw[i] - self.load_ext[i]);
+            if !next.is_finite() {
+                continue;
+            }
+            self.load_ext[i] = next;
+            let load = if s.gravity_feedforward {
+                next
+            } else {
+                next - g[i]
+            };
+            let delta = load / k[i];
+            if !delta.is_finite() {
+                continue;
+            }
+            let delta = delta.clamp(-self.deflection_cap[i], self.deflection_cap[i]);
+            self.shift_hi[i] += (delta.max(0.0) - self.shift_hi[i]).clamp(-down, up);
+            self.shift_lo[i] += ((-delta).max(0.0) - self.shift_lo[i]).clamp(-down, up);
+        }
     }
 
     /// Squeeze target of this cycle: eq. (9)'s optimum + margin (optimized mode), or the constant.

@@ -46,9 +46,10 @@ impl Default for JointBounds {
 
 impl JointBounds {
     /// b_m = max(−q̇_max, (q_min − q)/Δt), b_M = min(q̇_max, (q_max − q)/Δt), for position limits that
-    /// already include the safety margin. If q is outside [q_min, q_max] (it never is for the targets,
-    /// but a measured start posture may be), the bounds allow only motion back inside, at most q̇_max.
-    /// Always returns b_m ≤ b_M.
+    /// already include the safety margin (and, in the controller, the predicted servo deflection).
+    /// If q is outside [q_min, q_max] (it never is for the targets, but a measured start posture may
+    /// be, or the box may tighten past it), the bounds allow only motion back inside, at most q̇_max.
+    /// Always returns b_m ≤ b_M. The one-cycle case of [`JointBounds::compute_braking`].
     pub fn compute(
         q: &JointVec,
         q_min: &JointVec,
@@ -56,11 +57,31 @@ impl JointBounds {
         qd_max: &JointVec,
         dt: f64,
     ) -> Self {
+        Self::compute_braking(q, q_min, q_max, qd_max, dt, 0.0)
+    }
+
+    /// Eq. (14)–(15) bounds with a braking time constant T_b:
+    /// b_m = max(−q̇_max, (q_min − q)/T), b_M = min(q̇_max, (q_max − q)/T), T = max(Δt, T_b). With
+    /// T = Δt (the paper's) a joint may run into its bound at full speed and stop within one cycle;
+    /// with T_b > Δt its target approaches the bound exponentially (time constant T_b), with a
+    /// continuous velocity. A target beyond a bound (the bound tightened) is sent back to it within
+    /// one cycle, as by [`JointBounds::compute`]; outside the box: back inside.
+    pub fn compute_braking(
+        q: &JointVec,
+        q_min: &JointVec,
+        q_max: &JointVec,
+        qd_max: &JointVec,
+        dt: f64,
+        brake: f64,
+    ) -> Self {
+        let t = if brake > dt { brake } else { dt };
+        // Towards a bound: brake over T; past it (a bound that tightened): back within one cycle.
+        let rate = |gap: f64| if gap > 0.0 { gap / t } else { gap / dt };
         let mut b = Self::default();
         for i in 0..NJ {
             let v = qd_max[i].abs();
-            let mut lo = (-v).max((q_min[i] - q[i]) / dt);
-            let mut hi = v.min((q_max[i] - q[i]) / dt);
+            let mut lo = (-v).max(-rate(q[i] - q_min[i]));
+            let mut hi = v.min(rate(q_max[i] - q[i]));
             lo = lo.min(v);
             hi = hi.max(-v);
             if lo > hi {

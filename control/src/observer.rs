@@ -56,6 +56,8 @@ pub struct MomentumObserver {
     beta_prev: JointVec,
     initialized: bool,
     mass: SMatrix<f64, NJ, NJ>,
+    gravity: JointVec,
+    raw: JointVec,
 }
 
 impl MomentumObserver {
@@ -69,6 +71,8 @@ impl MomentumObserver {
             beta_prev: JointVec::zeros(),
             initialized: false,
             mass: SMatrix::zeros(),
+            gravity: JointVec::zeros(),
+            raw: JointVec::zeros(),
         }
     }
 
@@ -87,6 +91,19 @@ impl MomentumObserver {
     /// Current estimate τ̂_ext.
     pub fn estimate(&self) -> &JointVec {
         &self.r
+    }
+
+    /// The model's gravity torque G(q) at the q of the last [`update`](Self::update) (zero before
+    /// the first): what a servo without gravity feed-forward holds besides τ_ext.
+    pub fn gravity(&self) -> &JointVec {
+        &self.gravity
+    }
+
+    /// The one-cycle estimate τ̄_ext,k of the last update, before the low-pass that makes τ̂_ext
+    /// (the held estimate after the first update and after a gap): the external torque without
+    /// the observer's lag 1/K, and with the measurement noise it filters.
+    pub fn instantaneous(&self) -> &JointVec {
+        &self.raw
     }
 
     /// One observer step for the sample (q, q̇, τ) taken Δt after the previous one. The first call
@@ -110,13 +127,16 @@ impl MomentumObserver {
                 let gamma = (-self.gain[i] * dt).exp();
                 let tau_bar = (p[i] - self.p_prev[i]) / dt - 0.5 * (beta[i] + self.beta_prev[i]);
                 self.r[i] = gamma * self.r[i] + (1.0 - gamma) * tau_bar;
+                self.raw[i] = tau_bar;
             }
         } else {
             // First sample (r = 0 from construction or `reset`) or after a gap (r kept).
             self.initialized = true;
+            self.raw = self.r;
         }
         self.p_prev = p;
         self.beta_prev = beta;
+        self.gravity = g;
         &self.r
     }
 }

@@ -187,6 +187,10 @@ pub struct Diagnostics {
     pub bound_lower: JointVec,
     /// Velocity bounds b_M of this cycle.
     pub bound_upper: JointVec,
+    /// Predicted servo deflection δ = true joint − target the position bounds of this cycle
+    /// allow for (rad; rate-limited, zero without `servo.stiffness`): positive entries tighten
+    /// the upper bound by δ, negative ones the lower bound by −δ.
+    pub deflection: JointVec,
     /// Latched object weight estimate Ĝ_a used by eq. (8).
     pub weight: Vector6<f64>,
     /// Level 1 solve.
@@ -235,6 +239,7 @@ impl Default for Diagnostics {
             qd_cmd: JointVec::zeros(),
             bound_lower: JointVec::zeros(),
             bound_upper: JointVec::zeros(),
+            deflection: JointVec::zeros(),
             weight: Vector6::zeros(),
             qp_level1: QpReport::default(),
             qp_level2: QpReport::default(),

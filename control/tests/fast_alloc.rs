@@ -51,7 +51,14 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn full_controller_with_fast_solvers_allocates_nothing_over_a_disturbed_clamping_run() {
-    let cfg = fast_support::scenario_config();
+    let mut cfg = fast_support::scenario_config();
+    // With the bounds for the true joint (servo deflection, braking at a bound) on: the rig's
+    // pushes drive left_j3 onto its bound.
+    cfg.servo.stiffness = Some([
+        4000.0, 4000.0, 2500.0, 2500.0, 1000.0, 800.0, 500.0, 4000.0, 4000.0, 2500.0, 2500.0,
+        1000.0, 800.0, 500.0,
+    ]);
+    cfg.hqp.limit_approach_time = 0.02;
     let (hqp, force) = control::fast::fast_solvers(&cfg).unwrap();
     let mut rig = fast_support::clamped_rig(cfg, hqp, force);
     let cycles = 12_000;

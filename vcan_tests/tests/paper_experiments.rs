@@ -64,9 +64,12 @@ const J6_LIMIT: f64 = 0.8;
 /// and the box (about 1 N·m, pulling j6 away from the limit) give 1.2 mrad, and the joint's Coulomb
 /// friction (0.3 N·m) can hold it up to 0.4 mrad further.
 const J6_TOL_REACH: f64 = 2e-3;
-/// "Never exceeded": the true left j6 stays below its limit plus this (a position-controlled drive
-/// can overshoot its target slightly when the target stops).
-const J6_TOL_EXCEED: f64 = 1e-4;
+/// "Never exceeded": the true left j6 stays below its limit plus this. Zero: the bounds keep the
+/// *true* joint inside (`servo.stiffness`: here the wrist's weight pulls j6 away from the limit, so
+/// its bound is not shifted) and the target brakes into its bound (`hqp.limit_approach_time`), so the
+/// drive does not overshoot it; pushes that load j6 towards the limit are
+/// `joint_limit_deflection.rs`'s grid (≤ limit + 0.1 mrad).
+const J6_TOL_EXCEED: f64 = 0.0;
 
 /// Seconds during which the commanded left j6 target is at its limit (to 1e-9 rad).
 fn seconds_at_j6_limit(t: &Telemetry) -> f64 {
