@@ -180,6 +180,20 @@ fn non_physical_values_and_forces_beyond_f_max_are_refused_by_key() {
             "0",
         ),
         (
+            Box::new(|c| {
+                let mut k = [800.0; 14];
+                k[5] = 0.0;
+                c.servo.stiffness = Some(k);
+            }),
+            "servo.stiffness[5]",
+            "0",
+        ),
+        (
+            Box::new(|c| c.hqp.limit_approach_time = -0.01),
+            "hqp.limit_approach_time",
+            "-0.01",
+        ),
+        (
             Box::new(|c| c.safety.fault_cycles = 500),
             "safety.fault_cycles",
             "500",

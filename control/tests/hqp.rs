@@ -127,6 +127,49 @@ fn position_limits_shrink_the_velocity_bounds_within_one_cycle() {
 }
 
 #[test]
+fn a_braking_bound_approaches_the_limit_over_its_time_constant_and_sends_a_target_beyond_it_back_at_once()
+ {
+    let (lo, hi, vmax) = (
+        JointVec::from_element(-1.0),
+        JointVec::from_element(0.8),
+        JointVec::from_element(2.0),
+    );
+    // 5 mrad from the upper limit, T_b = 20 ms: at most 0.25 rad/s towards it (the one-cycle
+    // bound allows 5 rad/s, clipped to q̇_max).
+    let b =
+        JointBounds::compute_braking(&JointVec::from_element(0.795), &lo, &hi, &vmax, 1e-3, 0.02);
+    for i in 0..14 {
+        assert!((b.upper[i] - 0.25).abs() < 1e-9, "b_M {}", b.upper[i]);
+        assert!((b.lower[i] + 2.0).abs() < 1e-12);
+    }
+    // Integrating the bound: the gap shrinks by (1 − Δt/T_b) per cycle, never past the limit.
+    let mut q = 0.795;
+    for _ in 0..1000 {
+        let b =
+            JointBounds::compute_braking(&JointVec::from_element(q), &lo, &hi, &vmax, 1e-3, 0.02);
+        q += b.upper[0] * 1e-3;
+        assert!(q <= 0.8);
+    }
+    assert!(0.8 - q < 1e-9, "gap after 1 s {}", 0.8 - q);
+    // 0.1 mrad beyond the upper bound (it tightened): back by at least that within one cycle, not
+    // over T_b; the lower side brakes alike.
+    let b =
+        JointBounds::compute_braking(&JointVec::from_element(0.8001), &lo, &hi, &vmax, 1e-3, 0.02);
+    assert!(
+        b.upper[0] <= -0.1 + 1e-9 && b.lower[0] <= b.upper[0],
+        "{b:?}"
+    );
+    let b =
+        JointBounds::compute_braking(&JointVec::from_element(-0.995), &lo, &hi, &vmax, 1e-3, 0.02);
+    assert!((b.lower[0] + 0.25).abs() < 1e-9, "b_m {}", b.lower[0]);
+    // T_b below one period is the paper's bound.
+    let a =
+        JointBounds::compute_braking(&JointVec::from_element(0.7995), &lo, &hi, &vmax, 1e-3, 0.0);
+    let p = JointBounds::compute(&JointVec::from_element(0.7995), &lo, &hi, &vmax, 1e-3);
+    assert_eq!(a, p);
+}
+
+#[test]
 fn joint_admittance_acts_only_in_the_null_space_of_the_contact_jacobian() {
     let mut rng = SmallRng::seed_from_u64(23);
     let mut hqp = ClarabelHqp::new(100, 1e-9).unwrap();
