@@ -27,7 +27,13 @@ use nalgebra::{SMatrix, Vector6};
 
 /// A rig clamped with the given redundancy resolution and force mode, box weight 0.4 kg.
 fn clamped(redundancy: Redundancy, mode: ForceMode) -> Rig {
+    clamped_with(redundancy, mode, |_| {})
+}
+
+/// [`clamped`] with a configuration edit.
+fn clamped_with(redundancy: Redundancy, mode: ForceMode, edit: fn(&mut ControllerConfig)) -> Rig {
     let mut cfg = ControllerConfig::default();
+    edit(&mut cfg);
     cfg.hqp.redundancy = redundancy;
     cfg.internal_force.mode = mode;
     let mut rig = Rig::new(cfg, 0.01);
@@ -41,7 +47,18 @@ fn clamped(redundancy: Redundancy, mode: ForceMode) -> Rig {
 
 /// Times only `Controller::step` inside the closed loop (the synthetic measurement is excluded).
 fn bench_step(c: &mut Criterion, name: &str, redundancy: Redundancy, mode: ForceMode) {
-    let mut rig = clamped(redundancy, mode);
+    bench_step_with(c, name, redundancy, mode, |_| {});
+}
+
+/// [`bench_step`] with a configuration edit.
+fn bench_step_with(
+    c: &mut Criterion,
+    name: &str,
+    redundancy: Redundancy,
+    mode: ForceMode,
+    edit: fn(&mut ControllerConfig),
+) {
+    let mut rig = clamped_with(redundancy, mode, edit);
     c.bench_function(name, |b| {
         b.iter_custom(|iters| {
             let mut total = Duration::ZERO;
@@ -69,6 +86,22 @@ fn full_step(c: &mut Criterion) {
         "step/clamped_hqp_optimized",
         Redundancy::Hqp,
         ForceMode::Optimized,
+    );
+    // The bounds for the true joint on (servo deflection shift, braking at a bound): the shipped
+    // configuration's stiffnesses.
+    bench_step_with(
+        c,
+        "step/clamped_hqp_optimized_servo_bounds",
+        Redundancy::Hqp,
+        ForceMode::Optimized,
+        |cfg| {
+            let arm = [4000.0, 4000.0, 2500.0, 2500.0, 1000.0, 800.0, 500.0];
+            let mut k = [0.0; 14];
+            k[..7].copy_from_slice(&arm);
+            k[7..].copy_from_slice(&arm);
+            cfg.servo.stiffness = Some(k);
+            cfg.hqp.limit_approach_time = 0.02;
+        },
     );
     bench_step(
         c,

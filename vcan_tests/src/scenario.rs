@@ -236,6 +236,11 @@ pub struct MismatchSpec {
     /// Factor on the true torque constants relative to the configured ones.
     #[serde(default = "one")]
     pub torque_constant_scale: f64,
+    /// Factor on the emulated servos' stiffness relative to the drives' defaults (which the shipped
+    /// configuration's `servo.stiffness` describes): < 1 makes the true servos softer than the
+    /// controller believes.
+    #[serde(default = "one")]
+    pub servo_stiffness_scale: f64,
     /// Drift of the F/T sensors' bias after taring (N/s on forces, N·m/s on moments).
     #[serde(default)]
     pub ft_bias_drift: f64,
@@ -248,6 +253,7 @@ impl Default for MismatchSpec {
             com_offset: [0.0; 3],
             friction_scale: 1.0,
             torque_constant_scale: 1.0,
+            servo_stiffness_scale: 1.0,
             ft_bias_drift: 0.0,
         }
     }
@@ -568,6 +574,17 @@ impl Scenario {
         within(
             "mismatch.torque_constant_scale",
             raw.mismatch.torque_constant_scale,
+            0.0,
+            10.0,
+            "must lie within (0, 10]",
+        )?;
+        positive(
+            "mismatch.servo_stiffness_scale",
+            raw.mismatch.servo_stiffness_scale,
+        )?;
+        within(
+            "mismatch.servo_stiffness_scale",
+            raw.mismatch.servo_stiffness_scale,
             0.0,
             10.0,
             "must lie within (0, 10]",

@@ -617,6 +617,8 @@ pub fn build_emulator<B: can_protocol::CanBus>(
         d.torque_constant = jc.torque_constant_nm_per_a * m.torque_constant_scale;
         let per_amp = d.torque_constant * d.gear_ratio * d.efficiency;
         d.peak_current = (d.torque_limit / per_amp).max(d.rated_current) * 1.05;
+        d.stiffness *= m.servo_stiffness_scale;
+        d.damping *= m.servo_stiffness_scale.sqrt();
         d.coulomb_friction = ctl_cfg.observer.coulomb[j] * m.friction_scale;
         d.viscous_friction = ctl_cfg.observer.viscous[j] * m.friction_scale;
         world.set_drive(j, d)?;

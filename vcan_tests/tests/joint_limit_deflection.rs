@@ -57,6 +57,8 @@ struct Case {
     size: f64,
     /// Start of the second push (s); it ends with the elbow push at 7.5 s.
     at: f64,
+    /// True servo stiffness / the configured one (`mismatch.servo_stiffness_scale`).
+    stiffness_scale: f64,
 }
 
 #[derive(Debug)]
@@ -122,6 +124,7 @@ fn rated_torque(cfg: &Config, name: &str, effort: f64) -> f64 {
 fn run_case(urdf: &Path, c: &Case) -> Outcome {
     let cfg = config(urdf);
     let mut s = base();
+    s.mismatch.servo_stiffness_scale = c.stiffness_scale;
     // The direction: the largest torque on the joint towards its limit per newton, from the
     // point Jacobian at the start posture (the model is the controller's, the URDF's).
     let probe = Simulation::new(&cfg, &s).expect("simulation starts up");
@@ -195,6 +198,11 @@ fn run_case(urdf: &Path, c: &Case) -> Outcome {
 /// Runs every case, prints a table, and checks the acceptance on all of them (every failure is
 /// listed, not only the first).
 fn check(urdf: &Path, cases: &[Case]) {
+    check_with(urdf, cases, |_, _| EXCEED_TOL);
+}
+
+/// [`check`] with a per-case tolerance on the excess, from the case and its outcome.
+fn check_with(urdf: &Path, cases: &[Case], tol: impl Fn(&Case, &Outcome) -> f64) {
     let mut failures = Vec::new();
     println!(
         "joint side  link        point            size  at    force N  torque N·m  max defl mrad  excess mrad  held"
@@ -202,7 +210,7 @@ fn check(urdf: &Path, cases: &[Case]) {
     for c in cases {
         let o = run_case(urdf, c);
         println!(
-            "j{} {:?} {:<11} {:<16} {:>5.2} {:>4.1} {:>8.1} {:>10.2} {:>13.3} {:>12.4}  {}",
+            "j{} {:?} {:<11} {:<16} {:>5.2} {:>4.1} {:>8.1} {:>10.2} {:>13.3} {:>12.4}  {}  k x{}",
             c.joint + 1,
             c.side,
             c.link,
@@ -213,12 +221,15 @@ fn check(urdf: &Path, cases: &[Case]) {
             o.torque_nm,
             o.deflection * 1e3,
             o.excess * 1e3,
-            o.held
+            o.held,
+            c.stiffness_scale
         );
-        if o.excess > EXCEED_TOL {
+        let t = tol(c, &o);
+        if o.excess > t {
             failures.push(format!(
-                "{c:?}: true joint {:.4} mrad beyond its limit",
-                o.excess * 1e3
+                "{c:?}: true joint {:.4} mrad beyond its limit (tolerance {:.4} mrad)",
+                o.excess * 1e3,
+                t * 1e3
             ));
         }
         if o.excess < -REACH_TOL {
@@ -249,6 +260,7 @@ fn grid(joint: usize, side: Side, places: &[(&'static str, [f64; 3])], sizes: &[
                     point,
                     size,
                     at,
+                    stiffness_scale: 1.0,
                 });
             }
         }
@@ -294,4 +306,31 @@ fn pushes_up_to_the_rated_torque_leave_the_true_joint_1_within_0_1_mrad_of_a_low
     let cases = grid(0, Side::Lower, &places, &[0.3, 0.6, 1.0]);
     check(&urdf, &cases);
     let _ = std::fs::remove_file(&urdf);
+}
+
+/// The prediction is only as good as the configured stiffness: with true servos s times as stiff
+/// as `servo.stiffness` says, the true deflection δ is the predicted one over s, and the bound misses
+/// by at most (1 − s) δ for s < 1 (softer servos); stiffer ones (s > 1) keep the joint further
+/// inside. The excess stays within that (plus the 0.1 mrad of the matched case), so a configured
+/// stiffness should be the softest plausible one.
+#[test]
+fn a_stiffness_error_shifts_the_true_joint_by_the_deflection_it_mispredicts() {
+    let mut cases = Vec::new();
+    for stiffness_scale in [0.9, 0.95, 1.1] {
+        for (link, point) in [("left_pad", [0.0, 0.0, 0.0]), ("left_link7", [0.0; 3])] {
+            cases.push(Case {
+                joint: 5,
+                side: Side::Upper,
+                link,
+                point,
+                size: 0.6,
+                at: 4.5,
+                stiffness_scale,
+            });
+        }
+    }
+    check_with(&shipped_urdf(), &cases, |c, o| {
+        let miss = (1.0 - c.stiffness_scale).max(0.0) * o.deflection;
+        miss * 1.1 + EXCEED_TOL
+    });
 }
