@@ -1042,7 +1042,8 @@ impl Controller {
     /// torque), so a wrong model mass cancels. δ > 0 tightens the upper bound by δ, δ < 0 the lower
     /// bound by −δ; the other bound is never loosened. Each shift rises towards its value at most
     /// `servo.tighten_rate` and falls at most `servo.release_rate` per second (an envelope of the
-    /// estimate's noise; a glitch cannot make the bounds jump), and is capped (`deflection_cap`). A non-finite estimate keeps the last shifts. A few flops per joint.
+    /// estimate's noise; a glitch cannot make the bounds jump), and is capped (`deflection_cap`).
+    /// A non-finite estimate keeps the last shifts. A few flops per joint.
     fn update_deflection(&mut self, dt: f64) {
         let Some(k) = self.servo_stiffness else {
             return;

@@ -7,7 +7,10 @@
 //!   compliance uses only what level 1 leaves free (two self-motions with 12 task rows on 14 joints).
 //! * Bounds: b_m = max(q̇_min, (q_min + margin − q)/Δt), b_M = min(q̇_max, (q_max − margin − q)/Δt), with
 //!   q the **previous position target** (the quantity being integrated), so the targets never leave
-//!   [q_min + margin, q_max − margin].
+//!   [q_min + margin, q_max − margin]. Beyond the paper, the controller tightens that box towards the
+//!   limit a servo's predicted deflection pushes to (so the *true* joint stays inside) and may brake
+//!   a target into its bound over a time constant T_b instead of one cycle
+//!   ([`JointBounds::compute_braking`]; `docs/controller.md`, "Bounds for the true joint").
 //!
 //! Both levels are Clarabel problems with fixed patterns, updated in place (see [`crate::qp`]).
 
