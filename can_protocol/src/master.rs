@@ -255,6 +255,28 @@ impl<B: CanBus> BusMaster<B> {
         self.bus.name()
     }
 
+    /// Sets the SDO response timeout and the boot timeout (e.g. scaled for a slowed loop: a
+    /// lockstep emulator in a slow guest answers an SDO request within its processing time, not
+    /// within a real device's 100 ms). Before [`start`](Self::start) every node's SDO client gets
+    /// the new timeout (its counters kept); afterwards the clients created from then on (a node's
+    /// reboot, the next start) get it.
+    pub fn set_timeouts(&mut self, sdo: Duration, boot: Duration) {
+        self.config.sdo_timeout = sdo;
+        self.config.boot_timeout = boot;
+        if !self.started {
+            for n in &mut self.nodes {
+                let old = *n.client.counters();
+                self.counters.absorb(&old);
+                n.client = SdoClient::new(n.node, sdo);
+            }
+        }
+    }
+
+    /// The timing in use.
+    pub fn config(&self) -> &MasterConfig {
+        &self.config
+    }
+
     /// The bus (e.g. to send frames of other protocols).
     pub fn bus_mut(&mut self) -> &mut B {
         &mut self.bus

@@ -295,6 +295,13 @@ pub struct FaultConfig {
     /// Margin inside a joint's position limits where a near-limit event is raised, in rad.
     /// Default 0.05. Allowed [0, 0.5].
     pub joint_limit_margin_rad: f64,
+    /// SDO response timeout at start-up (probe and set-up of each node), in ms. Default 100.
+    /// Allowed 10..=10000. Divided by `clampd run --pace`.
+    pub sdo_timeout_ms: u32,
+    /// Time a node may take to send its boot-up after NMT reset communication, or to report
+    /// Operational after NMT start, in ms. Default 2000. Allowed 100..=120000. Divided by
+    /// `clampd run --pace`.
+    pub boot_timeout_ms: u32,
 }
 
 impl Default for FaultConfig {
@@ -305,6 +312,8 @@ impl Default for FaultConfig {
             pdo_missing_cycles: 3,
             ft_stale_cycles: 5,
             joint_limit_margin_rad: 0.05,
+            sdo_timeout_ms: 100,
+            boot_timeout_ms: 2000,
         }
     }
 }
@@ -608,6 +617,20 @@ impl Config {
                     ),
                 );
             }
+        }
+        if !(10..=10_000).contains(&f.sdo_timeout_ms) {
+            is.push(
+                "faults.sdo_timeout_ms",
+                f.sdo_timeout_ms,
+                "must be in 10..=10000 ms",
+            );
+        }
+        if !(100..=120_000).contains(&f.boot_timeout_ms) {
+            is.push(
+                "faults.boot_timeout_ms",
+                f.boot_timeout_ms,
+                "must be in 100..=120000 ms",
+            );
         }
         if !(f.joint_limit_margin_rad.is_finite()
             && (0.0..=0.5).contains(&f.joint_limit_margin_rad))

@@ -57,7 +57,10 @@ pub fn load_ft_biases(dir: &Path) -> Result<Option<[Vector6<f64>; 2]>, String> {
     ]))
 }
 
-/// Writes the biases to `dir` atomically (a temporary file renamed over the old one).
+/// Writes the biases to `dir` atomically and durably: a temporary file, flushed to the disk
+/// (`fsync`), renamed over the old one, then the directory flushed, so a power cut of the PC right
+/// after a tare leaves either the old file or the new one, never an empty one (the case the file
+/// exists for: the drives keep holding while the PC reboots).
 pub fn save_ft_biases(dir: &Path, b: &[Vector6<f64>; 2]) -> Result<(), String> {
     let row = |v: &Vector6<f64>| [v[0], v[1], v[2], v[3], v[4], v[5]];
     let text = serde_json::to_string(&BiasFile {
@@ -67,8 +70,17 @@ pub fn save_ft_biases(dir: &Path, b: &[Vector6<f64>; 2]) -> Result<(), String> {
     .map_err(|e| e.to_string())?;
     let path = dir.join(FT_BIAS_FILE);
     let tmp = dir.join(format!("{FT_BIAS_FILE}.tmp"));
-    std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, &path).map_err(|e| format!("{}: {e}", path.display()))
+    let io = |p: &Path, e: std::io::Error| format!("{}: {e}", p.display());
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp).map_err(|e| io(&tmp, e))?;
+        f.write_all(text.as_bytes()).map_err(|e| io(&tmp, e))?;
+        f.sync_all().map_err(|e| io(&tmp, e))?;
+    }
+    std::fs::rename(&tmp, &path).map_err(|e| io(&path, e))?;
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| io(dir, e))
 }
 
 #[cfg(test)]

@@ -26,7 +26,6 @@ fn num(v: &serde_json::Value, what: &str) -> f64 {
 }
 
 #[test]
-#[ignore = "not yet seen passing in the QEMU guest (docs/hil.md): run by hand with scripts/hil.sh and --ignored"]
 fn clampd_killed_and_restarted_while_clamped_on_vcan_keeps_the_box() {
     let t0 = Instant::now();
     let scenario = Path::new(REPO).join("vcan_tests/hil/scenarios/restart.toml");
@@ -40,7 +39,9 @@ fn clampd_killed_and_restarted_while_clamped_on_vcan_keeps_the_box() {
     );
     rig.start_timeline();
     rig.wait_state("clamped", CLAMP_DEADLINE);
-    let mut t_kill = 1.2;
+    // The clamp is reached at ~1.1 s of the timeline (the table went at 0.95 s): the first kill
+    // 0.05 s later, with the pad forces watched from 1.1 s.
+    let mut t_kill = 1.15;
     for sig in ["-KILL", "-TERM"] {
         let at_kill = rig.wait_timeline(t_kill, Duration::from_secs(240));
         Rig::assert_pads_press(&at_kill, "before the kill");
@@ -59,9 +60,9 @@ fn clampd_killed_and_restarted_while_clamped_on_vcan_keeps_the_box() {
             log.contains("adopted a clamped object"),
             "{sig}: the restarted daemon did not adopt the clamp; its log:\n{log}"
         );
-        // 0.1 s of simulated time (5 s of wall time) in the restarted daemon's clamp.
+        // 0.06 s of simulated time (3 s of wall time) in the restarted daemon's clamp.
         let t_now = num(&rig.truth_now()["timeline_s"], "timeline");
-        let after = rig.wait_timeline(t_now + 0.1, Duration::from_secs(120));
+        let after = rig.wait_timeline(t_now + 0.06, Duration::from_secs(120));
         eprintln!("{sig}: truth after the restart: {after}");
         Rig::assert_pads_press(&after, "after the restart");
         let slip = Rig::slip_since(&after, &at_kill);

@@ -73,6 +73,13 @@ fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
     let mut sim = sim.restart(kill, gap, &cfg, keep_ft_bias).expect("restart");
     let state_at_start = sim.engine().state();
     let adopted_squeeze = sim.engine().adopted_clamp().map_or(f64::NAN, |c| c.squeeze);
+    // Without the saved bias the adopted squeeze is the squeeze target's floor until the release.
+    assert_eq!(
+        sim.engine().squeeze_floor().is_some(),
+        !keep_ft_bias,
+        "{kill:?}: squeeze floor {:?} with the bias kept {keep_ft_bias}",
+        sim.engine().squeeze_floor()
+    );
     sim.run_cycles(AFTER_CYCLES).expect("after the restart");
 
     let rounds = sim.emulator().recorded_rounds();
@@ -189,4 +196,13 @@ fn a_power_cut_of_the_pc_the_restart_keeps_the_box() {
     // The drives hold for 10 s with no SYNC while the PC boots; the F/T biases written to the
     // state directory at the last tare survive the power cut.
     restart(Kill::PowerCut, Duration::from_secs(10), true);
+}
+
+#[test]
+fn a_power_cut_that_lost_the_saved_ft_bias_the_restart_keeps_the_squeeze() {
+    // The state directory's ft_bias.json is gone (a new disk, a wiped /var/lib): the restarted
+    // engine reads the pad forces with a zero bias, the sensors' offsets in them. Before the
+    // squeeze floor the object weight latched with the offsets lowered eq. (9)'s squeeze from
+    // 14.46 to 11.98 N and the pads fell to 80.0 % of their force at the kill.
+    restart(Kill::PowerCut, Duration::from_secs(10), false);
 }

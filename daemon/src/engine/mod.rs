@@ -150,6 +150,10 @@ pub struct EngineParams {
     pub bringup_timeout: Duration,
     /// Time allowed for the CiA 402 enable.
     pub enable_timeout: Duration,
+    /// SDO response timeout of the bus masters (`faults.sdo_timeout_ms`).
+    pub sdo_timeout: Duration,
+    /// Time a node may take to boot or to report Operational (`faults.boot_timeout_ms`).
+    pub boot_timeout: Duration,
     /// Fault thresholds.
     pub faults: FaultPolicy,
 }
@@ -163,8 +167,13 @@ impl EngineParams {
             step_reserve: cycle.mul_f64((1.0 - cfg.rt.deadline_fraction).clamp(0.05, 0.9)),
             poll: Duration::from_micros(20),
             tare_samples: 200,
-            bringup_timeout: Duration::from_secs(5),
+            // At least 3 s for the SDO set-up after the slowest boot-up.
+            bringup_timeout: Duration::from_secs(5).max(Duration::from_millis(
+                u64::from(cfg.faults.boot_timeout_ms) + 3000,
+            )),
             enable_timeout: Duration::from_secs(2),
+            sdo_timeout: Duration::from_millis(u64::from(cfg.faults.sdo_timeout_ms)),
+            boot_timeout: Duration::from_millis(u64::from(cfg.faults.boot_timeout_ms)),
             faults: FaultPolicy::from_config(cfg),
         }
     }
@@ -207,6 +216,11 @@ pub struct Engine<B: CanBus, P: Pump> {
     adopted_clamp: Option<control::AdoptedClamp>,
     /// `restore_ft_biases` was called.
     biases_restored: bool,
+    /// The squeeze floor (N) of a clamp adopted without a known F/T bias: the squeeze target's
+    /// `min_target` is at least this until the release (see [`Engine::start_up`]).
+    squeeze_floor: Option<f64>,
+    /// `internal_force.min_target` of the configuration in force (start-up, then SIGHUP).
+    min_target_applied: f64,
     /// Bus condition events received (error frames, TX queue full).
     bus_events: u64,
 }
@@ -254,7 +268,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             // Per drive the same bound as the engine's start-up for all drives (the master's own
             // default, 200 ms, is too short for a loaded machine or a slow test guest).
             enable_timeout: params.enable_timeout,
-            ..MasterConfig::default()
+            sdo_timeout: params.sdo_timeout,
+            boot_timeout: params.boot_timeout,
         };
         let mut master = Master::new();
         for b in buses {
@@ -364,6 +379,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             Ok(s) => s,
             Err(_) => unreachable!("two sensors were pushed"),
         };
+        let controller_min_target = controller_cfg.internal_force.min_target;
         let controller = Controller::new(model.clone(), controller_cfg)?;
         let meas = Measurements {
             q: SVector::zeros(),
@@ -405,20 +421,34 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             start_targets: SVector::zeros(),
             adopted_clamp: None,
             biases_restored: false,
+            squeeze_floor: None,
+            min_target_applied: controller_min_target,
         })
     }
 
     /// The loop runs at `pace` × the configured cycle rate (`clampd run --pace`, 0 < pace ≤ 1;
     /// other values mean 1). Two things follow: the start-up's exchange period and its bring-up,
-    /// enable and tare bounds are divided by `pace`, and in the cyclic part the measured cycle
-    /// period is multiplied by `pace` to give the controller's dt (the lockstep robot still
-    /// advances one configured period per SYNC, so the controller sees the configured dt).
+    /// enable and tare bounds are divided by `pace`, and in the cyclic part the controller's dt
+    /// is the configured period (the lockstep robot advances one configured period per SYNC
+    /// round, also after the loop skipped cycles in an overrun).
+    ///
+    /// The bus masters' SDO and boot timeouts are divided by `pace` as well: a lockstep emulator
+    /// slowed with the loop (a TCG guest: one physics round ~14 ms, more on a loaded host) answers
+    /// an SDO request within its own processing time, not within a real device's 100 ms
+    /// (`SDO 1800:01 on node 40: no response within 100ms` was seen in the guest at pace 0.02).
     pub fn set_pace(&mut self, pace: f64) {
         self.pace = if pace.is_finite() && pace > 0.0 && pace <= 1.0 {
             pace
         } else {
             1.0
         };
+        let (sdo, boot) = (
+            self.params.sdo_timeout.div_f64(self.pace),
+            self.params.boot_timeout.div_f64(self.pace),
+        );
+        for b in self.master.buses_mut() {
+            b.set_timeouts(sdo, boot);
+        }
     }
 
     /// The old name of [`Engine::set_pace`] (it scales the cyclic dt too, not only the start-up).
@@ -612,6 +642,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                         ft_bias = ?self.ft_bias_source(),
                         "adopted a clamped object: clamp continues from the measured squeeze"
                     );
+                    if !self.biases_restored {
+                        self.hold_adopted_squeeze(c.squeeze);
+                    }
                     self.adopted_clamp = Some(c);
                     self.q_hold = self.controller_start_targets();
                     self.targets_valid = true;
@@ -1011,10 +1044,14 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         self.drain_events();
         self.faults.flush_protocol_errors(&mut self.outcome.events);
         // Under `--pace` the loop runs `pace` × slower than configured while the robot (the
-        // lockstep emulator) still advances one configured period per SYNC: scale the measured
-        // period back, so the controller sees the configured dt (and its `max_dt` check holds).
+        // lockstep emulator) advances one configured period per SYNC round: the controller's dt
+        // is that period, whatever the wall clock did. Scaling the measured period back instead
+        // gave 2 × the period after every overrun's skipped cycle (the loop skips, the lockstep
+        // robot does not): on a loaded TCG guest (~12 of 20 cycles/s) the controller integrated
+        // up to twice the time the physics advanced. At pace 1 the measured period is the dt.
         self.meas.dt = match self.last_cycle {
-            Some(prev) => now.saturating_duration_since(prev).as_secs_f64() * self.pace,
+            Some(_) if self.pace < 1.0 => self.params.cycle.as_secs_f64(),
+            Some(prev) => now.saturating_duration_since(prev).as_secs_f64(),
             None => self.params.cycle.as_secs_f64(),
         };
         self.last_cycle = Some(now);
@@ -1293,9 +1330,63 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     .map_err(|_| CommandError::NotAllowed {
                         command: name,
                         state: self.state,
-                    })
+                    })?;
+                if matches!(c, Command::Release) {
+                    self.end_squeeze_floor();
+                }
+                Ok(())
             }
         }
+    }
+
+    /// A clamp adopted without the previous run's F/T bias (no `ft_bias.json`: a wiped state
+    /// directory): the pad forces are read with a zero bias, i.e. with each sensor's offset in
+    /// them. The squeeze itself (the difference of the two pad forces along the grasp axis) is
+    /// read nearly right, but the object weight latched from the *sum* of the pad wrenches
+    /// carries both offsets, and eq. (9)'s optimal squeeze follows that weight: in closed loop
+    /// (0.4 kg box, emulated offsets 0.25–0.4 N a channel) it settled 17 % below the squeeze
+    /// before the power cut (14.46 → 11.98 N, the pads down to 80.0 %). So the squeeze target is
+    /// kept at least at the measured squeeze (`internal_force.min_target` raised to it, within
+    /// `f_max`) until the release; the weight estimate, wrong by the offsets, only moves the
+    /// target up. A later SIGHUP keeps the floor (see [`Engine::reload_gains`]).
+    fn hold_adopted_squeeze(&mut self, squeeze: f64) {
+        let c = self.controller.config();
+        let floor = squeeze.min(c.contact.f_max);
+        if !(floor.is_finite() && floor > self.min_target_applied) {
+            return;
+        }
+        let mut f = c.internal_force.clone();
+        let (a, r) = (c.object_admittance.clone(), c.internal_admittance.clone());
+        f.min_target = floor;
+        match self.controller.set_live_gains(&f, &a, &r) {
+            Ok(()) => {
+                self.squeeze_floor = Some(floor);
+                tracing::warn!(
+                    squeeze_floor_n = floor,
+                    "F/T bias unknown (no saved bias from the last tare): the squeeze target is kept at least at the adopted squeeze until the release; restart the daemon with the hands empty to tare again"
+                );
+            }
+            Err(e) => tracing::warn!(error = %e, "cannot keep the adopted squeeze as a floor"),
+        }
+    }
+
+    /// Ends the floor of [`Engine::hold_adopted_squeeze`] (the operator released the object).
+    fn end_squeeze_floor(&mut self) {
+        if self.squeeze_floor.take().is_none() {
+            return;
+        }
+        let c = self.controller.config();
+        let mut f = c.internal_force.clone();
+        let (a, r) = (c.object_admittance.clone(), c.internal_admittance.clone());
+        f.min_target = self.min_target_applied;
+        if let Err(e) = self.controller.set_live_gains(&f, &a, &r) {
+            tracing::warn!(error = %e, "cannot restore internal_force.min_target");
+        }
+    }
+
+    /// The squeeze floor in force, if any (N): a clamp adopted without a known F/T bias.
+    pub fn squeeze_floor(&self) -> Option<f64> {
+        self.squeeze_floor
     }
 
     /// SIGHUP's live gains into the running controller, between two cycles: eq. (8) K_a, D_a,
@@ -1311,14 +1402,19 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         f.kd = g.force_kd;
         f.constant_force = g.constant_force;
         f.optimal_margin = g.optimal_margin;
-        f.min_target = g.min_target;
+        // An adopted squeeze's floor stays in force until the release.
+        f.min_target = self
+            .squeeze_floor
+            .map_or(g.min_target, |m| m.max(g.min_target));
         a.stiffness = g.object_stiffness;
         a.damping = g.object_damping;
         r.stiffness = g.internal_stiffness;
         r.damping = g.internal_damping;
         self.controller
             .set_live_gains(&f, &a, &r)
-            .map_err(|e| CommandError::InvalidGain { key: live_key(&e) })
+            .map_err(|e| CommandError::InvalidGain { key: live_key(&e) })?;
+        self.min_target_applied = g.min_target;
+        Ok(())
     }
 
     /// Applies a controller command directly (simulation: force mode and baseline switches).
