@@ -275,6 +275,14 @@ fn cmd_run(args: &Args) -> ExitCode {
         Err(e) => {
             tracing::error!(error = %e, "clampd failed");
             eprintln!("clampd: {e}");
+            // A clamped object with drives that cannot be enabled: a restart would find the
+            // same; exit 3 (RestartPreventExitStatus) instead of a restart loop.
+            if let service::ServiceError::Startup(s) = &e
+                && let Some(clampd::engine::EngineError::ClampedWithoutTorque { .. }) =
+                    s.downcast_ref::<clampd::engine::EngineError>()
+            {
+                return ExitCode::from(clampd::engine::EXIT_CLAMPED_WITHOUT_TORQUE);
+            }
             ExitCode::FAILURE
         }
     }

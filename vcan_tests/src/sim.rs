@@ -740,6 +740,48 @@ impl Simulation {
         cfg: &Config,
         keep_ft_bias: bool,
     ) -> Result<Simulation, SimError> {
+        self.restart_with(kill, gap, cfg, keep_ft_bias, |_| {})
+    }
+
+    /// [`restart`](Self::restart) with `in_gap` applied to the emulator after the gap, before
+    /// the new engine starts (e.g. a drive that braked on its own while no master ran).
+    pub fn restart_with(
+        self,
+        kill: Kill,
+        gap: Duration,
+        cfg: &Config,
+        keep_ft_bias: bool,
+        in_gap: impl FnOnce(&mut Emulator<MemoryPort>),
+    ) -> Result<Simulation, SimError> {
+        self.restart_impl(kill, gap, cfg, keep_ft_bias, in_gap)?
+            .map_err(|(e, _)| SimError::Engine(e))
+    }
+
+    /// [`restart_with`](Self::restart_with) for a start-up expected to refuse: its error and the
+    /// emulator after it (the devices as the refused start-up left them, to run on without a
+    /// master), or `None` if the start-up succeeded.
+    pub fn restart_refused(
+        self,
+        kill: Kill,
+        gap: Duration,
+        cfg: &Config,
+        keep_ft_bias: bool,
+        in_gap: impl FnOnce(&mut Emulator<MemoryPort>),
+    ) -> Result<Option<(EngineError, Emulator<MemoryPort>)>, SimError> {
+        Ok(self
+            .restart_impl(kill, gap, cfg, keep_ft_bias, in_gap)?
+            .err())
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn restart_impl(
+        self,
+        kill: Kill,
+        gap: Duration,
+        cfg: &Config,
+        keep_ft_bias: bool,
+        in_gap: impl FnOnce(&mut Emulator<MemoryPort>),
+    ) -> Result<Result<Simulation, (EngineError, Emulator<MemoryPort>)>, SimError> {
         let Simulation {
             mut engine,
             scenario,
@@ -768,6 +810,7 @@ impl Simulation {
         pump.emulator.poll(t);
         let gap_cycles = (gap.as_secs_f64() / cycle.as_secs_f64()).round() as u64;
         pump.emulator.run_without_master(gap_cycles);
+        in_gap(&mut pump.emulator);
         // A new process: new sockets, nothing of the old receive queues.
         for b in buses.iter_mut() {
             while let Ok(Some(_)) = can_protocol::CanBus::try_recv(b) {}
@@ -783,12 +826,15 @@ impl Simulation {
         if keep_ft_bias {
             engine.restore_ft_biases(&biases)?;
         }
-        engine.start_up()?;
+        if let Err(e) = engine.start_up() {
+            let (_, pump) = engine.into_parts();
+            return Ok(Err((e, pump.emulator)));
+        }
         let now = engine.pump_mut().now();
         let us = cycle.as_micros() as u64;
         let next = Instant::from_micros(now.as_micros().div_ceil(us) * us);
         let t0 = Instant::from_micros(next.as_micros() - us * next_k);
-        Ok(Simulation {
+        Ok(Ok(Simulation {
             engine,
             scenario,
             cycle,
@@ -797,7 +843,7 @@ impl Simulation {
             next_k,
             next_event,
             profile,
-        })
+        }))
     }
 
     /// Runs the physics of the next cycle on a second thread while the engine computes the current

@@ -10,7 +10,11 @@
 
 use std::time::Duration;
 
+use can_protocol::MemoryPort;
+use can_protocol::cia402::{Cia402Drive, DriveState};
+use clampd::engine::EngineError;
 use clampd::rt::EngineState;
+use vcan_tests::emulator::Emulator;
 use vcan_tests::emulator::RoundRecord;
 use vcan_tests::physics::NJ;
 use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
@@ -54,6 +58,13 @@ fn max_target_step(rounds: &[RoundRecord]) -> (f64, usize, usize) {
         }
     }
     worst
+}
+
+/// Puts drive `j` of `emu` in CiA 402 state `state` (its own safety logic, while no master ran).
+fn force_drive_state(emu: &mut Emulator<MemoryPort>, j: usize, state: DriveState) {
+    emu.drive_mut(j)
+        .expect("drive")
+        .set_drive(Cia402Drive::in_state(state));
 }
 
 fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
@@ -173,6 +184,14 @@ fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
                 "the safe stop quick-stops drive {j}: {h:?}"
             );
         }
+        assert!(
+            sim.emulator()
+                .drive(j)
+                .expect("drive")
+                .drive()
+                .is_operation_enabled(),
+            "{kill:?}: drive {j} is not in Operation enabled"
+        );
     }
 }
 
@@ -205,4 +224,83 @@ fn a_power_cut_that_lost_the_saved_ft_bias_the_restart_keeps_the_squeeze() {
     // squeeze floor the object weight latched with the offsets lowered eq. (9)'s squeeze from
     // 14.46 to 11.98 N and the pads fell to 80.0 % of their force at the kill.
     restart(Kill::PowerCut, Duration::from_secs(10), false);
+}
+
+#[test]
+fn a_drive_braked_while_no_daemon_ran_refuses_start_up_and_drops_nothing() {
+    // left_j4 (index 3) went to Switch on disabled on its own (an STO, a local disable) while
+    // the daemon was dead: its brake holds the joint under the squeeze. Start-up used to exit 1
+    // (a restart loop under systemd, each start probing the drives again).
+    refused_start_up(
+        3,
+        DriveState::SwitchOnDisabled,
+        "left_j4 (switch on disabled)",
+    );
+}
+
+#[test]
+fn a_faulted_drive_with_a_clamped_object_refuses_start_up_and_drops_nothing() {
+    // right_j2 (index 8) is in Fault: its enable needs a fault reset with the cause unknown.
+    refused_start_up(8, DriveState::Fault, "right_j2 (fault)");
+}
+
+/// Drive `j` is in `state` (no torque) when the new daemon starts: start-up refuses with
+/// ClampedWithoutTorque naming it (`clampd run` exits 3, which the unit does not restart on),
+/// sends nothing that drops torque, and the other drives go on holding the box.
+fn refused_start_up(j_unheld: usize, state: DriveState, named: &str) {
+    let cfg = shipped_config().expect("config");
+    let sim = clamped();
+    let truth = sim.emulator().truth().clone();
+    let (force0, slip0) = (truth.normal_force, truth.slip_distance);
+    let (err, mut emu) = sim
+        .restart_refused(Kill::Sigkill, Duration::from_secs(2), &cfg, true, |emu| {
+            force_drive_state(emu, j_unheld, state);
+        })
+        .expect("restart")
+        .expect("start-up must refuse");
+    let text = err.to_string();
+    println!("refused: {text}");
+    assert!(
+        matches!(err, EngineError::ClampedWithoutTorque { .. }),
+        "the error is ClampedWithoutTorque: {err:?}"
+    );
+    assert!(
+        text.contains(named) && text.matches("_j").count() == 1,
+        "the error names {named} and no other drive: {text}"
+    );
+    assert_eq!(clampd::engine::EXIT_CLAMPED_WITHOUT_TORQUE, 3);
+    // The process is gone: the drives hold on their own for 2 s more.
+    emu.run_without_master(2000);
+    let t = emu.truth();
+    for i in 0..2 {
+        assert!(
+            t.normal_force[i] >= MIN_FORCE_FRACTION * force0[i],
+            "pad {i}: {:.2} N after the refusal (was {:.2} N)",
+            t.normal_force[i],
+            force0[i]
+        );
+        assert!(
+            t.slip_distance[i] - slip0[i] <= MAX_SLIP,
+            "pad {i} slip {:.3} mm",
+            (t.slip_distance[i] - slip0[i]) * 1e3
+        );
+    }
+    println!(
+        "after the refusal: pad forces {:.2}/{:.2} N (at the kill {:.2}/{:.2} N)",
+        t.normal_force[0], t.normal_force[1], force0[0], force0[1]
+    );
+    for j in 0..NJ {
+        let h = emu.drive(j).expect("drive").drive().holding_commands();
+        assert_eq!(
+            h.torque_off(),
+            0,
+            "drive {j} was sent a torque-off command while holding: {h:?}"
+        );
+        if j != j_unheld {
+            assert!(
+                emu.drive(j).expect("drive").drive().is_operation_enabled(),
+                "drive {j} stopped holding"
+            );
+        }
+    }
 }

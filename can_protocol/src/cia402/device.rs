@@ -143,6 +143,13 @@ impl DriveDevice {
         ev
     }
 
+    /// Replaces the drive's state machine and updates the statusword (tests: a drive that went
+    /// to another state on its own — an STO, a local fault — while no master ran).
+    pub fn set_drive(&mut self, drive: Cia402Drive) {
+        self.drive = drive;
+        self.sync_statusword();
+    }
+
     fn run_drive(&mut self) {
         let c = self.controlword();
         self.drive.apply(c);

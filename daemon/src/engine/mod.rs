@@ -112,7 +112,25 @@ pub enum EngineError {
     /// A node failed during start-up.
     #[error("start-up: {0}")]
     Startup(String),
+    /// Start-up found an object clamped while drives hold no torque (braked, faulted, or not
+    /// answering). Nothing that drops torque was sent; the holding drives keep their targets.
+    /// `clampd run` exits 3, which the unit does not restart on.
+    #[error(
+        "start-up refused: an object is clamped (pad forces {left:.1} N left, {right:.1} N right) but these drives hold no torque: {drives}; enabling them would open their brakes into the load with no holding torque, so nothing was enabled and no drive was sent a command that drops torque (support the object, then start clampd again)"
+    )]
+    ClampedWithoutTorque {
+        /// Left pad force (N).
+        left: f64,
+        /// Right pad force (N).
+        right: f64,
+        /// The drives, with their state.
+        drives: String,
+    },
 }
+
+/// `clampd run`'s exit status for [`EngineError::ClampedWithoutTorque`] (systemd:
+/// `RestartPreventExitStatus=2 3`, a restart would find the same and loop).
+pub const EXIT_CLAMPED_WITHOUT_TORQUE: u8 = 3;
 
 /// An F/T sensor whose calibration read back at start-up differs from the configured one.
 #[derive(Debug, Clone, PartialEq)]
@@ -622,17 +640,23 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             self.set_start_targets();
             match self.controller.adopt_clamp(&self.meas) {
                 Ok(c) => {
-                    let braked: Vec<String> = (0..NJ)
+                    // Drives that hold no torque while the object is clamped: braked (their
+                    // holding brake carries the joint) or faulted. Start-up refuses (exit 3, no
+                    // restart loop) and leaves every drive as it is. Enabling a braked drive
+                    // with target = actual was tried: a position servo at zero error has no
+                    // holding torque, so the joint gave way under the squeeze when the brake
+                    // opened (closed loop, left_j4 braked: pad forces 14.48 -> 7.40 N, box
+                    // dropped 1.9 mm, slipped 1.26 mm) — a falling load, not an adoption.
+                    let unheld: Vec<String> = (0..NJ)
                         .filter(|j| !adopted.contains(j))
                         .map(|j| self.joint_description(j))
                         .collect();
-                    if !braked.is_empty() {
-                        return Err(EngineError::Startup(format!(
-                            "an object is clamped (pad forces {:.1} N left, {:.1} N right) but these drives hold no torque: {}; not enabling them (enabling needs shutdown and switch on), no drive was sent a command that drops torque",
-                            c.pad_force[0],
-                            c.pad_force[1],
-                            braked.join(", ")
-                        )));
+                    if !unheld.is_empty() {
+                        return Err(EngineError::ClampedWithoutTorque {
+                            left: c.pad_force[0],
+                            right: c.pad_force[1],
+                            drives: unheld.join(", "),
+                        });
                     }
                     tracing::info!(
                         squeeze_n = c.squeeze,

@@ -536,6 +536,12 @@ impl<B: CanBus> Emulator<B> {
         self.joints.get(j).map(|d| &d.dev)
     }
 
+    /// The drive device of joint `j`, mutable: e.g. a test puts a drive in another CiA 402 state
+    /// while no master runs (`drive_mut().drive_mut()`: a drive braked by its own safety logic).
+    pub fn drive_mut(&mut self, j: usize) -> Option<&mut DriveDevice> {
+        self.joints.get_mut(j).map(|d| &mut d.dev)
+    }
+
     /// The CANopen device of F/T sensor `s`.
     pub fn ft_device(&self, s: usize) -> Option<&Device> {
         self.fts.get(s).map(|d| &d.dev)
