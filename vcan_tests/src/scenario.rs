@@ -49,6 +49,8 @@ pub const MAX_MU: f64 = 2.0;
 pub const MAX_FORCE_N: f64 = 1000.0;
 /// Largest moment of a wrench on the box, N·m.
 pub const MAX_MOMENT_NM: f64 = 100.0;
+/// Errors of one scenario file reported by name; more are counted (a bounded message).
+pub const MAX_REPORTED_ERRORS: usize = 20;
 /// Largest scenario file read, bytes.
 pub const MAX_SCENARIO_BYTES: u64 = 1 << 20;
 
@@ -83,6 +85,30 @@ pub enum ScenarioError {
         /// Why it is rejected.
         reason: &'static str,
     },
+    /// Several values are out of range: every one, in the order of the file's keys.
+    #[error("scenario {path}: {} errors: {}{}", errors.len() + more, join_errors(errors), if *more > 0 { format!("; and {more} more") } else { String::new() })]
+    Several {
+        /// The file (or `<string>`).
+        path: String,
+        /// The errors ([`ScenarioError::Invalid`]), at most [`MAX_REPORTED_ERRORS`].
+        errors: Vec<ScenarioError>,
+        /// Errors beyond those (counted, so the message stays bounded).
+        more: usize,
+    },
+}
+
+/// "key `a` = 1: reason; key `b` = 2: reason" (each error without the repeated path).
+fn join_errors(errors: &[ScenarioError]) -> String {
+    errors
+        .iter()
+        .map(|e| match e {
+            ScenarioError::Invalid {
+                key, value, reason, ..
+            } => format!("key `{key}` = {value}: {reason}"),
+            other => other.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 /// Which internal-force target the controller tracks (the paper's Fig. 5a vs 5b).
@@ -482,106 +508,121 @@ impl Scenario {
                 Err(bad(key.to_string(), format!("{v:?}"), reason))
             }
         };
+        // Every error is reported, not the first (issue 21): each check adds to `errs`.
+        let mut errs: Vec<ScenarioError> = Vec::new();
+        macro_rules! check {
+            ($e:expr) => {
+                if let Err(e) = $e {
+                    errs.push(e);
+                }
+            };
+        }
         if raw.name.trim().is_empty()
             || !raw
                 .name
                 .chars()
                 .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
         {
-            return Err(bad(
+            errs.push(bad(
                 "name".into(),
                 format!("{:?}", raw.name),
                 "must be non-empty, letters, digits, '_' or '-'",
             ));
         }
-        positive("duration", raw.duration)?;
+        check!(positive("duration", raw.duration));
         if raw.duration > 3600.0 {
-            return Err(bad(
+            errs.push(bad(
                 "duration".into(),
                 raw.duration.to_string(),
                 "must be at most 3600 s",
             ));
         }
         for (i, s) in raw.object.size.iter().enumerate() {
-            positive(&format!("object.size[{i}]"), *s)?;
-            within(
+            check!(positive(&format!("object.size[{i}]"), *s));
+            check!(within(
                 &format!("object.size[{i}]"),
                 *s,
                 0.0,
                 MAX_BOX_SIZE_M,
                 "must lie within (0, 1] m",
-            )?;
+            ));
         }
-        positive("object.mass", raw.object.mass)?;
-        within(
+        check!(positive("object.mass", raw.object.mass));
+        check!(within(
             "object.mass",
             raw.object.mass,
             0.0,
             MAX_MASS_KG,
             "must lie within (0, 50] kg",
-        )?;
-        positive("object.mu", raw.object.mu)?;
-        within(
+        ));
+        check!(positive("object.mu", raw.object.mu));
+        check!(within(
             "object.mu",
             raw.object.mu,
             0.0,
             MAX_MU,
             "must lie within (0, 2]",
-        )?;
-        norm_within(
+        ));
+        check!(norm_within(
             "object.position",
             &raw.object.position,
             2.0,
             "must lie within 2 m of the base",
-        )?;
-        positive(
+        ));
+        check!(positive(
             "controller.constant_squeeze",
             raw.controller.constant_squeeze,
-        )?;
-        within(
+        ));
+        check!(within(
             "controller.constant_squeeze",
             raw.controller.constant_squeeze,
             0.0,
             MAX_FORCE_N,
             "must lie within (0, 1000] N",
-        )?;
-        positive("mismatch.link_mass_scale", raw.mismatch.link_mass_scale)?;
-        within(
+        ));
+        check!(positive(
+            "mismatch.link_mass_scale",
+            raw.mismatch.link_mass_scale
+        ));
+        check!(within(
             "mismatch.link_mass_scale",
             raw.mismatch.link_mass_scale,
             0.0,
             10.0,
             "must lie within (0, 10]",
-        )?;
-        positive("mismatch.friction_scale", raw.mismatch.friction_scale)?;
-        within(
+        ));
+        check!(positive(
+            "mismatch.friction_scale",
+            raw.mismatch.friction_scale
+        ));
+        check!(within(
             "mismatch.friction_scale",
             raw.mismatch.friction_scale,
             0.0,
             100.0,
             "must lie within (0, 100]",
-        )?;
-        positive(
+        ));
+        check!(positive(
             "mismatch.torque_constant_scale",
             raw.mismatch.torque_constant_scale,
-        )?;
-        within(
+        ));
+        check!(within(
             "mismatch.torque_constant_scale",
             raw.mismatch.torque_constant_scale,
             0.0,
             10.0,
             "must lie within (0, 10]",
-        )?;
-        norm_within(
+        ));
+        check!(norm_within(
             "mismatch.com_offset",
             &raw.mismatch.com_offset,
             0.5,
             "must be at most 0.5 m long",
-        )?;
+        ));
         if let Some(m) = raw.controller.position_margin
             && !(m.is_finite() && (0.0..=0.5).contains(&m))
         {
-            return Err(bad(
+            errs.push(bad(
                 "controller.position_margin".into(),
                 m.to_string(),
                 "must lie within [0, 0.5] rad",
@@ -593,26 +634,29 @@ impl Scenario {
         ] {
             if let Some(seed) = seed {
                 let key = format!("initial_posture.{arm}");
-                finite(&key, seed)?;
+                check!(finite(&key, seed));
                 if let Some(v) = seed.iter().find(|v| v.abs() > std::f64::consts::TAU) {
-                    return Err(bad(key, v.to_string(), "must lie within [-2π, 2π] rad"));
+                    errs.push(bad(key, v.to_string(), "must lie within [-2π, 2π] rad"));
                 }
             }
         }
-        finite("mismatch.ft_bias_drift", &[raw.mismatch.ft_bias_drift])?;
-        within(
+        check!(finite(
+            "mismatch.ft_bias_drift",
+            &[raw.mismatch.ft_bias_drift]
+        ));
+        check!(within(
             "mismatch.ft_bias_drift",
             raw.mismatch.ft_bias_drift.abs(),
             -1.0,
             10.0,
             "must lie within [-10, 10] N/s",
-        )?;
+        ));
 
         let mut events = Vec::with_capacity(raw.events.len());
         for (i, e) in raw.events.into_iter().enumerate() {
             let key = |k: &str| format!("event[{i}].{k}");
             if !e.at.is_finite() || e.at < 0.0 || e.at > raw.duration {
-                return Err(bad(
+                errs.push(bad(
                     key("at"),
                     e.at.to_string(),
                     "must lie within [0, duration]",
@@ -621,21 +665,21 @@ impl Scenario {
             let windowed = matches!(e.kind.as_str(), "box_wrench" | "link_force");
             match (windowed, e.until) {
                 (true, None) => {
-                    return Err(bad(
+                    errs.push(bad(
                         key("until"),
                         "missing".into(),
                         "a wrench or force needs an end time",
                     ));
                 }
                 (true, Some(u)) if !(u.is_finite() && u > e.at) => {
-                    return Err(bad(
+                    errs.push(bad(
                         key("until"),
                         u.to_string(),
                         "must be finite and after `at`",
                     ));
                 }
                 (false, Some(u)) => {
-                    return Err(bad(
+                    errs.push(bad(
                         key("until"),
                         u.to_string(),
                         "only box_wrench and link_force have an end time",
@@ -643,16 +687,16 @@ impl Scenario {
                 }
                 _ => {}
             }
-            let need = |name: &str, present: bool| -> Result<(), ScenarioError> {
-                if present {
-                    Ok(())
-                } else {
-                    Err(bad(
+            let mut missing = Vec::new();
+            let mut need = |name: &str, present: bool| -> bool {
+                if !present {
+                    missing.push(bad(
                         key(name),
                         "missing".into(),
                         "required for this kind of event",
-                    ))
+                    ));
                 }
+                present
             };
             let kind = match e.kind.as_str() {
                 "clamp" => EventKind::Clamp,
@@ -661,50 +705,56 @@ impl Scenario {
                 "remove_support" => EventKind::RemoveSupport,
                 "tare_object" => EventKind::TareObject,
                 "add_load" => {
-                    need("mass", e.mass.is_some())?;
                     let mass = e.mass.unwrap_or_default();
-                    positive(&key("mass"), mass)?;
-                    within(
-                        &key("mass"),
-                        mass,
-                        0.0,
-                        MAX_MASS_KG,
-                        "must lie within (0, 50] kg",
-                    )?;
+                    if need("mass", e.mass.is_some()) {
+                        check!(positive(&key("mass"), mass));
+                        check!(within(
+                            &key("mass"),
+                            mass,
+                            0.0,
+                            MAX_MASS_KG,
+                            "must lie within (0, 50] kg",
+                        ));
+                    }
                     EventKind::AddLoad { mass }
                 }
                 "box_wrench" => {
-                    need("wrench", e.wrench.is_some())?;
+                    need("wrench", e.wrench.is_some());
                     let wrench = e.wrench.unwrap_or_default();
-                    finite(&key("wrench"), &wrench)?;
-                    norm_within(
+                    check!(finite(&key("wrench"), &wrench));
+                    check!(norm_within(
                         &key("wrench"),
                         &wrench[..3],
                         MAX_MOMENT_NM,
                         "moment must be at most 100 N·m",
-                    )?;
-                    norm_within(
+                    ));
+                    check!(norm_within(
                         &key("wrench"),
                         &wrench[3..],
                         MAX_FORCE_N,
                         "force must be at most 1000 N",
-                    )?;
+                    ));
                     EventKind::BoxWrench { wrench }
                 }
                 "link_force" => {
-                    need("link", e.link.is_some())?;
-                    need("force", e.force.is_some())?;
+                    need("link", e.link.is_some());
+                    need("force", e.force.is_some());
                     let force = e.force.unwrap_or_default();
                     let point = e.point.unwrap_or_default();
-                    finite(&key("force"), &force)?;
-                    finite(&key("point"), &point)?;
-                    norm_within(&key("force"), &force, MAX_FORCE_N, "must be at most 1000 N")?;
-                    norm_within(
+                    check!(finite(&key("force"), &force));
+                    check!(finite(&key("point"), &point));
+                    check!(norm_within(
+                        &key("force"),
+                        &force,
+                        MAX_FORCE_N,
+                        "must be at most 1000 N"
+                    ));
+                    check!(norm_within(
                         &key("point"),
                         &point,
                         1.0,
                         "must lie within 1 m of the link origin",
-                    )?;
+                    ));
                     EventKind::LinkForce {
                         link: e.link.unwrap_or_default(),
                         point,
@@ -712,17 +762,17 @@ impl Scenario {
                     }
                 }
                 "set_squeeze" => {
-                    need("mode", e.mode.is_some())?;
+                    need("mode", e.mode.is_some());
                     EventKind::SetSqueeze {
                         mode: e.mode.unwrap_or_default(),
                     }
                 }
                 "move_object" => {
-                    need("offset", e.offset.is_some())?;
+                    need("offset", e.offset.is_some());
                     let offset = e.offset.unwrap_or_default();
-                    finite(&key("offset"), &offset)?;
+                    check!(finite(&key("offset"), &offset));
                     if offset.iter().map(|x| x * x).sum::<f64>().sqrt() > 0.2 {
-                        return Err(bad(
+                        errs.push(bad(
                             key("offset"),
                             format!("{offset:?}"),
                             "must be at most 0.2 m",
@@ -731,17 +781,38 @@ impl Scenario {
                     EventKind::MoveObject { offset }
                 }
                 other => {
-                    return Err(bad(
+                    errs.push(bad(
                         key("kind"),
                         format!("{other:?}"),
                         "unknown kind (clamp, release, hold, remove_support, tare_object, add_load, box_wrench, link_force, set_squeeze, move_object)",
                     ));
+                    continue;
                 }
             };
+            errs.append(&mut missing);
             events.push(Event {
                 at: e.at,
                 until: e.until,
                 kind,
+            });
+        }
+        // One error a key (a negative mass fails both `positive` and the range after it).
+        errs.dedup_by(|a, b| match (a, b) {
+            (ScenarioError::Invalid { key: x, .. }, ScenarioError::Invalid { key: y, .. }) => {
+                x == y
+            }
+            _ => false,
+        });
+        if errs.len() == 1 {
+            return Err(errs.remove(0));
+        }
+        if !errs.is_empty() {
+            let more = errs.len().saturating_sub(MAX_REPORTED_ERRORS);
+            errs.truncate(MAX_REPORTED_ERRORS);
+            return Err(ScenarioError::Several {
+                path: origin.to_string(),
+                errors: errs,
+                more,
             });
         }
         events.sort_by(|a, b| a.at.total_cmp(&b.at));
@@ -778,6 +849,70 @@ impl Scenario {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_error_is_reported_not_the_first() {
+        // Before: only `object.mass` was named (the first check that failed).
+        let text = r#"
+name = "s"
+duration = 5.0
+[object]
+mass = -1.0
+mu = 1e9
+[[event]]
+at = 9.0
+kind = "clamp"
+[[event]]
+at = 1.0
+kind = "add_load"
+[[event]]
+at = 1.0
+kind = "teleport"
+"#;
+        let e = Scenario::from_toml(text, "t").expect_err("invalid");
+        let msg = e.to_string();
+        let ScenarioError::Several { errors, .. } = &e else {
+            panic!("several errors expected: {msg}");
+        };
+        let keys: Vec<&str> = errors
+            .iter()
+            .map(|e| match e {
+                ScenarioError::Invalid { key, .. } => key.as_str(),
+                _ => "?",
+            })
+            .collect();
+        assert_eq!(
+            keys,
+            [
+                "object.mass",
+                "object.mu",
+                "event[0].at",
+                "event[1].mass",
+                "event[2].kind"
+            ],
+            "{msg}"
+        );
+        assert!(
+            msg.starts_with("scenario t: 5 errors: key `object.mass` = -1"),
+            "{msg}"
+        );
+        // 5000 bad events: the first 20 named, the rest counted.
+        let mut many = String::from("name = \"m\"\nduration = 1.0\n");
+        for _ in 0..5000 {
+            many.push_str("[[event]]\nat = 2.0\nkind = \"clamp\"\n");
+        }
+        let msg = Scenario::from_toml(&many, "m")
+            .expect_err("bad")
+            .to_string();
+        assert!(
+            msg.starts_with("scenario m: 5000 errors: key `event[0].at`")
+                && msg.ends_with("; and 4980 more")
+                && msg.len() < 2048,
+            "{} bytes: {}",
+            msg.len(),
+            &msg[..200]
+        );
+    }
 
     const GOOD: &str = r#"
 name = "s1"

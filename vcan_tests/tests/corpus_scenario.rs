@@ -13,11 +13,15 @@ fn repo_root() -> PathBuf {
         .to_owned()
 }
 
-fn key_of(e: &ScenarioError) -> &str {
+/// The key of the error; several errors (every one is reported): their keys, comma-separated.
+fn key_of(e: &ScenarioError) -> String {
     match e {
-        ScenarioError::Invalid { key, .. } => key,
-        ScenarioError::Parse { .. } => "(parse)",
-        ScenarioError::Io { .. } => "(file)",
+        ScenarioError::Invalid { key, .. } => key.clone(),
+        ScenarioError::Parse { .. } => "(parse)".into(),
+        ScenarioError::Io { .. } => "(file)".into(),
+        ScenarioError::Several { errors, .. } => {
+            errors.iter().map(key_of).collect::<Vec<_>>().join(", ")
+        }
     }
 }
 
