@@ -469,9 +469,36 @@ pub enum IncompleteReload {
         /// The file.
         path: PathBuf,
     },
+    /// Live gains the file does not spell out: their defaults would replace the tuned values.
+    #[error(
+        "{path}: missing {}; a reload needs the complete configuration (a missing live gain would be replaced by its default)",
+        keys.join(", ")
+    )]
+    MissingLiveKeys {
+        /// The file.
+        path: PathBuf,
+        /// The dotted keys, e.g. `controller.internal_force.ki`.
+        keys: Vec<String>,
+    },
 }
 
-/// Checks that `path` holds a whole configuration: not empty, with a `[controller]` table.
+/// The live gains' keys under `[controller]` ([`LiveGains`]): a reload file must spell out each.
+pub const LIVE_KEYS: [(&str, &str); 10] = [
+    ("internal_force", "kp"),
+    ("internal_force", "ki"),
+    ("internal_force", "kd"),
+    ("internal_force", "constant_force"),
+    ("internal_force", "optimal_margin"),
+    ("internal_force", "min_target"),
+    ("object_admittance", "stiffness"),
+    ("object_admittance", "damping"),
+    ("internal_admittance", "stiffness"),
+    ("internal_admittance", "damping"),
+];
+
+/// Checks that `path` holds a whole configuration: not empty, with a `[controller]` table that
+/// spells out every live gain ([`LIVE_KEYS`]; the other keys need a restart anyway and are only
+/// reported as changed).
 /// Unreadable or unparsable files pass here and are reported by [`Config::load`].
 fn check_complete(path: &Path) -> Result<(), IncompleteReload> {
     use std::io::Read;
@@ -489,9 +516,25 @@ fn check_complete(path: &Path) -> Result<(), IncompleteReload> {
             path: path.to_owned(),
         });
     }
-    if !table.get("controller").is_some_and(toml::Value::is_table) {
+    let Some(controller) = table.get("controller").and_then(toml::Value::as_table) else {
         return Err(IncompleteReload::NoController {
             path: path.to_owned(),
+        });
+    };
+    let keys: Vec<String> = LIVE_KEYS
+        .iter()
+        .filter(|(section, key)| {
+            !controller
+                .get(*section)
+                .and_then(toml::Value::as_table)
+                .is_some_and(|t| t.contains_key(*key))
+        })
+        .map(|(section, key)| format!("controller.{section}.{key}"))
+        .collect();
+    if !keys.is_empty() {
+        return Err(IncompleteReload::MissingLiveKeys {
+            path: path.to_owned(),
+            keys,
         });
     }
     Ok(())
@@ -1005,7 +1048,9 @@ mod tests {
             Reload::Unchanged { restart_needed } if restart_needed.is_empty()
         ));
 
-        std::fs::write(&path, "[controller.internal_force]\nkd = -5.0\n").expect("write");
+        let mut bad = running.clone();
+        bad.controller.internal_force.kd = -5.0;
+        std::fs::write(&path, bad.to_toml_string()).expect("write");
         match prepare_reload(&running, &path) {
             Reload::Invalid(e) => {
                 assert_eq!(e.issues()[0].key, "controller.internal_force.kd");
@@ -1048,6 +1093,44 @@ mod tests {
             prepare_reload(&running, &path),
             Reload::Incomplete(IncompleteReload::NoController { .. })
         ));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_reload_file_missing_live_gains_is_refused_naming_every_missing_key() {
+        // A file without `internal_force.ki` and `object_admittance.damping` loads (defaults fill
+        // them in) and, before the check, was applied: ki 20 -> the default 10, D_a -> default.
+        let dir =
+            std::env::temp_dir().join(format!("clampd-reload-missing-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("clampd.toml");
+        let mut running = Config::default();
+        running.controller.internal_force.ki = 20.0;
+        running.controller.object_admittance.damping = [30.0; 6];
+        let mut t: toml::Table = toml::from_str(&running.to_toml_string()).expect("toml");
+        let c = t["controller"].as_table_mut().expect("controller");
+        c["internal_force"].as_table_mut().expect("if").remove("ki");
+        c["object_admittance"]
+            .as_table_mut()
+            .expect("oa")
+            .remove("damping");
+        std::fs::write(&path, toml::to_string(&t).expect("toml")).expect("write");
+        match prepare_reload(&running, &path) {
+            Reload::Incomplete(IncompleteReload::MissingLiveKeys { keys, .. }) => assert_eq!(
+                keys,
+                [
+                    "controller.internal_force.ki",
+                    "controller.object_admittance.damping"
+                ]
+            ),
+            other => panic!("expected MissingLiveKeys, got {other:?}"),
+        }
+        // The complete file (every key written) is accepted and changes nothing.
+        std::fs::write(&path, running.to_toml_string()).expect("write");
+        assert!(
+            matches!(prepare_reload(&running, &path), Reload::Unchanged { .. }),
+            "a complete, unchanged file"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 
