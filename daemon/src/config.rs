@@ -338,6 +338,24 @@ pub struct CtlConfig {
     pub max_move_rad: f64,
     /// Largest request line in bytes; longer requests are refused. Default 4096.
     pub max_request_bytes: usize,
+    /// Connections served at once, the slot kept for a local admin included; more get `busy`.
+    /// Default 16. Allowed 2..=256.
+    pub max_connections: usize,
+    /// Connections of one user (uid) in the shared slots. Default 8. Allowed
+    /// 1..=`max_connections` − 1.
+    pub max_per_uid: usize,
+    /// Connections of one process (pid) in the shared slots. Default 4. Allowed
+    /// 1..=`max_per_uid`.
+    pub max_per_pid: usize,
+    /// A connection with no request under way is closed after this, s. Default 5. Allowed
+    /// [0.1, 3600].
+    pub idle_timeout_s: f64,
+    /// A started request line must end within this, s, else `timeout` and the connection is
+    /// closed. Default 1. Allowed [0.05, 60], at most `idle_timeout_s`.
+    pub request_timeout_s: f64,
+    /// How long a refused or closing connection's input is drained so its `busy` reply arrives,
+    /// ms. Default 500. Allowed 10..=10000.
+    pub linger_ms: u32,
 }
 
 impl Default for CtlConfig {
@@ -349,6 +367,12 @@ impl Default for CtlConfig {
             max_move_m: 0.05,
             max_move_rad: 0.2,
             max_request_bytes: 4096,
+            max_connections: 16,
+            max_per_uid: 8,
+            max_per_pid: 4,
+            idle_timeout_s: 5.0,
+            request_timeout_s: 1.0,
+            linger_ms: 500,
         }
     }
 }
@@ -690,6 +714,59 @@ impl Config {
                 c.max_request_bytes,
                 "must be in 64..=1048576",
             );
+        }
+        if !(2..=256).contains(&c.max_connections) {
+            is.push(
+                "ctl.max_connections",
+                c.max_connections,
+                "must be in 2..=256 (one slot is kept for a local admin)",
+            );
+        }
+        // Against max_connections only when that is valid (its own error says the rest).
+        let shared = if (2..=256).contains(&c.max_connections) {
+            c.max_connections - 1
+        } else {
+            255
+        };
+        if c.max_per_uid == 0 || c.max_per_uid > shared {
+            is.push(
+                "ctl.max_per_uid",
+                c.max_per_uid,
+                format!(
+                    "must be in 1..={shared} (below ctl.max_connections = {}, whose last slot is the admin's)",
+                    c.max_connections
+                ),
+            );
+        }
+        if c.max_per_pid == 0 || c.max_per_pid > c.max_per_uid {
+            is.push(
+                "ctl.max_per_pid",
+                c.max_per_pid,
+                format!("must be in 1..={} (at most ctl.max_per_uid)", c.max_per_uid),
+            );
+        }
+        if !(c.idle_timeout_s.is_finite() && (0.1..=3600.0).contains(&c.idle_timeout_s)) {
+            is.push(
+                "ctl.idle_timeout_s",
+                c.idle_timeout_s,
+                "must be in [0.1, 3600] s",
+            );
+        }
+        if !(c.request_timeout_s.is_finite() && (0.05..=60.0).contains(&c.request_timeout_s)) {
+            is.push(
+                "ctl.request_timeout_s",
+                c.request_timeout_s,
+                "must be in [0.05, 60] s",
+            );
+        } else if c.idle_timeout_s.is_finite() && c.request_timeout_s > c.idle_timeout_s {
+            is.push(
+                "ctl.request_timeout_s",
+                c.request_timeout_s,
+                format!("must be at most ctl.idle_timeout_s = {}", c.idle_timeout_s),
+            );
+        }
+        if !(10..=10_000).contains(&c.linger_ms) {
+            is.push("ctl.linger_ms", c.linger_ms, "must be in 10..=10000 ms");
         }
     }
 

@@ -20,8 +20,8 @@ use crate::config::CtlConfig;
 /// Most connections served at once, the admin slot included; more get a `busy` reply.
 pub const MAX_CONNECTIONS: usize = 16;
 
-/// How the server shares its connections and how long it waits for a peer. The defaults are
-/// the daemon's; tests shorten or widen them.
+/// How the server shares its connections and how long it waits for a peer: the `[ctl]` keys
+/// ([`ServerLimits::from_config`], what [`CtlServer::bind`] uses); tests shorten or widen them.
 ///
 /// A peer is identified by its `SO_PEERCRED` credentials at connect time. A new connection is
 /// admitted to a shared slot if fewer than `max_connections − 1` shared slots are taken, its
@@ -57,6 +57,23 @@ impl Default for ServerLimits {
             idle_timeout: Duration::from_secs(5),
             request_timeout: Duration::from_secs(1),
             linger: Duration::from_millis(500),
+        }
+    }
+}
+
+impl ServerLimits {
+    /// The limits of a validated `[ctl]` section (`ctl.max_connections`, `max_per_uid`,
+    /// `max_per_pid`, `idle_timeout_s`, `request_timeout_s`, `linger_ms`).
+    pub fn from_config(c: &CtlConfig) -> ServerLimits {
+        let secs = |s: f64, fallback: Duration| Duration::try_from_secs_f64(s).unwrap_or(fallback);
+        let d = ServerLimits::default();
+        ServerLimits {
+            max_connections: c.max_connections,
+            max_per_uid: c.max_per_uid,
+            max_per_pid: c.max_per_pid,
+            idle_timeout: secs(c.idle_timeout_s, d.idle_timeout),
+            request_timeout: secs(c.request_timeout_s, d.request_timeout),
+            linger: Duration::from_millis(u64::from(c.linger_ms)),
         }
     }
 }
@@ -267,7 +284,7 @@ impl CtlServer {
             path,
             policy,
             max_request_bytes: config.max_request_bytes,
-            limits: ServerLimits::default(),
+            limits: ServerLimits::from_config(config),
         })
     }
 
