@@ -33,6 +33,11 @@ struct Server {
 
 impl Server {
     fn start(tag: &str, limits: ServerLimits) -> Server {
+        Server::start_with(tag, CtlConfig::default(), Some(limits))
+    }
+
+    /// The server with `base`'s `[ctl]` keys (socket replaced), and `limits` over them if given.
+    fn start_with(tag: &str, base: CtlConfig, limits: Option<ServerLimits>) -> Server {
         let dir = std::env::temp_dir().join(format!("clampd-limits-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("dir");
@@ -40,16 +45,17 @@ impl Server {
         let socket = dir.join("ctl.sock");
         let cfg = CtlConfig {
             socket: socket.clone(),
-            ..CtlConfig::default()
+            ..base
         };
         let policy = AccessPolicy {
             group: "test".to_owned(),
             gid: nix::unistd::getgid().as_raw(),
             always: vec![0, nix::unistd::getuid().as_raw()],
         };
-        let server = CtlServer::bind_with_policy(&cfg, policy)
-            .expect("bind")
-            .with_limits(limits);
+        let mut server = CtlServer::bind_with_policy(&cfg, policy).expect("bind");
+        if let Some(l) = limits {
+            server = server.with_limits(l);
+        }
         let stop = Arc::new(AtomicBool::new(false));
         let join = server
             .spawn(Arc::new(Always), Arc::clone(&stop))
@@ -236,6 +242,41 @@ fn one_process_holds_at_most_its_share_and_every_refused_client_reads_busy() {
     }
     println!("{ok} served, {from_peer} refused as too many from this process");
     assert_eq!((ok, from_peer), (5, 15), "4 shared slots + the admin slot");
+}
+
+#[test]
+fn the_connection_limits_are_the_ctl_keys_of_the_configuration() {
+    // ctl.max_per_pid = 2 (and max_per_uid 2, max_connections 4) instead of the default 4: this
+    // process gets 2 shared slots and the admin slot, the other 17 of 20 read `busy`.
+    let cfg = CtlConfig {
+        max_connections: 4,
+        max_per_uid: 2,
+        max_per_pid: 2,
+        ..CtlConfig::default()
+    };
+    let s = Server::start_with("keys", cfg, None);
+    let conns: Vec<UnixStream> = (0..20).map(|_| s.connect()).collect();
+    std::thread::sleep(Duration::from_millis(100));
+    for c in &conns {
+        (&*c).write_all(b"{\"cmd\":\"status\"}\n").expect("write");
+    }
+    let (mut ok, mut busy) = (0, 0);
+    for (i, c) in conns.iter().enumerate() {
+        let r = read_reply(c)
+            .unwrap_or_else(|e| panic!("client {i}: read: {e}"))
+            .unwrap_or_else(|| panic!("client {i}: no reply"));
+        if r.ok {
+            ok += 1;
+        } else {
+            assert_eq!(r.error.expect("error").kind, ErrorKind::Busy, "client {i}");
+            busy += 1;
+        }
+    }
+    assert_eq!(
+        (ok, busy),
+        (3, 17),
+        "2 shared slots per process + the admin slot"
+    );
 }
 
 #[test]
