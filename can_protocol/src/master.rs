@@ -151,8 +151,12 @@ pub struct DriveProbe {
     pub mode: i8,
     /// Position actual value 0x6064 (counts).
     pub position: i32,
-    /// Target position 0x607A (counts): the demand a holding drive holds.
+    /// Target position 0x607A (counts): the last target received.
     pub target: i32,
+    /// Position demand value 0x6062 (counts), if the drive has the object: the demand its
+    /// position loop tracks. In Quick stop active that is where the quick-stop ramp holds the
+    /// joint, which 0x607A need not be (the drive ignores 0x607A there).
+    pub demand: Option<i32>,
     /// The drive held (Operation enabled or Quick stop active): it was adopted with its own
     /// target and brought up without NMT reset communication.
     pub adopted: bool,
@@ -176,6 +180,10 @@ fn probe_ops() -> Vec<SdoOp> {
     ]
     .into_iter()
     .map(|index| SdoOp::Read { index, sub: 0 })
+    .chain(std::iter::once(SdoOp::ReadOptional {
+        index: obj::POSITION_DEMAND,
+        sub: 0,
+    }))
     .collect()
 }
 
@@ -198,8 +206,15 @@ impl DriveProbe {
             mode,
             position: i32_of(obj::POSITION_ACTUAL)?,
             target: i32_of(obj::TARGET_POSITION)?,
+            demand: i32_of(obj::POSITION_DEMAND),
             adopted: false,
         })
+    }
+
+    /// The position the drive holds (counts): its position demand value 0x6062 where it has
+    /// the object, else its target 0x607A.
+    pub fn held(&self) -> i32 {
+        self.demand.unwrap_or(self.target)
     }
 }
 
@@ -387,9 +402,11 @@ impl<B: CanBus> BusMaster<B> {
 
     /// Starts the bring-up. Other nodes (sensors) get NMT reset communication at once. A drive
     /// is first probed by SDO (statusword 0x6041, mode 0x6061, actual position 0x6064, target
-    /// 0x607A; SDO works in pre-operational and operational) before any NMT command:
+    /// 0x607A, and position demand 0x6062 if it has it; SDO works in pre-operational and
+    /// operational) before any NMT command:
     /// - a drive that holds (Operation enabled or Quick stop active) is adopted
-    ///   ([`DriveMaster::adopt`](crate::cia402::DriveMaster::adopt) with its own 0x607A) and gets
+    ///   ([`DriveMaster::adopt`](crate::cia402::DriveMaster::adopt) with the position it holds,
+    ///   [`DriveProbe::held`]: 0x6062, else 0x607A) and gets
     ///   NMT *enter pre-operational*, the SDO set-up, NMT start — never reset communication,
     ///   which restores the power-on PDO mapping (a real drive re-runs its communication boot)
     ///   and is one of the events a drive's abort-connection option 0x6007 reacts to (fault,
@@ -445,7 +462,7 @@ impl<B: CanBus> BusMaster<B> {
         if !p.adopted {
             return self.reset_communication(i, now);
         }
-        self.drives[d].master.adopt(p.target);
+        self.drives[d].master.adopt(p.held());
         self.bus
             .send(&nmt_frame(NmtCommand::EnterPreOperational, Some(node)))?;
         let ops = self.nodes[i].seq.ops().to_vec();

@@ -185,7 +185,7 @@ mod tests {
             .iter()
             .filter_map(|o| match o {
                 SdoOp::Write { index, sub, data } => Some((*index, *sub, data.clone())),
-                SdoOp::Read { .. } => None,
+                SdoOp::Read { .. } | SdoOp::ReadOptional { .. } => None,
             })
             .collect();
         // TPDO1 disabled first (bit 31), re-enabled last with the node's COB-ID 0x180 + 41.

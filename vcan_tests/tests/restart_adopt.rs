@@ -68,6 +68,16 @@ fn force_drive_state(emu: &mut Emulator<MemoryPort>, j: usize, state: DriveState
 }
 
 fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
+    restart_in(kill, gap, keep_ft_bias, |_| {});
+}
+
+/// As [`restart`], with `in_gap` applied to the emulator before the new engine starts.
+fn restart_in(
+    kill: Kill,
+    gap: Duration,
+    keep_ft_bias: bool,
+    in_gap: impl FnOnce(&mut Emulator<MemoryPort>),
+) {
     let cfg = shipped_config().expect("config");
     let mut sim = clamped();
     // The clamp's own motion before the kill, for comparison with the bound.
@@ -81,7 +91,9 @@ fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
     let squeeze0 = sim.engine().output().diag.squeeze_force;
     sim.emulator_mut().record_rounds(true);
 
-    let mut sim = sim.restart(kill, gap, &cfg, keep_ft_bias).expect("restart");
+    let mut sim = sim
+        .restart_with(kill, gap, &cfg, keep_ft_bias, in_gap)
+        .expect("restart");
     let state_at_start = sim.engine().state();
     let adopted_squeeze = sim.engine().adopted_clamp().map_or(f64::NAN, |c| c.squeeze);
     // Without the saved bias the adopted squeeze is the squeeze target's floor until the release.
@@ -224,6 +236,25 @@ fn a_power_cut_that_lost_the_saved_ft_bias_the_restart_keeps_the_squeeze() {
     // squeeze floor the object weight latched with the offsets lowered eq. (9)'s squeeze from
     // 14.46 to 11.98 N and the pads fell to 80.0 % of their force at the kill.
     restart(Kill::PowerCut, Duration::from_secs(10), false);
+}
+
+#[test]
+fn a_drive_in_quick_stop_is_adopted_at_its_position_demand_not_at_a_stale_target() {
+    // After the SIGTERM's quick stop, left_j4's 0x607A holds a target 10 000 counts (0.75 mrad)
+    // away from where its quick stop holds the joint (a last RPDO the drive took into 0x607A
+    // but ignores in Quick stop active). Adopting 0x607A, as before, stepped the joint's target
+    // by that much at the enable (transition 16); adopting 0x6062, the demand the position loop
+    // tracks, moves nothing (the target-step bound of `restart` is 0.2 mrad).
+    restart_in(Kill::Sigterm, Duration::from_secs(2), true, |emu| {
+        let d = emu.drive_mut(3).expect("drive");
+        assert_eq!(
+            d.drive().state(),
+            DriveState::QuickStopActive,
+            "left_j4 after the safe stop"
+        );
+        let t = d.target_position();
+        d.set_target_position(t + 10_000);
+    });
 }
 
 #[test]

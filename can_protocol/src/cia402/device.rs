@@ -52,6 +52,7 @@ impl DriveDevice {
             0,
             Entry::ro(Value::I8(0)).mappable(),
         );
+        od.insert(obj::POSITION_DEMAND, 0, Entry::ro(Value::I32(0)).mappable());
         od.insert(obj::POSITION_ACTUAL, 0, Entry::ro(Value::I32(0)).mappable());
         od.insert(obj::VELOCITY_ACTUAL, 0, Entry::ro(Value::I32(0)).mappable());
         od.insert(
@@ -228,6 +229,23 @@ impl DriveDevice {
             .dev
             .od_mut()
             .set(obj::POSITION_ACTUAL, 0, Value::I32(counts));
+    }
+
+    /// Writes 0x6062 position demand value (counts): what the position loop tracks.
+    pub fn set_position_demand(&mut self, counts: i32) {
+        let _ = self
+            .dev
+            .od_mut()
+            .set(obj::POSITION_DEMAND, 0, Value::I32(counts));
+    }
+
+    /// Writes 0x607A target position (counts) on the device side (tests: a last RPDO a drive in
+    /// Quick stop active took into 0x607A but ignores).
+    pub fn set_target_position(&mut self, counts: i32) {
+        let _ = self
+            .dev
+            .od_mut()
+            .set(obj::TARGET_POSITION, 0, Value::I32(counts));
     }
 
     /// Writes 0x606C velocity actual.

@@ -28,6 +28,9 @@ pub mod obj {
     pub const MODES_OF_OPERATION: u16 = 0x6060;
     /// Modes of operation display (INTEGER8).
     pub const MODES_OF_OPERATION_DISPLAY: u16 = 0x6061;
+    /// Position demand value (INTEGER32, counts): the demand the drive's position loop tracks
+    /// (in Quick stop active: where the quick-stop ramp holds it).
+    pub const POSITION_DEMAND: u16 = 0x6062;
     /// Position actual value (INTEGER32, counts).
     pub const POSITION_ACTUAL: u16 = 0x6064;
     /// Velocity actual value (INTEGER32).

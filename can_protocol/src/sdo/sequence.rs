@@ -23,6 +23,14 @@ pub enum SdoOp {
         /// Subindex.
         sub: u8,
     },
+    /// Read `index:sub` of an object the device may not have: an abort from the device (e.g.
+    /// 0x06020000, no such object) skips it with nothing kept; a timeout still fails.
+    ReadOptional {
+        /// Index.
+        index: u16,
+        /// Subindex.
+        sub: u8,
+    },
 }
 
 impl SdoOp {
@@ -120,6 +128,12 @@ impl SdoSequence {
         if self.started {
             match client.take_result() {
                 None => return SequenceStatus::Running,
+                Some(Err(crate::Error::SdoAbort { .. }))
+                    if matches!(self.ops.get(self.next), Some(SdoOp::ReadOptional { .. })) =>
+                {
+                    self.started = false;
+                    self.next += 1;
+                }
                 Some(Err(e)) => {
                     self.failed = Some(e.clone());
                     return SequenceStatus::Failed(e);
@@ -139,7 +153,9 @@ impl SdoSequence {
         };
         let r = match op {
             SdoOp::Write { index, sub, data } => client.start_download(*index, *sub, data, now),
-            SdoOp::Read { index, sub } => client.start_upload(*index, *sub, now),
+            SdoOp::Read { index, sub } | SdoOp::ReadOptional { index, sub } => {
+                client.start_upload(*index, *sub, now)
+            }
         };
         match r {
             Ok(()) => {
@@ -165,6 +181,11 @@ impl SdoSequence {
                     let v = sdo.upload(*index, *sub)?;
                     self.reads.push((*index, *sub, v));
                 }
+                SdoOp::ReadOptional { index, sub } => match sdo.upload(*index, *sub) {
+                    Ok(v) => self.reads.push((*index, *sub, v)),
+                    Err(crate::Error::SdoAbort { .. }) => {}
+                    Err(e) => return Err(e),
+                },
             }
         }
         self.next = self.ops.len();

@@ -289,3 +289,51 @@ fn a_stale_initiate_response_for_another_object_is_unexpected_not_malformed() {
     c.on_frame(&ok, Instant::from_millis(2));
     assert!(matches!(c.take_result(), Some(Ok(_))));
 }
+
+#[test]
+fn an_optional_read_of_a_missing_object_is_skipped_and_a_plain_read_of_it_fails() {
+    // A drive without 0x6062 answers the start-up probe's optional read with an abort: the
+    // probe goes on (it used to be a plain read, whose abort fails the whole sequence).
+    let run = |ops: Vec<SdoOp>| {
+        let (mut c, mut s, mut od) = (
+            SdoClient::new(node(), Duration::from_millis(100)),
+            SdoServer::new(node(), Duration::from_millis(100)),
+            od(),
+        );
+        let mut seq = SdoSequence::new(ops);
+        for _ in 0..100 {
+            match seq.step(&mut c, Instant::ZERO) {
+                SequenceStatus::Running => {}
+                done => return (done, seq),
+            }
+            while let Some(req) = c.poll_transmit() {
+                s.on_frame(&req, &mut od, Instant::ZERO);
+                while let Some(resp) = s.poll_transmit() {
+                    c.on_frame(&resp, Instant::ZERO);
+                }
+            }
+        }
+        panic!("sequence did not finish");
+    };
+    let (st, seq) = run(vec![
+        SdoOp::ReadOptional {
+            index: 0x6062,
+            sub: 0,
+        },
+        SdoOp::Read {
+            index: 0x607A,
+            sub: 0,
+        },
+    ]);
+    assert!(matches!(st, SequenceStatus::Done), "{st:?}");
+    assert_eq!(seq.read_value(0x6062, 0), None);
+    assert_eq!(seq.read_value(0x607A, 0), Some(&[0u8, 0, 0, 0][..]));
+    let (st, _) = run(vec![SdoOp::Read {
+        index: 0x6062,
+        sub: 0,
+    }]);
+    assert!(
+        matches!(st, SequenceStatus::Failed(Error::SdoAbort { .. })),
+        "{st:?}"
+    );
+}

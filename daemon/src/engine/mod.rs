@@ -629,6 +629,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     mode = p.mode,
                     position_counts = p.position,
                     target_counts = p.target,
+                    demand_counts = ?p.demand,
                     adopted = p.adopted,
                     "drive found at start-up"
                 );

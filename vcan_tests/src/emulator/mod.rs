@@ -820,6 +820,12 @@ impl<B: CanBus> Emulator<B> {
                 world.set_target(j.joint, q);
             }
             j.demand = demand;
+            // 0x6062 position demand value: the demand the servo tracks; braked, the actual
+            // position (a real drive's demand follows the actual position while disabled).
+            let q_demand = demand.unwrap_or(truth_q[j.joint]);
+            if let Ok(c) = j.units.rad_to_counts("", q_demand) {
+                j.dev.set_position_demand(c);
+            }
         }
         if let Some(log) = self.round_log.as_mut() {
             log.push(RoundRecord {
