@@ -185,6 +185,9 @@ pub struct Emulator<B: CanBus> {
     fts: Vec<FtDevice>,
     config: EmulatorConfig,
     sync_seen: Vec<bool>,
+    /// Per bus: the first cycle-bound frame (SYNC, PDO) read after the bus's SYNC while its round
+    /// waits for the other buses; processed first in the next round (see `read_bus`).
+    held: Vec<Option<Frame>>,
     sync_lost: Vec<bool>,
     bus_faults: faults::BusFaults,
     started: bool,
@@ -333,6 +336,7 @@ impl<B: CanBus> Emulator<B> {
             joints,
             fts,
             sync_seen: vec![false; nb],
+            held: vec![None; nb],
             sync_lost: vec![false; nb],
             bus_faults: faults::BusFaults::new(nb),
             started: false,
@@ -669,23 +673,45 @@ impl<B: CanBus> Emulator<B> {
         Some(f)
     }
 
+    /// Reads bus `b` up to and including its SYNC of this round. After that SYNC, while the
+    /// round waits for the other buses, NMT and SDO requests are still served (they are not
+    /// bound to a cycle, and a real device answers them whatever the other buses do): a master
+    /// killed between the SYNCs of two buses left a round that never completes, and its
+    /// successor's NMT reset and SDO probe on the buses that had their SYNC were never read (seen
+    /// in the guest: `node 40: boot-up not seen`). The first cycle-bound frame (SYNC, PDO) is held
+    /// for the next round, so the lockstep order of SYNCs and PDOs is unchanged.
     fn read_bus(&mut self, b: usize, now: Instant) {
-        while !self.sync_seen[b] {
-            let rx = match self.buses[b].try_recv() {
-                Ok(Some(rx)) => rx,
-                Ok(None) => return,
-                Err(_) => {
-                    self.counters.recv_errors += 1;
+        loop {
+            let frame = match self.held[b].take() {
+                Some(f) if !self.sync_seen[b] => f,
+                Some(f) => {
+                    self.held[b] = Some(f);
                     return;
                 }
-            };
-            let frame = match rx {
-                Received::Frame(f) => f,
-                Received::Event(_) => {
-                    self.counters.bus_events += 1;
-                    continue;
+                None => {
+                    let rx = match self.buses[b].try_recv() {
+                        Ok(Some(rx)) => rx,
+                        Ok(None) => return,
+                        Err(_) => {
+                            self.counters.recv_errors += 1;
+                            return;
+                        }
+                    };
+                    match rx {
+                        Received::Frame(f) => f,
+                        Received::Event(_) => {
+                            self.counters.bus_events += 1;
+                            continue;
+                        }
+                    }
                 }
             };
+            let raw = frame.id().raw();
+            let acyclic = raw == 0 || (0x600..=0x67F).contains(&raw);
+            if self.sync_seen[b] && !acyclic {
+                self.held[b] = Some(frame);
+                return;
+            }
             let Some(frame) = self.frame_faults(b, frame) else {
                 // an injected loss of this bus's SYNC: its devices miss the cycle, the others go on
                 if frame.id().raw() == SYNC_ID && self.bus_active(b) {
