@@ -10,7 +10,11 @@
 
 use std::time::Duration;
 
+use can_protocol::MemoryPort;
+use can_protocol::cia402::{Cia402Drive, DriveState};
+use clampd::engine::EngineError;
 use clampd::rt::EngineState;
+use vcan_tests::emulator::Emulator;
 use vcan_tests::emulator::RoundRecord;
 use vcan_tests::physics::NJ;
 use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
@@ -58,7 +62,24 @@ fn max_target_step(rounds: &[RoundRecord]) -> (f64, usize, usize) {
     worst
 }
 
+/// Puts drive `j` of `emu` in CiA 402 state `state` (its own safety logic, while no master ran).
+fn force_drive_state(emu: &mut Emulator<MemoryPort>, j: usize, state: DriveState) {
+    emu.drive_mut(j)
+        .expect("drive")
+        .set_drive(Cia402Drive::in_state(state));
+}
+
 fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
+    restart_in(kill, gap, keep_ft_bias, |_| {});
+}
+
+/// As [`restart`], with `in_gap` applied to the emulator before the new engine starts.
+fn restart_in(
+    kill: Kill,
+    gap: Duration,
+    keep_ft_bias: bool,
+    in_gap: impl FnOnce(&mut Emulator<MemoryPort>),
+) {
     let cfg = shipped_config().expect("config");
     let mut sim = clamped();
     // The clamp's own motion before the kill, for comparison with the bound.
@@ -72,9 +93,18 @@ fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
     let squeeze0 = sim.engine().output().diag.squeeze_force;
     sim.emulator_mut().record_rounds(true);
 
-    let mut sim = sim.restart(kill, gap, &cfg, keep_ft_bias).expect("restart");
+    let mut sim = sim
+        .restart_with(kill, gap, &cfg, keep_ft_bias, in_gap)
+        .expect("restart");
     let state_at_start = sim.engine().state();
     let adopted_squeeze = sim.engine().adopted_clamp().map_or(f64::NAN, |c| c.squeeze);
+    // Without the saved bias the adopted squeeze is the squeeze target's floor until the release.
+    assert_eq!(
+        sim.engine().squeeze_floor().is_some(),
+        !keep_ft_bias,
+        "{kill:?}: squeeze floor {:?} with the bias kept {keep_ft_bias}",
+        sim.engine().squeeze_floor()
+    );
     sim.run_cycles(AFTER_CYCLES).expect("after the restart");
 
     let rounds = sim.emulator().recorded_rounds();
@@ -168,6 +198,14 @@ fn restart(kill: Kill, gap: Duration, keep_ft_bias: bool) {
                 "the safe stop quick-stops drive {j}: {h:?}"
             );
         }
+        assert!(
+            sim.emulator()
+                .drive(j)
+                .expect("drive")
+                .drive()
+                .is_operation_enabled(),
+            "{kill:?}: drive {j} is not in Operation enabled"
+        );
     }
 }
 
@@ -191,4 +229,111 @@ fn a_power_cut_of_the_pc_the_restart_keeps_the_box() {
     // The drives hold for 10 s with no SYNC while the PC boots; the F/T biases written to the
     // state directory at the last tare survive the power cut.
     restart(Kill::PowerCut, Duration::from_secs(10), true);
+}
+
+#[test]
+fn a_power_cut_that_lost_the_saved_ft_bias_the_restart_keeps_the_squeeze() {
+    // The state directory's ft_bias.json is gone (a new disk, a wiped /var/lib): the restarted
+    // engine reads the pad forces with a zero bias, the sensors' offsets in them. Before the
+    // squeeze floor the object weight latched with the offsets lowered eq. (9)'s squeeze from
+    // 14.46 to 11.98 N and the pads fell to 80.0 % of their force at the kill.
+    restart(Kill::PowerCut, Duration::from_secs(10), false);
+}
+
+#[test]
+fn a_drive_in_quick_stop_is_adopted_at_its_position_demand_not_at_a_stale_target() {
+    // After the SIGTERM's quick stop, left_j4's 0x607A holds a target 10 000 counts (0.75 mrad)
+    // away from where its quick stop holds the joint (a last RPDO the drive took into 0x607A
+    // but ignores in Quick stop active). Adopting 0x607A, as before, stepped the joint's target
+    // by that much at the enable (transition 16); adopting 0x6062, the demand the position loop
+    // tracks, moves nothing (the target-step bound of `restart` is 0.2 mrad).
+    restart_in(Kill::Sigterm, Duration::from_secs(2), true, |emu| {
+        let d = emu.drive_mut(3).expect("drive");
+        assert_eq!(
+            d.drive().state(),
+            DriveState::QuickStopActive,
+            "left_j4 after the safe stop"
+        );
+        let t = d.target_position();
+        d.set_target_position(t + 10_000);
+    });
+}
+
+#[test]
+fn a_drive_braked_while_no_daemon_ran_refuses_start_up_and_drops_nothing() {
+    // left_j4 (index 3) went to Switch on disabled on its own (an STO, a local disable) while
+    // the daemon was dead: its brake holds the joint under the squeeze. Start-up used to exit 1
+    // (a restart loop under systemd, each start probing the drives again).
+    refused_start_up(
+        3,
+        DriveState::SwitchOnDisabled,
+        "left_j4 (switch on disabled)",
+    );
+}
+
+#[test]
+fn a_faulted_drive_with_a_clamped_object_refuses_start_up_and_drops_nothing() {
+    // right_j2 (index 8) is in Fault: its enable needs a fault reset with the cause unknown.
+    refused_start_up(8, DriveState::Fault, "right_j2 (fault)");
+}
+
+/// Drive `j` is in `state` (no torque) when the new daemon starts: start-up refuses with
+/// ClampedWithoutTorque naming it (`clampd run` exits 3, which the unit does not restart on),
+/// sends nothing that drops torque, and the other drives go on holding the box.
+fn refused_start_up(j_unheld: usize, state: DriveState, named: &str) {
+    let cfg = shipped_config().expect("config");
+    let sim = clamped();
+    let truth = sim.emulator().truth().clone();
+    let (force0, slip0) = (truth.normal_force, truth.slip_distance);
+    let (err, mut emu) = sim
+        .restart_refused(Kill::Sigkill, Duration::from_secs(2), &cfg, true, |emu| {
+            force_drive_state(emu, j_unheld, state);
+        })
+        .expect("restart")
+        .expect("start-up must refuse");
+    let text = err.to_string();
+    println!("refused: {text}");
+    assert!(
+        matches!(err, EngineError::ClampedWithoutTorque { .. }),
+        "the error is ClampedWithoutTorque: {err:?}"
+    );
+    assert!(
+        text.contains(named) && text.matches("_j").count() == 1,
+        "the error names {named} and no other drive: {text}"
+    );
+    assert_eq!(clampd::engine::EXIT_CLAMPED_WITHOUT_TORQUE, 3);
+    // The process is gone: the drives hold on their own for 2 s more.
+    emu.run_without_master(2000);
+    let t = emu.truth();
+    for i in 0..2 {
+        assert!(
+            t.normal_force[i] >= MIN_FORCE_FRACTION * force0[i],
+            "pad {i}: {:.2} N after the refusal (was {:.2} N)",
+            t.normal_force[i],
+            force0[i]
+        );
+        assert!(
+            t.slip_distance[i] - slip0[i] <= MAX_SLIP,
+            "pad {i} slip {:.3} mm",
+            (t.slip_distance[i] - slip0[i]) * 1e3
+        );
+    }
+    println!(
+        "after the refusal: pad forces {:.2}/{:.2} N (at the kill {:.2}/{:.2} N)",
+        t.normal_force[0], t.normal_force[1], force0[0], force0[1]
+    );
+    for j in 0..NJ {
+        let h = emu.drive(j).expect("drive").drive().holding_commands();
+        assert_eq!(
+            h.torque_off(),
+            0,
+            "drive {j} was sent a torque-off command while holding: {h:?}"
+        );
+        if j != j_unheld {
+            assert!(
+                emu.drive(j).expect("drive").drive().is_operation_enabled(),
+                "drive {j} stopped holding"
+            );
+        }
+    }
 }

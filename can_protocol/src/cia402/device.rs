@@ -52,6 +52,7 @@ impl DriveDevice {
             0,
             Entry::ro(Value::I8(0)).mappable(),
         );
+        od.insert(obj::POSITION_DEMAND, 0, Entry::ro(Value::I32(0)).mappable());
         od.insert(obj::POSITION_ACTUAL, 0, Entry::ro(Value::I32(0)).mappable());
         od.insert(obj::VELOCITY_ACTUAL, 0, Entry::ro(Value::I32(0)).mappable());
         od.insert(
@@ -143,6 +144,13 @@ impl DriveDevice {
         ev
     }
 
+    /// Replaces the drive's state machine and updates the statusword (tests: a drive that went
+    /// to another state on its own — an STO, a local fault — while no master ran).
+    pub fn set_drive(&mut self, drive: Cia402Drive) {
+        self.drive = drive;
+        self.sync_statusword();
+    }
+
     fn run_drive(&mut self) {
         let c = self.controlword();
         self.drive.apply(c);
@@ -221,6 +229,23 @@ impl DriveDevice {
             .dev
             .od_mut()
             .set(obj::POSITION_ACTUAL, 0, Value::I32(counts));
+    }
+
+    /// Writes 0x6062 position demand value (counts): what the position loop tracks.
+    pub fn set_position_demand(&mut self, counts: i32) {
+        let _ = self
+            .dev
+            .od_mut()
+            .set(obj::POSITION_DEMAND, 0, Value::I32(counts));
+    }
+
+    /// Writes 0x607A target position (counts) on the device side (tests: a last RPDO a drive in
+    /// Quick stop active took into 0x607A but ignores).
+    pub fn set_target_position(&mut self, counts: i32) {
+        let _ = self
+            .dev
+            .od_mut()
+            .set(obj::TARGET_POSITION, 0, Value::I32(counts));
     }
 
     /// Writes 0x606C velocity actual.
