@@ -1077,11 +1077,7 @@ impl Controller {
             return;
         };
         let s = &self.cfg.servo;
-        let a = if s.load_filter_tau > 0.0 {
-            1.0 - (-dt / s.load_filter_tau).exp()
-        } else {
-            1.0
-        };
+        let a = crate::lowpass_gain(dt, s.load_filter_tau);
         let raw = self.observer.instantaneous();
         let g = self.observer.gravity();
         let (up, down) = (s.tighten_rate * dt, s.release_rate * dt);
@@ -1145,11 +1141,7 @@ impl Controller {
                         self.out.flags.insert(Flags::FORCE_LIMITED);
                     }
                     let raw = raw.max(f.min_target).min(c.f_max);
-                    let a = if f.target_filter_tau > 0.0 {
-                        1.0 - (-dt / f.target_filter_tau).exp()
-                    } else {
-                        1.0
-                    };
+                    let a = crate::lowpass_gain(dt, f.target_filter_tau);
                     // Rise at once (slip protection), decay through the filter.
                     self.force_target = if raw > self.force_target {
                         raw

@@ -56,6 +56,16 @@ pub mod slip;
 pub mod types;
 
 pub use config::ControllerConfig;
+
+/// Gain of a first-order low-pass discretized exactly over one step: 1 − e^(−Δt/τ); 1 (no
+/// filtering) for τ ≤ 0.
+pub(crate) fn lowpass_gain(dt: f64, tau: f64) -> f64 {
+    if tau > 0.0 {
+        1.0 - (-dt / tau).exp()
+    } else {
+        1.0
+    }
+}
 pub use controller::{AdoptError, AdoptedClamp, Controller};
 pub use error::{CommandError, ConfigError, ControlError};
 pub use types::{Command, Diagnostics, Flags, Measurements, Output, Phase};

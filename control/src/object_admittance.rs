@@ -64,7 +64,7 @@ impl ObjectAdmittance {
 
     /// Feeds one measurement of W_a into the low-pass filter of the weight estimate.
     pub fn track_weight(&mut self, w_a: &Vector6<f64>, dt: f64) {
-        let a = 1.0 - (-dt / self.tau).exp();
+        let a = crate::lowpass_gain(dt, self.tau);
         self.filtered += a * (-w_a - self.filtered);
     }
 

@@ -40,6 +40,7 @@ use nalgebra::Vector6;
 use serde::{Deserialize, Serialize};
 
 use crate::internal_force::FX;
+use crate::lowpass_gain;
 
 /// Standard gravity (m/s²) of the slip estimate.
 const G: f64 = 9.81;
@@ -262,16 +263,10 @@ impl SlipGuard {
         self.adopted = true;
     }
 
-    /// Changes the configuration (live reload); μ̂ and the episode are kept.
-    pub fn set_config(&mut self, cfg: &SlipConfig, mu_cfg: [f64; 2], f_max: f64) {
-        self.cfg = *cfg;
-        self.mu_cfg = mu_cfg;
-        self.f_max = f_max;
-    }
-
-    /// Whether the guard runs.
-    pub fn enabled(&self) -> bool {
-        self.cfg.enabled
+    /// The floor lies above eq. (9)'s target and is being lowered towards it (no rise, no held
+    /// floor after an onset): the decay that probes the friction.
+    fn decaying(&self, target: f64) -> bool {
+        !self.rising && !self.held_floor && self.floor > target
     }
 
     /// μ eq. (9) uses for pad `i`: min(μ_cfg, s μ̂).
@@ -317,12 +312,7 @@ impl SlipGuard {
             return action;
         }
         let cfg = self.cfg;
-        let cfg = &cfg;
-        let a = if cfg.filter_tau > 0.0 {
-            1.0 - (-dt / cfg.filter_tau).exp()
-        } else {
-            1.0
-        };
+        let a = lowpass_gain(dt, cfg.filter_tau);
         let load_now = w_a.fixed_rows::<3>(3).norm();
         let mut ratio = [0.0; 2];
         for i in 0..2 {
@@ -362,7 +352,7 @@ impl SlipGuard {
         // doubles while the ratio does not fall (a sliding contact keeps |f_t| / f_n = μ_true
         // as the squeeze rises; a sticking one's ratio falls).
         let rho = ratio[0].max(ratio[1]);
-        let decaying_floor = !self.rising && !self.held_floor && self.floor > target;
+        let decaying_floor = self.decaying(target);
         let ratio_up = rho >= cfg.mu_low && rho > 1.1 * self.ratio_verified && !decaying_floor;
         if load > self.verified + rise || (ratio_up && !self.rising) {
             if !self.rising {
@@ -420,7 +410,7 @@ impl SlipGuard {
 
         // Onset: the verified load is lost while the floor lowers the squeeze. Until then every
         // ratio the decay passes is a ratio seen sticking.
-        let decaying = !self.rising && !self.held_floor && self.floor > target;
+        let decaying = self.decaying(target);
         if decaying {
             self.ratio_verified = self.ratio_verified.max(rho);
         }
@@ -459,12 +449,7 @@ impl SlipGuard {
 
         // Decay towards eq. (9)'s target once verified.
         if !self.rising && !self.held_floor && self.floor > 0.0 {
-            let k = if cfg.decay_tau > 0.0 {
-                1.0 - (-dt / cfg.decay_tau).exp()
-            } else {
-                1.0
-            };
-            self.floor += k * (target - self.floor);
+            self.floor += lowpass_gain(dt, cfg.decay_tau) * (target - self.floor);
             if self.floor <= target + 1e-3 {
                 self.floor = 0.0;
             }
@@ -473,13 +458,11 @@ impl SlipGuard {
         // μ̂: sticking at a ratio above μ̂ raises it; sticking with margin relaxes it.
         if !self.episode && !self.rising {
             for i in 0..2 {
-                let used = self.mu_cfg[i].min(cfg.mu_safety * self.mu_hat[i]);
                 if ratio[i] > self.mu_hat[i] && self.steady_time >= cfg.settle_time {
                     self.mu_hat[i] = ratio[i];
-                } else if ratio[i] < 0.8 * used && cfg.mu_relax_tau > 0.0 {
-                    let prior = self.mu_cfg[i] / cfg.mu_safety;
-                    let r = 1.0 - (-dt / cfg.mu_relax_tau).exp();
-                    self.mu_hat[i] += r * (prior - self.mu_hat[i]);
+                } else if ratio[i] < 0.8 * self.mu_used(i) && cfg.mu_relax_tau > 0.0 {
+                    let r = lowpass_gain(dt, cfg.mu_relax_tau);
+                    self.mu_hat[i] += r * (self.prior(i) - self.mu_hat[i]);
                 }
             }
         }

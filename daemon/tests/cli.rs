@@ -1,5 +1,7 @@
 //! The `clampd` command line: check-config, run (a missing CAN interface and bad options fail clearly, naming them), ctl errors.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
@@ -13,29 +15,17 @@ fn clampd(args: &[&str]) -> Output {
         .expect("run clampd")
 }
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("workspace root")
-        .to_owned()
-}
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("clampd-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
-}
-
 /// The example configuration with the repository's URDF and a socket in `dir`.
 fn local_config(dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(repo_root().join("config/clampd.toml"))
+    let text = std::fs::read_to_string(common::repo_root().join("config/clampd.toml"))
         .expect("example")
         .replace(
             "urdf = \"/etc/clampd/robot/dual_arm.urdf\"",
             &format!(
                 "urdf = \"{}\"",
-                repo_root().join("config/robot/dual_arm.urdf").display()
+                common::repo_root()
+                    .join("config/robot/dual_arm.urdf")
+                    .display()
             ),
         )
         .replace(
@@ -55,7 +45,7 @@ fn local_config(dir: &Path) -> PathBuf {
 
 #[test]
 fn check_config_accepts_the_example_and_prints_the_resolved_configuration() {
-    let dir = temp_dir("check-ok");
+    let dir = common::temp_dir("cli", "check-ok");
     let cfg = local_config(&dir);
     let out = clampd(&["check-config", "--config", cfg.to_str().expect("utf-8")]);
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -79,7 +69,7 @@ fn check_config_accepts_the_example_and_prints_the_resolved_configuration() {
         );
     }
     // The example itself (URDF under /etc) passes with --skip-files.
-    let example = repo_root().join("config/clampd.toml");
+    let example = common::repo_root().join("config/clampd.toml");
     let out = clampd(&[
         "check-config",
         "--config",
@@ -95,7 +85,7 @@ fn check_config_accepts_the_example_and_prints_the_resolved_configuration() {
 
 #[test]
 fn check_config_exits_2_and_names_the_key_of_a_bad_value() {
-    let dir = temp_dir("check-bad");
+    let dir = common::temp_dir("cli", "check-bad");
     let cfg = local_config(&dir);
     let text =
         std::fs::read_to_string(&cfg)
@@ -113,7 +103,7 @@ fn check_config_exits_2_and_names_the_key_of_a_bad_value() {
 
 #[test]
 fn run_fails_clearly_naming_the_bus_when_a_can_interface_is_missing() {
-    let dir = temp_dir("run");
+    let dir = common::temp_dir("cli", "run");
     let cfg = local_config(&dir);
     let t = Instant::now();
     let out = clampd(&[
@@ -134,7 +124,7 @@ fn run_fails_clearly_naming_the_bus_when_a_can_interface_is_missing() {
 
 #[test]
 fn run_refuses_a_bad_pace_and_unknown_options() {
-    let dir = temp_dir("pace");
+    let dir = common::temp_dir("cli", "pace");
     let cfg = local_config(&dir);
     let out = clampd(&[
         "run",
@@ -185,7 +175,7 @@ fn ctl_reports_usage_errors_and_an_absent_daemon() {
 #[test]
 fn logs_go_to_stderr_with_the_start_up_sequence_and_fall_back_from_an_absent_journal() {
     use std::os::unix::fs::MetadataExt;
-    let dir = temp_dir("journal");
+    let dir = common::temp_dir("cli", "journal");
     let cfg = local_config(&dir);
     // Plain stderr: the start-up sequence is logged before the engine refuses.
     let out = clampd(&["run", "--config", cfg.to_str().expect("utf-8")]);
@@ -223,7 +213,7 @@ fn logs_go_to_stderr_with_the_start_up_sequence_and_fall_back_from_an_absent_jou
 /// naming the key before the engine start-up, and check-config refuses the same file.
 #[test]
 fn run_and_check_config_refuse_a_missing_group_before_the_engine_starts() {
-    let dir = temp_dir("group");
+    let dir = common::temp_dir("cli", "group");
     let cfg = local_config(&dir);
     let text = std::fs::read_to_string(&cfg)
         .expect("read")
@@ -257,7 +247,7 @@ fn run_and_check_config_refuse_a_missing_group_before_the_engine_starts() {
 /// Issue 21 item 5: `logging.level = "inof"` passed check-config and silenced every log line.
 #[test]
 fn a_misspelt_log_level_is_refused_naming_the_key() {
-    let dir = temp_dir("level");
+    let dir = common::temp_dir("cli", "level");
     let cfg = local_config(&dir);
     let text = std::fs::read_to_string(&cfg)
         .expect("read")
@@ -278,7 +268,7 @@ fn a_misspelt_log_level_is_refused_naming_the_key() {
 /// size, and a junk line within the size bound is quoted truncated.
 #[test]
 fn a_huge_junk_file_gets_a_short_error() {
-    let dir = temp_dir("junk");
+    let dir = common::temp_dir("cli", "junk");
     let big = dir.join("big.toml");
     std::fs::write(&big, "x".repeat(50 << 20)).expect("write");
     let small = dir.join("small.toml");

@@ -1,20 +1,16 @@
 //! Configuration: the commented example is the default topology, and a table of bad files with
 //! the message each one gets — every message names the key and the bad value.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use clampd::config::{Config, ConfigError, JOINT_NAMES};
 use clampd::preflight;
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("workspace root")
-        .to_owned()
-}
-
 fn example_text() -> String {
-    std::fs::read_to_string(repo_root().join("config/clampd.toml")).expect("config/clampd.toml")
+    std::fs::read_to_string(common::repo_root().join("config/clampd.toml"))
+        .expect("config/clampd.toml")
 }
 
 /// Replaces the `n`-th (0-based) occurrence of `from` in `text`.
@@ -87,7 +83,7 @@ fn machine_config(tag: &str) -> (Config, PathBuf) {
     let dir = std::env::temp_dir().join(format!("clampd-cfgerr-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let mut c = Config {
-        urdf: repo_root().join("config/robot/dual_arm.urdf"),
+        urdf: common::repo_root().join("config/robot/dual_arm.urdf"),
         ..Config::default()
     };
     c.ctl.group = "root".to_owned();

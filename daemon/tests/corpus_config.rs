@@ -10,28 +10,16 @@
 //! needs to pass the other checks (the repository's URDF, the group `root`, the socket and
 //! telemetry in a temporary directory) unless the case sets it. `@REPO@` is the repository root.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use clampd::config::ConfigIssue;
 use clampd::preflight;
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("workspace root")
-        .to_owned()
-}
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("clampd-corpus-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
-}
-
 /// The cases of a corpus directory: (name, case file, expected lines).
 fn cases(kind: &str, ext: &str) -> Vec<(String, PathBuf, Vec<String>)> {
-    let dir = repo_root().join("tests/corpus").join(kind);
+    let dir = common::repo_root().join("tests/corpus").join(kind);
     let mut v = Vec::new();
     for entry in std::fs::read_dir(&dir).expect("corpus directory") {
         let path = entry.expect("entry").path();
@@ -62,12 +50,12 @@ fn cases(kind: &str, ext: &str) -> Vec<(String, PathBuf, Vec<String>)> {
 fn prepared(case: &Path, tmp: &Path, urdf: Option<&Path>) -> PathBuf {
     let text = std::fs::read_to_string(case)
         .unwrap_or_default()
-        .replace("@REPO@", &repo_root().display().to_string());
+        .replace("@REPO@", &common::repo_root().display().to_string());
     let out = tmp.join(case.file_name().expect("file name"));
     let text = match text.parse::<toml::Table>() {
         Err(_) => text,
         Ok(mut t) => {
-            let default_urdf = repo_root().join("config/robot/dual_arm.urdf");
+            let default_urdf = common::repo_root().join("config/robot/dual_arm.urdf");
             let urdf = urdf.unwrap_or(&default_urdf);
             t.entry("urdf")
                 .or_insert(toml::Value::String(urdf.display().to_string()));
@@ -149,7 +137,7 @@ fn run(kind: &str, cases: Vec<(String, PathBuf, Vec<String>)>, prepare: impl Fn(
 
 #[test]
 fn every_bad_configuration_of_the_corpus_is_refused_with_its_named_errors() {
-    let tmp = temp_dir("config");
+    let tmp = common::temp_dir("corpus", "config");
     let cases = cases("config", "toml");
     assert!(cases.len() >= 50, "{} config cases", cases.len());
     run("config", cases, |p| prepared(p, &tmp, None));
@@ -158,7 +146,7 @@ fn every_bad_configuration_of_the_corpus_is_refused_with_its_named_errors() {
 
 #[test]
 fn every_bad_urdf_of_the_corpus_is_refused_with_its_named_error() {
-    let tmp = temp_dir("urdf");
+    let tmp = common::temp_dir("corpus", "urdf");
     let empty = tmp.join("empty.toml");
     std::fs::write(&empty, "").expect("write");
     let cases = cases("urdf", "urdf");
@@ -175,14 +163,14 @@ fn every_bad_urdf_of_the_corpus_is_refused_with_its_named_error() {
 /// refused for its own fault, not the runner's.
 #[test]
 fn the_shipped_configuration_passes_the_corpus_check() {
-    let tmp = temp_dir("good");
-    let file = prepared(&repo_root().join("config/clampd.toml"), &tmp, None);
+    let tmp = common::temp_dir("corpus", "good");
+    let file = prepared(&common::repo_root().join("config/clampd.toml"), &tmp, None);
     // The example's machine keys are /etc, /run and the group clampd: replace them.
     let text = std::fs::read_to_string(&file)
         .expect("read")
         .replace(
             "/etc/clampd/robot/dual_arm.urdf",
-            &repo_root()
+            &common::repo_root()
                 .join("config/robot/dual_arm.urdf")
                 .display()
                 .to_string(),
