@@ -1030,6 +1030,9 @@ pub static RANGES: &[KeyRange] = &[
     range!("slip.filter_tau", "s", Closed, 0.0, 0.1, |c| vec![
         c.slip.filter_tau
     ]),
+    range!("slip.expected_mass", "kg", Closed, 0.0, 100.0, |c| vec![
+        c.slip.expected_mass
+    ]),
 ];
 
 /// The longest a count of faulty cycles may tolerate a fault, s (`safety.fault_cycles` /

@@ -32,6 +32,8 @@ use crate::types::{Command, Diagnostics, Flags, Measurements, Output, Phase};
 
 /// Velocity overshoot of a solver beyond its bounds that is clipped silently (solver tolerance), rad/s.
 const CLIP_TOLERANCE: f64 = 1e-6;
+/// Largest weight prior `Command::ExpectLoad` accepts (kg).
+pub const MAX_EXPECTED_MASS_KG: f64 = 100.0;
 
 /// The clamping controller. Build once with [`Controller::new`], call [`Controller::step`] every cycle.
 pub struct Controller {
@@ -565,6 +567,14 @@ impl Controller {
                     return not_allowed("tare object");
                 }
                 self.tare = true;
+                Ok(())
+            }
+            Command::ExpectLoad(mass_kg) => {
+                if !(mass_kg.is_finite() && (0.0..=MAX_EXPECTED_MASS_KG).contains(&mass_kg)) {
+                    return Err(CommandError::BadLoad { mass_kg });
+                }
+                let now = matches!(self.phase, Phase::Squeeze | Phase::Clamped);
+                self.slip.expect_load(mass_kg, now);
                 Ok(())
             }
         }

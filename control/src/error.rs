@@ -91,6 +91,12 @@ pub enum CommandError {
         /// Why.
         reason: &'static str,
     },
+    /// A weight prior outside [0, 100] kg or not finite.
+    #[error("expected load {mass_kg} kg rejected: it must be finite and within [0, 100] kg")]
+    BadLoad {
+        /// The mass asked for.
+        mass_kg: f64,
+    },
 }
 
 /// Crate result type.

@@ -66,6 +66,6 @@ pub(crate) fn lowpass_gain(dt: f64, tau: f64) -> f64 {
         1.0
     }
 }
-pub use controller::{AdoptError, AdoptedClamp, Controller};
+pub use controller::{AdoptError, AdoptedClamp, Controller, MAX_EXPECTED_MASS_KG};
 pub use error::{CommandError, ConfigError, ControlError};
 pub use types::{Command, Diagnostics, Flags, Measurements, Output, Phase};

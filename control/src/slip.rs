@@ -43,7 +43,7 @@ use crate::internal_force::FX;
 use crate::lowpass_gain;
 
 /// Standard gravity (m/s²) of the slip estimate.
-const G: f64 = 9.81;
+pub const G: f64 = 9.81;
 /// Normal force (N) below which a pad's ratio is not evaluated.
 const MIN_NORMAL: f64 = 1.0;
 /// How long the carried load must stay below the verified one to be a slip onset, s.
@@ -82,6 +82,11 @@ pub struct SlipConfig {
     pub mu_relax_tau: f64,
     /// Low-pass time constant of the load and the pad forces, s (default 0.005).
     pub filter_tau: f64,
+    /// Weight prior applied at every clamp, kg (default 0: none): the mass the robot expects to
+    /// carry, e.g. a cell that always handles the same part. The ctl `expect_load` command sets
+    /// it for one clamp. Until a load of at least 80 % of it is verified, the squeeze is at least
+    /// m g / (2 μ_low) + margin (≤ f_max).
+    pub expected_mass: f64,
 }
 
 impl Default for SlipConfig {
@@ -99,6 +104,7 @@ impl Default for SlipConfig {
             auto_tare: true,
             mu_relax_tau: 30.0,
             filter_tau: 0.005,
+            expected_mass: 0.0,
         }
     }
 }
@@ -132,6 +138,8 @@ pub struct SlipStatus {
     pub event_squeeze: f64,
     /// Sliding with the squeeze at f_max for `lost_time` (latched until the next clamp).
     pub lost: bool,
+    /// The weight prior still in force (N; 0: none, or already seen carried).
+    pub expected_load: f64,
     /// Slip onsets measured since the clamp.
     pub onsets: u32,
 }
@@ -173,6 +181,9 @@ pub struct SlipGuard {
     distance: f64,
     event_raised: bool,
     lost_time: f64,
+    // Weight prior (N): in force, and set for the next clamp.
+    expected: f64,
+    pending: Option<f64>,
     status: SlipStatus,
 }
 
@@ -221,6 +232,8 @@ impl SlipGuard {
             distance: 0.0,
             event_raised: false,
             lost_time: 0.0,
+            expected: 0.0,
+            pending: None,
             status: SlipStatus::default(),
         };
         g.reset();
@@ -247,11 +260,31 @@ impl SlipGuard {
         self.distance = 0.0;
         self.event_raised = false;
         self.lost_time = 0.0;
+        self.expected = self
+            .pending
+            .take()
+            .unwrap_or(G * self.cfg.expected_mass.max(0.0));
         self.status = SlipStatus {
             mu_hat: self.mu_hat,
             mu_used: self.mu_cfg,
+            expected_load: self.expected,
             ..SlipStatus::default()
         };
+    }
+
+    /// A weight prior (the operator's `expect_load`): the object to be carried weighs about
+    /// `mass_kg`. `now`: for the clamp in progress (Squeeze, Clamped); otherwise for the next one.
+    /// 0 clears it. A box that is lifted off its support at once needs its squeeze before the
+    /// lift: no reflex can raise a position-controlled grip's squeeze fast enough to catch a box
+    /// near the friction capacity (`docs/controller.md`, the slip guard).
+    pub fn expect_load(&mut self, mass_kg: f64, now: bool) {
+        let w = G * mass_kg.max(0.0);
+        if now {
+            self.expected = w;
+            self.pending = None;
+        } else {
+            self.pending = Some(w);
+        }
     }
 
     /// A clamp taken over from a previous instance (start-up adoption): it held, so the pads
@@ -259,6 +292,8 @@ impl SlipGuard {
     /// starts a rise.
     pub fn adopt(&mut self) {
         self.reset();
+        // The pads show the load carried: no prior.
+        self.expected = 0.0;
         self.ratio_verified = self.mu_cfg[0].max(self.mu_cfg[1]);
         self.adopted = true;
     }
@@ -266,7 +301,7 @@ impl SlipGuard {
     /// The floor lies above eq. (9)'s target and is being lowered towards it (no rise, no held
     /// floor after an onset): the decay that probes the friction.
     fn decaying(&self, target: f64) -> bool {
-        !self.rising && !self.held_floor && self.floor > target
+        !self.rising && !self.held_floor && self.expected <= 0.0 && self.floor > target
     }
 
     /// μ eq. (9) uses for pad `i`: min(μ_cfg, s μ̂).
@@ -455,6 +490,18 @@ impl SlipGuard {
             }
         }
 
+        // Weight prior: until a load of 80 % of it was verified, squeeze for it at μ_low (the
+        // floor of a sticking load of that weight); then the guard's own estimate takes over and
+        // the floor decays from the prior's level, probing μ on the way.
+        if self.expected > 0.0 {
+            if self.verified >= 0.8 * self.expected && !self.rising && !self.episode {
+                self.expected = 0.0;
+            } else {
+                let f = (self.expected / (2.0 * cfg.mu_low) + margin).min(self.f_max);
+                self.floor = self.floor.max(f);
+            }
+        }
+
         // μ̂: sticking at a ratio above μ̂ raises it; sticking with margin relaxes it.
         if !self.episode && !self.rising {
             for i in 0..2 {
@@ -524,6 +571,7 @@ impl SlipGuard {
         self.status.episode = self.episode;
         self.status.distance = self.distance;
         self.status.speed = self.speed;
+        self.status.expected_load = self.expected;
         action
     }
 
@@ -531,6 +579,7 @@ impl SlipGuard {
     /// onset); after a new load it is known only once that load is verified.
     fn start_episode(&mut self, ratio: &[f64; 2], mass_known: bool) {
         self.episode = true;
+        // Not from a weight prior: on a support the load is below m g without any slide.
         self.mass = if mass_known { self.verified / G } else { 0.0 };
         self.ep_time = 0.0;
         self.ep_i1 = 0.0;
@@ -559,5 +608,95 @@ impl SlipGuard {
             self.status.event = true;
             self.status.event_squeeze = squeeze;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 0.001;
+
+    /// Both pads at `squeeze` normal force, each carrying half of a vertical `load`.
+    fn pads(squeeze: f64, load: f64) -> ([Vector6<f64>; 2], Vector6<f64>) {
+        let pad = Vector6::new(0.0, 0.0, 0.0, squeeze, 0.0, load / 2.0);
+        ([pad, pad], Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, load))
+    }
+
+    fn run(g: &mut SlipGuard, squeeze: f64, load: f64, target: f64, secs: f64) -> SlipAction {
+        let (local, w_a) = pads(squeeze, load);
+        let mut a = SlipAction {
+            floor: 0.0,
+            latch_weight: false,
+        };
+        for _ in 0..(secs / DT).round() as usize {
+            a = g.update(&local, &w_a, squeeze, target, 1.0, true, DT);
+        }
+        a
+    }
+
+    fn guard() -> SlipGuard {
+        SlipGuard::new(&SlipConfig::default(), [0.15, 0.15], 80.0)
+    }
+
+    #[test]
+    fn a_weight_prior_squeezes_before_the_lift_and_hands_over_once_the_load_is_carried() {
+        let mut g = guard();
+        // 1.2 kg told for the next clamp: nothing changes before it starts.
+        g.expect_load(1.2, false);
+        assert_eq!(run(&mut g, 15.0, 0.0, 15.0, 0.05).floor, 0.0);
+        g.reset();
+        let w = G * 1.2;
+        let want = w / (2.0 * 0.09) + 1.0;
+        // On the support (no load carried) the floor is the prior's, and stays there.
+        let a = run(&mut g, 15.0, 0.0, 15.0, 2.0);
+        assert!(
+            (a.floor - want).abs() < 1e-9,
+            "floor {} want {want}",
+            a.floor
+        );
+        assert!((g.status().expected_load - w).abs() < 1e-9);
+        // Lifted: the load is carried and verified; the prior is consumed and the floor decays
+        // from its level towards eq. (9)'s target.
+        run(&mut g, want, w, 30.0, 0.5);
+        assert_eq!(g.status().expected_load, 0.0, "prior consumed");
+        let a = run(&mut g, want, w, 30.0, 3.0);
+        assert!(a.floor < want - 10.0, "decayed: floor {}", a.floor);
+    }
+
+    #[test]
+    fn a_heavy_prior_is_capped_at_f_max_and_zero_clears_it() {
+        let mut g = guard();
+        g.expect_load(20.0, true);
+        assert_eq!(run(&mut g, 15.0, 0.0, 15.0, 0.1).floor, 80.0);
+        // Cleared, the floor decays from there (never a step down of the squeeze).
+        g.expect_load(0.0, true);
+        let a = run(&mut g, 15.0, 0.0, 15.0, 0.5);
+        assert!(a.floor < 80.0 && a.floor > 40.0, "floor {}", a.floor);
+        assert!(run(&mut g, 15.0, 0.0, 15.0, 5.0).floor < 20.0);
+    }
+
+    #[test]
+    fn an_adopted_clamp_has_no_prior_and_the_configured_one_applies_at_each_clamp() {
+        let cfg = SlipConfig {
+            expected_mass: 0.5,
+            ..SlipConfig::default()
+        };
+        let mut g = SlipGuard::new(&cfg, [0.15, 0.15], 80.0);
+        assert!((g.status().expected_load - 0.5 * G).abs() < 1e-9);
+        g.adopt();
+        assert_eq!(run(&mut g, 15.0, 0.0, 15.0, 0.1).floor, 0.0);
+        g.reset();
+        assert!(run(&mut g, 15.0, 0.0, 15.0, 0.1).floor > 20.0);
+    }
+
+    #[test]
+    fn a_box_lighter_than_told_keeps_the_squeeze_of_the_prior() {
+        // Safe side: the operator said 1.2 kg; 0.4 kg carried never consumes it.
+        let mut g = guard();
+        g.expect_load(1.2, true);
+        let want = G * 1.2 / (2.0 * 0.09) + 1.0;
+        let a = run(&mut g, want, 0.4 * G, 20.0, 3.0);
+        assert!((a.floor - want).abs() < 1e-9, "floor {}", a.floor);
     }
 }

@@ -300,4 +300,7 @@ pub enum Command {
     SetRedundancy(Redundancy),
     /// Re-latch the object weight estimate (Clamped only).
     TareObject,
+    /// A weight prior: the object weighs about this many kg (0 clears it). Any phase: for the
+    /// clamp in progress (Squeeze, Clamped), else for the next clamp (slip guard).
+    ExpectLoad(f64),
 }

@@ -531,6 +531,9 @@ pub enum Command {
     /// Re-latch the object's weight estimate for the weight feed-forward (Clamped only): after
     /// the object was lifted off its support or a load was added or removed.
     TareObject,
+    /// A weight prior for the slip guard (kg; 0 clears it): for the clamp in progress, else for
+    /// the next clamp.
+    ExpectLoad(f64),
     /// Switch the squeeze between eq. (9)'s optimum and the constant `constant_force` (the
     /// paper's Fig. 5 comparison); the new target is tracked by eq. (10) from the next cycle.
     SetSqueeze(control::config::ForceMode),
@@ -553,6 +556,7 @@ impl Command {
             Command::Hold => "hold",
             Command::MoveObject(_) => "move_object",
             Command::TareObject => "tare_object",
+            Command::ExpectLoad(_) => "expect_load",
             Command::SetSqueeze(_) => "set_squeeze",
             Command::ResetFault => "reset_fault",
             Command::RecordStart => "record_start",
@@ -689,6 +693,8 @@ pub struct StatusSnapshot {
     pub mu_used: [f64; 2],
     /// Slide estimate of the current or last slip episode, m.
     pub slip_distance_m: f64,
+    /// The weight prior still in force (`expect_load`), kg; 0 when none or already carried.
+    pub expected_load_kg: f64,
     /// Object pose estimate (midpoint of the pads).
     pub object_pose: ObjectPose,
     /// Desired object pose.

@@ -422,6 +422,9 @@ impl CtlHandler for Shared {
             Request::Hold => command_reply(self.send(Command::Hold)),
             Request::ResetFault => command_reply(self.send(Command::ResetFault)),
             Request::TareObject => command_reply(self.send(Command::TareObject)),
+            Request::ExpectLoad { mass_kg } => {
+                command_reply(self.send(Command::ExpectLoad(mass_kg)))
+            }
             Request::SetSqueeze { mode } => command_reply(self.send(Command::SetSqueeze(mode))),
             Request::MoveObject { position, rpy } => self.move_object(position, rpy),
             Request::Record { action } => self.record(action),

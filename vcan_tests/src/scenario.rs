@@ -323,6 +323,12 @@ pub enum EventKind {
     /// Operator command: re-latch the object-weight feed-forward (e.g. once the object is lifted
     /// off its support).
     TareObject,
+    /// Operator command: a weight prior for the slip guard (`expect_load`): the object weighs
+    /// about `mass` kg (0 clears it).
+    ExpectLoad {
+        /// kg, within [0, 50].
+        mass: f64,
+    },
     /// Move the object's desired pose by an offset (m), rate-limited by the controller.
     MoveObject {
         /// Offset in the base frame (m).
@@ -378,6 +384,7 @@ impl Event {
             EventKind::SetSqueeze { mode } => format!("squeeze {mode:?}"),
             EventKind::MoveObject { offset } => format!("move object {offset:?} m"),
             EventKind::TareObject => "tare object weight".into(),
+            EventKind::ExpectLoad { mass } => format!("expect a load of {mass:.2} kg"),
         }
     }
 }
@@ -721,6 +728,19 @@ impl Scenario {
                 "hold" => EventKind::Hold,
                 "remove_support" => EventKind::RemoveSupport,
                 "tare_object" => EventKind::TareObject,
+                "expect_load" => {
+                    let mass = e.mass.unwrap_or_default();
+                    if need("mass", e.mass.is_some())
+                        && !(mass.is_finite() && (0.0..=MAX_MASS_KG).contains(&mass))
+                    {
+                        errs.push(bad(
+                            key("mass"),
+                            control::error::short_number(mass),
+                            "must lie within [0, 50] kg",
+                        ));
+                    }
+                    EventKind::ExpectLoad { mass }
+                }
                 "add_load" => {
                     let mass = e.mass.unwrap_or_default();
                     if need("mass", e.mass.is_some()) {

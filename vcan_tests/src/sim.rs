@@ -945,6 +945,9 @@ impl Simulation {
             EventKind::TareObject => {
                 let _ = self.engine.controller_command(control::Command::TareObject);
             }
+            EventKind::ExpectLoad { mass } => {
+                let _ = self.engine.apply_command(&Command::ExpectLoad(*mass));
+            }
             EventKind::SetSqueeze { mode } => {
                 let m = match mode {
                     SqueezeMode::Optimized => ForceMode::Optimized,

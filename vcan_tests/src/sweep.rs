@@ -120,6 +120,9 @@ pub struct Grid {
     pub mus: Vec<f64>,
     /// Loadings.
     pub loadings: Vec<Loading>,
+    /// The weight prior the operator gives before the clamp (`expect_load`), as a fraction of the
+    /// box's mass (the base box's for `stacked`; its loads arrive unannounced); `None`: none.
+    pub prior: Option<f64>,
 }
 
 impl Grid {
@@ -131,6 +134,7 @@ impl Grid {
             masses: vec![0.8, 2.4],
             mus: vec![0.1, 0.3],
             loadings: Loading::ALL.to_vec(),
+            prior: Some(1.0),
         }
     }
 
@@ -143,6 +147,7 @@ impl Grid {
             ],
             mus: vec![0.1, 0.15, 0.2, 0.25, 0.3, 0.4],
             loadings: Loading::ALL.to_vec(),
+            prior: Some(1.0),
         }
     }
 
@@ -165,7 +170,12 @@ impl Grid {
         for &loading in &self.loadings {
             for &mu in &self.mus {
                 for &mass in &self.masses {
-                    v.push(CellSpec { loading, mass, mu });
+                    v.push(CellSpec {
+                        loading,
+                        mass,
+                        mu,
+                        prior: self.prior,
+                    });
                 }
             }
         }
@@ -262,6 +272,8 @@ pub struct CellSpec {
     pub mass: f64,
     /// True friction coefficient pad–box.
     pub mu: f64,
+    /// Weight prior told before the clamp, as a fraction of the (base) box's mass; `None`: none.
+    pub prior: Option<f64>,
 }
 
 /// `1.2` → `1p20` (scenario names allow letters, digits, `_`, `-`).
@@ -304,6 +316,14 @@ impl CellSpec {
             )
         };
         let event = |at: f64, body: &str| format!("[[event]]\nat = {at:.3}\n{body}\n");
+        // The operator's weight prior, told before the clamp (`expect_load`).
+        let told = |mass: f64| match self.prior {
+            Some(s) if s > 0.0 => event(
+                0.0,
+                &format!("kind = \"expect_load\"\nmass = {:.4}", s * mass),
+            ),
+            _ => String::new(),
+        };
         let name = self.name();
         match self.loading {
             Loading::Lifted => {
@@ -314,7 +334,7 @@ impl CellSpec {
                     self.mu,
                     tare + HOLD_S,
                     object(self.mass),
-                    event(0.0, "kind = \"clamp\""),
+                    told(self.mass) + &event(0.0, "kind = \"clamp\""),
                     event(SETTLE_S, "kind = \"remove_support\""),
                     event(tare, "kind = \"tare_object\""),
                 )
@@ -328,7 +348,7 @@ impl CellSpec {
                     LIFT_M,
                     tare + HOLD_S,
                     object(self.mass),
-                    event(0.0, "kind = \"clamp\""),
+                    told(self.mass) + &event(0.0, "kind = \"clamp\""),
                     event(
                         SETTLE_S,
                         &format!("kind = \"move_object\"\noffset = [0.0, 0.0, {LIFT_M}]")
@@ -340,7 +360,8 @@ impl CellSpec {
                 let (base, loads) = self.stack();
                 let tare = SETTLE_S + 1.0;
                 let first = tare + 1.0;
-                let mut events = event(0.0, "kind = \"clamp\"")
+                let mut events = told(base)
+                    + &event(0.0, "kind = \"clamp\"")
                     + &event(SETTLE_S, "kind = \"remove_support\"")
                     + &event(tare, "kind = \"tare_object\"");
                 for (i, m) in loads.iter().enumerate() {
@@ -868,6 +889,7 @@ mod tests {
             loading: Loading::Stacked,
             mass,
             mu: 0.2,
+            prior: None,
         };
         assert_eq!(c(0.2).stack(), (0.2, vec![]));
         assert_eq!(c(0.4).stack(), (0.4, vec![]));
@@ -900,6 +922,7 @@ mod tests {
             loading: Loading::Lifted,
             mass,
             mu,
+            prior: None,
         };
         // 2 · 0.2 · 80 / 9.81 = 3.262 kg; 0.9 of it = 2.936 kg.
         assert!(c(2.93, 0.2).holdable(80.0));
@@ -929,6 +952,7 @@ mod tests {
             loading: Loading::Stacked,
             mass: 12.0,
             mu: 0.3,
+            prior: None,
         };
         let e = cell_scenario(&cfg, &heavy, Squeeze::Optimized)
             .unwrap_err()

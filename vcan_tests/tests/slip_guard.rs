@@ -39,6 +39,8 @@ fn boxes_below_and_above_the_modelled_mu_are_held_lifted_gradually_lifted_and_st
         masses: vec![0.4, 0.8],
         mus: vec![0.1, 0.15, 0.2, 0.3],
         loadings: vec![Loading::Lifted, Loading::Gradual, Loading::Stacked],
+        // The reflex alone: nobody tells the weight.
+        prior: None,
     });
     assert_eq!(r.cells.len(), 24);
     let f_max = 80.0;
@@ -62,6 +64,7 @@ fn a_lift_at_mu_0_1_measures_mu_hat_within_15_percent_from_the_slip_onset() {
         loading: Loading::Lifted,
         mass: 0.8,
         mu: 0.1,
+        prior: None,
     };
     let cfg = shipped_config().expect("shipped configuration");
     let toml = cell.scenario_toml(
@@ -89,12 +92,42 @@ fn a_lift_at_mu_0_1_measures_mu_hat_within_15_percent_from_the_slip_onset() {
     );
 }
 
+/// The table removed at once under boxes of 1.2–2.0 kg: the reflex alone lets them slide
+/// (measured on this tree without the prior: 1.2 kg at μ 0.2 24 mm, 1.6 kg 66 mm) — no squeeze
+/// loop of a position-controlled grip rises fast enough (≈ 300 N/s here) to catch a box near
+/// the capacity before it has fallen 5 mm. Told the weight before the clamp (`expect_load`),
+/// the guard squeezes for it on the table: held, and the prior hands over to the measured load
+/// (no fault, the squeeze inside f_max + 5 %; the slide estimate may still name a `slip` of the
+/// arms' sag, which is not a slide — docs/capacity.md).
+#[test]
+fn a_weight_prior_holds_boxes_the_reflex_cannot_catch_when_the_table_goes_at_once() {
+    let r = sweep_grid(&Grid {
+        masses: vec![1.2, 1.6, 2.0],
+        mus: vec![0.2, 0.3],
+        loadings: vec![Loading::Lifted],
+        prior: Some(1.0),
+    });
+    assert_eq!(r.cells.len(), 6);
+    let mut bad = Vec::new();
+    for c in &r.cells {
+        assert!(c.holdable, "{}", c.name);
+        if c.outcome != Outcome::Held || c.squeeze_peak_n > 1.05 * 80.0 || !c.faults.is_empty() {
+            bad.push(format!(
+                "{}: {:?}, slip {:.1} mm, squeeze peak {:.1} N, {:?} {:?}",
+                c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
+            ));
+        }
+    }
+    assert!(bad.is_empty(), "not held: {bad:#?}");
+}
+
 #[test]
 fn boxes_beyond_the_capacity_end_with_a_named_fault_or_slip_never_silently() {
     let r = sweep_grid(&Grid {
         masses: vec![2.4],
         mus: vec![0.1],
         loadings: vec![Loading::Lifted, Loading::Gradual, Loading::Stacked],
+        prior: None,
     });
     for c in &r.cells {
         assert!(!c.holdable, "{}", c.name);

@@ -17,6 +17,7 @@ fn grid() -> Grid {
         masses: vec![0.4, 1.6, 6.4],
         mus: vec![0.4],
         loadings: vec![Loading::Lifted],
+        prior: Some(1.0),
     }
 }
 

@@ -36,7 +36,7 @@ pub enum CtlClientError {
 
 /// Usage text of `clampd ctl`.
 pub const CTL_USAGE: &str = "usage: clampd ctl [--config F | --socket S] \
-<status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW] | tare-object | squeeze optimized|constant | reset-fault | record start|stop>";
+<status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW] | tare-object | expect-load KG | squeeze optimized|constant | reset-fault | record start|stop>";
 
 fn number(s: &str, what: &str) -> Result<f64, CtlClientError> {
     let v: f64 = s
@@ -62,6 +62,12 @@ pub fn parse_ctl_args(words: &[String]) -> Result<Request, CtlClientError> {
         ["hold"] => Ok(Request::Hold),
         ["reset-fault"] => Ok(Request::ResetFault),
         ["tare-object"] => Ok(Request::TareObject),
+        ["expect-load", kg] => Ok(Request::ExpectLoad {
+            mass_kg: number(kg, "expect-load KG")?,
+        }),
+        ["expect-load", ..] => Err(usage(
+            "expect-load takes the object's mass in kg (0 clears it)",
+        )),
         ["squeeze", "optimized"] => Ok(Request::SetSqueeze {
             mode: control::config::ForceMode::Optimized,
         }),

@@ -38,6 +38,12 @@ pub enum Request {
     },
     /// Re-latch the object's weight estimate (Clamped only).
     TareObject,
+    /// A weight prior for the slip guard: the object weighs about `mass_kg` (0 clears it); for
+    /// the clamp in progress, else for the next clamp.
+    ExpectLoad {
+        /// kg, within [0, 100].
+        mass_kg: f64,
+    },
     /// Switch the squeeze: eq. (9)'s optimum or the constant `constant_force` (Fig. 5).
     SetSqueeze {
         /// `optimized` or `constant`.
@@ -260,6 +266,9 @@ pub struct StatusView {
     /// Slide estimate of the current or last slip episode, m.
     #[serde(default)]
     pub slip_distance_m: f64,
+    /// The weight prior still in force (`expect_load`), kg; 0 when none or already carried.
+    #[serde(default)]
+    pub expected_load_kg: f64,
     /// Object pose estimate.
     pub object_pose: PoseView,
     /// Desired object pose.
@@ -323,6 +332,7 @@ impl StatusView {
             mu_hat: s.mu_hat,
             mu_used: s.mu_used,
             slip_distance_m: s.slip_distance_m,
+            expected_load_kg: s.expected_load_kg,
             object_pose: s.object_pose.into(),
             object_pose_desired: s.object_pose_desired.into(),
             recording: s.recording,
@@ -466,6 +476,7 @@ mod tests {
             },
             Request::ResetFault,
             Request::TareObject,
+            Request::ExpectLoad { mass_kg: 2.5 },
             Request::SetSqueeze {
                 mode: control::config::ForceMode::Constant,
             },

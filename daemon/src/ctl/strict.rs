@@ -15,6 +15,7 @@ use std::fmt;
 use serde::de::{self, DeserializeSeed, MapAccess, SeqAccess, Visitor};
 
 use super::protocol::{ErrorCode, RecordAction, Request};
+use control::MAX_EXPECTED_MASS_KG;
 
 /// Deepest nesting of arrays and objects accepted (a request needs 2: `{"position":[…]}`).
 pub const MAX_DEPTH: usize = 8;
@@ -23,13 +24,14 @@ pub const MAX_DEPTH: usize = 8;
 pub const MAX_QUOTED: usize = 40;
 
 /// The commands, as spelt on the wire.
-pub const COMMANDS: [&str; 9] = [
+pub const COMMANDS: [&str; 10] = [
     "status",
     "clamp",
     "release",
     "hold",
     "move_object",
     "tare_object",
+    "expect_load",
     "set_squeeze",
     "reset_fault",
     "record",
@@ -261,6 +263,7 @@ pub fn parse_request(text: &str) -> Result<Request, Refusal> {
     let (keys, required): (&[&str], &[&str]) = match cmd {
         "status" | "clamp" | "release" | "hold" | "tare_object" | "reset_fault" => (&[], &[]),
         "move_object" => (&["position", "rpy"], &["position"]),
+        "expect_load" => (&["mass_kg"], &["mass_kg"]),
         "set_squeeze" => (&["mode"], &["mode"]),
         "record" => (&["action"], &["action"]),
         other => {
@@ -323,6 +326,33 @@ pub fn parse_request(text: &str) -> Result<Request, Refusal> {
         "hold" => Request::Hold,
         "tare_object" => Request::TareObject,
         "reset_fault" => Request::ResetFault,
+        "expect_load" => Request::ExpectLoad {
+            mass_kg: match get("mass_kg") {
+                Some(Json::Number(x))
+                    if x.is_finite() && (0.0..=MAX_EXPECTED_MASS_KG).contains(x) =>
+                {
+                    *x
+                }
+                Some(Json::Number(x)) => {
+                    return refuse(
+                        ErrorCode::NumberOutOfRange,
+                        format!(
+                            "expect_load.mass_kg = {x}: must be within [0, {MAX_EXPECTED_MASS_KG}] kg"
+                        ),
+                    );
+                }
+                Some(other) => {
+                    return refuse(
+                        ErrorCode::WrongType,
+                        format!(
+                            "expect_load.mass_kg must be a number, not {}",
+                            other.type_name()
+                        ),
+                    );
+                }
+                None => return refuse(ErrorCode::MissingKey, "missing key \"mass_kg\""),
+            },
+        },
         "move_object" => Request::MoveObject {
             position: vec3(get("position"), "move_object.position")?.unwrap_or_default(),
             rpy: vec3(get("rpy"), "move_object.rpy")?,

@@ -1349,6 +1349,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     Command::Release => control::Command::Release,
                     Command::Hold => control::Command::Hold,
                     Command::TareObject => control::Command::TareObject,
+                    Command::ExpectLoad(m) => control::Command::ExpectLoad(*m),
                     Command::SetSqueeze(m) => control::Command::SetForceMode(*m),
                     Command::MoveObject(p) => {
                         let pose = Isometry3::from_parts(
@@ -1367,12 +1368,15 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     Command::ReloadGains(g) => return self.reload_gains(g),
                     Command::ResetFault => return Ok(()),
                 };
-                self.controller
-                    .command(ctl)
-                    .map_err(|_| CommandError::NotAllowed {
+                self.controller.command(ctl).map_err(|e| match e {
+                    control::CommandError::BadLoad { .. } => CommandError::OutOfRange {
+                        what: "expected load",
+                    },
+                    _ => CommandError::NotAllowed {
                         command: name,
                         state: self.state,
-                    })?;
+                    },
+                })?;
                 if matches!(c, Command::Release) {
                     self.end_squeeze_floor();
                 }
@@ -1483,6 +1487,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         out.mu_hat = d.slip.mu_hat;
         out.mu_used = d.slip.mu_used;
         out.slip_distance_m = d.slip.distance;
+        out.expected_load_kg = d.slip.expected_load / control::slip::G;
         out.object_pose = pose_of(&d.x_a);
         out.object_pose_desired = pose_of(&d.x_a_d);
         out.recording = self.recording;

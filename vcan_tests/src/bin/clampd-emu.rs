@@ -638,6 +638,7 @@ impl Timeline {
                         EventKind::Release => "release".to_string(),
                         EventKind::Hold => "hold".to_string(),
                         EventKind::TareObject => "tare_object".to_string(),
+                        EventKind::ExpectLoad { mass } => format!("expect_load {mass}"),
                         EventKind::SetSqueeze { mode } => {
                             format!("set_squeeze {}", format!("{mode:?}").to_lowercase())
                         }

@@ -332,8 +332,10 @@ struct SweepArgs {
 
 fn sweep_usage() -> &'static str {
     "usage: clampd-sim sweep [--grid small|full] [--masses LIST] [--mu LIST] \
-     [--loadings lifted,gradual,stacked] [--constant-squeeze N] [--config FILE] [--urdf FILE] \
-     [--out DIR] [--jobs N] [--no-plots]\n\
+     [--loadings lifted,gradual,stacked] [--constant-squeeze N] [--prior S | --no-prior] \
+     [--config FILE] [--urdf FILE] [--out DIR] [--jobs N] [--no-plots]\n\
+     --prior S: before each clamp the operator tells the box's mass times S (expect_load; default 1);\n\
+     --no-prior: nothing is told (the reflex alone).\n\
      clampd-sim sweep --replot DIR/sweep/sweep.json: redraws its capacity_map.png and table.\n\
      LIST: a,b,c or start:stop:step. --masses, --mu and --loadings replace the preset's (default small).\n\
      Writes DIR/sweep/sweep.json, capacity_map.png and the cells' scenarios (DIR default out/);\n\
@@ -343,6 +345,7 @@ fn sweep_usage() -> &'static str {
 fn parse_sweep_args(args: impl Iterator<Item = String>) -> Result<SweepArgs, String> {
     let mut grid = None;
     let (mut masses, mut mus, mut loadings) = (None, None, None);
+    let mut prior = None;
     let mut a = SweepArgs {
         grid: Grid::small(),
         config: Path::new(REPO).join("config/clampd.toml"),
@@ -381,6 +384,15 @@ fn parse_sweep_args(args: impl Iterator<Item = String>) -> Result<SweepArgs, Str
                 }
                 a.squeeze = Squeeze::Constant(f[0]);
             }
+            "--prior" => {
+                let v = value("--prior")?;
+                let s = sweep::parse_values("--prior", &v, 0.0, 10.0).map_err(e)?;
+                if s.len() != 1 {
+                    return Err(format!("--prior: `{v}`: one factor"));
+                }
+                prior = Some(Some(s[0]));
+            }
+            "--no-prior" => prior = Some(None),
             "--config" => a.config = PathBuf::from(value("--config")?),
             "--urdf" => a.urdf = Some(PathBuf::from(value("--urdf")?)),
             "--out" => a.out = PathBuf::from(value("--out")?),
@@ -408,6 +420,9 @@ fn parse_sweep_args(args: impl Iterator<Item = String>) -> Result<SweepArgs, Str
     }
     if let Some(l) = loadings {
         a.grid.loadings = l;
+    }
+    if let Some(p) = prior {
+        a.grid.prior = p;
     }
     Ok(a)
 }

@@ -296,6 +296,7 @@ fn ctl_args(clampd: &Path, socket: &Path, words: &[&str]) -> Result<Vec<String>,
     match words {
         ["clamp"] | ["release"] | ["hold"] => Ok(vec![words[0].to_string()]),
         ["tare_object"] => Ok(vec!["tare-object".to_string()]),
+        ["expect_load", kg] => Ok(vec!["expect-load".to_string(), kg.to_string()]),
         ["set_squeeze", mode] => Ok(vec!["squeeze".to_string(), mode.to_string()]),
         ["move_object", dx, dy, dz] => {
             // The offset is relative to the desired pose: read it from the status.
