@@ -48,6 +48,61 @@ pub const G: f64 = 9.81;
 const MIN_NORMAL: f64 = 1.0;
 /// How long the carried load must stay below the verified one to be a slip onset, s.
 const ONSET_TIME: f64 = 0.01;
+/// Window (time constant, s) of the kinetic-friction signature ([`Kinetic`]).
+const KINETIC_WINDOW: f64 = 0.03;
+/// How long the signature must persist to call a pad sliding, s.
+const KINETIC_TIME: f64 = 0.02;
+
+/// The kinetic-friction signature of one pad, over an exponentially weighted window: a sliding
+/// contact's tangential force follows μ_k f_n, so while f_n varies (a squeeze that rises, rings
+/// or dips) f_t varies in proportion — strongly correlated with f_n, with a slope equal to the
+/// ratio f_t / f_n itself. A sticking contact's f_t is set by the load it carries, not by f_n
+/// (a squeeze rise leaves it; a load shock raises it while f_n dips). Needs no mass and no
+/// support state: it reads a slide from the pad's own forces (beyond the paper).
+#[derive(Debug, Clone, Copy, Default)]
+struct Kinetic {
+    n: f64,
+    t: f64,
+    nn: f64,
+    nt: f64,
+    tt: f64,
+    primed: bool,
+}
+
+impl Kinetic {
+    fn update(&mut self, f_n: f64, f_t: f64, a: f64) {
+        if !self.primed {
+            *self = Kinetic {
+                n: f_n,
+                t: f_t,
+                primed: true,
+                ..Kinetic::default()
+            };
+            return;
+        }
+        self.n += a * (f_n - self.n);
+        self.t += a * (f_t - self.t);
+        let (dn, dt) = (f_n - self.n, f_t - self.t);
+        self.nn += a * (dn * dn - self.nn);
+        self.nt += a * (dn * dt - self.nt);
+        self.tt += a * (dt * dt - self.tt);
+    }
+
+    /// f_n varies by ≥ 2 % (rms), f_t follows it with correlation ≥ 0.9 and a slope within 35 %
+    /// of the mean ratio (proportional through the origin), at a ratio a slide can have (≥ 0.9
+    /// μ_low: below it a pad tilted against the grasp axis shows ε f_n in f_t, proportional too).
+    fn sliding(&self, mu_low: f64) -> bool {
+        if !self.primed || self.n <= MIN_NORMAL || self.nn < (0.02 * self.n).powi(2) {
+            return false;
+        }
+        let ratio = self.t / self.n;
+        let slope = self.nt / self.nn;
+        ratio >= 0.9 * mu_low
+            && self.nt > 0.0
+            && self.nt * self.nt >= 0.81 * self.nn * self.tt
+            && (slope - ratio).abs() <= 0.35 * ratio
+    }
+}
 
 /// Configuration of the slip guard (`[controller.slip]`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -181,6 +236,9 @@ pub struct SlipGuard {
     distance: f64,
     event_raised: bool,
     lost_time: f64,
+    // Kinetic signature per pad, and how long it has held.
+    kinetic: [Kinetic; 2],
+    kinetic_time: f64,
     // Weight prior (N): in force, and set for the next clamp.
     expected: f64,
     pending: Option<f64>,
@@ -232,6 +290,8 @@ impl SlipGuard {
             distance: 0.0,
             event_raised: false,
             lost_time: 0.0,
+            kinetic: [Kinetic::default(); 2],
+            kinetic_time: 0.0,
             expected: 0.0,
             pending: None,
             status: SlipStatus::default(),
@@ -260,6 +320,8 @@ impl SlipGuard {
         self.distance = 0.0;
         self.event_raised = false;
         self.lost_time = 0.0;
+        self.kinetic = [Kinetic::default(); 2];
+        self.kinetic_time = 0.0;
         self.expected = self
             .pending
             .take()
@@ -350,9 +412,13 @@ impl SlipGuard {
         let a = lowpass_gain(dt, cfg.filter_tau);
         let load_now = w_a.fixed_rows::<3>(3).norm();
         let mut ratio = [0.0; 2];
+        let a_k = lowpass_gain(dt, KINETIC_WINDOW);
+        let mut sliding = false;
         for i in 0..2 {
             let f_n = local[i][FX].max(0.0);
             let f_t = local[i][4].hypot(local[i][5]);
+            self.kinetic[i].update(f_n, f_t, a_k);
+            sliding |= self.kinetic[i].sliding(self.cfg.mu_low);
             if self.fresh {
                 self.f_n[i] = f_n;
                 self.f_t[i] = f_t;
@@ -379,6 +445,13 @@ impl SlipGuard {
             self.load += a * (load_now - self.load);
         }
         let load = self.load;
+        // The kinetic signature, held for `KINETIC_TIME`: a pad slides.
+        if sliding {
+            self.kinetic_time += dt;
+        } else {
+            self.kinetic_time = 0.0;
+        }
+        let kinetic = self.kinetic_time >= KINETIC_TIME;
         let band = cfg.load_rise.max(0.05 * load.abs());
         let rise = cfg.load_rise.max(0.1 * self.verified);
         let margin = margin.max(0.0);
@@ -421,7 +494,7 @@ impl SlipGuard {
             self.steady_time += dt;
         }
         let mut verified_now = false;
-        if self.steady_time >= cfg.settle_time && (self.rising || self.episode) {
+        if self.steady_time >= cfg.settle_time && (self.rising || self.episode) && !kinetic {
             // Verified: the load is carried; the floor decays from here.
             self.rising = false;
             self.held_floor = false;
@@ -519,6 +592,11 @@ impl SlipGuard {
         // onset after a verified load) it runs in real time; after a new load it is evaluated
         // when the load is verified (m̂ is then known).
         self.status.event = false;
+        if kinetic && squeeze >= 0.95 * self.f_max && !self.episode {
+            // Sliding at the limit after the load was verified: a new episode.
+            let r = ratio;
+            self.start_episode(&r, true);
+        }
         if self.episode {
             // The kinetic signature: the larger pad ratio stays level (within 7 %) while the
             // squeeze rises by a fifth — a sliding contact's |f_t| follows μ f_n, a sticking
@@ -531,17 +609,29 @@ impl SlipGuard {
                 self.plateau_ratio = rho;
                 self.plateau_squeeze = squeeze;
             }
+            if kinetic {
+                self.slide_seen = true;
+            }
             self.ep_time += dt;
             self.ep_i1 += load * dt;
             self.ep_i2 += self.ep_i1 * dt;
             if self.mass > 0.0 {
                 self.slide_estimate(squeeze);
             }
-            if self.slide_seen
-                && self.speed > 0.0
-                && self.distance > 5.0 * cfg.event_distance
-                && squeeze >= 0.95 * self.f_max
-            {
+            // A slide the pads' forces show (the kinetic signature) with the squeeze at its limit
+            // is named at once, whether or not the mass is known yet for a distance estimate
+            // (which is then a lower bound). Below the limit the signature alone is not trusted:
+            // pads pressing a box on its support show it too (measured: 16 false events on the
+            // full grid), and the rise still has squeeze to give.
+            let at_limit = squeeze >= 0.95 * self.f_max;
+            if kinetic && at_limit && !self.event_raised {
+                self.event_raised = true;
+                self.status.event = true;
+                self.status.event_squeeze = squeeze;
+            }
+            let estimated =
+                self.slide_seen && self.speed > 0.0 && self.distance > 5.0 * cfg.event_distance;
+            if (estimated || kinetic) && at_limit {
                 self.lost_time += dt;
             } else {
                 self.lost_time = 0.0;
@@ -688,6 +778,37 @@ mod tests {
         assert_eq!(run(&mut g, 15.0, 0.0, 15.0, 0.1).floor, 0.0);
         g.reset();
         assert!(run(&mut g, 15.0, 0.0, 15.0, 0.1).floor > 20.0);
+    }
+
+    /// f_n ringing ±10 N at 110 Hz around 75 N (what a heavy box sliding at f_max does in the
+    /// emulator) with f_t from `f_t(f_n, k)`, k the cycle; whether the signature calls it sliding.
+    fn signature(f_t: impl Fn(f64, usize) -> f64) -> bool {
+        let mut k = Kinetic::default();
+        let a = lowpass_gain(DT, KINETIC_WINDOW);
+        let mut held = 0.0;
+        for i in 0..200 {
+            let f_n = 75.0 + 10.0 * (2.0 * std::f64::consts::PI * 110.0 * i as f64 * DT).sin();
+            k.update(f_n, f_t(f_n, i), a);
+            held = if k.sliding(0.09) { held + DT } else { 0.0 };
+        }
+        held >= KINETIC_TIME
+    }
+
+    #[test]
+    fn the_kinetic_signature_tells_a_sliding_pad_from_a_sticking_or_tilted_one() {
+        // Sliding at μ_k 0.28: f_t follows f_n.
+        assert!(signature(|f_n, _| 0.28 * f_n));
+        // Sticking under a 31 N load shared by two pads: f_t stays, f_n rings.
+        assert!(!signature(|_, _| 15.7));
+        // Sticking with load noise uncorrelated with f_n.
+        assert!(!signature(
+            |_, i| 15.7 + 0.5 * ((i * 7919) % 13) as f64 / 13.0
+        ));
+        // A pad tilted 3° against the grasp axis with a light load: f_t = ε f_n + 1 N, ratio
+        // 0.065 < 0.9 μ_low.
+        assert!(!signature(|f_n, _| 0.05 * f_n + 1.0));
+        // A load shock: f_t rises while f_n dips (anti-correlated).
+        assert!(!signature(|f_n, _| 15.7 + 0.5 * (75.0 - f_n)));
     }
 
     #[test]

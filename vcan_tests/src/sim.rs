@@ -354,6 +354,8 @@ pub struct SimOptions {
 /// Time without contact at either pad after which [`SimOptions::stop_when_lost`] ends a run (s):
 /// a box falling freely has dropped 20 cm by then.
 pub const LOST_AFTER_S: f64 = 0.2;
+/// True slip (m) that must be named (`slip` warning or a lost-object fault), issue 14.
+pub const SLIP_NAMED_M: f64 = 0.001;
 
 /// Outcome measures of one run (the JSON `--report`).
 #[derive(Debug, Clone, Serialize)]
@@ -418,6 +420,14 @@ pub struct Report {
     pub faults: Vec<String>,
     /// Warnings raised (names, in order; e.g. `joint_near_limit`, `squeeze_limited`).
     pub warnings: Vec<String>,
+    /// Simulated time (s) at which the true slip of a pad first exceeded 1 mm after the clamp
+    /// (emulator ground truth); absent if it never did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slip_over_1mm_s: Option<f64>,
+    /// Simulated time (s) of the first `slip` warning or `contact_lost` / `object_lost` fault;
+    /// absent if none was raised.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slip_named_s: Option<f64>,
     /// Final engine state.
     pub final_state: String,
 }
@@ -1335,6 +1345,8 @@ struct Metrics {
     steps: Vec<f64>,
     faults: Vec<String>,
     warnings: Vec<String>,
+    slip_1mm_at: Option<f64>,
+    named_at: Option<f64>,
 }
 
 impl Metrics {
@@ -1369,6 +1381,8 @@ impl Metrics {
             steps: Vec::with_capacity(1 << 16),
             faults: Vec::new(),
             warnings: Vec::new(),
+            slip_1mm_at: None,
+            named_at: None,
         }
     }
 
@@ -1382,6 +1396,11 @@ impl Metrics {
         outcome: &clampd::rt::CycleOutcome,
     ) {
         for e in outcome.events.iter() {
+            if matches!(e.name(), "slip" | "contact_lost" | "object_lost")
+                && self.named_at.is_none()
+            {
+                self.named_at = Some(t);
+            }
             match e.severity() {
                 Severity::Fault => self.faults.push(e.name().to_string()),
                 Severity::Warning => self.warnings.push(e.name().to_string()),
@@ -1410,6 +1429,9 @@ impl Metrics {
             self.min_z = self.min_z.min(p.z);
             for i in 0..2 {
                 self.max_slip = self.max_slip.max(truth.slip_distance[i] - self.slip0[i]);
+            }
+            if self.max_slip > SLIP_NAMED_M && self.slip_1mm_at.is_none() {
+                self.slip_1mm_at = Some(t);
             }
         }
         if clamped {
@@ -1506,6 +1528,8 @@ impl Metrics {
             step_us_max: pct(1.0),
             faults: self.faults,
             warnings: self.warnings,
+            slip_over_1mm_s: self.slip_1mm_at,
+            slip_named_s: self.named_at,
             final_state: state.name().to_string(),
         }
     }

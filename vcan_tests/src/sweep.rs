@@ -471,6 +471,11 @@ pub struct CellResult {
     pub final_state: String,
     /// Simulated duration of the cell (s).
     pub simulated_s: f64,
+    /// Time from the true slip passing 1 mm to the first `slip` warning or lost-object fault
+    /// (ms; negative: named before the 1 mm); absent when the slip never passed 1 mm or was
+    /// never named.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slip_named_after_ms: Option<f64>,
 }
 
 impl CellResult {
@@ -777,6 +782,10 @@ pub fn run_cell(
         faults: unique(&r.faults),
         final_state: r.final_state.clone(),
         simulated_s: r.simulated_s,
+        slip_named_after_ms: r
+            .slip_over_1mm_s
+            .zip(r.slip_named_s)
+            .map(|(slip, named)| (named - slip) * 1e3),
     })
 }
 

@@ -119,6 +119,8 @@ fn a_report_with_a_non_finite_measure_is_refused_not_written_as_null() {
         step_us_max: 9.0,
         faults: Vec::new(),
         warnings: Vec::new(),
+        slip_over_1mm_s: None,
+        slip_named_s: None,
         final_state: "clamped".into(),
     };
     assert!(vcan_tests::sim::non_finite_fields(&r).is_empty());

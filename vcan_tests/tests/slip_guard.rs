@@ -121,6 +121,38 @@ fn a_weight_prior_holds_boxes_the_reflex_cannot_catch_when_the_table_goes_at_onc
     assert!(bad.is_empty(), "not held: {bad:#?}");
 }
 
+/// Heavy boxes lifted off the table at once with the squeeze at f_max: the shock of the removal
+/// (measured with μ 2, where nothing slides: the pad load peaks at 1.3–1.5 m g while the squeeze
+/// dips to 59–72 N) lets several slide although they are within 0.9 of the static capacity, and
+/// a sliding heavy box rings the squeeze at ≈ 110 Hz. Whatever the outcome, a slide of more than
+/// 1 mm is named — a `slip` warning (the kinetic signature at the limit) or a lost-object fault
+/// (on main before the signature, 3.2 kg at μ 0.3 slid 295 mm and 4.8 kg at μ 0.4 277 mm with
+/// only `squeeze_limited`).
+#[test]
+fn heavy_boxes_that_slide_at_f_max_are_named() {
+    let r = sweep_grid(&Grid {
+        masses: vec![3.2, 4.8],
+        mus: vec![0.3, 0.4],
+        loadings: vec![Loading::Lifted],
+        prior: Some(1.0),
+    });
+    let mut silent = Vec::new();
+    for c in &r.cells {
+        let named = c
+            .faults
+            .iter()
+            .any(|f| f == "contact_lost" || f == "object_lost")
+            || c.warnings.iter().any(|w| w == "slip");
+        if c.max_slip_mm > 1.0 && !named {
+            silent.push(format!(
+                "{}: slip {:.1} mm, {:?} {:?}",
+                c.name, c.max_slip_mm, c.warnings, c.faults
+            ));
+        }
+    }
+    assert!(silent.is_empty(), "slid without a name: {silent:#?}");
+}
+
 #[test]
 fn boxes_beyond_the_capacity_end_with_a_named_fault_or_slip_never_silently() {
     let r = sweep_grid(&Grid {
