@@ -97,6 +97,11 @@ pub enum NodePhase {
     Operational,
     /// Set-up failed or the node timed out (see the event).
     Failed,
+    /// A drive that was probed and holds nothing (or did not answer the probe), on a master
+    /// that defers resets ([`BusMaster::set_defer_resets`]): no NMT command was sent to it; its
+    /// reset communication waits for [`BusMaster::release_deferred`]. The other nodes are
+    /// brought up without waiting for it.
+    Deferred,
 }
 
 /// An event of a bus master.
@@ -244,6 +249,7 @@ pub struct BusMaster<B: CanBus> {
     dropped_events: u64,
     counters: RxCounters,
     started: bool,
+    defer_resets: bool,
     cycles: u64,
 }
 
@@ -261,8 +267,45 @@ impl<B: CanBus> BusMaster<B> {
             dropped_events: 0,
             counters: RxCounters::default(),
             started: false,
+            defer_resets: false,
             cycles: 0,
         }
+    }
+
+    /// With `on`, a drive that the start-up probe finds holding nothing (or that does not answer
+    /// the probe) is not reset: it stays [`NodePhase::Deferred`], with no NMT command sent to it,
+    /// until [`release_deferred`](Self::release_deferred). The caller can then learn whether an
+    /// object is clamped (F/T pad forces) before any command that could change a braked or
+    /// faulted drive's state (reset communication is one of the events a drive's
+    /// abort-connection option 0x6007 reacts to). Off by default (the plain bring-up).
+    pub fn set_defer_resets(&mut self, on: bool) {
+        self.defer_resets = on;
+    }
+
+    /// Whether drive `i`'s reset communication is deferred ([`NodePhase::Deferred`]).
+    pub fn is_deferred(&self, i: usize) -> bool {
+        self.nodes
+            .iter()
+            .any(|n| n.drive == Some(i) && n.phase == NodePhase::Deferred)
+    }
+
+    /// Sends NMT reset communication to every [`NodePhase::Deferred`] drive: their plain
+    /// bring-up (boot-up, SDO set-up, NMT start) follows in [`receive`](Self::receive).
+    pub fn release_deferred(&mut self, now: Instant) -> Result<()> {
+        for i in 0..self.nodes.len() {
+            if self.nodes[i].phase == NodePhase::Deferred {
+                self.reset_communication(i, now)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether every node is Operational or [`NodePhase::Deferred`]: the bring-up that does not
+    /// wait for [`release_deferred`](Self::release_deferred) is done.
+    pub fn all_operational_or_deferred(&self) -> bool {
+        self.nodes
+            .iter()
+            .all(|n| matches!(n.phase, NodePhase::Operational | NodePhase::Deferred))
     }
 
     /// The bus name.
@@ -413,7 +456,9 @@ impl<B: CanBus> BusMaster<B> {
     ///   disable voltage or quick stop; CiA 402-2), while entering pre-operational only stops the
     ///   PDOs: the drive keeps its CiA 402 state and its last target;
     /// - a drive that holds nothing (any other state), or that does not answer within the SDO
-    ///   timeout (booting, NMT stopped, absent), gets NMT reset communication as before.
+    ///   timeout (booting, NMT stopped, absent), gets NMT reset communication as before — or,
+    ///   with [`set_defer_resets`](Self::set_defer_resets), nothing yet ([`NodePhase::Deferred`]
+    ///   until [`release_deferred`](Self::release_deferred)).
     ///
     /// What was read is [`drive_probe`](Self::drive_probe).
     pub fn start(&mut self, now: Instant) -> Result<()> {
@@ -446,7 +491,20 @@ impl<B: CanBus> BusMaster<B> {
         self.drives.get(i).and_then(|d| d.probe)
     }
 
-    /// A drive's probe finished: adopt it if it holds, else reset its communication.
+    /// A drive that holds nothing (or did not answer its probe): reset its communication, or
+    /// defer the reset ([`set_defer_resets`](Self::set_defer_resets)).
+    fn reset_or_defer(&mut self, i: usize, now: Instant) -> Result<()> {
+        if self.defer_resets {
+            self.nodes[i].probe = None;
+            self.set_phase(i, NodePhase::Deferred, now);
+            Ok(())
+        } else {
+            self.reset_communication(i, now)
+        }
+    }
+
+    /// A drive's probe finished: adopt it if it holds, else reset its communication (or defer
+    /// the reset).
     fn probed(&mut self, i: usize, now: Instant) -> Result<()> {
         let node = self.nodes[i].node;
         let probe = self.nodes[i].probe.take();
@@ -454,13 +512,13 @@ impl<B: CanBus> BusMaster<B> {
             self.nodes[i].drive,
             probe.as_ref().and_then(DriveProbe::from_reads),
         ) else {
-            return self.reset_communication(i, now);
+            return self.reset_or_defer(i, now);
         };
         use crate::cia402::DriveState as S;
         p.adopted = matches!(p.state(), S::OperationEnabled | S::QuickStopActive);
         self.drives[d].probe = Some(p);
         if !p.adopted {
-            return self.reset_communication(i, now);
+            return self.reset_or_defer(i, now);
         }
         self.drives[d].master.adopt(p.held());
         self.bus
@@ -652,7 +710,7 @@ impl<B: CanBus> BusMaster<B> {
                         SequenceStatus::Failed(_) => {
                             self.nodes[i].client =
                                 SdoClient::new(self.nodes[i].node, self.config.sdo_timeout);
-                            self.reset_communication(i, now)?;
+                            self.reset_or_defer(i, now)?;
                         }
                     }
                 }
@@ -679,7 +737,10 @@ impl<B: CanBus> BusMaster<B> {
             && self.nodes.iter().all(|n| {
                 matches!(
                     n.phase,
-                    NodePhase::Configured | NodePhase::Operational | NodePhase::Starting
+                    NodePhase::Configured
+                        | NodePhase::Operational
+                        | NodePhase::Starting
+                        | NodePhase::Deferred
                 )
             });
         if all_configured {
@@ -948,6 +1009,33 @@ impl<B: CanBus> Master<B> {
     /// Whether every drive is enabled.
     pub fn all_enabled(&self) -> bool {
         self.buses.iter().all(BusMaster::all_enabled)
+    }
+
+    /// [`BusMaster::set_defer_resets`] on every bus added so far.
+    pub fn set_defer_resets(&mut self, on: bool) {
+        self.buses.iter_mut().for_each(|b| b.set_defer_resets(on));
+    }
+
+    /// Whether global drive `j`'s reset communication is deferred ([`NodePhase::Deferred`]).
+    pub fn is_deferred(&self, j: usize) -> bool {
+        self.drives
+            .get(j)
+            .is_some_and(|&(b, l)| self.buses[b].is_deferred(l))
+    }
+
+    /// [`BusMaster::release_deferred`] on every bus.
+    pub fn release_deferred(&mut self, now: Instant) -> Result<()> {
+        self.buses
+            .iter_mut()
+            .try_for_each(|b| b.release_deferred(now))
+    }
+
+    /// Whether every node on every bus is Operational or deferred
+    /// ([`BusMaster::all_operational_or_deferred`]).
+    pub fn all_operational_or_deferred(&self) -> bool {
+        self.buses
+            .iter()
+            .all(BusMaster::all_operational_or_deferred)
     }
 
     /// Enables every drive.

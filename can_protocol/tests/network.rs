@@ -627,6 +627,61 @@ fn a_node_that_never_boots_fails_with_a_timeout_naming_it() {
 }
 
 #[test]
+fn a_deferred_drive_is_sent_no_nmt_command_until_it_is_released() {
+    // With resets deferred, a drive that does not answer its probe (state unknown) gets no NMT
+    // command: a sensor on the same bus is reset at once; the drive's reset communication
+    // waits for release_deferred.
+    let bus = MemoryBus::new("can2");
+    let mut m = BusMaster::new(bus.attach(), MasterConfig::default());
+    let mut wire = bus.attach();
+    m.add_drive(DriveSpec {
+        joint: "left_j5".into(),
+        node: n(5),
+        units: JointUnits::default(),
+    })
+    .unwrap();
+    m.add_node(NodeSpec {
+        name: "left_ft".into(),
+        node: n(40),
+        setup: Vec::new(),
+    })
+    .unwrap();
+    m.set_defer_resets(true);
+    m.start(Instant::ZERO).unwrap();
+    m.receive(Instant::from_millis(1), &mut |_| {}).unwrap();
+    m.receive(Instant::from_millis(102), &mut |_| {}).unwrap();
+    assert_eq!(m.phase(n(5)), Some(NodePhase::Deferred));
+    assert!(m.is_deferred(0));
+    assert!(!m.all_operational_or_deferred(), "the sensor is not up");
+    let nmt = |wire: &mut MemoryPort| {
+        let mut out = Vec::new();
+        while let Some(r) = wire.try_recv().unwrap() {
+            if let can_protocol::Received::Frame(f) = r
+                && f.id().raw() == 0
+            {
+                out.push((f.data()[0], f.data()[1]));
+            }
+        }
+        out
+    };
+    assert_eq!(
+        nmt(&mut wire),
+        vec![(0x82, 40)],
+        "only the sensor was reset"
+    );
+    m.receive(Instant::from_millis(5000), &mut |_| {}).unwrap();
+    assert_eq!(
+        m.phase(n(5)),
+        Some(NodePhase::Deferred),
+        "no timeout while deferred"
+    );
+    m.release_deferred(Instant::from_millis(5001)).unwrap();
+    assert_eq!(m.phase(n(5)), Some(NodePhase::WaitingBootUp));
+    assert!(!m.is_deferred(0));
+    assert_eq!(nmt(&mut wire), vec![(0x82, 5)]);
+}
+
+#[test]
 fn enable_over_the_bus_reaches_operation_enabled_from_every_drive_start_state() {
     for start in [
         DriveState::NotReadyToSwitchOn,

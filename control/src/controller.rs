@@ -396,6 +396,33 @@ impl Controller {
         }
     }
 
+    /// The pad normal forces (left, right; N) if both pads press with at least
+    /// `approach.contact_force` — the controller's own definition of contact, the test of
+    /// [`adopt_clamp`](Self::adopt_clamp) — else [`AdoptError::NotClamped`]. Only the F/T
+    /// wrenches are read (not the joints): the start-up asks it before it touches a drive that
+    /// holds nothing.
+    pub fn clamped_pad_forces(&self, m: &Measurements) -> Result<[f64; 2], AdoptError> {
+        let threshold = self.cfg.approach.contact_force;
+        let fx = |i: usize| {
+            let w = &m.wrench[i];
+            if m.wrench_valid[i] && w.iter().all(|v| v.is_finite()) {
+                w[FX]
+            } else {
+                f64::NAN
+            }
+        };
+        let (left, right) = (fx(0), fx(1));
+        if left >= threshold && right >= threshold {
+            Ok([left, right])
+        } else {
+            Err(AdoptError::NotClamped {
+                left,
+                right,
+                threshold,
+            })
+        }
+    }
+
     /// Takes over an object that is already clamped (the daemon restarted while the drives kept
     /// holding it): from the measured pad wrenches `m.wrench` at the pad poses of `m.q`, the
     /// controller enters Clamped directly, as the Squeeze → Clamped transition would, without
@@ -412,21 +439,12 @@ impl Controller {
         if !matches!(self.phase, Phase::Idle | Phase::Hold) {
             return Err(AdoptError::Busy { phase: self.phase });
         }
-        let threshold = self.cfg.approach.contact_force;
-        let fx = |i: usize| {
-            let w = &m.wrench[i];
-            if m.wrench_valid[i] && w.iter().all(|v| v.is_finite()) {
-                w[FX]
-            } else {
-                f64::NAN
-            }
-        };
-        let (left, right) = (fx(0), fx(1));
-        if !(left >= threshold && right >= threshold && m.q.iter().all(|v| v.is_finite())) {
+        let [left, right] = self.clamped_pad_forces(m)?;
+        if !m.q.iter().all(|v| v.is_finite()) {
             return Err(AdoptError::NotClamped {
                 left,
                 right,
-                threshold,
+                threshold: self.cfg.approach.contact_force,
             });
         }
         self.model.update_kinematics(&mut self.data, &m.q);

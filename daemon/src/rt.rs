@@ -165,9 +165,10 @@ pub enum EngineState {
     Approach,
     /// Internal force target ramping up.
     Squeeze,
-    /// Start-up found drives that hold (a restart while holding): measuring the pad forces
-    /// with every holding drive at its own target, before deciding between Clamped (an object
-    /// is clamped) and the normal start-up to Hold.
+    /// Start-up measures the pad forces, with every drive that holds (a restart while holding)
+    /// at its own target and before any NMT command to a drive that holds nothing, then decides
+    /// between Clamped (an object is clamped, every drive holds), a refusal (an object is
+    /// clamped, a drive holds nothing) and the normal start-up to Hold.
     Adopting,
     /// The full compliant controller holds the object.
     Clamped,

@@ -263,31 +263,55 @@ fn a_drive_in_quick_stop_is_adopted_at_its_position_demand_not_at_a_stale_target
 fn a_drive_braked_while_no_daemon_ran_refuses_start_up_and_drops_nothing() {
     // left_j4 (index 3) went to Switch on disabled on its own (an STO, a local disable) while
     // the daemon was dead: its brake holds the joint under the squeeze. Start-up used to exit 1
-    // (a restart loop under systemd, each start probing the drives again).
+    // (a restart loop under systemd, each start probing the drives again), and then sent it NMT
+    // reset communication before it read the pad forces.
     refused_start_up(
-        3,
-        DriveState::SwitchOnDisabled,
-        "left_j4 (switch on disabled)",
+        &[(3, DriveState::SwitchOnDisabled)],
+        &["left_j4 (switch on disabled)"],
     );
 }
 
 #[test]
 fn a_faulted_drive_with_a_clamped_object_refuses_start_up_and_drops_nothing() {
     // right_j2 (index 8) is in Fault: its enable needs a fault reset with the cause unknown.
-    refused_start_up(8, DriveState::Fault, "right_j2 (fault)");
+    refused_start_up(&[(8, DriveState::Fault)], &["right_j2 (fault)"]);
 }
 
-/// Drive `j` is in `state` (no torque) when the new daemon starts: start-up refuses with
-/// ClampedWithoutTorque naming it (`clampd run` exits 3, which the unit does not restart on),
-/// sends nothing that drops torque, and the other drives go on holding the box.
-fn refused_start_up(j_unheld: usize, state: DriveState, named: &str) {
+#[test]
+fn every_drive_braked_with_a_clamped_object_refuses_start_up_and_drops_nothing() {
+    // An emergency stop (STO) while the box was clamped: every drive in Switch on disabled,
+    // every brake holds its joint under the squeeze. No drive is adopted; the start-up must
+    // still read the pad forces before it resets or enables anything. The old start-up, with no
+    // drive to adopt, never looked (this test: it did not refuse): it reset all 14, enabled them
+    // with target = actual — which opens every brake into the squeeze — and tared.
+    let unheld: Vec<(usize, DriveState)> =
+        (0..NJ).map(|j| (j, DriveState::SwitchOnDisabled)).collect();
+    refused_start_up(
+        &unheld,
+        &[
+            "left_j1 (switch on disabled)",
+            "right_j7 (switch on disabled)",
+        ],
+    );
+}
+
+/// The drives of `unheld` are in their state (no torque) when the new daemon starts: start-up
+/// refuses with ClampedWithoutTorque naming exactly them (`named`: some of the names it must
+/// contain; `clampd run` exits 3, which the unit does not restart on), sends them no NMT command
+/// at all (no reset communication before it knew the object is clamped; read from the frames the
+/// emulated devices received), sends nothing that drops torque, and the other drives go on
+/// holding the box.
+fn refused_start_up(unheld: &[(usize, DriveState)], named: &[&str]) {
     let cfg = shipped_config().expect("config");
     let sim = clamped();
     let truth = sim.emulator().truth().clone();
     let (force0, slip0) = (truth.normal_force, truth.slip_distance);
     let (err, mut emu) = sim
         .restart_refused(Kill::Sigkill, Duration::from_secs(2), &cfg, true, |emu| {
-            force_drive_state(emu, j_unheld, state);
+            for &(j, state) in unheld {
+                force_drive_state(emu, j, state);
+            }
+            emu.record_frames(true);
         })
         .expect("restart")
         .expect("start-up must refuse");
@@ -297,11 +321,37 @@ fn refused_start_up(j_unheld: usize, state: DriveState, named: &str) {
         matches!(err, EngineError::ClampedWithoutTorque { .. }),
         "the error is ClampedWithoutTorque: {err:?}"
     );
-    assert!(
-        text.contains(named) && text.matches("_j").count() == 1,
-        "the error names {named} and no other drive: {text}"
+    for n in named {
+        assert!(text.contains(n), "the error names {n}: {text}");
+    }
+    assert_eq!(
+        text.matches("_j").count(),
+        unheld.len(),
+        "the error names the {} unheld drives and no other: {text}",
+        unheld.len()
     );
     assert_eq!(clampd::engine::EXIT_CLAMPED_WITHOUT_TORQUE, 3);
+    // What the refused start-up sent: NMT (COB-ID 0, [command, node]) per node.
+    let frames = emu.recorded_frames();
+    assert!(
+        frames.iter().any(|(_, f)| f.id().raw() == 0x80),
+        "the start-up exchanged SYNC (it read the pad forces): {} frames",
+        frames.len()
+    );
+    let nmt: Vec<(u8, u8)> = frames
+        .iter()
+        .filter(|(_, f)| f.id().raw() == 0 && f.dlc() == 2)
+        .map(|(_, f)| (f.data()[0], f.data()[1]))
+        .collect();
+    println!("NMT commands of the refused start-up (command, node): {nmt:?}");
+    for &(j, state) in unheld {
+        let node = emu.drive(j).expect("drive").device().node().raw();
+        let to_it: Vec<&(u8, u8)> = nmt.iter().filter(|&&(_, n)| n == node || n == 0).collect();
+        assert!(
+            to_it.is_empty(),
+            "drive {j} (node {node}, {state:?}, no torque while the object is clamped) was sent NMT {to_it:?} before the start-up refused"
+        );
+    }
     // The process is gone: the drives hold on their own for 2 s more.
     emu.run_without_master(2000);
     let t = emu.truth();
@@ -323,17 +373,20 @@ fn refused_start_up(j_unheld: usize, state: DriveState, named: &str) {
         t.normal_force[0], t.normal_force[1], force0[0], force0[1]
     );
     for j in 0..NJ {
-        let h = emu.drive(j).expect("drive").drive().holding_commands();
+        let d = emu.drive(j).expect("drive").drive();
+        let h = d.holding_commands();
         assert_eq!(
             h.torque_off(),
             0,
             "drive {j} was sent a torque-off command while holding: {h:?}"
         );
-        if j != j_unheld {
-            assert!(
-                emu.drive(j).expect("drive").drive().is_operation_enabled(),
-                "drive {j} stopped holding"
-            );
+        match unheld.iter().find(|(u, _)| *u == j) {
+            Some(&(_, state)) => assert_eq!(
+                d.state(),
+                state,
+                "drive {j} left the state it had (it was sent a command)"
+            ),
+            None => assert!(d.is_operation_enabled(), "drive {j} stopped holding"),
         }
     }
 }

@@ -113,16 +113,19 @@ pub enum EngineError {
     #[error("start-up: {0}")]
     Startup(String),
     /// Start-up found an object clamped while drives hold no torque (braked, faulted, or not
-    /// answering). Nothing that drops torque was sent; the holding drives keep their targets.
-    /// `clampd run` exits 3, which the unit does not restart on.
+    /// answering). Those drives were sent no NMT command (their reset waits for the clamp check,
+    /// which found the object), and nothing that drops torque was sent to any drive; the holding
+    /// drives keep their targets. `clampd run` exits 3, which the unit does not restart on.
     #[error(
-        "start-up refused: an object is clamped (pad forces {left:.1} N left, {right:.1} N right) but these drives hold no torque: {drives}; enabling them would open their brakes into the load with no holding torque, so nothing was enabled and no drive was sent a command that drops torque (support the object, then start clampd again)"
+        "start-up refused: an object is clamped (pad forces {left:.1} N left, {right:.1} N right; F/T bias: {ft_bias}) but these drives hold no torque: {drives}; enabling them would open their brakes into the load with no holding torque, so nothing was enabled, these drives were sent no NMT command and no drive a command that drops torque (support the object, then start clampd again)"
     )]
     ClampedWithoutTorque {
         /// Left pad force (N).
         left: f64,
         /// Right pad force (N).
         right: f64,
+        /// Where the F/T bias of the pad forces came from.
+        ft_bias: &'static str,
         /// The drives, with their state.
         drives: String,
     },
@@ -582,18 +585,24 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     ///    mode, actual position and target are read by SDO *before any NMT command*; a drive in
     ///    Operation enabled or Quick stop active is adopted with its own target 0x607A and
     ///    brought up without reset communication (enter pre-operational, SDO set-up, start);
-    ///    the others are reset as on a fresh robot.
+    ///    a drive that holds nothing (braked, faulted, or not answering the probe) is sent no
+    ///    NMT command yet ([`can_protocol::master::NodePhase::Deferred`]); the F/T sensors are
+    ///    reset and brought up.
     /// 2. Sensor calibrations read back.
-    /// 3. Adopted drives ([`EngineState::Adopting`]): SYNC exchange with every adopted drive at
-    ///    its own target (a drive in quick stop returns to Operation enabled by transition 16,
-    ///    never through disable voltage), until they are enabled and both F/T sensors delivered
-    ///    a wrench. If both pads press with at least `approach.contact_force` (the controller's
-    ///    contact threshold), the object is clamped: the F/T bias of the previous run is kept
-    ///    (restored with [`Engine::restore_ft_biases`], else zero — never a tare, which would
-    ///    subtract the squeeze), the controller takes over the clamp from the measured pad
-    ///    forces ([`Controller::adopt_clamp`]) and start-up ends in Clamped. A drive that holds
-    ///    nothing while an object is clamped (disabled, braked, faulted) is not touched: start-up
-    ///    fails naming it, and no drive is sent a command that drops torque.
+    /// 3. [`EngineState::Adopting`]: SYNC exchange with every adopted drive at its own target (a
+    ///    drive in quick stop returns to Operation enabled by transition 16, never through
+    ///    disable voltage), until they are enabled and both F/T sensors delivered a wrench. If
+    ///    both pads press with at least `approach.contact_force` (the controller's contact
+    ///    threshold, [`Controller::clamped_pad_forces`]), an object is clamped:
+    ///    - a drive that holds nothing (step 1's deferred drives) is not touched: start-up fails
+    ///      with [`EngineError::ClampedWithoutTorque`] naming it, and the drives that hold
+    ///      nothing were sent no NMT command, the holding ones nothing that drops torque;
+    ///    - else the F/T bias of the previous run is kept (restored with
+    ///      [`Engine::restore_ft_biases`], else zero — never a tare, which would subtract the
+    ///      squeeze), the controller takes over the clamp from the measured pad forces
+    ///      ([`Controller::adopt_clamp`]) and start-up ends in Clamped.
+    ///
+    ///    Otherwise the deferred drives get NMT reset communication and their plain bring-up.
     /// 4. Otherwise the CiA 402 enable of the other drives (target = actual before the enable),
     ///    the F/T tare with the arms at rest, Hold.
     ///
@@ -601,21 +610,11 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     /// ([`Controller::set_start_targets`]), not the measured positions: no step at the start.
     pub fn start_up(&mut self) -> Result<(), EngineError> {
         let mut now = self.pump.now();
+        // Step 1 resets no drive that holds nothing: its reset waits for the clamp check of
+        // step 3 (a braked or faulted drive of an arm holding an object is never reset).
+        self.master.set_defer_resets(true);
         self.master.start(now)?;
-        let bringup_timeout = self.params.bringup_timeout.div_f64(self.pace);
-        let until = now + bringup_timeout;
-        while !self.master.all_operational() {
-            if now >= until {
-                return Err(EngineError::StartupTimeout {
-                    what: "NMT bring-up and SDO set-up",
-                    timeout: bringup_timeout,
-                    pending: self.pending_nodes(),
-                });
-            }
-            now = self.pump.wait_until(now + Duration::from_millis(1));
-            self.master.receive(now, &mut |_, _| {})?;
-            self.drain_startup_events()?;
-        }
+        now = self.wait_bring_up(now, Master::all_operational_or_deferred)?;
         self.apply_device_calibrations()?;
         let adopted: Vec<usize> = (0..NJ)
             .filter(|&j| self.master.drive_probe(j).is_some_and(|p| p.adopted))
@@ -633,53 +632,77 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     adopted = p.adopted,
                     "drive found at start-up"
                 );
+            } else {
+                tracing::info!(
+                    joint = %self.model.joint_names()[j],
+                    "drive did not answer the start-up probe"
+                );
             }
         }
-        if !adopted.is_empty() {
-            self.state = EngineState::Adopting;
-            now = self.measure_adopted(now, &adopted)?;
-            self.set_start_targets();
-            match self.controller.adopt_clamp(&self.meas) {
-                Ok(c) => {
-                    // Drives that hold no torque while the object is clamped: braked (their
-                    // holding brake carries the joint) or faulted. Start-up refuses (exit 3, no
-                    // restart loop) and leaves every drive as it is. Enabling a braked drive
-                    // with target = actual was tried: a position servo at zero error has no
-                    // holding torque, so the joint gave way under the squeeze when the brake
-                    // opened (closed loop, left_j4 braked: pad forces 14.48 -> 7.40 N, box
-                    // dropped 1.9 mm, slipped 1.26 mm) — a falling load, not an adoption.
-                    let unheld: Vec<String> = (0..NJ)
-                        .filter(|j| !adopted.contains(j))
-                        .map(|j| self.joint_description(j))
-                        .collect();
-                    if !unheld.is_empty() {
-                        return Err(EngineError::ClampedWithoutTorque {
-                            left: c.pad_force[0],
-                            right: c.pad_force[1],
-                            drives: unheld.join(", "),
-                        });
+        // Step 3: the pad forces (and the adopted drives enabled at their own targets) before
+        // any NMT command to the drives that hold nothing.
+        self.state = EngineState::Adopting;
+        now = self.measure_adopted(now, &adopted)?;
+        let deferred: Vec<usize> = (0..NJ).filter(|&j| self.master.is_deferred(j)).collect();
+        match self.controller.clamped_pad_forces(&self.meas) {
+            Ok(pad) if !deferred.is_empty() => {
+                // Drives that hold no torque while the object is clamped: braked (their
+                // holding brake carries the joint), faulted, or not answering. Start-up refuses
+                // (exit 3, no restart loop) and leaves every drive as it is: the drives that
+                // hold nothing were sent no NMT command at all. Enabling a braked drive with
+                // target = actual was tried: a position servo at zero error has no holding
+                // torque, so the joint gave way under the squeeze when the brake opened (closed
+                // loop, left_j4 braked: pad forces 14.48 -> 7.40 N, box dropped 1.9 mm, slipped
+                // 1.26 mm) — a falling load, not an adoption.
+                let unheld: Vec<String> = deferred
+                    .iter()
+                    .map(|&j| self.deferred_description(j))
+                    .collect();
+                return Err(EngineError::ClampedWithoutTorque {
+                    left: pad[0],
+                    right: pad[1],
+                    ft_bias: if self.biases_restored {
+                        "saved at the last tare"
+                    } else {
+                        "none saved (zero): the sensors' offsets are in the pad forces"
+                    },
+                    drives: unheld.join(", "),
+                });
+            }
+            Ok(_) => {
+                self.set_start_targets();
+                match self.controller.adopt_clamp(&self.meas) {
+                    Ok(c) => {
+                        tracing::info!(
+                            squeeze_n = c.squeeze,
+                            left_pad_n = c.pad_force[0],
+                            right_pad_n = c.pad_force[1],
+                            object = ?c.object_pose.translation.vector.as_slice(),
+                            ft_bias = ?self.ft_bias_source(),
+                            "adopted a clamped object: clamp continues from the measured squeeze"
+                        );
+                        if !self.biases_restored {
+                            self.hold_adopted_squeeze(c.squeeze);
+                        }
+                        self.adopted_clamp = Some(c);
+                        self.q_hold = self.controller_start_targets();
+                        self.targets_valid = true;
+                        self.state = EngineState::Clamped;
+                        return Ok(());
                     }
-                    tracing::info!(
-                        squeeze_n = c.squeeze,
-                        left_pad_n = c.pad_force[0],
-                        right_pad_n = c.pad_force[1],
-                        object = ?c.object_pose.translation.vector.as_slice(),
-                        ft_bias = ?self.ft_bias_source(),
-                        "adopted a clamped object: clamp continues from the measured squeeze"
-                    );
-                    if !self.biases_restored {
-                        self.hold_adopted_squeeze(c.squeeze);
+                    Err(e) => {
+                        tracing::info!(reason = %e, "no clamped object: normal start-up");
                     }
-                    self.adopted_clamp = Some(c);
-                    self.q_hold = self.controller_start_targets();
-                    self.targets_valid = true;
-                    self.state = EngineState::Clamped;
-                    return Ok(());
-                }
-                Err(e) => {
-                    tracing::info!(reason = %e, "no clamped object: normal start-up");
                 }
             }
+            Err(e) => {
+                tracing::info!(reason = %e, "no clamped object: normal start-up");
+            }
+        }
+        // No object clamped: the drives that hold nothing get their plain bring-up now.
+        if !deferred.is_empty() {
+            self.master.release_deferred(now)?;
+            now = self.wait_bring_up(now, Master::all_operational)?;
         }
         // Cyclic exchange from here on: enable the drives in lockstep with SYNC.
         self.master.enable_all();
@@ -739,6 +762,40 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         Ok(())
     }
 
+    /// Runs the NMT bring-up (receiving only, no SYNC) until `done(master)`, within the
+    /// bring-up timeout.
+    fn wait_bring_up(
+        &mut self,
+        mut now: Instant,
+        done: fn(&Master<B>) -> bool,
+    ) -> Result<Instant, EngineError> {
+        let bringup_timeout = self.params.bringup_timeout.div_f64(self.pace);
+        let until = now + bringup_timeout;
+        while !done(&self.master) {
+            if now >= until {
+                return Err(EngineError::StartupTimeout {
+                    what: "NMT bring-up and SDO set-up",
+                    timeout: bringup_timeout,
+                    pending: self.pending_nodes(),
+                });
+            }
+            now = self.pump.wait_until(now + Duration::from_millis(1));
+            self.master.receive(now, &mut |_, _| {})?;
+            self.drain_startup_events()?;
+        }
+        Ok(now)
+    }
+
+    /// "left_j4 (switch on disabled)" for a drive whose reset is deferred: its state as the
+    /// start-up probe read it, or that it did not answer.
+    fn deferred_description(&self, j: usize) -> String {
+        let name = &self.model.joint_names()[j];
+        match self.master.drive_probe(j) {
+            Some(p) => format!("{name} ({})", p.state().name()),
+            None => format!("{name} (no answer to the start-up probe: state unknown)"),
+        }
+    }
+
     /// "left_j3 (operation enabled)" for messages.
     fn joint_description(&self, j: usize) -> String {
         format!(
@@ -771,8 +828,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
 
     /// Step 3 of [`start_up`](Self::start_up): SYNC exchange until every adopted drive is in
     /// Operation enabled at its own target and both sensors delivered a complete sample (then a
-    /// few more cycles, so the F/T filter settles on the held wrench). The other drives keep the
-    /// goal Disabled (disable voltage to a drive that holds nothing changes nothing).
+    /// few more cycles, so the F/T filter settles on the held wrench). `adopted` may be empty (the
+    /// pad forces alone). The other drives are sent no RPDO (their reset is deferred: no phase
+    /// Operational at the master).
     fn measure_adopted(
         &mut self,
         mut now: Instant,

@@ -172,6 +172,8 @@ pub struct RoundRecord {
 #[derive(Debug)]
 pub struct Emulator<B: CanBus> {
     round_log: Option<Vec<RoundRecord>>,
+    /// Every frame read from the buses, with its bus (see [`Emulator::record_frames`]).
+    frame_log: Option<Vec<(usize, Frame)>>,
     /// The physics, shared with the physics worker (which write-locks it only while stepping).
     world: Arc<RwLock<World>>,
     worker: Option<pipeline::PhysicsWorker>,
@@ -327,6 +329,7 @@ impl<B: CanBus> Emulator<B> {
         let truth = world.truth().clone();
         Ok(Self {
             round_log: None,
+            frame_log: None,
             world: Arc::new(RwLock::new(world)),
             worker: None,
             time,
@@ -530,6 +533,18 @@ impl<B: CanBus> Emulator<B> {
         self.round_log = on.then(Vec::new);
     }
 
+    /// Records every frame the devices read from the buses (what the master sent: NMT, SDO,
+    /// SYNC, RPDOs), with the bus index, in the order read, from now on (`true`), or stops and
+    /// clears the record (`false`). For tests; it allocates.
+    pub fn record_frames(&mut self, on: bool) {
+        self.frame_log = on.then(Vec::new);
+    }
+
+    /// The frames recorded since [`record_frames`](Self::record_frames)`(true)`: (bus, frame).
+    pub fn recorded_frames(&self) -> &[(usize, Frame)] {
+        self.frame_log.as_deref().unwrap_or(&[])
+    }
+
     /// The rounds recorded since [`record_rounds`](Self::record_rounds)`(true)`.
     pub fn recorded_rounds(&self) -> &[RoundRecord] {
         self.round_log.as_deref().unwrap_or(&[])
@@ -698,7 +713,12 @@ impl<B: CanBus> Emulator<B> {
                         }
                     };
                     match rx {
-                        Received::Frame(f) => f,
+                        Received::Frame(f) => {
+                            if let Some(log) = self.frame_log.as_mut() {
+                                log.push((b, f));
+                            }
+                            f
+                        }
                         Received::Event(_) => {
                             self.counters.bus_events += 1;
                             continue;
