@@ -330,6 +330,34 @@ impl<B: CanBus> BusMaster<B> {
         }
     }
 
+    /// Sets the heartbeat producer time written to each node (0x1017, whole ms, saturating at
+    /// 65 535) and the consumer timeout after which a missing heartbeat is reported (e.g. both
+    /// scaled for a slowed loop, as [`set_timeouts`](Self::set_timeouts)). The timeout applies
+    /// at once to every node; the producer time to the set-up sequences not yet started (call it
+    /// before [`start`](Self::start); a node set up later, after a reboot, gets it too).
+    pub fn set_heartbeat(&mut self, period: Duration, timeout: Duration) {
+        self.config.heartbeat_period = period;
+        self.config.heartbeat_timeout = timeout;
+        let hb = u16::try_from(period.as_millis()).unwrap_or(u16::MAX);
+        for n in &mut self.nodes {
+            self.monitor.track(n.node, Some(timeout));
+            let ops: Vec<SdoOp> = n
+                .seq
+                .ops()
+                .iter()
+                .map(|op| match op {
+                    SdoOp::Write {
+                        index: 0x1017,
+                        sub: 0,
+                        ..
+                    } => SdoOp::write_u16(0x1017, 0, hb),
+                    other => other.clone(),
+                })
+                .collect();
+            n.seq = SdoSequence::new(ops);
+        }
+    }
+
     /// The timing in use.
     pub fn config(&self) -> &MasterConfig {
         &self.config

@@ -282,10 +282,10 @@ impl Default for RtConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct FaultConfig {
     /// Heartbeat consumer timeout per node in ms (0x1016). Default 100 (3 × a 30 ms producer time
-    /// plus margin). Allowed 1..=65535.
+    /// plus margin). Allowed 1..=65535. Divided by `clampd run --pace`.
     pub heartbeat_timeout_ms: u32,
     /// Heartbeat producer time the drives are set to, in ms (0x1017). Default 30. Must be less than
-    /// the timeout.
+    /// the timeout. Divided by `clampd run --pace` (the written 0x1017 saturates at 65 535 ms).
     pub heartbeat_producer_ms: u32,
     /// Consecutive cycles without a node's TPDO before it counts as missing (a fault), "k".
     /// Default 3. Allowed 1..=1000.

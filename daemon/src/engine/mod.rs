@@ -175,6 +175,10 @@ pub struct EngineParams {
     pub sdo_timeout: Duration,
     /// Time a node may take to boot or to report Operational (`faults.boot_timeout_ms`).
     pub boot_timeout: Duration,
+    /// Heartbeat producer time written to every node (`faults.heartbeat_producer_ms`, 0x1017).
+    pub heartbeat_period: Duration,
+    /// Heartbeat consumer timeout (`faults.heartbeat_timeout_ms`).
+    pub heartbeat_timeout: Duration,
     /// Fault thresholds.
     pub faults: FaultPolicy,
 }
@@ -195,6 +199,8 @@ impl EngineParams {
             enable_timeout: Duration::from_secs(2),
             sdo_timeout: Duration::from_millis(u64::from(cfg.faults.sdo_timeout_ms)),
             boot_timeout: Duration::from_millis(u64::from(cfg.faults.boot_timeout_ms)),
+            heartbeat_period: Duration::from_millis(u64::from(cfg.faults.heartbeat_producer_ms)),
+            heartbeat_timeout: Duration::from_millis(u64::from(cfg.faults.heartbeat_timeout_ms)),
             faults: FaultPolicy::from_config(cfg),
         }
     }
@@ -284,8 +290,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         }
         let mcfg = MasterConfig {
             cycle: params.cycle,
-            heartbeat_period: Duration::from_millis(u64::from(cfg.faults.heartbeat_producer_ms)),
-            heartbeat_timeout: Duration::from_millis(u64::from(cfg.faults.heartbeat_timeout_ms)),
+            heartbeat_period: params.heartbeat_period,
+            heartbeat_timeout: params.heartbeat_timeout,
             // Per drive the same bound as the engine's start-up for all drives (the master's own
             // default, 200 ms, is too short for a loaded machine or a slow test guest).
             enable_timeout: params.enable_timeout,
@@ -457,6 +463,10 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     /// slowed with the loop (a TCG guest: one physics round ~14 ms, more on a loaded host) answers
     /// an SDO request within its own processing time, not within a real device's 100 ms
     /// (`SDO 1800:01 on node 40: no response within 100ms` was seen in the guest at pace 0.02).
+    /// So are the heartbeat producer time written to the nodes (0x1017,
+    /// `faults.heartbeat_producer_ms`) and the consumer timeout (`faults.heartbeat_timeout_ms`):
+    /// every time of the configuration is robot time, and their ratio stays as configured.
+    /// Call before [`Engine::start_up`] (the producer time is written in the nodes' set-up).
     pub fn set_pace(&mut self, pace: f64) {
         self.pace = if pace.is_finite() && pace > 0.0 && pace <= 1.0 {
             pace
@@ -467,8 +477,13 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             self.params.sdo_timeout.div_f64(self.pace),
             self.params.boot_timeout.div_f64(self.pace),
         );
+        let (hb_period, hb_timeout) = (
+            self.params.heartbeat_period.div_f64(self.pace),
+            self.params.heartbeat_timeout.div_f64(self.pace),
+        );
         for b in self.master.buses_mut() {
             b.set_timeouts(sdo, boot);
+            b.set_heartbeat(hb_period, hb_timeout);
         }
     }
 

@@ -203,9 +203,17 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
     // the guest's emulator misses the daemon's gather deadline for several cycles in a row (seen:
     // 210 late TPDO sets in 400 cycles): the controller's blind-cycle bound (3 on the robot)
     // would drop a squeeze to Hold, so it and the PDO bounds get 25 cycles (1.25 s of wall time).
+    // The heartbeat times are robot time, divided by `--pace` like every time of the
+    // configuration: 60 and 10 ms at pace 0.02 are 3 s and 0.5 s of wall time.
     let mut faults = table(&mut v, "faults");
-    faults.insert("heartbeat_timeout_ms".into(), toml::Value::Integer(3000));
-    faults.insert("heartbeat_producer_ms".into(), toml::Value::Integer(500));
+    faults.insert(
+        "heartbeat_timeout_ms".into(),
+        toml::Value::Integer(HEARTBEAT_TIMEOUT_WALL_MS / WALL_PER_SIM_S as i64),
+    );
+    faults.insert(
+        "heartbeat_producer_ms".into(),
+        toml::Value::Integer(HEARTBEAT_PRODUCER_WALL_MS / WALL_PER_SIM_S as i64),
+    );
     faults.insert("pdo_missing_cycles".into(), toml::Value::Integer(25));
     faults.insert("ft_stale_cycles".into(), toml::Value::Integer(25));
     v.insert("faults".into(), toml::Value::Table(faults));
@@ -230,8 +238,35 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
     }
     let path = dir.join("clampd.toml");
     std::fs::write(&path, toml::to_string(&v).expect("serialize")).expect("write config");
+    // clampd-emu runs on the wall clock and boots its devices with the configured producer time
+    // (until the daemon writes 0x1017): the wall-clock value, not 10 ms (16 nodes at 100 Hz
+    // would flood the guest before the daemon starts).
+    if let Some(f) = v.get_mut("faults").and_then(toml::Value::as_table_mut) {
+        f.insert(
+            "heartbeat_timeout_ms".into(),
+            toml::Value::Integer(HEARTBEAT_TIMEOUT_WALL_MS),
+        );
+        f.insert(
+            "heartbeat_producer_ms".into(),
+            toml::Value::Integer(HEARTBEAT_PRODUCER_WALL_MS),
+        );
+    }
+    std::fs::write(emu_config(dir), toml::to_string(&v).expect("serialize"))
+        .expect("write the emulator's config");
     path
 }
+
+/// The configuration [`write_config`] wrote for `clampd-emu` in `dir`: the daemon's, with the
+/// heartbeat times in wall-clock ms.
+pub fn emu_config(dir: &Path) -> PathBuf {
+    dir.join("emu.toml")
+}
+
+/// The guest's heartbeat consumer timeout, wall clock (ms): a process of the TCG guest may not run
+/// for 100 ms.
+const HEARTBEAT_TIMEOUT_WALL_MS: i64 = 3000;
+/// The guest's heartbeat producer time, wall clock (ms).
+const HEARTBEAT_PRODUCER_WALL_MS: i64 = 500;
 
 /// `clampd ctl --socket S <args>`: (exit success, stdout, stderr).
 pub fn ctl(clampd: &Path, socket: &Path, args: &[&str]) -> (bool, String, String) {
@@ -370,7 +405,10 @@ impl Rig {
         // The emulated robot first: its devices boot and wait for the master.
         let emu_log = dir.join("emu.log");
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_clampd-emu"));
-        cmd.arg("--config").arg(&config).arg("--truth").arg(&truth);
+        cmd.arg("--config")
+            .arg(emu_config(&dir))
+            .arg("--truth")
+            .arg(&truth);
         if let Some(s) = &opts.scenario {
             cmd.arg("--scenario").arg(s).arg("--start-on-signal");
         }
