@@ -1,15 +1,21 @@
-//! HIL, issue 21: the real `clampd` is killed (SIGKILL, then SIGTERM) while it clamps a hanging
-//! box on vcan and restarted on the same buses, as systemd's `Restart=` does; the restarted
-//! daemon adopts the holding drives and the clamp. Asserted from `clampd-emu`'s truth file: the
-//! box stays in the grip (slip ≤ 1.5 mm from the kill, pads pressing), neither pad force ever
-//! falls below 80 % of its value at the kill (`watch`, every physics cycle from 1.1 s on), no joint
-//! target steps by more than 0.2 mrad in a cycle, and no holding drive ever applied a controlword
-//! that drops torque. The daemon reports `clamped` again, without a fault.
+//! HIL, issue 21: the real `clampd` dies while it clamps a hanging box on vcan and a new one
+//! starts on the same buses, as systemd's `Restart=` does; the restarted daemon adopts the holding
+//! drives and the clamp. Five deaths in one rig, one after the other: SIGKILL, SIGTERM (safe stop,
+//! exit 0), the watchdog's kill (systemd's `WatchdogSec=` sends SIGABRT, `WatchdogSignal=`'s
+//! default: the process aborts wherever it is, mid-cycle), and a power cut of the PC (the process
+//! gone at once, 2 s before the PC is back, `/run` lost — the ctl socket file removed), once with
+//! the state directory's `ft_bias.json` kept and once with it lost (the drives keep their last
+//! targets meanwhile). Asserted from `clampd-emu`'s truth file after each: the box stays in the
+//! grip (slip ≤ 1.5 mm from the kill, pads pressing), neither pad force ever falls below 80 % of
+//! its value at the kill (`watch`, every physics cycle from 1.1 s on), no joint target steps by
+//! more than 0.2 mrad in a cycle, and no holding drive ever applied a controlword that drops
+//! torque. The restarted daemon logs the adoption and reports `clamped` again, without a fault.
 //!
 //! See `hil_support/daemon.rs` for the rig. Run with `scripts/hil.sh`.
 
 mod hil_support;
 
+use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -19,6 +25,59 @@ use hil_support::daemon::{CLAMP_DEADLINE, REPO, Rig, RigOptions, STARTUP_DEADLIN
 const MAX_SLIP_M: f64 = 1.5e-3;
 /// Largest joint target step of one cycle (rad); see `restart_adopt.rs`.
 const MAX_TARGET_STEP: f64 = 2e-4;
+
+/// One way the daemon dies, and what the restart finds.
+struct Mode {
+    name: &'static str,
+    /// kill(1)'s signal argument.
+    signal: &'static str,
+    /// Wall time with no daemon.
+    gap: Duration,
+    /// `/run` lost: the ctl socket file removed before the new start.
+    power_cut: bool,
+    /// The state directory's `ft_bias.json` lost.
+    lose_ft_bias: bool,
+}
+
+/// In this order in one rig (the lost bias last: an adopting start-up does not tare, so no
+/// bias is saved again).
+const MODES: [Mode; 5] = [
+    Mode {
+        name: "SIGKILL",
+        signal: "-KILL",
+        gap: Duration::ZERO,
+        power_cut: false,
+        lose_ft_bias: false,
+    },
+    Mode {
+        name: "SIGTERM",
+        signal: "-TERM",
+        gap: Duration::ZERO,
+        power_cut: false,
+        lose_ft_bias: false,
+    },
+    Mode {
+        name: "watchdog (SIGABRT)",
+        signal: "-ABRT",
+        gap: Duration::ZERO,
+        power_cut: false,
+        lose_ft_bias: false,
+    },
+    Mode {
+        name: "power cut",
+        signal: "-KILL",
+        gap: Duration::from_secs(2),
+        power_cut: true,
+        lose_ft_bias: false,
+    },
+    Mode {
+        name: "power cut, ft_bias.json lost",
+        signal: "-KILL",
+        gap: Duration::from_secs(2),
+        power_cut: true,
+        lose_ft_bias: true,
+    },
+];
 
 fn num(v: &serde_json::Value, what: &str) -> f64 {
     v.as_f64()
@@ -42,28 +101,52 @@ fn clampd_killed_and_restarted_while_clamped_on_vcan_keeps_the_box() {
     // The clamp is reached at ~1.1 s of the timeline (the table went at 0.95 s): the first kill
     // 0.05 s later, with the pad forces watched from 1.1 s.
     let mut t_kill = 1.15;
-    for sig in ["-KILL", "-TERM"] {
+    for mode in MODES {
+        let what = mode.name;
+        let t_mode = Instant::now();
         let at_kill = rig.wait_timeline(t_kill, Duration::from_secs(240));
         Rig::assert_pads_press(&at_kill, "before the kill");
         let f0 = [
             num(&at_kill["normal_force_n"][0], "normal force"),
             num(&at_kill["normal_force_n"][1], "normal force"),
         ];
-        let status = rig.restart_daemon(sig);
-        if sig == "-TERM" {
-            assert!(status.success(), "clampd exited {status} on SIGTERM");
+        let log_before = rig.daemon.log_text().len();
+        let status = rig.restart_daemon_after(mode.signal, mode.gap, |dir| {
+            if mode.power_cut {
+                // /run is gone after a power cut: no stale socket file.
+                let _ = std::fs::remove_file(dir.join("ctl.sock"));
+            }
+            if mode.lose_ft_bias {
+                std::fs::remove_file(dir.join("ft_bias.json"))
+                    .expect("ft_bias.json was written by the tare of the first start-up");
+            }
+        });
+        match mode.signal {
+            "-TERM" => assert!(status.success(), "clampd exited {status} on SIGTERM"),
+            "-ABRT" => assert_eq!(
+                status.signal(),
+                Some(6),
+                "{what}: clampd did not die of SIGABRT: {status}"
+            ),
+            _ => assert_eq!(status.signal(), Some(9), "{what}: {status}"),
         }
         let s = rig.wait_state("clamped", STARTUP_DEADLINE);
-        assert!(s["fault"].is_null(), "{sig}: restarted with a fault: {s}");
+        assert!(s["fault"].is_null(), "{what}: restarted with a fault: {s}");
         let log = rig.daemon.log_text();
+        let new_log = log.get(log_before..).unwrap_or_default();
         assert!(
-            log.contains("adopted a clamped object"),
-            "{sig}: the restarted daemon did not adopt the clamp; its log:\n{log}"
+            new_log.contains("adopted a clamped object"),
+            "{what}: the restarted daemon did not adopt the clamp; its log:\n{new_log}"
+        );
+        assert_eq!(
+            new_log.contains("F/T bias unknown"),
+            mode.lose_ft_bias,
+            "{what}: the adopted squeeze is the floor exactly when the saved bias is lost; its log:\n{new_log}"
         );
         // 0.06 s of simulated time (3 s of wall time) in the restarted daemon's clamp.
         let t_now = num(&rig.truth_now()["timeline_s"], "timeline");
         let after = rig.wait_timeline(t_now + 0.06, Duration::from_secs(120));
-        eprintln!("{sig}: truth after the restart: {after}");
+        eprintln!("{what}: truth after the restart: {after}");
         Rig::assert_pads_press(&after, "after the restart");
         let slip = Rig::slip_since(&after, &at_kill);
         let w = &after["watch"];
@@ -73,30 +156,36 @@ fn clampd_killed_and_restarted_while_clamped_on_vcan_keeps_the_box() {
         ];
         let step = num(&w["max_target_step_rad"], "watch.max_target_step_rad");
         eprintln!(
-            "{sig}: pad forces at the kill {:.2}/{:.2} N, min since 1.1 s {:.2}/{:.2} N, now {}; slip {:.3} mm; max target step {step:.2e} rad (joint {})",
+            "{what}: pad forces at the kill {:.2}/{:.2} N, min since 1.1 s {:.2}/{:.2} N, now {}; slip {:.3} mm; max target step {step:.2e} rad (joint {}); {:.1} s of wall time",
             f0[0],
             f0[1],
             min[0],
             min[1],
             after["normal_force_n"],
             slip * 1e3,
-            w["max_target_step_joint"]
+            w["max_target_step_joint"],
+            t_mode.elapsed().as_secs_f64()
         );
-        assert!(slip <= MAX_SLIP_M, "{sig}: slip {:.3} mm", slip * 1e3);
+        assert!(slip <= MAX_SLIP_M, "{what}: slip {:.3} mm", slip * 1e3);
         for i in 0..2 {
+            // The watch's minimum runs from 1.1 s: it covers every earlier restart too, against
+            // this kill's forces (each restart kept them within a few per cent).
             assert!(
                 min[i] >= 0.8 * f0[i],
-                "{sig}: pad {i} force fell to {:.2} N (was {:.2} N at the kill)",
+                "{what}: pad {i} force fell to {:.2} N (was {:.2} N at the kill)",
                 min[i],
                 f0[i]
             );
         }
-        assert!(step <= MAX_TARGET_STEP, "{sig}: target step {step:.2e} rad");
+        assert!(
+            step <= MAX_TARGET_STEP,
+            "{what}: target step {step:.2e} rad"
+        );
         assert_eq!(
             after["holding_torque_off_commands"], 0,
-            "{sig}: a holding drive was sent a torque-off controlword: {after}"
+            "{what}: a holding drive was sent a torque-off controlword: {after}"
         );
-        if sig == "-TERM" {
+        if mode.signal == "-TERM" {
             assert!(
                 num(&after["holding_quick_stops"], "quick stops") > 0.0,
                 "the safe stop quick-stops the drives: {after}"

@@ -382,8 +382,23 @@ impl Rig {
     /// Kills the daemon with `sig` (`-KILL`, `-TERM`) and starts a new one on the same buses and
     /// configuration, as systemd's `Restart=` does; returns the old one's exit status.
     pub fn restart_daemon(&mut self, sig: &str) -> ExitStatus {
+        self.restart_daemon_after(sig, Duration::ZERO, |_| {})
+    }
+
+    /// As [`restart_daemon`](Self::restart_daemon), with `gap` of wall time between the exit and
+    /// the new start, and `in_gap` called with the rig's directory (the daemon's state
+    /// directory) before the new start: e.g. a power cut of the PC, which loses `/run` (the ctl
+    /// socket) and maybe the state directory's `ft_bias.json`.
+    pub fn restart_daemon_after(
+        &mut self,
+        sig: &str,
+        gap: Duration,
+        in_gap: impl FnOnce(&Path),
+    ) -> ExitStatus {
         let status = self.daemon.signal_and_wait(sig, EXIT_DEADLINE);
-        eprintln!("clampd {sig}: {status}; starting a new clampd");
+        std::thread::sleep(gap);
+        in_gap(&self.dir);
+        eprintln!("clampd {sig}: {status}; starting a new clampd after {gap:?}");
         let child = spawn_daemon(&self.clampd, &self.config, &self.dir, &self.daemon.log);
         self.daemon.child = Some(child);
         status
