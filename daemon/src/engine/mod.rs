@@ -875,7 +875,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     .map(|&j| self.joint_description(j))
                     .collect();
                 return Err(EngineError::StartupTimeout {
-                    what: "adopting the holding drives",
+                    what: "reading the pad forces (and enabling the adopted drives)",
                     timeout,
                     pending: if pending.is_empty() {
                         format!("F/T wrench valid: {:?}", self.meas.wrench_valid)
