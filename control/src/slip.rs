@@ -52,6 +52,52 @@ const ONSET_TIME: f64 = 0.01;
 const KINETIC_WINDOW: f64 = 0.03;
 /// How long the signature must persist to call a pad sliding, s.
 const KINETIC_TIME: f64 = 0.02;
+/// Dwell (s) between two steps of the floor's decay ([`SlipGuard::update`]).
+const DECAY_DWELL: f64 = 0.05;
+/// Window means of the carried load the decay compares ([`LoadWindows`]).
+const LOAD_WINDOWS: usize = 4;
+
+/// Means of the carried load over successive `DECAY_DWELL` windows while the floor decays. A box
+/// that starts to slide at the friction edge carries a few hundredths of a newton less than its
+/// weight, and the squeeze it slides at holds itself up (the friction drags the pads inwards):
+/// the filtered load cannot tell that from noise for hundreds of ms, a 50 ms mean can (the
+/// difference of two successive means has σ ≈ 0.012 N in the emulator; a slide takes 0.05–0.1 N
+/// within one window).
+#[derive(Debug, Clone, Copy, Default)]
+struct LoadWindows {
+    sum: f64,
+    time: f64,
+    n: u32,
+    means: [f64; LOAD_WINDOWS],
+    count: usize,
+}
+
+impl LoadWindows {
+    /// Adds one sample; at the end of a window returns (its mean, the largest of the previous
+    /// `LOAD_WINDOWS` means) once there is a previous one.
+    fn push(&mut self, load: f64, dt: f64) -> Option<(f64, f64)> {
+        self.sum += load;
+        self.n += 1;
+        self.time += dt;
+        if self.time < DECAY_DWELL - 1e-9 {
+            return None;
+        }
+        let mean = self.sum / f64::from(self.n);
+        let prev = (self.count > 0).then(|| {
+            self.means[..self.count.min(LOAD_WINDOWS)]
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max)
+        });
+        self.means.rotate_right(1);
+        self.means[0] = mean;
+        self.count += 1;
+        self.sum = 0.0;
+        self.n = 0;
+        self.time = 0.0;
+        prev.map(|p| (mean, p))
+    }
+}
 
 /// The kinetic-friction signature of one pad, over an exponentially weighted window: a sliding
 /// contact's tangential force follows μ_k f_n, so while f_n varies (a squeeze that rises, rings
@@ -221,6 +267,8 @@ pub struct SlipGuard {
     ratio_verified: f64,
     adopted: bool,
     onset_time: f64,
+    decay_dwell: f64,
+    windows: LoadWindows,
     mu_hat: [f64; 2],
     ratio_prev: [f64; 2],
     // Episode and its slide estimate.
@@ -276,6 +324,8 @@ impl SlipGuard {
             ratio_verified: 0.0,
             adopted: false,
             onset_time: 0.0,
+            decay_dwell: 0.0,
+            windows: LoadWindows::default(),
             mu_hat: [0.0; 2],
             ratio_prev: [0.0; 2],
             episode: false,
@@ -313,6 +363,8 @@ impl SlipGuard {
         self.rising = false;
         self.floor = 0.0;
         self.held_floor = false;
+        self.decay_dwell = 0.0;
+        self.windows = LoadWindows::default();
         self.mu_hat = [self.prior(0), self.prior(1)];
         self.episode = false;
         self.mass = 0.0;
@@ -438,6 +490,10 @@ impl SlipGuard {
             self.steady_ref = load_now;
             self.verified = load_now;
             if !self.adopted {
+                // Not above μ_low: the first Clamped cycle is the squeeze's transient, and a
+                // ratio seen there is no proof of sticking (measured: a first sample of ≈ 0.14
+                // kept a box on the table at ratios up to 0.15 from ever starting a rise, and
+                // the lift then slid it 53 mm).
                 self.ratio_verified = ratio[0].max(ratio[1]);
             }
             self.ratio_prev = ratio;
@@ -530,8 +586,23 @@ impl SlipGuard {
         } else {
             self.onset_time = 0.0;
         }
-        if decaying && self.onset_time >= ONSET_TIME {
+        // The same loss, smaller and slower, in the 50 ms means: below the largest of the last
+        // four by max(0.045 N, 1.2 % L_v).
+        let mut window_onset = false;
+        if decaying {
+            if let Some((mean, prev)) = self.windows.push(load_now, dt) {
+                window_onset = mean < prev - 0.045_f64.max(0.012 * self.verified);
+            }
+        } else {
+            self.windows = LoadWindows::default();
+        }
+        // Either only with a pad at a ratio friction can give at: below 0.9 μ_low the loss is a
+        // transient of the squeeze, not a slide (it would set μ̂ below μ_low and the squeeze to
+        // f_max; measured: a false onset at a ratio of 0.03 after a 1.6 N step at 45 N).
+        let near_edge = self.ratio_prev[0].max(self.ratio_prev[1]) >= 0.9 * cfg.mu_low;
+        if decaying && near_edge && (self.onset_time >= ONSET_TIME || window_onset) {
             self.onset_time = 0.0;
+            self.windows = LoadWindows::default();
             let k = if self.ratio_prev[0] >= self.ratio_prev[1] {
                 0
             } else {
@@ -555,12 +626,29 @@ impl SlipGuard {
             }
         }
 
-        // Decay towards eq. (9)'s target once verified.
+        // Decay towards eq. (9)'s target once verified, in steps: every `DECAY_DWELL` the floor
+        // drops by 1 − e^(−DECAY_DWELL / decay_tau) of its distance to the target (on average the
+        // exponential of `decay_tau`). A step that crosses the friction edge takes 2 μ Δf of
+        // friction from the load at once, which the onset test sees within ≈ 10–20 ms; a
+        // continuous decay crosses the edge so gently that the box slides for hundreds of ms on
+        // a deficit of a few hundredths of a newton before the load drop can be told from noise
+        // (measured: 0.4 kg at true μ 0.1, 8–14 mm slid in 0.4 s before the onset).
+        // Far from any edge (every pad below 0.8 μ_low) the decay is continuous: nothing can
+        // slide there, and a step of a high squeeze shakes the load.
         if !self.rising && !self.held_floor && self.floor > 0.0 {
-            self.floor += lowpass_gain(dt, cfg.decay_tau) * (target - self.floor);
+            self.decay_dwell += dt;
+            if rho < 0.8 * cfg.mu_low {
+                self.decay_dwell = 0.0;
+                self.floor += lowpass_gain(dt, cfg.decay_tau) * (target - self.floor);
+            } else if self.decay_dwell >= DECAY_DWELL - 1e-9 {
+                self.decay_dwell = 0.0;
+                self.floor += lowpass_gain(DECAY_DWELL, cfg.decay_tau) * (target - self.floor);
+            }
             if self.floor <= target + 1e-3 {
                 self.floor = 0.0;
             }
+        } else {
+            self.decay_dwell = 0.0;
         }
 
         // Weight prior: until a load of 80 % of it was verified, squeeze for it at μ_low (the
@@ -727,6 +815,54 @@ mod tests {
 
     fn guard() -> SlipGuard {
         SlipGuard::new(&SlipConfig::default(), [0.15, 0.15], 80.0)
+    }
+
+    /// A 3.8 N box, the squeeze following the floor down to eq. (9)'s 12 N; below
+    /// `edge` N the box slides and the pads carry `deficit` N less than its weight. Returns the
+    /// time from the crossing to the first onset (s; None: none) and the guard.
+    fn decay_through(edge: f64, deficit: f64) -> (Option<f64>, SlipGuard) {
+        let mut g = guard();
+        let (w, target) = (3.8, 12.0);
+        run(&mut g, 15.0, 0.0, target, 0.05);
+        let mut squeeze: f64 = 15.0;
+        let (mut crossed, mut t, mut above) = (None, 0.0, false);
+        for _ in 0..6000 {
+            // The rise lifts the squeeze above the edge first; the decay then crosses it.
+            above |= squeeze >= edge;
+            let sliding = above && squeeze < edge;
+            if sliding && crossed.is_none() {
+                crossed = Some(t);
+            }
+            let (local, w_a) = pads(squeeze, if sliding { w - deficit } else { w });
+            let a = g.update(&local, &w_a, squeeze, target, 1.0, true, DT);
+            if g.status().onsets > 0 {
+                return (crossed.map(|c| t - c), g);
+            }
+            squeeze = a.floor.max(target);
+            t += DT;
+        }
+        (None, g)
+    }
+
+    #[test]
+    fn a_slow_slide_at_the_edge_of_the_decay_is_an_onset_within_a_few_windows() {
+        // μ_true 0.1: the edge is at 3.8 / (2 · 0.1) = 19 N; sliding, the pads carry 0.06 N
+        // less — below the filtered test's 0.15 N, found by the 50 ms means.
+        let (after, g) = decay_through(19.0, 0.06);
+        let after = after.expect("an onset");
+        assert!(after <= 0.15, "onset {after:.3} s after the crossing");
+        let mu = g.status().mu_hat[0];
+        assert!((0.095..=0.105).contains(&mu), "μ̂ {mu}");
+        assert!(g.status().floor >= 19.0 / 0.8, "floor {}", g.status().floor);
+    }
+
+    #[test]
+    fn a_load_dip_far_below_the_edge_is_no_onset() {
+        // The same dip with the pads at a ratio below 0.9 μ_low (3.8 / (2 · 30) = 0.063): a
+        // transient of the squeeze, not a slide; the decay goes on to eq. (9)'s target.
+        let (after, g) = decay_through(30.0, 0.06);
+        assert_eq!(after, None, "no onset");
+        assert!(g.status().mu_hat[0] > 0.15, "μ̂ {}", g.status().mu_hat[0]);
     }
 
     #[test]
