@@ -490,10 +490,11 @@ impl SlipGuard {
             self.steady_ref = load_now;
             self.verified = load_now;
             if !self.adopted {
-                // Not above μ_low: the first Clamped cycle is the squeeze's transient, and a
-                // ratio seen there is no proof of sticking (measured: a first sample of ≈ 0.14
-                // kept a box on the table at ratios up to 0.15 from ever starting a rise, and
-                // the lift then slid it 53 mm).
+                // The first Clamped cycle's ratio counts as sticking. It is a single sample of
+                // the squeeze's transient (measured: ≈ 0.14 kept a box on the table at ratios
+                // up to 0.15 from starting a rise, and its lift slid 53 mm); capping it at μ_low
+                // instead starts rises on every table whose pads slide on the box and doubles
+                // the squeeze to f_max there (tried: mean final squeeze +25 %). Open, issue 14.
                 self.ratio_verified = ratio[0].max(ratio[1]);
             }
             self.ratio_prev = ratio;
