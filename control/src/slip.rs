@@ -54,27 +54,26 @@ const KINETIC_WINDOW: f64 = 0.03;
 const KINETIC_TIME: f64 = 0.02;
 /// Dwell (s) between two steps of the floor's decay ([`SlipGuard::update`]).
 const DECAY_DWELL: f64 = 0.05;
-/// Window means of the carried load the decay compares ([`LoadWindows`]).
-const LOAD_WINDOWS: usize = 4;
-
 /// Means of the carried load over successive `DECAY_DWELL` windows while the floor decays. A box
 /// that starts to slide at the friction edge carries a few hundredths of a newton less than its
 /// weight, and the squeeze it slides at holds itself up (the friction drags the pads inwards):
 /// the filtered load cannot tell that from noise for hundreds of ms, a 50 ms mean can (the
 /// difference of two successive means has σ ≈ 0.012 N in the emulator; a slide takes 0.05–0.1 N
-/// within one window).
+/// within one window). Each mean is compared with the one before only: a sticking box's
+/// measured load also drifts with the squeeze as it decays (≈ 0.015 N per N of squeeze measured
+/// in an adopted clamp, 0.046 N over four windows), which a longer reference would take for a
+/// slide.
 #[derive(Debug, Clone, Copy, Default)]
 struct LoadWindows {
     sum: f64,
     time: f64,
     n: u32,
-    means: [f64; LOAD_WINDOWS],
-    count: usize,
+    prev: Option<f64>,
 }
 
 impl LoadWindows {
-    /// Adds one sample; at the end of a window returns (its mean, the largest of the previous
-    /// `LOAD_WINDOWS` means) once there is a previous one.
+    /// Adds one sample; at the end of a window returns (its mean, the previous window's mean)
+    /// once there is a previous one.
     fn push(&mut self, load: f64, dt: f64) -> Option<(f64, f64)> {
         self.sum += load;
         self.n += 1;
@@ -83,15 +82,7 @@ impl LoadWindows {
             return None;
         }
         let mean = self.sum / f64::from(self.n);
-        let prev = (self.count > 0).then(|| {
-            self.means[..self.count.min(LOAD_WINDOWS)]
-                .iter()
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max)
-        });
-        self.means.rotate_right(1);
-        self.means[0] = mean;
-        self.count += 1;
+        let prev = self.prev.replace(mean);
         self.sum = 0.0;
         self.n = 0;
         self.time = 0.0;
@@ -163,6 +154,7 @@ pub struct SlipConfig {
     /// s: eq. (9) uses μ_used = min(μ_cfg, s μ̂) (default 0.8).
     pub mu_safety: f64,
     /// Time constant of the floor's decay towards eq. (9)'s target once a load is verified, s
+    /// (near the friction edge in 50 ms steps whose average is this exponential)
     /// (default 1.0).
     pub decay_tau: f64,
     /// A load steady this long is verified, s (default 0.15).
@@ -494,7 +486,8 @@ impl SlipGuard {
                 // the squeeze's transient (measured: ≈ 0.14 kept a box on the table at ratios
                 // up to 0.15 from starting a rise, and its lift slid 53 mm); capping it at μ_low
                 // instead starts rises on every table whose pads slide on the box and doubles
-                // the squeeze to f_max there (tried: mean final squeeze +25 %). Open, issue 14.
+                // the squeeze to f_max there (tried: the 24-cell grid's mean final squeeze rose
+                // from 36 to 57 N). Open, issue 14.
                 self.ratio_verified = ratio[0].max(ratio[1]);
             }
             self.ratio_prev = ratio;
@@ -587,8 +580,8 @@ impl SlipGuard {
         } else {
             self.onset_time = 0.0;
         }
-        // The same loss, smaller and slower, in the 50 ms means: below the largest of the last
-        // four by max(0.045 N, 1.2 % L_v).
+        // The same loss, smaller and slower, in the 50 ms means: below the previous window's by
+        // max(0.045 N, 1.2 % L_v).
         let mut window_onset = false;
         if decaying {
             if let Some((mean, prev)) = self.windows.push(load_now, dt) {
