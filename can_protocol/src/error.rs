@@ -201,3 +201,54 @@ pub enum Error {
         timeout: Duration,
     },
 }
+
+impl Error {
+    /// Stable snake-case name of the error's kind (the `kind` of the daemon's `node_error` and
+    /// `bus_error` events: a name the real-time thread can pass on without formatting).
+    pub const fn kind(&self) -> &'static str {
+        match self {
+            Error::TxQueueFull { .. } => "tx_queue_full",
+            Error::BusOff { .. } => "bus_off",
+            Error::Io { .. } => "io",
+            Error::Disconnected { .. } => "disconnected",
+            Error::InvalidNodeId { .. } => "invalid_node_id",
+            Error::SdoAbort { .. } => "sdo_abort",
+            Error::SdoTimeout { .. } => "sdo_timeout",
+            Error::SdoBusy { .. } => "sdo_busy",
+            Error::SdoSizeMismatch { .. } => "sdo_size_mismatch",
+            Error::SdoTooLarge { .. } => "sdo_too_large",
+            Error::InvalidPdoMapping { .. } => "invalid_pdo_mapping",
+            Error::PdoLength { .. } => "pdo_length",
+            Error::TypeMismatch { .. } => "type_mismatch",
+            Error::DriveTimeout { .. } => "drive_timeout",
+            Error::DriveFault { .. } => "drive_fault",
+            Error::PositionOutOfRange { .. } => "position_out_of_range",
+            Error::InvalidConfig { .. } => "invalid_config",
+            Error::BusLoadExceeded { .. } => "bus_load_exceeded",
+            Error::NodeTimeout { .. } => "node_timeout",
+        }
+    }
+
+    /// The node the error is about, if it names one by id.
+    pub const fn node(&self) -> Option<NodeId> {
+        match self {
+            Error::SdoAbort { node, .. }
+            | Error::SdoTimeout { node, .. }
+            | Error::SdoBusy { node, .. }
+            | Error::SdoSizeMismatch { node, .. }
+            | Error::SdoTooLarge { node, .. }
+            | Error::NodeTimeout { node, .. } => Some(*node),
+            _ => None,
+        }
+    }
+
+    /// The joint the error is about, if it names one (drive errors).
+    pub fn joint(&self) -> Option<&str> {
+        match self {
+            Error::DriveTimeout { joint, .. }
+            | Error::DriveFault { joint, .. }
+            | Error::PositionOutOfRange { joint, .. } => Some(joint),
+            _ => None,
+        }
+    }
+}

@@ -168,6 +168,12 @@ pub fn describe_event(e: &Event, nodes: &[NodeRef], buses: &[String]) -> String 
                 joint.name()
             )
         }
+        Event::NodeError { node: n, kind } => {
+            format!("CANopen master error on {}: {kind}", node(n))
+        }
+        Event::MasterError { bus, kind } => {
+            format!("CANopen master error on {}: {kind}", bus_name(buses, bus.0))
+        }
         Event::FtStale { node: n, cycles } => {
             format!("F/T sensor stale for {cycles} cycles: {}", node(n))
         }
@@ -255,6 +261,7 @@ pub fn log_event(r: &EventRecord, nodes: &[NodeRef], buses: &[String]) {
         | Event::PdoRestored { node }
         | Event::Emergency { node, .. }
         | Event::FtStale { node, .. }
+        | Event::NodeError { node, .. }
         | Event::FtRestored { node } => Some(node.index()),
         _ => None,
     };
@@ -262,7 +269,8 @@ pub fn log_event(r: &EventRecord, nodes: &[NodeRef], buses: &[String]) {
         Event::BusOff { bus }
         | Event::BusErrorPassive { bus }
         | Event::BusRecovered { bus }
-        | Event::TxQueueFull { bus } => Some(bus_name(buses, bus.0)),
+        | Event::TxQueueFull { bus }
+        | Event::MasterError { bus, .. } => Some(bus_name(buses, bus.0)),
         _ => None,
     };
     let joint = match r.event {

@@ -275,6 +275,23 @@ pub enum Event {
         /// The statusword.
         statusword: u16,
     },
+    /// An error of the CANopen master while running, about one node: a drive that did not reach
+    /// its CiA 402 goal in time (`drive_timeout`, e.g. stuck in Fault after a `reset-fault`), a
+    /// position outside its count range, or a node whose set-up after a reboot failed
+    /// (`sdo_abort`, `sdo_timeout`, `node_timeout`, ...). Before, the cyclic path dropped these.
+    NodeError {
+        /// The node.
+        node: NodeSlot,
+        /// [`can_protocol::Error::kind`].
+        kind: &'static str,
+    },
+    /// An error of the CANopen master while running that names no node of the configuration.
+    MasterError {
+        /// The bus whose master reported it.
+        bus: BusIndex,
+        /// [`can_protocol::Error::kind`].
+        kind: &'static str,
+    },
     /// No fresh F/T sample for `faults.ft_stale_cycles` cycles.
     FtStale {
         /// The sensor's node.
@@ -399,6 +416,8 @@ impl Event {
             Event::PdoRestored { .. } => "pdo_restored",
             Event::Emergency { .. } => "emergency",
             Event::DriveFault { .. } => "drive_fault",
+            Event::NodeError { .. } => "node_error",
+            Event::MasterError { .. } => "master_error",
             Event::FtStale { .. } => "ft_stale",
             Event::FtSaturated { .. } => "ft_saturated",
             Event::FtRestored { .. } => "ft_restored",
@@ -441,6 +460,8 @@ impl Event {
             | Event::PdoMissing { .. }
             | Event::Emergency { .. }
             | Event::DriveFault { .. }
+            | Event::NodeError { .. }
+            | Event::MasterError { .. }
             | Event::FtStale { .. }
             | Event::FtSaturated { .. }
             | Event::ContactLost { .. }

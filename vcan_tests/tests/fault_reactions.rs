@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use clampd::engine::Pump;
-use clampd::rt::{Command, CommandError, EngineState};
+use clampd::rt::{Command, CommandError, EngineState, Event};
 use vcan_tests::emulator::Fault;
 use vcan_tests::scenario::{Scenario, clamped_timeline_toml};
 use vcan_tests::sim::{Report, SimOptions, Simulation, shipped_config};
@@ -518,4 +518,47 @@ fn a_qp_that_stops_solving_latches_a_solver_fault_and_the_box_stays_clamped() {
             r.internal_force_final_n
         );
     }
+}
+
+/// A drive whose fault does not clear (node 12, right_j2): `reset-fault` is accepted (no
+/// latched cause is still active), the engine holds and asks the drive to enable again, the
+/// drive stays in Fault and its enable times out. The cyclic path dropped that timeout (issue
+/// 18): the engine then sat in Hold with one drive disabled and said nothing. Now it is a named
+/// fault (`node_error`, kind `drive_timeout`, on right_j2's node) and the box stays clamped.
+#[test]
+fn a_drive_whose_fault_does_not_clear_is_named_when_its_enable_times_out() {
+    let mut sim = simulation(&clamped(), |at| Fault::DriveFault {
+        node: 12,
+        code: 0x2310,
+        at,
+        clears: f64::INFINITY,
+    });
+    let r = sim.run(&SimOptions::default()).expect("run");
+    assert_held_in_fault(&r, "drive_fault");
+    sim.engine_mut()
+        .apply_command(&Command::ResetFault)
+        .expect("reset-fault accepted");
+    // The enable timeout is 2 s (robot time); 3 s of cycles.
+    let (names, states) = more_cycles(&mut sim, 3000);
+    println!("after reset-fault: {names:?}, final {:?}", states.last());
+    let cfg = shipped_config().expect("config");
+    let slot = cfg
+        .node_table()
+        .iter()
+        .position(|n| n.name == "right_j2")
+        .expect("right_j2 in the node table");
+    match sim.engine().fault() {
+        Some(Event::NodeError { node, kind }) => {
+            assert_eq!(node.index(), slot, "the node of right_j2");
+            assert_eq!(kind, "drive_timeout");
+        }
+        other => panic!("expected a node_error on right_j2, got {other:?} (events {names:?})"),
+    }
+    assert_eq!(states.last(), Some(&EngineState::Fault));
+    let t = sim.emulator().truth();
+    assert!(
+        t.normal_force[0] > 5.0 && t.normal_force[1] > 5.0,
+        "both pads still press: {:.1?} N",
+        t.normal_force
+    );
 }

@@ -1345,6 +1345,24 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     j.and_then(JointIndex::new)
                         .map(|joint| Event::DriveFault { joint, statusword })
                 }
+                // A master error while running (start-up returns them as its own errors): named
+                // with the node it is about — a drive by its joint name, other nodes by id — and
+                // a fault (hold). Dropped before (issue 18).
+                MasterEvent::Error(err) => {
+                    let kind = err.kind();
+                    let slot = err
+                        .joint()
+                        .and_then(|name| self.model.joint_names().iter().position(|n| n == name))
+                        .map(|j| self.joint_slot[j])
+                        .or_else(|| err.node().and_then(|node| node_slot(node, self)));
+                    Some(match slot {
+                        Some(node) => Event::NodeError { node, kind },
+                        None => Event::MasterError {
+                            bus: bus_index,
+                            kind,
+                        },
+                    })
+                }
                 _ => None,
             };
             if let Some(e) = e {
