@@ -8,6 +8,10 @@ use std::time::Duration;
 /// The crate-wide result type.
 pub type Result<T> = std::result::Result<T, Error>;
 
+/// A bus (interface) name in an error: shared, so that an error raised every cycle (a send to a
+/// bus that is off, a full transmit queue) clones a reference count instead of allocating.
+pub type BusName = std::sync::Arc<str>;
+
 /// Errors of the CAN transports, the CANopen master and device sides and the CiA 402 profile.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Error {
@@ -16,7 +20,7 @@ pub enum Error {
     #[error("bus {bus}: transmit queue full (ENOBUFS); frame {frame_id:03X} not sent")]
     TxQueueFull {
         /// Interface name.
-        bus: String,
+        bus: BusName,
         /// Id of the frame that could not be queued.
         frame_id: u16,
     },
@@ -24,13 +28,13 @@ pub enum Error {
     #[error("bus {bus}: controller is bus-off")]
     BusOff {
         /// Interface name.
-        bus: String,
+        bus: BusName,
     },
     /// An I/O error of the transport.
     #[error("bus {bus}: I/O error during {op}: {message} (errno {errno:?})")]
     Io {
         /// Interface name.
-        bus: String,
+        bus: BusName,
         /// What was being done ("open", "send", "recv", "set error mask", ...).
         op: &'static str,
         /// The OS error number, if any.
@@ -42,7 +46,7 @@ pub enum Error {
     #[error("bus {bus}: endpoint disconnected")]
     Disconnected {
         /// Bus name.
-        bus: String,
+        bus: BusName,
     },
     /// A node id outside 1..=127.
     #[error("invalid CANopen node id {value} (valid: 1..=127)")]

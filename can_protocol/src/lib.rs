@@ -34,7 +34,7 @@ pub mod sync;
 pub mod time;
 
 pub use bus::{BusEvent, CanBus, MemoryBus, MemoryPort, Received, SocketCanBus};
-pub use error::{Error, Result};
+pub use error::{BusName, Error, Result};
 pub use frame::{CanId, Frame};
 pub use node::NodeId;
 pub use sdo::{AbortCode, SdoClient, SdoServer};

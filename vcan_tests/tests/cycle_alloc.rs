@@ -121,3 +121,40 @@ fn the_cyclic_path_allocates_nothing_with_the_squeeze_at_f_max_and_eq9_in_overlo
     );
     assert_eq!(n, 0, "{n} heap allocations in 3000 overload cycles");
 }
+
+/// A drive bus that is off for good (can4, the master's controller bus-off on the in-memory bus):
+/// every cycle's SYNC and RPDO sends to it fail with `BusOff`, the engine has latched Fault and
+/// holds. Those failing sends allocated the error's bus name on every cycle (issue 18: 2 per
+/// cycle); the name is now shared (`can_protocol::BusName`).
+#[test]
+fn the_cyclic_path_allocates_nothing_while_a_bus_is_off() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = shipped_config().expect("config");
+    let s = Scenario::from_toml(
+        "name = \"alloc_bus_off\"\nduration = 3.0\n[[event]]\nat = 0.0\nkind = \"clamp\"\n",
+        "alloc_bus_off",
+    )
+    .expect("scenario");
+    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+    sim.engine_mut()
+        .apply_command(&clampd::rt::Command::Clamp)
+        .expect("clamp accepted");
+    sim.run_bare_cycles(2000);
+    assert_eq!(sim.engine().state(), EngineState::Clamped);
+    let t = sim.emulator().world().time();
+    let emulator = sim.engine_mut().pump_mut().emulator_mut();
+    emulator.wire_memory_bus_faults();
+    emulator.add_fault(vcan_tests::emulator::Fault::BusOff {
+        bus: 4,
+        at: t,
+        until: f64::INFINITY,
+    });
+    // The bus goes off and the engine latches the fault (its log record, state change).
+    sim.run_bare_cycles(100);
+    assert_eq!(sim.engine().state(), EngineState::Fault, "bus-off latched");
+    let before = ALLOCS.load(Ordering::Relaxed);
+    sim.run_bare_cycles(2000);
+    let n = ALLOCS.load(Ordering::Relaxed) - before;
+    assert_eq!(sim.engine().state(), EngineState::Fault);
+    assert_eq!(n, 0, "{n} heap allocations in 2000 bus-off cycles");
+}

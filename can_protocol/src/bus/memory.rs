@@ -19,6 +19,7 @@
 //! delivered to it; error-passive changes nothing else (frames still flow).
 
 use super::{BusEvent, CanBus, Received};
+use crate::BusName;
 use crate::frame::Frame;
 use crate::time::Clock;
 use crate::{Error, Result};
@@ -100,7 +101,7 @@ struct HubState {
 }
 
 struct Hub {
-    name: String,
+    name: BusName,
     state: Mutex<HubState>,
     arrived: Condvar,
     clock: Option<Arc<dyn Clock>>,
@@ -139,7 +140,7 @@ impl MemoryBus {
     fn build(name: &str, clock: Option<Arc<dyn Clock>>) -> Self {
         Self {
             hub: Arc::new(Hub {
-                name: name.to_owned(),
+                name: name.into(),
                 state: Mutex::new(HubState::default()),
                 arrived: Condvar::new(),
                 clock,

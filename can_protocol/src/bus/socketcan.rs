@@ -11,6 +11,7 @@
 //! socket on vcan in a VM.
 
 use super::{BusEvent, CanBus, Received};
+use crate::BusName;
 use crate::counters::RxCounters;
 use crate::frame::{CanId, Frame};
 use crate::time::{Clock, MonotonicClock};
@@ -161,17 +162,15 @@ pub fn to_socketcan(frame: &Frame) -> Option<CanFrame> {
 }
 
 /// Maps an OS error of `write()` to the crate error: ENOBUFS and EAGAIN are a full queue.
-pub fn map_send_error(bus: &str, frame: &Frame, e: &io::Error) -> Error {
+pub fn map_send_error(bus: &BusName, frame: &Frame, e: &io::Error) -> Error {
     let errno = e.raw_os_error();
     if errno == Some(libc_enobufs()) || e.kind() == io::ErrorKind::WouldBlock {
         Error::TxQueueFull {
-            bus: bus.to_owned(),
+            bus: bus.clone(),
             frame_id: frame.id().raw(),
         }
     } else if errno == Some(libc_enetdown()) {
-        Error::BusOff {
-            bus: bus.to_owned(),
-        }
+        Error::BusOff { bus: bus.clone() }
     } else {
         io_error(bus, "send", e)
     }
@@ -184,9 +183,9 @@ const fn libc_enetdown() -> i32 {
     libc::ENETDOWN
 }
 
-fn io_error(bus: &str, op: &'static str, e: &io::Error) -> Error {
+fn io_error(bus: &BusName, op: &'static str, e: &io::Error) -> Error {
     Error::Io {
-        bus: bus.to_owned(),
+        bus: bus.clone(),
         op,
         errno: e.raw_os_error(),
         message: e.to_string(),
@@ -218,7 +217,7 @@ impl SocketCanConfig {
 /// A classic-CAN SocketCAN endpoint.
 #[derive(Debug)]
 pub struct SocketCanBus {
-    name: String,
+    name: BusName,
     socket: CanSocket,
     clock: MonotonicClock,
     pending_events: ErrorFrameEvents,
@@ -229,7 +228,7 @@ pub struct SocketCanBus {
 impl SocketCanBus {
     /// Opens `config.interface`, non-blocking, with the error mask set.
     pub fn open(config: &SocketCanConfig) -> Result<Self> {
-        let name = config.interface.clone();
+        let name: BusName = config.interface.as_str().into();
         let socket = CanSocket::open(&name).map_err(|e| io_error(&name, "open", &e))?;
         socket
             .set_nonblocking(true)
@@ -440,7 +439,7 @@ mod tests {
     #[test]
     fn enobufs_and_eagain_on_send_are_a_full_queue_not_an_io_error() {
         let f = Frame::empty(CanId::new(0x80).unwrap());
-        let e = map_send_error("can2", &f, &io::Error::from_raw_os_error(105));
+        let e = map_send_error(&"can2".into(), &f, &io::Error::from_raw_os_error(105));
         assert_eq!(
             e,
             Error::TxQueueFull {
@@ -448,9 +447,13 @@ mod tests {
                 frame_id: 0x80
             }
         );
-        let e = map_send_error("can2", &f, &io::Error::from(io::ErrorKind::WouldBlock));
+        let e = map_send_error(
+            &"can2".into(),
+            &f,
+            &io::Error::from(io::ErrorKind::WouldBlock),
+        );
         assert!(matches!(e, Error::TxQueueFull { .. }));
-        let e = map_send_error("can2", &f, &io::Error::from_raw_os_error(100));
+        let e = map_send_error(&"can2".into(), &f, &io::Error::from_raw_os_error(100));
         assert_eq!(e, Error::BusOff { bus: "can2".into() });
     }
 
@@ -459,7 +462,7 @@ mod tests {
         let e = SocketCanBus::open(&SocketCanConfig::new("nosuchcan9")).unwrap_err();
         match e {
             Error::Io { bus, op, .. } => {
-                assert_eq!(bus, "nosuchcan9");
+                assert_eq!(&*bus, "nosuchcan9");
                 assert_eq!(op, "open");
             }
             other => panic!("unexpected error {other:?}"),
