@@ -5,6 +5,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use clampd::engine::Pump;
 use clampd::rt::EngineState;
 use vcan_tests::scenario::Scenario;
 use vcan_tests::sim::{Simulation, shipped_config};
@@ -122,39 +123,131 @@ fn the_cyclic_path_allocates_nothing_with_the_squeeze_at_f_max_and_eq9_in_overlo
     assert_eq!(n, 0, "{n} heap allocations in 3000 overload cycles");
 }
 
-/// A drive bus that is off for good (can4, the master's controller bus-off on the in-memory bus):
-/// every cycle's SYNC and RPDO sends to it fail with `BusOff`, the engine has latched Fault and
-/// holds. Those failing sends allocated the error's bus name on every cycle (issue 18: 2 per
-/// cycle); the name is now shared (`can_protocol::BusName`).
+/// Every fault regime the engine reacts to, injected while clamped (the emulator's faults on the
+/// in-memory bus, wired to the master's ports): after 150 cycles in which the engine notices and
+/// latches it (its log record and state change go out through fixed-capacity queues), 1000
+/// cycles in the fault make no heap allocation. Before issue 18's fix a bus that is off allocated
+/// the error's bus name in every failing send (4000 allocations in 2000 cycles, counted here);
+/// a full transmit queue the same. "Interface down" (ENETDOWN on SocketCAN) is the bus-off path.
 #[test]
-fn the_cyclic_path_allocates_nothing_while_a_bus_is_off() {
+fn the_cyclic_path_allocates_nothing_in_any_fault_regime() {
+    use vcan_tests::emulator::Fault;
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cfg = shipped_config().expect("config");
-    let s = Scenario::from_toml(
-        "name = \"alloc_bus_off\"\nduration = 3.0\n[[event]]\nat = 0.0\nkind = \"clamp\"\n",
-        "alloc_bus_off",
-    )
-    .expect("scenario");
-    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
-    sim.engine_mut()
-        .apply_command(&clampd::rt::Command::Clamp)
-        .expect("clamp accepted");
-    sim.run_bare_cycles(2000);
-    assert_eq!(sim.engine().state(), EngineState::Clamped);
-    let t = sim.emulator().world().time();
-    let emulator = sim.engine_mut().pump_mut().emulator_mut();
-    emulator.wire_memory_bus_faults();
-    emulator.add_fault(vcan_tests::emulator::Fault::BusOff {
-        bus: 4,
-        at: t,
-        until: f64::INFINITY,
-    });
-    // The bus goes off and the engine latches the fault (its log record, state change).
-    sim.run_bare_cycles(100);
-    assert_eq!(sim.engine().state(), EngineState::Fault, "bus-off latched");
-    let before = ALLOCS.load(Ordering::Relaxed);
-    sim.run_bare_cycles(2000);
-    let n = ALLOCS.load(Ordering::Relaxed) - before;
-    assert_eq!(sim.engine().state(), EngineState::Fault);
-    assert_eq!(n, 0, "{n} heap allocations in 2000 bus-off cycles");
+    type Make = fn(f64) -> Fault;
+    // (regime, the event the engine must raise ("": none required — a flipped data bit of a
+    // PDO is not detectable as such), the fault from time t); bus 4 = can4 (right_j1, right_j2:
+    // nodes 11, 12).
+    let regimes: [(&str, &str, Make); 8] = [
+        ("bus-off", "bus_off", |at| Fault::BusOff {
+            bus: 4,
+            at,
+            until: f64::INFINITY,
+        }),
+        ("transmit queue full", "tx_queue_full", |at| Fault::TxFull {
+            bus: 4,
+            at,
+            until: f64::INFINITY,
+        }),
+        ("error-passive", "bus_error_passive", |at| {
+            Fault::ErrorPassive {
+                bus: 4,
+                at,
+                until: f64::INFINITY,
+            }
+        }),
+        ("heartbeat loss", "heartbeat_lost", |at| {
+            Fault::HeartbeatStop {
+                node: 3,
+                at,
+                until: f64::INFINITY,
+            }
+        }),
+        ("missing PDOs", "pdo_missing", |at| Fault::DropFrames {
+            bus: 4,
+            probability: 1.0,
+            at,
+            until: f64::INFINITY,
+        }),
+        ("corrupted frames", "", |at| Fault::CorruptFrames {
+            bus: 4,
+            probability: 0.2,
+            at,
+            until: f64::INFINITY,
+        }),
+        ("stale F/T sensor", "ft_stale", |at| Fault::FtStale {
+            sensor: 0,
+            at,
+            until: f64::INFINITY,
+        }),
+        ("drive fault", "drive_fault", |at| Fault::DriveFault {
+            node: 12,
+            code: 0x2310,
+            at,
+            clears: f64::INFINITY,
+        }),
+    ];
+    let mut bad = Vec::with_capacity(regimes.len());
+    for (regime, expect, make) in regimes {
+        let s = Scenario::from_toml(
+            "name = \"alloc_fault\"\nduration = 3.0\n[[event]]\nat = 0.0\nkind = \"clamp\"\n",
+            "alloc_fault",
+        )
+        .expect("scenario");
+        let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+        sim.engine_mut()
+            .apply_command(&clampd::rt::Command::Clamp)
+            .expect("clamp accepted");
+        sim.run_bare_cycles(2000);
+        assert_eq!(
+            sim.engine().state(),
+            EngineState::Clamped,
+            "{regime}: clamped"
+        );
+        let t = sim.emulator().world().time();
+        let emulator = sim.engine_mut().pump_mut().emulator_mut();
+        emulator.wire_memory_bus_faults();
+        emulator.add_fault(make(t));
+        // Fixed-size record of the event names seen (no allocation in the counted cycles).
+        let mut seen = [""; 32];
+        let mut n_seen = 0;
+        let cycle = |sim: &mut Simulation, seen: &mut [&'static str; 32], n_seen: &mut usize| {
+            let period = std::time::Duration::from_millis(1);
+            let engine = sim.engine_mut();
+            let now = engine.pump_mut().now() + period;
+            engine.pump_mut().advance_to(now);
+            let oc = engine.run_cycle(now, now + period);
+            for e in oc.events.iter() {
+                let name = e.name();
+                if *n_seen < seen.len() && !seen[..*n_seen].contains(&name) {
+                    seen[*n_seen] = name;
+                    *n_seen += 1;
+                }
+            }
+        };
+        for _ in 0..150 {
+            cycle(&mut sim, &mut seen, &mut n_seen);
+        }
+        let before = ALLOCS.load(Ordering::Relaxed);
+        for _ in 0..1000 {
+            cycle(&mut sim, &mut seen, &mut n_seen);
+        }
+        let n = ALLOCS.load(Ordering::Relaxed) - before;
+        let names = &seen[..n_seen];
+        println!(
+            "{regime}: {n} allocations in 1000 cycles; events {names:?}; state {:?}",
+            sim.engine().state()
+        );
+        assert!(
+            expect.is_empty() || names.contains(&expect),
+            "{regime}: the engine raised {expect}: {names:?}"
+        );
+        if n > 0 {
+            bad.push(format!("{regime}: {n}"));
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "heap allocations in 1000 cycles of a fault: {bad:?}"
+    );
 }

@@ -52,6 +52,8 @@ struct PortQueue {
     capacity: usize,
     overflowed: bool,
     state: ControllerState,
+    /// Its transmit queue is full: every send fails with `TxQueueFull` (ENOBUFS on SocketCAN).
+    tx_full: bool,
     events: VecDeque<BusEvent>,
 }
 
@@ -169,6 +171,7 @@ impl MemoryBus {
             capacity,
             overflowed: false,
             state: ControllerState::ErrorActive,
+            tx_full: false,
             events: VecDeque::with_capacity(EVENT_CAPACITY),
         });
         MemoryPort {
@@ -244,6 +247,21 @@ impl FaultInjector {
         found
     }
 
+    /// Fills (`true`) or drains the transmit queue of every attached port except the origin:
+    /// their sends fail with [`Error::TxQueueFull`] meanwhile, as SocketCAN's do with ENOBUFS
+    /// when the interface's queue is full. Returns the number of ports changed.
+    pub fn set_peers_tx_full(&self, full: bool) -> usize {
+        let mut st = self.hub.lock();
+        let mut n = 0;
+        for (i, p) in st.ports.iter_mut().enumerate() {
+            if i != self.origin && p.attached {
+                p.tx_full = full;
+                n += 1;
+            }
+        }
+        n
+    }
+
     /// Sets the controller state of every attached port except the origin: e.g. the emulated
     /// devices' port puts the master's controller bus-off. Returns the number of ports changed.
     pub fn set_peers(&self, state: ControllerState) -> usize {
@@ -294,6 +312,12 @@ impl CanBus for MemoryPort {
         {
             return Err(Error::BusOff {
                 bus: self.hub.name.clone(),
+            });
+        }
+        if st.ports.get(self.index).is_some_and(|p| p.tx_full) {
+            return Err(Error::TxQueueFull {
+                bus: self.hub.name.clone(),
+                frame_id: frame.id().raw(),
             });
         }
         st.sent += 1;

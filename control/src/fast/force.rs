@@ -50,10 +50,14 @@
 //!   the safe side. Counted by [`FastInternalForce::infeasible_verdicts`].
 //!
 //! The relaxed problem keeps its own warm start, and while the load stays beyond f_max the solver
-//! goes to it directly, so an overload cycle costs about what a normal one does. The embedded
-//! [`ClarabelInternalForce`] is only reached when even the relaxed problem has no strictly feasible
-//! start (counted by [`FastInternalForce::fallbacks`]: 0 in every test; Clarabel allocates once per
-//! solve, see docs/cycle_time.md).
+//! goes to it directly, so an overload cycle costs about what a normal one does. When even the
+//! relaxed problem has no strictly feasible start or the barrier fails (counted by
+//! [`FastInternalForce::fallbacks`]: 0 in every test on recorded and random instances; seen with
+//! F/T wrenches garbled by corrupted frames), the solve reports `NumericalError` — the controller
+//! holds its last safe command and latches `solver_failed` if it lasts — instead of calling
+//! Clarabel on the real-time thread (one allocation and ≈ 50 µs per solve, docs/cycle_time.md);
+//! [`FastInternalForce::with_fallback`] restores the embedded [`ClarabelInternalForce`] for
+//! offline use.
 
 use nalgebra::{Matrix6, Vector6};
 
@@ -133,6 +137,7 @@ pub struct FastInternalForce {
     /// The last optimal working set, its point and cone multipliers (the active-set warm start).
     kkt_warm: Option<KktPoint>,
     fallback: ClarabelInternalForce,
+    use_fallback: bool,
     fallbacks: u64,
     barrier_solves: u64,
     /// Warm start of the relaxed problem (without the f_max rows).
@@ -212,6 +217,7 @@ impl FastInternalForce {
             warm: None,
             kkt_warm: None,
             fallback,
+            use_fallback: false,
             fallbacks: 0,
             barrier_solves: 0,
             kkt_warm_relaxed: None,
@@ -220,9 +226,17 @@ impl FastInternalForce {
         })
     }
 
-    /// Number of solves that needed the Clarabel fallback since construction.
+    /// Number of solves the dense path could not decide since construction (answered by Clarabel
+    /// with [`with_fallback`](Self::with_fallback), else reported as `NumericalError`).
     pub fn fallbacks(&self) -> u64 {
         self.fallbacks
+    }
+
+    /// Lets Clarabel decide the instances the dense path cannot (off by default: it allocates and
+    /// takes ≈ 50 µs, which the real-time thread must not).
+    pub fn with_fallback(mut self, on: bool) -> Self {
+        self.use_fallback = on;
+        self
     }
 
     /// Number of solves since construction whose verdict was `Infeasible` (the load needs more than
@@ -1014,13 +1028,20 @@ impl InternalForceSolver for FastInternalForce {
         };
         let result = result.filter(|r| r.0.is_ok() || r.0 == QpStatus::Infeasible);
         let Some((status, iterations, x)) = result else {
-            // No strictly feasible start, or the barrier failed: Clarabel decides this instance.
+            // No strictly feasible start, or the barrier failed: undecided (module docs).
             self.warm = None;
             self.kkt_warm = None;
             self.kkt_warm_relaxed = None;
             self.overloaded = false;
             self.fallbacks += 1;
-            return self.fallback.solve(problem, out);
+            if self.use_fallback {
+                return self.fallback.solve(problem, out);
+            }
+            out.report = QpReport {
+                status: QpStatus::NumericalError,
+                iterations: 0,
+            };
+            return out.report;
         };
         let report = QpReport { status, iterations };
         out.report = report;

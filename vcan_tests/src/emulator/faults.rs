@@ -71,6 +71,18 @@ pub enum Fault {
         /// Restart (s); `f64::INFINITY` = never.
         until: f64,
     },
+    /// The master's transmit queue on `bus` is full from `at` to `until` (ENOBUFS: the bus is
+    /// overloaded or not acknowledged): every send of the master on that bus fails with
+    /// `TxQueueFull`; frames from the devices still arrive. Needs the injector of
+    /// [`crate::emulator::Emulator::wire_memory_bus_faults`] (in-memory buses only).
+    TxFull {
+        /// Bus index.
+        bus: usize,
+        /// Start (s).
+        at: f64,
+        /// End (s).
+        until: f64,
+    },
     /// The master's CAN controller on `bus` is error-passive from `at` to `until`: it is told
     /// (`ErrorPassive`, then `ErrorActive`), frames still flow.
     ErrorPassive {
@@ -105,6 +117,7 @@ impl Fault {
             | Fault::DropFrames { at, until, .. }
             | Fault::CorruptFrames { at, until, .. }
             | Fault::BusOff { at, until, .. }
+            | Fault::TxFull { at, until, .. }
             | Fault::ErrorPassive { at, until, .. } => (at, until),
             Fault::DriveFault { at, clears, .. } => (at, clears),
         };
@@ -118,6 +131,7 @@ impl Fault {
 pub(crate) struct BusFaults {
     injectors: Vec<Option<FaultInjector>>,
     state: Vec<ControllerState>,
+    tx_full: Vec<bool>,
 }
 
 impl BusFaults {
@@ -126,6 +140,7 @@ impl BusFaults {
         BusFaults {
             injectors: vec![None; buses],
             state: vec![ControllerState::ErrorActive; buses],
+            tx_full: vec![false; buses],
         }
     }
 
@@ -135,6 +150,9 @@ impl BusFaults {
             Some(slot) => {
                 if let Some(st) = self.state.get(bus) {
                     injector.set_peers(*st);
+                }
+                if let Some(full) = self.tx_full.get(bus) {
+                    injector.set_peers_tx_full(*full);
                 }
                 *slot = Some(injector);
                 true
@@ -178,6 +196,15 @@ impl BusFaults {
                 self.state[b] = want;
                 if let Some(inj) = &self.injectors[b] {
                     inj.set_peers(want);
+                }
+            }
+            let full = faults
+                .iter()
+                .any(|f| matches!(*f, Fault::TxFull { bus, .. } if bus == b && f.active(t)));
+            if full != self.tx_full[b] {
+                self.tx_full[b] = full;
+                if let Some(inj) = &self.injectors[b] {
+                    inj.set_peers_tx_full(full);
                 }
             }
         }
