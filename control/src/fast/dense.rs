@@ -4,6 +4,35 @@
 
 use nalgebra::{SMatrix, SVector};
 
+/// H = JᵀJ (the Gram matrix of J's columns, eq. (14)'s Hessian without the damping) into `h`:
+/// the upper triangle as column dot products (J is column-major, so each is a contiguous
+/// M-vector pair), mirrored. Measured against nalgebra's general `tr_mul_to` on the 12 × 14 J of
+/// the dual-arm HQP (`cargo bench -p control --bench gram`, one run): see docs/cycle_time.md.
+pub fn gram_into<const M: usize, const N: usize>(
+    j: &SMatrix<f64, M, N>,
+    h: &mut SMatrix<f64, N, N>,
+) {
+    // Column `c` as a fixed-size array (always there: J is M × N, column-major), so that the
+    // dot product's length is known at compile time.
+    let s = j.as_slice();
+    let col = |c: usize| -> Option<&[f64; M]> {
+        s.get(c * M..(c + 1) * M)
+            .and_then(|v| <&[f64; M]>::try_from(v).ok())
+    };
+    for a in 0..N {
+        let Some(ca) = col(a) else { continue };
+        for b in a..N {
+            let Some(cb) = col(b) else { continue };
+            let mut v = 0.0;
+            for k in 0..M {
+                v += ca[k] * cb[k];
+            }
+            h[(a, b)] = v;
+            h[(b, a)] = v;
+        }
+    }
+}
+
 /// In-place Cholesky factorization `A = L Lᵀ` of the leading `n × n` block of `a` (lower triangle read
 /// and overwritten with L). Returns false if the block is not numerically positive definite.
 pub(crate) fn cholesky_in_place<const N: usize>(a: &mut SMatrix<f64, N, N>, n: usize) -> bool {
@@ -222,6 +251,18 @@ fn q_column(s: &[f64], rows: usize, rank: usize, beta: &[f64], col: usize, e: &m
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gram_into_is_j_transpose_j_exactly_symmetric() {
+        for (seed, degrade) in [(1, false), (2, true), (3, false)] {
+            let j = two_arm(seed, degrade);
+            let mut h = SMatrix::<f64, 14, 14>::from_element(f64::NAN);
+            gram_into(&j, &mut h);
+            let want = j.transpose() * j;
+            assert!((h - want).amax() < 1e-13, "seed {seed}: {}", (h - want).amax());
+            assert_eq!(h, h.transpose(), "exactly symmetric");
+        }
+    }
 
     /// A deterministic pseudo-random two-arm Jacobian: 6 × 7 blocks on the diagonal, exact zeros
     /// elsewhere; `degrade` duplicates a row of the first block and zeroes a joint of the second.

@@ -133,7 +133,7 @@ impl<const N: usize, const M: usize> DenseHqp<N, M> {
         if (0..N).any(|i| lower[i] > upper[i]) {
             return report(QpStatus::Infeasible, 0);
         }
-        j.tr_mul_to(j, &mut self.h);
+        super::dense::gram_into(j, &mut self.h);
         let g = j.tr_mul(xd);
         for i in 0..N {
             self.h[(i, i)] += weight;

@@ -15,6 +15,7 @@ mod dense;
 pub mod force;
 pub mod hqp;
 
+pub use dense::gram_into;
 pub use force::FastInternalForce;
 pub use hqp::{BoundState, DenseHqp, DenseHqp14};
 
