@@ -259,7 +259,11 @@ mod tests {
             let mut h = SMatrix::<f64, 14, 14>::from_element(f64::NAN);
             gram_into(&j, &mut h);
             let want = j.transpose() * j;
-            assert!((h - want).amax() < 1e-13, "seed {seed}: {}", (h - want).amax());
+            assert!(
+                (h - want).amax() < 1e-13,
+                "seed {seed}: {}",
+                (h - want).amax()
+            );
             assert_eq!(h, h.transpose(), "exactly symmetric");
         }
     }
