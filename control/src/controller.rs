@@ -785,7 +785,13 @@ impl Controller {
         let (w_a, w_r) = self.grasp.split_wrench(&w_c12);
         d.w_a = w_a;
         d.w_r = w_r;
-        d.squeeze_force = w_r[FX];
+        // The measured squeeze only from two valid pad wrenches: with one F/T sample stale or
+        // out of range its wrench is zero here, and the status would report a squeeze of 0 N
+        // for a cycle (seen over vcan in the loaded HIL guest: `ctl status` 0.0 N while the pads
+        // pressed with 59 N). The last measured value stands meanwhile.
+        if inp.wrench_ok[0] && inp.wrench_ok[1] {
+            d.squeeze_force = w_r[FX];
+        }
         let xd_c = self.jc * inp.qd;
         let (xd_a, xd_r) = self.grasp.split_twist(&xd_c);
         d.xd_a = xd_a;

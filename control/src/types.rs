@@ -158,7 +158,8 @@ pub struct Diagnostics {
     pub w_r_opt: Vector6<f64>,
     /// W*_r,d after the PID of eq. (10).
     pub w_r_target: Vector6<f64>,
-    /// Measured squeeze force W_r,x, N.
+    /// Measured squeeze force W_r,x, N (from two valid pad wrenches; the last such value while one
+    /// is stale or out of range).
     pub squeeze_force: f64,
     /// Squeeze target in use this cycle (after ramps and the force mode), N.
     pub squeeze_target: f64,

@@ -318,6 +318,13 @@ fn invalid_wrench_while_clamped_drops_to_hold_and_keeps_the_squeeze_position() {
     }
     assert!(flags.contains(Flags::INPUT_WRENCH_RIGHT | Flags::FAULT_HOLD));
     assert_eq!(rig.ctl.phase(), Phase::Hold);
+    // The reported squeeze is the last measured one, not the zero the invalid wrench stands for
+    // (`ctl status` showed 0.0 N over vcan while the pads pressed with 59 N).
+    let reported = rig.ctl.output().diag.squeeze_force;
+    assert!(
+        (reported - 12.0).abs() < 1.0,
+        "reported squeeze {reported} N with one F/T sample invalid"
+    );
     let q = rig.q;
     rig.run_until(100, |_| false);
     assert_eq!(rig.q, q, "Hold keeps the position (and so the squeeze)");
