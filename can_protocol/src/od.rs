@@ -212,6 +212,9 @@ pub struct Entry {
     pub pdo_mappable: bool,
     /// Allowed range (inclusive) for integer values written over SDO.
     pub range: Option<(i64, i64)>,
+    /// The only integer values an SDO write may set (e.g. the supported modes of 0x6060); any
+    /// other is aborted with 0x06090030 (invalid value for parameter).
+    pub allowed: Option<&'static [i64]>,
 }
 
 impl Entry {
@@ -222,6 +225,7 @@ impl Entry {
             access: Access::Rw,
             pdo_mappable: false,
             range: None,
+            allowed: None,
         }
     }
     /// A read-only, non-mappable entry.
@@ -231,6 +235,7 @@ impl Entry {
             access: Access::Ro,
             pdo_mappable: false,
             range: None,
+            allowed: None,
         }
     }
     /// A constant entry.
@@ -240,6 +245,7 @@ impl Entry {
             access: Access::Const,
             pdo_mappable: false,
             range: None,
+            allowed: None,
         }
     }
     /// The same entry, PDO-mappable.
@@ -250,6 +256,11 @@ impl Entry {
     /// The same entry with an allowed range.
     pub fn with_range(mut self, min: i64, max: i64) -> Self {
         self.range = Some((min, max));
+        self
+    }
+    /// The same entry accepting only `values` over SDO.
+    pub fn with_allowed(mut self, values: &'static [i64]) -> Self {
+        self.allowed = Some(values);
         self
     }
 }
@@ -401,6 +412,11 @@ impl ObjectDictionary {
                 return Err(AbortCode::VALUE_TOO_HIGH);
             }
         }
+        if let (Some(allowed), Some(x)) = (e.allowed, v.as_i64())
+            && !allowed.contains(&x)
+        {
+            return Err(AbortCode::INVALID_VALUE);
+        }
         e.value = v;
         Ok(())
     }
@@ -436,6 +452,7 @@ mod tests {
                 access: Access::Wo,
                 pdo_mappable: false,
                 range: None,
+                allowed: None,
             },
         );
         od

@@ -94,11 +94,8 @@ impl CanopenSensor {
             if e.pdo_mappable {
                 entry = entry.mappable();
             }
-            if e.addr.index == OD_BIAS_COMMAND {
-                entry = entry.with_range(i64::from(BIAS_CMD_TARE), i64::from(BIAS_CMD_CLEAR));
-            }
-            if e.addr.index == OD_TARE_SAMPLES {
-                entry = entry.with_range(1, 10_000);
+            if let Some((lo, hi)) = crate::profile::sdo_write_range(e.addr.index) {
+                entry = entry.with_range(lo, hi);
             }
             od.insert(e.addr.index, e.addr.sub, entry);
         }

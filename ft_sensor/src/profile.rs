@@ -145,6 +145,17 @@ pub const BIAS_CMD_TARE: u8 = 0x01;
 pub const BIAS_CMD_CLEAR: u8 = 0x02;
 /// 0x2021 device tare sample count (UNSIGNED16, rw, 1..=10000, default [`DEFAULT_DEVICE_TARE_SAMPLES`]).
 pub const OD_TARE_SAMPLES: u16 = 0x2021;
+
+/// The values an SDO write may set in the profile's writable objects (inclusive), if the
+/// profile bounds them: the bias command 0x2020 (tare or clear) and the tare sample count 0x2021
+/// (1–10 000). One definition for the sensor model's dictionary and the emulated device's.
+pub fn sdo_write_range(index: u16) -> Option<(i64, i64)> {
+    match index {
+        OD_BIAS_COMMAND => Some((i64::from(BIAS_CMD_TARE), i64::from(BIAS_CMD_CLEAR))),
+        OD_TARE_SAMPLES => Some((1, 10_000)),
+        _ => None,
+    }
+}
 /// Default of 0x2021.
 pub const DEFAULT_DEVICE_TARE_SAMPLES: u16 = 100;
 /// SDO abort code "value range of parameter exceeded" (CiA 301), the answer to a bad 0x2020/0x2021 write.

@@ -430,3 +430,104 @@ fn corrupted_frames_reach_the_master_with_flipped_bits() {
     assert!((r.master.position_rad(2).expect("position") - t[2]).abs() <= count);
     assert!((r.master.position_rad(0).expect("position") - t[0]).abs() <= count);
 }
+
+/// Expedited SDO transfer to `node` on `port` (raw frames, no master): returns the server's reply
+/// payload (the 8 data bytes of 0x580 + node).
+fn sdo_raw(
+    emu: &mut Emulator<MemoryPort>,
+    port: &mut MemoryPort,
+    node: u8,
+    req: [u8; 8],
+) -> [u8; 8] {
+    use can_protocol::{CanBus, Frame, Received};
+    let f = Frame::new(
+        can_protocol::CanId::new(0x600 + u16::from(node)).expect("id"),
+        &req,
+    )
+    .expect("frame");
+    port.send(&f).expect("send");
+    emu.poll(Instant::from_millis(1));
+    while let Some(r) = port.recv(Duration::ZERO).expect("recv") {
+        if let Received::Frame(f) = r
+            && f.id().raw() == 0x580 + u16::from(node)
+        {
+            let mut out = [0u8; 8];
+            out.copy_from_slice(f.data());
+            return out;
+        }
+    }
+    panic!("no SDO reply from node {node}");
+}
+
+/// Read by a third-party master before any SYNC (issue 22): 0x6064 is the joint's position, not
+/// 0 (a master that sets target = actual by SDO before enabling would otherwise command the whole
+/// joint position as a jump); 0x6060 takes CSP only (0x6502 lists only it) and aborts profile
+/// position with 0x06090030; the emulated F/T sensor aborts a bias command outside its profile's
+/// range as the documented device does.
+#[test]
+fn a_drive_answers_sdo_before_the_first_sync_with_its_position_and_only_its_supported_mode() {
+    let robot = load_robot(DEFAULT_URDF).expect("robot");
+    let world =
+        world_at_box(&robot, WorldParams::default(), &default_box_pose(), 0.05).expect("world");
+    let topo = Topology::default();
+    let buses: Vec<MemoryBus> = (0..topo.bus_count)
+        .map(|i| MemoryBus::new(&format!("can{i}")))
+        .collect();
+    let emu_ports = buses.iter().map(|b| b.attach()).collect();
+    let mut emu = Emulator::new(emu_ports, world, EmulatorConfig::default()).expect("emulator");
+    let j = 1; // left_j2: a joint far from 0 rad
+    let p = topo.joint(j).expect("placement");
+    let mut port = buses[p.bus].attach();
+    emu.poll(Instant::from_millis(0)); // boot-up, no SYNC
+    let q = emu.truth().q[j];
+    let want = emu
+        .joint_units(j)
+        .expect("units")
+        .rad_to_counts("left_j2", q)
+        .expect("counts");
+    assert_ne!(want, 0, "the test joint is away from zero");
+    let r = sdo_raw(
+        &mut emu,
+        &mut port,
+        p.node,
+        [0x40, 0x64, 0x60, 0, 0, 0, 0, 0],
+    );
+    assert_eq!(r[0], 0x43, "expedited 4-byte upload: {r:02x?}");
+    let got = i32::from_le_bytes([r[4], r[5], r[6], r[7]]);
+    assert_eq!(got, want, "0x6064 before the first SYNC: q = {q} rad");
+    // 0x6060 = 1 (profile position): aborted, invalid value.
+    let r = sdo_raw(
+        &mut emu,
+        &mut port,
+        p.node,
+        [0x2F, 0x60, 0x60, 0, 1, 0, 0, 0],
+    );
+    assert_eq!(r[0], 0x80, "abort: {r:02x?}");
+    assert_eq!(u32::from_le_bytes([r[4], r[5], r[6], r[7]]), 0x0609_0030);
+    // 0x6060 = 8 (CSP): accepted, and shown in 0x6061.
+    let r = sdo_raw(
+        &mut emu,
+        &mut port,
+        p.node,
+        [0x2F, 0x60, 0x60, 0, 8, 0, 0, 0],
+    );
+    assert_eq!(r[0], 0x60, "download confirmed: {r:02x?}");
+    let r = sdo_raw(
+        &mut emu,
+        &mut port,
+        p.node,
+        [0x40, 0x61, 0x60, 0, 0, 0, 0, 0],
+    );
+    assert_eq!((r[0], r[4]), (0x4F, 8), "0x6061: {r:02x?}");
+    // The left F/T sensor: bias command 7 is outside tare (1) / clear (2).
+    let f = topo.force_torque(0).expect("placement");
+    let mut ft_port = buses[f.bus].attach();
+    let r = sdo_raw(
+        &mut emu,
+        &mut ft_port,
+        f.node,
+        [0x2F, 0x20, 0x20, 0, 7, 0, 0, 0],
+    );
+    assert_eq!(r[0], 0x80, "abort: {r:02x?}");
+    assert_eq!(u32::from_le_bytes([r[4], r[5], r[6], r[7]]), 0x0609_0031);
+}

@@ -45,7 +45,11 @@ impl DriveDevice {
         od.insert(
             obj::MODES_OF_OPERATION,
             0,
-            Entry::rw(Value::I8(0)).mappable().with_range(-128, 10),
+            // 0x6502 lists CSP only: no mode (0) and CSP (8) are the values it accepts
+            // (a third-party master writing profile position got no abort before, issue 22).
+            Entry::rw(Value::I8(0))
+                .mappable()
+                .with_allowed(&[0, MODE_CSP as i64]),
         );
         od.insert(
             obj::MODES_OF_OPERATION_DISPLAY,

@@ -231,6 +231,17 @@ fn ft_access(a: ft_sensor::device::Access) -> Access {
     }
 }
 
+/// 0x6064 position actual and 0x6062 position demand of a drive at joint position `q` (rad),
+/// readable by SDO before the first SYNC (issue 22: they read 0 until the first SYNC in
+/// Operational, so a master that sets target = actual by SDO before enabling would command a
+/// jump of the whole joint position).
+fn seed_position(j: &mut JointDevice, q: f64) {
+    if let Ok(c) = j.units.rad_to_counts("", q) {
+        j.dev.set_position_actual(c);
+        j.dev.set_position_demand(c);
+    }
+}
+
 /// Writes an F/T sensor's dictionary for `calibration` into `dev` (the profile's objects) and
 /// makes it the device's defaults.
 fn load_ft_dictionary(dev: &mut Device, calibration: &Calibration) {
@@ -242,7 +253,10 @@ fn load_ft_dictionary(dev: &mut Device, calibration: &Calibration) {
                 value: ft_value(&e.value),
                 access: ft_access(e.access),
                 pdo_mappable: e.pdo_mappable,
-                range: None,
+                // The profile's ranges (0x2020, 0x2021): the emulated sensor aborts what the
+                // documented one would (issue 22: it accepted any value).
+                range: ft_sensor::profile::sdo_write_range(e.addr.index),
+                allowed: None,
             },
         );
     }
@@ -594,8 +608,10 @@ impl<B: CanBus> Emulator<B> {
     /// queued frames are sent. Returns the number of SYNC rounds completed.
     pub fn poll(&mut self, now: Instant) -> usize {
         if !self.started {
+            let q = self.truth.q;
             for j in self.joints.iter_mut() {
                 j.dev.start(now);
+                seed_position(j, q[j.joint]);
             }
             for f in self.fts.iter_mut() {
                 f.dev.start(now);
@@ -741,9 +757,14 @@ impl<B: CanBus> Emulator<B> {
                 continue;
             };
             let mut sync = false;
+            let q = self.truth.q;
             for j in self.joints.iter_mut().filter(|j| j.bus == b) {
-                if j.dev.on_frame(&frame, now) == Some(DeviceEvent::Sync) {
-                    sync = true;
+                match j.dev.on_frame(&frame, now) {
+                    Some(DeviceEvent::Sync) => sync = true,
+                    // A reset restores the dictionary's defaults: the actual position is the
+                    // joint's again at once, not 0 until the next SYNC.
+                    Some(DeviceEvent::Reset { .. }) => seed_position(j, q[j.joint]),
+                    _ => {}
                 }
             }
             for f in self.fts.iter_mut().filter(|f| f.bus == b) {
