@@ -847,6 +847,7 @@ impl Config {
                 name: j.name.clone(),
                 bus: j.bus.clone(),
                 node: j.node,
+                sensor: false,
             });
         }
         for s in &self.sensor {
@@ -854,6 +855,7 @@ impl Config {
                 name: s.name.clone(),
                 bus: s.bus.clone(),
                 node: s.node,
+                sensor: true,
             });
         }
         v

@@ -138,6 +138,8 @@ pub struct NodeRef {
     pub bus: String,
     /// Node id.
     pub node: u8,
+    /// An F/T sensor (else a joint's drive).
+    pub sensor: bool,
 }
 
 /// `can0` … `can7` at 1 Mbit/s.
