@@ -52,6 +52,16 @@ impl Instant {
     }
 }
 
+impl Instant {
+    /// `self - d`, saturating at the epoch (sub-microsecond parts dropped).
+    pub fn saturating_sub(self, d: Duration) -> Instant {
+        let sub = u64::try_from(d.as_micros()).unwrap_or(u64::MAX);
+        Instant {
+            micros: self.micros.saturating_sub(sub),
+        }
+    }
+}
+
 impl std::ops::Add<Duration> for Instant {
     type Output = Instant;
     /// Saturating addition (see [`Instant::saturating_add`]).

@@ -417,6 +417,20 @@ pub struct LoggingConfig {
     /// Capacity of the frame queue to the candump writer. Default 65536 (frames; a full queue
     /// drops and counts).
     pub candump_queue: usize,
+    /// The candump log is rotated when it would grow past this size: `bus.log` → `bus.log.1` → …
+    /// Default 104857600 (100 MiB), 4096..=2^40 bytes.
+    pub candump_max_file_bytes: u64,
+    /// Files kept by the rotation, the current one included (`bus.log`, `bus.log.1` …
+    /// `bus.log.<n-1>`); the oldest is deleted. Default 10, 1..=1000.
+    pub candump_max_files: u32,
+    /// Seconds of bus traffic kept in memory (on the candump thread) and written to a file in
+    /// `candump_ring_dir` when a fault is logged. 0 (default): off. 0..=60.
+    pub candump_ring_s: f64,
+    /// Where fault dumps of the ring go (`candump-<UTC date>_<time>-<fault>.log`). Required when
+    /// `candump_ring_s` > 0. Default none.
+    pub candump_ring_dir: Option<PathBuf>,
+    /// Fault dumps kept in `candump_ring_dir`; the oldest are deleted. Default 20, 1..=1000.
+    pub candump_ring_dumps: u32,
     /// Interval of the periodic health line in seconds. Default 10.
     pub health_interval_s: f64,
 }
@@ -427,6 +441,11 @@ impl Default for LoggingConfig {
             level: "info".to_owned(),
             candump: None,
             candump_queue: 65536,
+            candump_max_file_bytes: 100 * 1024 * 1024,
+            candump_max_files: 10,
+            candump_ring_s: 0.0,
+            candump_ring_dir: None,
+            candump_ring_dumps: 20,
             health_interval_s: 10.0,
         }
     }
@@ -809,6 +828,49 @@ impl Config {
                 "logging.candump_queue",
                 l.candump_queue,
                 "must be in 64..=16777216",
+            );
+        }
+        if !(4096..=1 << 40).contains(&l.candump_max_file_bytes) {
+            is.push(
+                "logging.candump_max_file_bytes",
+                l.candump_max_file_bytes,
+                "must be in 4096..=1099511627776",
+            );
+        }
+        if !(1..=1000).contains(&l.candump_max_files) {
+            is.push(
+                "logging.candump_max_files",
+                l.candump_max_files,
+                "must be in 1..=1000",
+            );
+        }
+        if !(l.candump_ring_s.is_finite() && (0.0..=60.0).contains(&l.candump_ring_s)) {
+            is.push(
+                "logging.candump_ring_s",
+                l.candump_ring_s,
+                "must be in 0..=60 s (0: off)",
+            );
+        } else if l.candump_ring_s > 0.0 && l.candump_ring_dir.is_none() {
+            is.push(
+                "logging.candump_ring_s",
+                l.candump_ring_s,
+                "needs logging.candump_ring_dir (where the fault dumps go)",
+            );
+        }
+        if let Some(p) = &l.candump_ring_dir
+            && p.as_os_str().is_empty()
+        {
+            is.push(
+                "logging.candump_ring_dir",
+                "\"\"",
+                "must be a directory path or absent",
+            );
+        }
+        if !(1..=1000).contains(&l.candump_ring_dumps) {
+            is.push(
+                "logging.candump_ring_dumps",
+                l.candump_ring_dumps,
+                "must be in 1..=1000",
             );
         }
         if !(l.health_interval_s.is_finite() && (0.1..=3600.0).contains(&l.health_interval_s)) {

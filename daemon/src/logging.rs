@@ -9,15 +9,18 @@
 //! - [`log_event`]: turns an [`EventRecord`] from the real-time thread into a `tracing` event with
 //!   the names looked up here ([`EventFields`]) and the event kind's fixed [`MESSAGE_IDS`] entry,
 //!   off the real-time thread.
-//! - [`FrameTap`] / [`CandumpWriter`]: the engine pushes every frame it sends or receives into a
-//!   preallocated SPSC queue (no allocation, never blocks, a full queue drops and counts); a writer
-//!   thread formats candump log lines `(sec.usec) iface ID#DATA`.
+//! - [`FrameTap`] / [`CandumpWriter`]: the engine pushes every frame it sends or receives (error
+//!   frames and extended ids included, with the kernel's receive time) into a preallocated SPSC
+//!   queue (no allocation, never blocks, a full queue drops and counts); a writer thread appends
+//!   candump log lines `(sec.usec) iface ID#DATA` to a size-rotated file and/or keeps the last
+//!   seconds in a ring that a fault dumps to a file ([`DumpTrigger`]).
 
 mod candump;
 mod journal;
 
 pub use candump::{
-    CandumpSummary, CandumpWriter, FrameTap, TappedFrame, candump_channel, format_candump_line,
+    CandumpOptions, CandumpSource, CandumpSummary, CandumpWriter, DumpTrigger, FrameTap,
+    RingOptions, TappedFrame, candump_channel, format_candump_line, utc_stamp,
 };
 pub use journal::{
     JOURNAL_SOCKET, JournalLayer, journal_field_name, parse_entry, priority, put_field,

@@ -47,8 +47,9 @@ The default configuration file is /etc/clampd/clampd.toml.";
 /// The robot's engine: SocketCAN on every configured interface, sleeping while it waits.
 type RobotEngine = Engine<TappedBus, WallPump>;
 
-/// A SocketCAN bus whose data frames, sent and received, also go to the candump log's tap
-/// (`logging.candump`), when one is configured. The engine runs on one thread at a time (start-up,
+/// A SocketCAN bus whose frames, sent and received (error frames and extended ids included),
+/// also go to the candump log's tap (`logging.candump`, `logging.candump_ring_s`), when one is
+/// configured. The engine runs on one thread at a time (start-up,
 /// then the cyclic thread), so the mutex is never contended; recording does not allocate.
 struct TappedBus {
     inner: SocketCanBus,
@@ -78,11 +79,18 @@ impl CanBus for TappedBus {
     }
 
     fn recv(&mut self, timeout: Duration) -> can_protocol::Result<Option<Received>> {
-        let rx = self.inner.recv(timeout)?;
-        if let Some(Received::Frame(f)) = &rx {
-            self.record(f);
+        // Every frame read, as it was on the wire (error frames, extended ids) and with the
+        // kernel's receive time, goes to the tap before conversion.
+        let TappedBus { inner, bus, tap } = self;
+        let bus = *bus;
+        match tap {
+            Some(tap) => inner.recv_observed(timeout, &mut |w, at| {
+                if let Ok(mut t) = tap.lock() {
+                    t.record_wire(bus, w, at);
+                }
+            }),
+            None => inner.recv(timeout),
         }
-        Ok(rx)
     }
 }
 

@@ -189,6 +189,16 @@ fn check_dirs(config: &Config, is: &mut Issues) {
     if let Some(c) = &config.logging.candump {
         dir_of("logging.candump", c, is);
     }
+    if let Some(d) = &config.logging.candump_ring_dir
+        && config.logging.candump_ring_s > 0.0
+        && !d.is_dir()
+    {
+        is.push(
+            "logging.candump_ring_dir",
+            d.display(),
+            "is not an existing directory",
+        );
+    }
 }
 
 /// The CPUs online (`/sys/devices/system/cpu/online`, e.g. `0-3,6`); `None` if unknown.

@@ -37,7 +37,9 @@ use crate::config::{Config, ConfigError, CtlConfig, LiveGains, NodeRef, restart_
 use crate::ctl::{
     CtlError, CtlHandler, CtlServer, ErrorKind, RecordAction, Reply, Request, StatusView,
 };
-use crate::logging::{CandumpWriter, FrameTap, candump_channel, log_event};
+use crate::logging::{
+    CandumpOptions, CandumpWriter, DumpTrigger, FrameTap, candump_channel, log_event,
+};
 use crate::rt::{
     self, Command, CommandError, CommandPort, CycleStats, Cyclic, LoopMonitor, LoopReport,
     LoopSettings, ObjectPose, RtError, RtSetup,
@@ -56,7 +58,8 @@ pub struct EngineContext<'a> {
     pub config: &'a Config,
     /// Where it was read from.
     pub config_path: &'a Path,
-    /// Where to push bus frames for the candump log (`logging.candump`), if configured.
+    /// Where to push bus frames for the candump log and ring (`logging.candump`,
+    /// `logging.candump_ring_s`), if configured.
     pub frame_tap: Option<FrameTap>,
     /// The pace factor (the loop runs at `cycle_rate_hz × pace`).
     pub pace: f64,
@@ -246,9 +249,11 @@ pub enum ServiceError {
     /// Signal handlers could not be installed.
     #[error("cannot install signal handlers: {0}")]
     Signals(#[source] std::io::Error),
-    /// The candump log could not be opened.
-    #[error("logging.candump = {path}: {source}")]
+    /// The candump log could not be opened, or the ring's dump directory is missing.
+    #[error("{key} = {path}: {source}")]
     Candump {
+        /// The key (`logging.candump` or `logging.candump_ring_dir`).
+        key: &'static str,
         /// The path.
         path: PathBuf,
         /// The error.
@@ -613,6 +618,8 @@ struct Supervisor {
     reloads_refused: u32,
     overruns_logged: Instant,
     overruns_suppressed: u64,
+    /// Dumps the CAN ring when a fault is logged (`logging.candump_ring_s`).
+    dump: Option<DumpTrigger>,
 }
 
 impl Supervisor {
@@ -638,6 +645,11 @@ impl Supervisor {
                 self.overruns_suppressed = 0;
             }
             log_event(&r, &self.shared.nodes, &self.shared.buses);
+            if r.event.severity() == rt::Severity::Fault
+                && let Some(d) = &self.dump
+            {
+                d.fault(r.event.name());
+            }
         }
         let mut newest = None;
         while let Ok(r) = reports.pop() {
@@ -673,6 +685,9 @@ impl Supervisor {
                     cycle = cycles,
                     "real-time loop stalled: cycle counter not advancing; not petting the watchdog"
                 );
+                if let Some(d) = &self.dump {
+                    d.fault("loop_stalled");
+                }
                 self.stall_reported = true;
             }
         }
@@ -736,15 +751,19 @@ impl Supervisor {
     }
 }
 
-/// Flushes and closes the candump log, logging the outcome.
+/// Flushes and closes the candump log (and a pending ring dump), logging the outcome.
 fn close_candump(w: Option<CandumpWriter>) {
     if let Some(w) = w {
-        let path = w.path().display().to_string();
+        let path = w
+            .path()
+            .map_or_else(|| "(ring only)".to_owned(), |p| p.display().to_string());
         match w.finish() {
             Ok(s) => tracing::info!(
                 path = %path,
                 frames = s.frames_written,
                 dropped = s.dropped,
+                rotations = s.rotations,
+                dumps = s.dumps,
                 "candump log closed"
             ),
             Err(e) => tracing::error!(path = %path, error = %e, "candump log failed"),
@@ -786,18 +805,34 @@ where
         "clampd starting"
     );
 
-    // Candump log.
+    // Candump log and ring.
     let interfaces: Vec<String> = config.bus.iter().map(|b| b.interface.clone()).collect();
-    let (frame_tap, candump) = match &config.logging.candump {
-        Some(path) => {
+    let (frame_tap, candump) = match CandumpOptions::from_config(&config.logging) {
+        Some(opts) => {
             let (tap, source) = candump_channel(config.logging.candump_queue);
-            let w = CandumpWriter::spawn(path, interfaces.clone(), source).map_err(|source| {
-                ServiceError::Candump {
-                    path: path.clone(),
-                    source,
-                }
-            })?;
-            tracing::info!(path = %path.display(), "candump bus log enabled");
+            let (key, path) = match (&opts.path, &opts.ring) {
+                (Some(p), _) => ("logging.candump", p.clone()),
+                (None, Some(r)) => ("logging.candump_ring_dir", r.dir.clone()),
+                (None, None) => ("logging.candump", PathBuf::new()),
+            };
+            let w = CandumpWriter::spawn(opts.clone(), interfaces.clone(), source)
+                .map_err(|source| ServiceError::Candump { key, path, source })?;
+            if let Some(p) = &opts.path {
+                tracing::info!(
+                    path = %p.display(),
+                    max_file_bytes = opts.max_file_bytes,
+                    max_files = opts.max_files,
+                    "candump bus log enabled (appended, rotated)"
+                );
+            }
+            if let Some(r) = &opts.ring {
+                tracing::info!(
+                    dir = %r.dir.display(),
+                    seconds = r.window.as_secs_f64(),
+                    max_dumps = r.max_dumps,
+                    "CAN ring enabled: dumped on a fault"
+                );
+            }
             (Some(tap), Some(w))
         }
         None => (None, None),
@@ -930,6 +965,7 @@ where
         reloads_refused: 0,
         overruns_logged: Instant::now() - Duration::from_secs(2),
         overruns_suppressed: 0,
+        dump: candump.as_ref().and_then(CandumpWriter::dump_trigger),
     };
 
     let stop_signal = 'supervise: loop {

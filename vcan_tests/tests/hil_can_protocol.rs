@@ -121,6 +121,51 @@ fn socketcan_bus_counts_extended_and_remote_frames_instead_of_returning_them() {
 }
 
 #[test]
+fn socketcan_bus_hands_every_wire_frame_with_its_kernel_receive_time_to_the_observer() {
+    use can_protocol::bus::WireKind;
+    use std::time::SystemTime;
+    let mut bus = bus(BUS);
+    assert!(bus.kernel_timestamps(), "SO_TIMESTAMPNS refused on {BUS}");
+    let raw = open(BUS);
+    let before = SystemTime::now();
+    raw.write_frame(&ext_frame(0x1ABC_DEF0, &[1, 2]))
+        .expect("raw write");
+    raw.write_frame(&std_frame(0x181, &[7])).expect("raw write");
+    let mut seen = Vec::new();
+    let deadline = Instant::now() + FRAME_DEADLINE;
+    let got = loop {
+        assert!(
+            Instant::now() < deadline,
+            "no frame within {FRAME_DEADLINE:?}"
+        );
+        match bus
+            .recv_observed(Duration::from_millis(100), &mut |w, at| seen.push((*w, at)))
+            .expect("recv")
+        {
+            Some(Received::Frame(f)) => break f,
+            _ => continue,
+        }
+    };
+    let after = SystemTime::now();
+    assert!(got.same_content(&frame(0x181, &[7])), "got {got}");
+    assert_eq!(seen.len(), 2, "{seen:?}");
+    let (ext, ext_at) = seen[0];
+    assert_eq!(
+        (ext.kind, ext.extended, ext.id, ext.len),
+        (WireKind::Data, true, 0x1ABC_DEF0, 2),
+        "the extended frame is observed with all 29 bits"
+    );
+    for (_, at) in &seen {
+        let at = at.expect("a kernel time stamp");
+        assert!(
+            before <= at && at <= after,
+            "{at:?} outside [{before:?}, {after:?}]"
+        );
+    }
+    assert!(ext_at <= seen[1].1, "stamps in receive order");
+}
+
+#[test]
 fn socketcan_bus_turns_injected_error_frames_into_typed_bus_events() {
     const CAN_ERR_CRTL: u32 = 0x0000_0004;
     const CAN_ERR_BUSOFF: u32 = 0x0000_0040;

@@ -28,8 +28,9 @@ fn timeline_bound(t: f64) -> Duration {
 }
 
 /// One line of a candump log (`(sec.usec) iface ID#DATA`), strictly parsed
-/// ([`parse_log_line`]) and limited to what the daemon logs: standard-id data frames of up to 8
-/// bytes.
+/// ([`parse_log_line`]) and limited to what the daemon logs in these scenarios: standard-id data
+/// frames of up to 8 bytes (the emulator sends no extended ids, vcan no error frames; the daemon
+/// would log both).
 fn parse_candump(line: &str) -> Result<(u128, String, u16, Vec<u8>), String> {
     let l = parse_log_line(line)?;
     match l.frame {

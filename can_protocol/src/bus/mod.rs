@@ -8,7 +8,7 @@ mod memory;
 pub mod socketcan;
 
 pub use memory::{ControllerState, FaultInjector, MemoryBus, MemoryPort};
-pub use socketcan::{SocketCanBus, SocketCanConfig, decode_error_frame};
+pub use socketcan::{SocketCanBus, SocketCanConfig, decode_error_frame, wire_frame};
 
 use crate::Result;
 use crate::frame::Frame;
@@ -73,6 +73,48 @@ impl Received {
         match self {
             Received::Frame(f) => Some(f),
             Received::Event(_) => None,
+        }
+    }
+}
+
+/// What kind of frame a [`WireFrame`] is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum WireKind {
+    /// A data frame.
+    Data,
+    /// A remote transmission request (no data; `len` is the requested length).
+    Remote,
+    /// A SocketCAN error frame (`id` holds the error class bits, `data` the details).
+    Error,
+}
+
+/// A frame as it was on the wire, before this crate converts it: standard or extended (29-bit)
+/// ids, remote and error frames included. What a bus log records; `Copy`, no allocation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct WireFrame {
+    /// Data, remote or error frame.
+    pub kind: WireKind,
+    /// A 29-bit (extended) identifier; false: 11-bit. Always false for error frames.
+    pub extended: bool,
+    /// The identifier (11 or 29 bits), or the error class bits of an error frame.
+    pub id: u32,
+    /// Data length (the requested length of a remote frame), 0..=8.
+    pub len: u8,
+    /// Data (the first `len` bytes are valid; all 8 for an error frame).
+    pub data: [u8; 8],
+}
+
+impl WireFrame {
+    /// A standard data frame as this crate sends it.
+    pub fn from_frame(frame: &Frame) -> WireFrame {
+        let mut data = [0u8; 8];
+        data[..frame.dlc()].copy_from_slice(frame.data());
+        WireFrame {
+            kind: WireKind::Data,
+            extended: false,
+            id: u32::from(frame.id().raw()),
+            len: frame.dlc() as u8,
+            data,
         }
     }
 }

@@ -4,20 +4,28 @@
 //! as error frames and are decoded into [`BusEvent`]s ([`decode_error_frame`]). A full transmit
 //! queue (ENOBUFS, or EAGAIN on the non-blocking socket) is reported at once as
 //! [`Error::TxQueueFull`] plus a [`BusEvent::TxQueueFull`] event; it is never retried in a loop.
-//! Received frames are stamped with the bus's monotonic clock on receipt (user-space stamp).
+//! Received frames carry the kernel's receive time: the socket is opened with `SO_TIMESTAMPNS`,
+//! each frame is read with `recvmsg` and its timestamp control message, and the frame's
+//! monotonic [`Instant`](crate::time::Instant) is the bus clock's reading moved back by the time
+//! the frame waited in the socket (wall clock now − kernel stamp, both `CLOCK_REALTIME`). If
+//! the option cannot be set, or a frame comes without a stamp, the bus clock's reading on
+//! receipt is used. [`SocketCanBus::recv_observed`] also hands every frame read, as it was on
+//! the wire ([`WireFrame`]: extended ids, remote and error frames included), with the kernel's
+//! wall-clock stamp to an observer: that is what the daemon's bus log records.
 //!
 //! The kernel of the development machine has no CAN support, so only the pure parts (error
 //! frame decoding, frame conversion, errno mapping) are unit-tested here; the HIL suite runs the
 //! socket on vcan in a VM.
 
-use super::{BusEvent, CanBus, Received};
+use super::{BusEvent, CanBus, Received, WireFrame, WireKind};
 use crate::counters::RxCounters;
 use crate::frame::{CanId, Frame};
 use crate::time::{Clock, MonotonicClock};
 use crate::{Error, Result};
 use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Frame as _, Socket, SocketOptions};
 use std::io;
-use std::time::Duration;
+use std::os::fd::AsFd;
+use std::time::{Duration, SystemTime};
 
 // Error class bits of the CAN id of an error frame (linux/can/error.h).
 const ERR_TX_TIMEOUT: u32 = 0x0001;
@@ -154,6 +162,47 @@ pub fn convert_frame(frame: &CanFrame) -> Option<std::result::Result<Frame, Erro
     }
 }
 
+/// The frame as it was on the wire: id (11 or 29 bits, or the error class bits), kind, length
+/// and data. Pure; never panics.
+pub fn wire_frame(frame: &CanFrame) -> WireFrame {
+    let mut data = [0u8; 8];
+    let (kind, extended, id, len) = match frame {
+        CanFrame::Data(d) => {
+            let n = d.data().len().min(8);
+            data[..n].copy_from_slice(&d.data()[..n]);
+            (WireKind::Data, d.is_extended(), d.raw_id(), n)
+        }
+        CanFrame::Remote(r) => (
+            WireKind::Remote,
+            r.is_extended(),
+            r.raw_id(),
+            r.dlc().min(8),
+        ),
+        CanFrame::Error(e) => {
+            let n = e.data().len().min(8);
+            data[..n].copy_from_slice(&e.data()[..n]);
+            (WireKind::Error, false, e.error_bits(), 8)
+        }
+    };
+    WireFrame {
+        kind,
+        extended,
+        id,
+        len: len as u8,
+        data,
+    }
+}
+
+/// The frame's monotonic stamp from the kernel's receive time: `now` (the bus clock) moved back
+/// by how long the frame waited (`wall_now − kernel`, zero if the kernel stamp is later).
+pub fn stamp_from_kernel(
+    now: crate::time::Instant,
+    wall_now: SystemTime,
+    kernel: SystemTime,
+) -> crate::time::Instant {
+    now.saturating_sub(wall_now.duration_since(kernel).unwrap_or(Duration::ZERO))
+}
+
 /// Converts a [`Frame`] to the `socketcan` data frame it is sent as.
 pub fn to_socketcan(frame: &Frame) -> Option<CanFrame> {
     let id = socketcan::StandardId::new(frame.id().raw())?;
@@ -224,6 +273,7 @@ pub struct SocketCanBus {
     pending_events: ErrorFrameEvents,
     pending_pos: usize,
     counters: RxCounters,
+    kernel_timestamps: bool,
 }
 
 impl SocketCanBus {
@@ -240,6 +290,8 @@ impl SocketCanBus {
         socket
             .set_recv_own_msgs(config.receive_own)
             .map_err(|e| io_error(&name, "set receive-own", &e))?;
+        // Kernel receive timestamps where the socket supports them; the bus clock otherwise.
+        let kernel_timestamps = socket.set_recv_timestamp(true).is_ok();
         Ok(Self {
             name,
             socket,
@@ -247,6 +299,7 @@ impl SocketCanBus {
             pending_events: decode_error_frame(0, &[0; 8]),
             pending_pos: usize::MAX,
             counters: RxCounters::default(),
+            kernel_timestamps,
         })
     }
 
@@ -272,6 +325,96 @@ impl SocketCanBus {
     /// Counts of received frames this transport could not use (extended, remote).
     pub fn counters(&self) -> &RxCounters {
         &self.counters
+    }
+
+    /// Whether received frames carry the kernel's receive time (`SO_TIMESTAMPNS` was accepted).
+    pub fn kernel_timestamps(&self) -> bool {
+        self.kernel_timestamps
+    }
+
+    /// One frame from the socket without waiting, with the kernel's receive time if there is one.
+    fn read_one(&self) -> io::Result<(CanFrame, Option<SystemTime>)> {
+        if self.kernel_timestamps {
+            let (f, ts) = self.socket.read_frame_with_timestamps()?;
+            Ok((f, ts.socket))
+        } else {
+            Ok((self.socket.read_frame()?, None))
+        }
+    }
+
+    /// Waits until the socket is readable or `timeout` passes; false on timeout.
+    fn wait_readable(&self, timeout: Duration) -> io::Result<bool> {
+        use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+        let fd = self.socket.as_raw_socket().as_fd();
+        let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+        let t = PollTimeout::try_from(timeout).unwrap_or(PollTimeout::MAX);
+        match poll(&mut fds, t) {
+            Ok(n) => Ok(n > 0),
+            Err(nix::errno::Errno::EINTR) => Ok(false),
+            Err(e) => Err(io::Error::from(e)),
+        }
+    }
+
+    /// [`CanBus::recv`], handing every frame read from the socket — whether it becomes a
+    /// [`Frame`], events or is dropped as unusable (extended, remote) — to `observe` first, as it
+    /// was on the wire, with the kernel's receive time (`None` without `SO_TIMESTAMPNS`). Does
+    /// not allocate.
+    pub fn recv_observed(
+        &mut self,
+        timeout: Duration,
+        observe: &mut dyn FnMut(&WireFrame, Option<SystemTime>),
+    ) -> Result<Option<Received>> {
+        if let Some(ev) = self.next_pending_event() {
+            return Ok(Some(Received::Event(ev)));
+        }
+        let start = std::time::Instant::now();
+        loop {
+            let r = match self.read_one() {
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock && !timeout.is_zero() => {
+                    let left = timeout.saturating_sub(start.elapsed());
+                    if left.is_zero() {
+                        return Ok(None);
+                    }
+                    match self.wait_readable(left) {
+                        Ok(_) => continue,
+                        Err(e) => return Err(io_error(&self.name, "recv", &e)),
+                    }
+                }
+                r => r,
+            };
+            let (raw, kernel) = match r {
+                Ok(f) => f,
+                Err(e)
+                    if e.kind() == io::ErrorKind::WouldBlock
+                        || e.kind() == io::ErrorKind::TimedOut =>
+                {
+                    return Ok(None);
+                }
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(io_error(&self.name, "recv", &e)),
+            };
+            observe(&wire_frame(&raw), kernel);
+            match convert_frame(&raw) {
+                Some(Ok(f)) => {
+                    let now = self.clock.now();
+                    let at = match kernel {
+                        Some(k) => stamp_from_kernel(now, SystemTime::now(), k),
+                        None => now,
+                    };
+                    return Ok(Some(Received::Frame(f.with_timestamp(at))));
+                }
+                Some(Err(events)) => {
+                    self.pending_events = events;
+                    self.pending_pos = 0;
+                    if let Some(ev) = self.next_pending_event() {
+                        return Ok(Some(Received::Event(ev)));
+                    }
+                }
+                None => {
+                    crate::counters::bump(&mut self.counters.unsupported_frame);
+                }
+            }
+        }
     }
 
     fn next_pending_event(&mut self) -> Option<BusEvent> {
@@ -319,50 +462,7 @@ impl CanBus for SocketCanBus {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Received>> {
-        if let Some(ev) = self.next_pending_event() {
-            return Ok(Some(Received::Event(ev)));
-        }
-        let start = std::time::Instant::now();
-        loop {
-            let r = if timeout.is_zero() {
-                self.socket.read_frame()
-            } else {
-                let left = timeout.saturating_sub(start.elapsed());
-                if left.is_zero() {
-                    return Ok(None);
-                }
-                self.socket.read_frame_timeout(left)
-            };
-            let raw = match r {
-                Ok(f) => f,
-                Err(e)
-                    if e.kind() == io::ErrorKind::WouldBlock
-                        || e.kind() == io::ErrorKind::TimedOut =>
-                {
-                    return Ok(None);
-                }
-                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
-                Err(e) => return Err(io_error(&self.name, "recv", &e)),
-            };
-            match convert_frame(&raw) {
-                Some(Ok(f)) => {
-                    return Ok(Some(Received::Frame(f.with_timestamp(self.clock.now()))));
-                }
-                Some(Err(events)) => {
-                    self.pending_events = events;
-                    self.pending_pos = 0;
-                    if let Some(ev) = self.next_pending_event() {
-                        return Ok(Some(Received::Event(ev)));
-                    }
-                }
-                None => {
-                    crate::counters::bump(&mut self.counters.unsupported_frame);
-                    if timeout.is_zero() {
-                        continue;
-                    }
-                }
-            }
-        }
+        self.recv_observed(timeout, &mut |_, _| {})
     }
 }
 
@@ -435,6 +535,54 @@ mod tests {
         assert_eq!(convert_frame(&sc), Some(Ok(f)));
         let ext = CanFrame::new(socketcan::ExtendedId::new(0x1234).unwrap(), &[1]).unwrap();
         assert_eq!(convert_frame(&ext), None);
+    }
+
+    #[test]
+    fn wire_frames_keep_extended_ids_remote_lengths_and_error_bits() {
+        let ext = CanFrame::new(socketcan::ExtendedId::new(0x1ABC_DEF0).unwrap(), &[1, 2]).unwrap();
+        let w = wire_frame(&ext);
+        assert_eq!(
+            (w.kind, w.extended, w.id, w.len, &w.data[..2]),
+            (WireKind::Data, true, 0x1ABC_DEF0, 2, &[1u8, 2][..])
+        );
+        let std = to_socketcan(&Frame::new(CanId::new(0x7FF).unwrap(), &[9]).unwrap()).unwrap();
+        let w = wire_frame(&std);
+        assert_eq!((w.extended, w.id, w.len), (false, 0x7FF, 1));
+        assert_eq!(
+            w,
+            WireFrame::from_frame(&Frame::new(CanId::new(0x7FF).unwrap(), &[9]).unwrap())
+        );
+        let rtr = CanFrame::new_remote(socketcan::StandardId::new(0x123).unwrap(), 4).unwrap();
+        let w = wire_frame(&rtr);
+        assert_eq!((w.kind, w.id, w.len), (WireKind::Remote, 0x123, 4));
+        let data = [0, CRTL_RX_OVERFLOW, 0, 0, 0, 0, 7, 9];
+        let ef = CanErrorFrame::new_error(ERR_CRTL | ERR_BUSOFF, &data).unwrap();
+        let w = wire_frame(&CanFrame::Error(ef));
+        assert_eq!((w.kind, w.extended, w.len), (WireKind::Error, false, 8));
+        assert_eq!(w.id & 0x1FFF_FFFF, ERR_CRTL | ERR_BUSOFF);
+        assert_eq!(w.data, data);
+    }
+
+    #[test]
+    fn the_kernel_stamp_moves_the_frame_back_by_its_wait_in_the_socket() {
+        use crate::time::Instant;
+        let wall = SystemTime::UNIX_EPOCH + Duration::from_secs(1_766_000_000);
+        let now = Instant::from_micros(5_000_000);
+        let k = wall - Duration::from_micros(1_250);
+        assert_eq!(
+            stamp_from_kernel(now, wall, k),
+            Instant::from_micros(4_998_750)
+        );
+        // A kernel stamp after "now" (clock stepped) does not move the frame forward.
+        assert_eq!(
+            stamp_from_kernel(now, wall, wall + Duration::from_secs(3)),
+            now
+        );
+        // Saturates at the bus clock's epoch.
+        assert_eq!(
+            stamp_from_kernel(Instant::from_micros(10), wall, k),
+            Instant::ZERO
+        );
     }
 
     #[test]
