@@ -312,10 +312,20 @@ pub const MESSAGE_IDS: [(&str, &str); 27] = [
     ("deadline_missed", "92b845155fa94ffd9ae50d7472076631"),
 ];
 
-/// The `MESSAGE_ID` of an event kind by its name ([`Event::name`]), if it has one.
+/// The `MESSAGE_ID`s of the faults the service itself reports about the real-time loop (the
+/// supervisor's watchdog check), with `FAULT=` and `CYCLE=` like the loop's events.
+pub const SERVICE_MESSAGE_IDS: [(&str, &str); 3] = [
+    ("loop_stalled", "0579664d0f3240168ea14a3108b30182"),
+    ("loop_resumed", "4e6c46a41a154e8892d37b6990771311"),
+    ("loop_died", "00c17a3488bf4836b1fe21c075b449b1"),
+];
+
+/// The `MESSAGE_ID` of an event kind by its name ([`Event::name`], or one of
+/// [`SERVICE_MESSAGE_IDS`]), if it has one.
 pub fn message_id(name: &str) -> Option<&'static str> {
     MESSAGE_IDS
         .iter()
+        .chain(SERVICE_MESSAGE_IDS.iter())
         .find(|(n, _)| *n == name)
         .map(|(_, id)| *id)
 }
@@ -839,8 +849,19 @@ mod tests {
         for k in &kinds {
             assert!(message_id(k).is_some(), "{k} has no MESSAGE_ID");
         }
-        let ids: std::collections::BTreeSet<&str> = MESSAGE_IDS.iter().map(|(_, id)| *id).collect();
-        assert_eq!(ids.len(), MESSAGE_IDS.len(), "ids are distinct");
+        let ids: std::collections::BTreeSet<&str> = MESSAGE_IDS
+            .iter()
+            .chain(SERVICE_MESSAGE_IDS.iter())
+            .map(|(_, id)| *id)
+            .collect();
+        assert_eq!(
+            ids.len(),
+            MESSAGE_IDS.len() + SERVICE_MESSAGE_IDS.len(),
+            "ids are distinct"
+        );
+        for (name, _) in SERVICE_MESSAGE_IDS {
+            assert!(!kinds.contains(name), "{name} is also an event kind");
+        }
         for id in ids {
             assert!(
                 id.len() == 32
@@ -929,9 +950,14 @@ mod tests {
         }
         assert_eq!(
             documented.len(),
-            MESSAGE_IDS.len(),
+            MESSAGE_IDS.len() + SERVICE_MESSAGE_IDS.len(),
             "one row per event kind"
         );
+        for (name, id) in SERVICE_MESSAGE_IDS {
+            let (doc_id, _, fields) = &documented[name];
+            assert_eq!(doc_id, id, "{name}");
+            assert!(fields.is_empty(), "{name}: {fields:?}");
+        }
         let common = [
             "PRIORITY",
             "SYSLOG_IDENTIFIER",
@@ -974,7 +1000,9 @@ mod tests {
             seen.entry(e.name().to_owned()).or_default().extend(names);
         }
         for (name, (_, _, fields)) in &documented {
-            assert_eq!(&seen[name], fields, "{name}: documented fields never sent");
+            if let Some(sent) = seen.get(name) {
+                assert_eq!(sent, fields, "{name}: documented fields never sent");
+            }
         }
     }
 }

@@ -677,12 +677,19 @@ impl Supervisor {
                     self.notifier.notify(&[NotifyState::Watchdog]);
                 }
                 if self.stall_reported {
-                    tracing::info!(cycle = cycles, "real-time loop advancing again");
+                    tracing::info!(
+                        cycle = cycles,
+                        fault = "loop_resumed",
+                        message_id = crate::logging::message_id("loop_resumed"),
+                        "real-time loop advancing again"
+                    );
                     self.stall_reported = false;
                 }
             } else if !self.stall_reported {
                 tracing::error!(
                     cycle = cycles,
+                    fault = "loop_stalled",
+                    message_id = crate::logging::message_id("loop_stalled"),
                     "real-time loop stalled: cycle counter not advancing; not petting the watchdog"
                 );
                 if let Some(d) = &self.dump {
@@ -980,7 +987,15 @@ where
         if stopper.is_finished() {
             sup.drain(&mut events, &mut reports);
             let cycles = monitor.cycles();
-            tracing::error!(cycle = cycles, "the real-time loop ended unexpectedly");
+            tracing::error!(
+                cycle = cycles,
+                fault = "loop_died",
+                message_id = crate::logging::message_id("loop_died"),
+                "the real-time loop ended unexpectedly"
+            );
+            if let Some(d) = &sup.dump {
+                d.fault("loop_died");
+            }
             ctl_stop.store(true, Ordering::Release);
             close_candump(candump);
             return Err(ServiceError::LoopDied { cycles });
