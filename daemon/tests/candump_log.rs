@@ -312,3 +312,27 @@ fn a_missing_ring_directory_is_an_error_at_start() {
     assert!(e.to_string().contains("absent"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A received frame whose kernel stamp lies before the line written just before it (a frame
+/// sent later was tapped first) is written at that line's time: the log's time never goes
+/// backwards, which `canplayer` and `log2asc` need (the HIL replay check failed on "timestamps
+/// go backwards" over vcan with the kernel stamps).
+#[test]
+fn the_log_time_never_goes_backwards_when_a_kernel_stamp_is_older() {
+    let dir = common::temp_dir("candump", "monotonic");
+    let path = dir.join("bus.log");
+    let (mut tap, w) = spawn(log_only(&path, 1 << 20, 2), 64);
+    let t0 = Duration::from_secs(1_798_166_304);
+    tap.record_at(t0 + Duration::from_micros(500), BusIndex(0), 0x080, &[1]);
+    tap.record_at(t0 + Duration::from_micros(200), BusIndex(0), 0x58B, &[2]);
+    tap.record_at(t0 + Duration::from_micros(900), BusIndex(1), 0x701, &[3]);
+    w.finish().expect("finish");
+    let l = lines(&path);
+    assert_eq!(l.len(), 3, "{l:?}");
+    let t = |x: &str| -> String { x[1..x.find(')').expect(")")].to_owned() };
+    assert_eq!(t(&l[0]), "1798166304.000500");
+    assert_eq!(t(&l[1]), "1798166304.000500", "raised to the line before");
+    assert_eq!(t(&l[2]), "1798166304.000900");
+    assert_eq!(seq(&l[1]), 2, "the frame itself is kept");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -10,7 +10,8 @@
 //!
 //! Time stamps: received frames carry the kernel's receive time (`SO_TIMESTAMPNS`, see
 //! `can_protocol::bus::socketcan`) when the socket has it; sent frames, and frames of buses
-//! without kernel stamps, the wall clock when the tap saw them.
+//! without kernel stamps, the wall clock when the tap saw them. The written times never go
+//! backwards: a kernel stamp earlier than the line before it is raised to that line's.
 //!
 //! Nothing here blocks the real-time thread: the tap is a preallocated SPSC queue (a full queue
 //! drops and counts); files are opened, written, rotated and dumped on the writer thread only.
@@ -577,11 +578,19 @@ fn write_loop(
 ) -> std::io::Result<CandumpSummary> {
     let mut line = String::with_capacity(64);
     let mut written = 0u64;
+    let mut last = Duration::ZERO;
     loop {
         // Read the flag before draining, so frames pushed before `finish` are all written.
         let stopping = stop.load(Ordering::Acquire);
         let mut any = false;
-        while let Ok(f) = source.rx.pop() {
+        while let Ok(mut f) = source.rx.pop() {
+            // The log's time never goes backwards (`canplayer` and `log2asc` need it): a
+            // received frame's kernel stamp can lie before the wall-clock stamp of a frame the
+            // tap saw sent just before it (measured over vcan: the HIL replay check failed on
+            // "timestamps go backwards"); it is raised to that stamp, losing at most the time
+            // the frame waited in the socket.
+            f.at = f.at.max(last);
+            last = f.at;
             if let Some(log) = &mut log {
                 line.clear();
                 format_candump_line(&f, iface_name(&interfaces, f.bus), &mut line);
