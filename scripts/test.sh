@@ -10,6 +10,18 @@ echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy (deny warnings)"
 cargo clippy --workspace --all-targets -- -D warnings
+# The workspace tests read the candump log back with can-utils' log2asc (an independent reader);
+# on a fresh machine it is installed here, before them (hil.sh installs the rest it needs).
+if ! command -v log2asc >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "== installing can-utils (log2asc)"
+        apt-get update >&2
+        DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends can-utils >&2
+    else
+        echo "test.sh: log2asc is missing (Debian package can-utils); run as root on Debian to install it" >&2
+        exit 1
+    fi
+fi
 echo "== cargo test (workspace: unit, integration, the paper's experiments in closed loop)"
 cargo test --workspace
 echo "== vcan hardware-in-the-loop suite"
