@@ -368,13 +368,18 @@ impl<B: CanBus> BusMaster<B> {
         &mut self.bus
     }
 
-    fn base_setup(&self) -> Vec<SdoOp> {
+    /// 0x1017 (heartbeat producer time) for every node; 0x1006 (communication cycle period) for
+    /// a drive only, whose CSP interpolation follows the SYNC. The F/T sensors' documented
+    /// dictionary (docs/ft_sensor.md) has no 0x1006: a strict sensor would abort the write and
+    /// fail its bring-up (issue 22).
+    fn base_setup(&self, sync_consumer: bool) -> Vec<SdoOp> {
         let hb = u16::try_from(self.config.heartbeat_period.as_millis()).unwrap_or(u16::MAX);
         let cyc = u32::try_from(self.config.cycle.as_micros()).unwrap_or(u32::MAX);
-        vec![
-            SdoOp::write_u16(0x1017, 0, hb),
-            SdoOp::write_u32(0x1006, 0, cyc),
-        ]
+        let mut ops = vec![SdoOp::write_u16(0x1017, 0, hb)];
+        if sync_consumer {
+            ops.push(SdoOp::write_u32(0x1006, 0, cyc));
+        }
+        ops
     }
 
     fn check_new(&self, node: NodeId) -> Result<()> {
@@ -393,7 +398,7 @@ impl<B: CanBus> BusMaster<B> {
     pub fn add_drive(&mut self, spec: DriveSpec) -> Result<usize> {
         self.check_new(spec.node)?;
         let master = DriveMaster::new(&spec.joint, spec.units, self.config.enable_timeout)?;
-        let mut ops = self.base_setup();
+        let mut ops = self.base_setup(true);
         ops.extend(csp_setup_sequence(spec.node, self.config.cycle)?);
         let idx = self.drives.len();
         self.drives.push(DriveSlot {
@@ -414,7 +419,7 @@ impl<B: CanBus> BusMaster<B> {
     /// Adds another node (its PDOs go to the `receive` callback).
     pub fn add_node(&mut self, spec: NodeSpec) -> Result<()> {
         self.check_new(spec.node)?;
-        let mut ops = self.base_setup();
+        let mut ops = self.base_setup(false);
         ops.extend(spec.setup);
         self.push_node(spec.name, spec.node, ops, None);
         Ok(())
@@ -1117,5 +1122,53 @@ impl<B: CanBus> Master<B> {
             .iter_mut()
             .enumerate()
             .find_map(|(i, b)| b.next_event().map(|e| (i, e)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::MemoryBus;
+
+    fn written(m: &BusMaster<crate::MemoryPort>, i: usize) -> Vec<u16> {
+        m.nodes[i]
+            .seq
+            .ops()
+            .iter()
+            .filter_map(|op| match op {
+                SdoOp::Write { index, .. } => Some(*index),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn only_drives_are_sent_the_communication_cycle_period() {
+        let bus = MemoryBus::new("can2");
+        let mut m = BusMaster::new(bus.attach(), MasterConfig::default());
+        let node = |x| NodeId::new(x).expect("node");
+        m.add_drive(DriveSpec {
+            joint: "left_j5".into(),
+            node: node(5),
+            units: JointUnits::default(),
+        })
+        .expect("drive");
+        m.add_node(NodeSpec {
+            name: "left_ft".into(),
+            node: node(40),
+            setup: Vec::new(),
+        })
+        .expect("sensor");
+        let drive = written(&m, 0);
+        let sensor = written(&m, 1);
+        assert!(
+            drive.contains(&0x1017) && drive.contains(&0x1006),
+            "{drive:04x?}"
+        );
+        assert_eq!(
+            sensor,
+            vec![0x1017],
+            "the sensor gets its heartbeat time only"
+        );
     }
 }
