@@ -237,7 +237,15 @@ fn worker_loop(s: &Shared, world: &Weak<RwLock<World>>) {
                 }
                 let ns = u64::try_from(t.elapsed().as_nanos()).unwrap_or(u64::MAX);
                 s.step_ns.store(ns, Ordering::Relaxed);
-                s.state.store(DONE, Ordering::Release);
+                // RUNNING → DONE only: a STOP stored while the step ran (the emulator dropped)
+                // must not be overwritten — the worker would then park for ever and the drop's
+                // join hang (seen once: a sweep test hung 15 min in `PhysicsWorker::drop`).
+                if s.state
+                    .compare_exchange(RUNNING, DONE, Ordering::AcqRel, Ordering::Acquire)
+                    .is_err()
+                {
+                    return;
+                }
                 idle = 0;
             }
             STOP => return,
