@@ -39,16 +39,15 @@ static GLOBAL: Counting = Counting;
 /// The counter sees every thread: the tests of this file run one at a time.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-#[test]
-fn the_clamped_cyclic_path_of_engine_controller_and_bus_allocates_nothing() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let cfg = shipped_config().expect("config");
+/// The shipped configuration's box clamped: the scenario's clamp, 2000 cycles, asserted Clamped
+/// (`what` names the case in the assertion).
+fn clamped(cfg: &clampd::config::Config, what: &str) -> Simulation {
     let s = Scenario::from_toml(
         "name = \"alloc\"\nduration = 3.0\n[[event]]\nat = 0.0\nkind = \"clamp\"\n",
         "alloc",
     )
     .expect("scenario");
-    let mut sim = Simulation::new(&cfg, &s).expect("start-up");
+    let mut sim = Simulation::new(cfg, &s).expect("start-up");
     sim.engine_mut()
         .apply_command(&clampd::rt::Command::Clamp)
         .expect("clamp accepted");
@@ -56,8 +55,16 @@ fn the_clamped_cyclic_path_of_engine_controller_and_bus_allocates_nothing() {
     assert_eq!(
         sim.engine().state(),
         EngineState::Clamped,
-        "the box is clamped before counting"
+        "{what}: clamped"
     );
+    sim
+}
+
+#[test]
+fn the_clamped_cyclic_path_of_engine_controller_and_bus_allocates_nothing() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = shipped_config().expect("config");
+    let mut sim = clamped(&cfg, "the box is clamped before counting");
     let before = ALLOCS.load(Ordering::Relaxed);
     assert!(before > 0, "the counter sees the start-up's allocations");
     sim.run_bare_cycles(3000);
@@ -189,21 +196,7 @@ fn the_cyclic_path_allocates_nothing_in_any_fault_regime() {
     ];
     let mut bad = Vec::with_capacity(regimes.len());
     for (regime, expect, make) in regimes {
-        let s = Scenario::from_toml(
-            "name = \"alloc_fault\"\nduration = 3.0\n[[event]]\nat = 0.0\nkind = \"clamp\"\n",
-            "alloc_fault",
-        )
-        .expect("scenario");
-        let mut sim = Simulation::new(&cfg, &s).expect("start-up");
-        sim.engine_mut()
-            .apply_command(&clampd::rt::Command::Clamp)
-            .expect("clamp accepted");
-        sim.run_bare_cycles(2000);
-        assert_eq!(
-            sim.engine().state(),
-            EngineState::Clamped,
-            "{regime}: clamped"
-        );
+        let mut sim = clamped(&cfg, regime);
         let t = sim.emulator().world().time();
         let emulator = sim.engine_mut().pump_mut().emulator_mut();
         emulator.wire_memory_bus_faults();

@@ -23,7 +23,8 @@ struct Rig {
 
 const JOINT_NAMES: [&str; 7] = ["j1", "j2", "j3", "j4", "j5", "j6", "j7"];
 
-fn rig(faults: Vec<Fault>) -> Rig {
+/// The emulated robot at the default box pose on the default topology's in-memory buses.
+fn emulator(config: EmulatorConfig) -> (Emulator<MemoryPort>, Vec<MemoryBus>, Topology) {
     let robot = load_robot(DEFAULT_URDF).expect("robot");
     let world =
         world_at_box(&robot, WorldParams::default(), &default_box_pose(), 0.05).expect("world");
@@ -32,11 +33,15 @@ fn rig(faults: Vec<Fault>) -> Rig {
         .map(|i| MemoryBus::new(&format!("can{i}")))
         .collect();
     let emu_ports = buses.iter().map(|b| b.attach()).collect();
-    let config = EmulatorConfig {
+    let emu = Emulator::new(emu_ports, world, config).expect("emulator");
+    (emu, buses, topo)
+}
+
+fn rig(faults: Vec<Fault>) -> Rig {
+    let (emu, buses, topo) = emulator(EmulatorConfig {
         faults,
         ..EmulatorConfig::default()
-    };
-    let emu = Emulator::new(emu_ports, world, config).expect("emulator");
+    });
     let mut master = Master::new();
     for b in &buses {
         master.add_bus(BusMaster::new(b.attach(), MasterConfig::default()));
@@ -466,15 +471,7 @@ fn sdo_raw(
 /// range as the documented device does.
 #[test]
 fn a_drive_answers_sdo_before_the_first_sync_with_its_position_and_only_its_supported_mode() {
-    let robot = load_robot(DEFAULT_URDF).expect("robot");
-    let world =
-        world_at_box(&robot, WorldParams::default(), &default_box_pose(), 0.05).expect("world");
-    let topo = Topology::default();
-    let buses: Vec<MemoryBus> = (0..topo.bus_count)
-        .map(|i| MemoryBus::new(&format!("can{i}")))
-        .collect();
-    let emu_ports = buses.iter().map(|b| b.attach()).collect();
-    let mut emu = Emulator::new(emu_ports, world, EmulatorConfig::default()).expect("emulator");
+    let (mut emu, buses, topo) = emulator(EmulatorConfig::default());
     let j = 1; // left_j2: a joint far from 0 rad
     let p = topo.joint(j).expect("placement");
     let mut port = buses[p.bus].attach();
