@@ -949,6 +949,7 @@ impl Controller {
                     self.force_mode == ForceMode::Optimized,
                     dt,
                 );
+                self.slip.observe_lift(d.x_a.translation.vector.z, dt);
                 if action.latch_weight {
                     self.object.latch_weight();
                 }
@@ -961,7 +962,18 @@ impl Controller {
                     serious = true;
                 }
                 d.slip = st;
-                let goal = goal.max(action.floor).min(self.cfg.contact.f_max);
+                // On its support the object's load is unknown (the pads feel the support's drag):
+                // eq. (9) takes over from the pre-load only once the pads carry it, so a lift
+                // finds at least the pre-load's squeeze (beyond the paper).
+                let support = if self.force_mode == ForceMode::Optimized && self.slip.on_support() {
+                    self.cfg.squeeze.preload
+                } else {
+                    0.0
+                };
+                let goal = goal
+                    .max(action.floor)
+                    .max(support)
+                    .min(self.cfg.contact.f_max);
                 self.ramp = goal;
                 let xd_r_c = self.internal_loop(goal, &w_r, &xd_r, &pose, &mut d, dt);
                 let xd_a_d = self.setpoint.advance(

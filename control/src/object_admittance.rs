@@ -68,7 +68,9 @@ impl ObjectAdmittance {
         self.filtered += a * (-w_a - self.filtered);
     }
 
-    /// Latches the filtered gravity-like components (m_x, m_y, f_z) as Ĝ_a.
+    /// Latches the filtered gravity-like components (m_x, m_y, f_z) as Ĝ_a. Gravity pulls down:
+    /// a filtered f_z pointing up (the pads pressing a supported object onto its support) is not
+    /// weight and latches as zero, so eq. (8) relieves the press instead of holding it.
     pub fn latch_weight(&mut self) {
         self.weight = Vector6::new(
             self.filtered[0],
@@ -76,7 +78,7 @@ impl ObjectAdmittance {
             0.0,
             0.0,
             0.0,
-            self.filtered[5],
+            self.filtered[5].min(0.0),
         );
     }
 
@@ -149,5 +151,44 @@ impl PoseSetpoint {
             Vector6::zeros()
         };
         self.velocity
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn admittance() -> ObjectAdmittance {
+        ObjectAdmittance::new(&ObjectAdmittanceConfig {
+            stiffness: [20.0, 20.0, 20.0, 400.0, 400.0, 400.0],
+            damping: [10.0, 10.0, 10.0, 300.0, 300.0, 300.0],
+            weight_feedforward: true,
+            weight_filter_tau: 0.05,
+            max_pose_speed: 0.05,
+            max_pose_angular_speed: 0.3,
+            max_pose_offset: 0.3,
+        })
+    }
+
+    #[test]
+    fn a_carried_weight_is_latched_and_a_press_onto_the_support_is_not() {
+        // Pads carrying 12 N (W_a,z = +12: they push the object up): Ĝ_z = −12, and eq. (8)
+        // then holds the object still at that load.
+        let mut a = admittance();
+        let carried = Vector6::new(0.3, -0.2, 0.0, 0.0, 0.0, 12.0);
+        a.reset_weight(&carried);
+        a.latch_weight();
+        assert_eq!(a.weight(), Vector6::new(-0.3, 0.2, 0.0, 0.0, 0.0, -12.0));
+        let v = a.command(&carried, &Vector6::zeros(), &Vector6::zeros());
+        assert!(v.norm() < 1e-12, "{v:?}");
+        // Pads pressing a supported object down with 12 N (measured in the emulator: 12.7 N at
+        // an 80 N squeeze on the table): not weight. Ĝ_z = 0, so eq. (8) moves the object up,
+        // out of the press, at 12 N / B_z.
+        let pressed = Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, -12.0);
+        a.reset_weight(&pressed);
+        a.latch_weight();
+        assert_eq!(a.weight()[5], 0.0);
+        let v = a.command(&pressed, &Vector6::zeros(), &Vector6::zeros());
+        assert!((v[5] - 12.0 / 300.0).abs() < 1e-12, "{v:?}");
     }
 }

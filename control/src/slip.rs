@@ -90,6 +90,81 @@ impl LoadWindows {
     }
 }
 
+/// Block length (s) and capacity of the episode's load log ([`EpisodeLoads`]): 5 ms blocks,
+/// 5.12 s.
+const LOG_BLOCK: f64 = 0.005;
+const LOG_LEN: usize = 1024;
+/// A block whose mean load is below this fraction of the verified load was carried mostly by
+/// something else (a support) or by nothing: the slide estimate starts after the last one.
+const SUPPORTED_FRACTION: f64 = 0.25;
+/// The smallest upward load (N) that counts as the object carried (`SlipGuard::on_support`).
+const SUPPORT_MIN_LOAD: f64 = 1.0;
+
+/// The carried load of an episode in 5 ms block means (a fixed ring, no allocation), so that a
+/// new load's slide estimate, made when the load is verified (m̂ = L_v / g known), can start where
+/// the box stopped resting on something else. a = g − L / m̂ holds only for a box nothing but the
+/// pads carries: integrated over the time the box stood on its support (L ≈ 0 there, the support
+/// carrying m g), it reads a fall that never happened (measured: 725 mm "slid" by a 0.8 kg box
+/// that slid 0.04 mm, its episode opened on the table by a 1 N load rise).
+#[derive(Debug, Clone, Copy)]
+struct EpisodeLoads {
+    blocks: [f64; LOG_LEN],
+    head: usize,
+    len: usize,
+    sum: f64,
+    time: f64,
+}
+
+impl Default for EpisodeLoads {
+    fn default() -> Self {
+        Self {
+            blocks: [0.0; LOG_LEN],
+            head: 0,
+            len: 0,
+            sum: 0.0,
+            time: 0.0,
+        }
+    }
+}
+
+impl EpisodeLoads {
+    fn clear(&mut self) {
+        self.head = 0;
+        self.len = 0;
+        self.sum = 0.0;
+        self.time = 0.0;
+    }
+
+    fn push(&mut self, load: f64, dt: f64) {
+        self.sum += load * dt;
+        self.time += dt;
+        if self.time >= LOG_BLOCK - 1e-9 {
+            self.blocks[self.head] = self.sum / self.time;
+            self.head = (self.head + 1) % LOG_LEN;
+            self.len = (self.len + 1).min(LOG_LEN);
+            self.sum = 0.0;
+            self.time = 0.0;
+        }
+    }
+
+    /// (T, ∫L dt, ∬L dt²) over the blocks after the last one below `SUPPORTED_FRACTION` of
+    /// `verified` (all logged blocks if none is).
+    fn since_support(&self, verified: f64) -> (f64, f64, f64) {
+        let at = |k: usize| self.blocks[(self.head + LOG_LEN - self.len + k) % LOG_LEN];
+        let start = (0..self.len)
+            .rev()
+            .find(|&k| at(k) < SUPPORTED_FRACTION * verified)
+            .map_or(0, |k| k + 1);
+        let (mut t, mut i1, mut i2) = (0.0, 0.0, 0.0);
+        for k in start..self.len {
+            t += LOG_BLOCK;
+            i1 += at(k) * LOG_BLOCK;
+            i2 += i1 * LOG_BLOCK;
+        }
+        (t, i1, i2)
+    }
+}
+
 /// The kinetic-friction signature of one pad, over an exponentially weighted window: a sliding
 /// contact's tangential force follows μ_k f_n, so while f_n varies (a squeeze that rises, rings
 /// or dips) f_t varies in proportion — strongly correlated with f_n, with a slope equal to the
@@ -235,6 +310,8 @@ pub struct SlipStatus {
     pub expected_load: f64,
     /// Slip onsets measured since the clamp.
     pub onsets: u32,
+    /// The object has not yet been seen carried since the clamp ([`SlipGuard::on_support`]).
+    pub on_support: bool,
 }
 
 /// The per-clamp slip guard. [`SlipGuard::reset`] at each new clamp, [`SlipGuard::update`] every
@@ -248,6 +325,9 @@ pub struct SlipGuard {
     f_n: [f64; 2],
     f_t: [f64; 2],
     load: f64,
+    // The filtered vertical force the pads carry (N, up positive): what a weight prior is
+    // checked against (a press onto the support is load, not the object's weight).
+    carried_up: f64,
     steady_ref: f64,
     steady_time: f64,
     verified: f64,
@@ -269,6 +349,7 @@ pub struct SlipGuard {
     ep_time: f64,
     ep_i1: f64,
     ep_i2: f64,
+    ep_loads: EpisodeLoads,
     slide_seen: bool,
     plateau_ratio: f64,
     plateau_squeeze: f64,
@@ -282,6 +363,15 @@ pub struct SlipGuard {
     // Weight prior (N): in force, and set for the next clamp.
     expected: f64,
     pending: Option<f64>,
+    // Lowest pad height (m, base z) since the clamp while a weight prior is in force and not
+    // carried ([`SlipGuard::observe_lift`]); None: not tracking.
+    lift_ref: Option<f64>,
+    // The told load (N) the lift is checked against until the pads carry 90 % of it.
+    lift_told: f64,
+    lift_height: f64,
+    lift_raised: bool,
+    // The object has not yet been seen carried upwards since the clamp (on its support).
+    supported: bool,
     status: SlipStatus,
 }
 
@@ -305,6 +395,7 @@ impl SlipGuard {
             f_n: [0.0; 2],
             f_t: [0.0; 2],
             load: 0.0,
+            carried_up: 0.0,
             steady_ref: 0.0,
             steady_time: 0.0,
             verified: 0.0,
@@ -325,6 +416,7 @@ impl SlipGuard {
             ep_time: 0.0,
             ep_i1: 0.0,
             ep_i2: 0.0,
+            ep_loads: EpisodeLoads::default(),
             slide_seen: false,
             plateau_ratio: 0.0,
             plateau_squeeze: 0.0,
@@ -336,6 +428,11 @@ impl SlipGuard {
             kinetic_time: 0.0,
             expected: 0.0,
             pending: None,
+            lift_ref: None,
+            lift_told: 0.0,
+            lift_height: 0.0,
+            lift_raised: false,
+            supported: true,
             status: SlipStatus::default(),
         };
         g.reset();
@@ -366,10 +463,14 @@ impl SlipGuard {
         self.lost_time = 0.0;
         self.kinetic = [Kinetic::default(); 2];
         self.kinetic_time = 0.0;
+        self.lift_ref = None;
+        self.lift_raised = false;
+        self.supported = true;
         self.expected = self
             .pending
             .take()
             .unwrap_or(G * self.cfg.expected_mass.max(0.0));
+        self.lift_told = self.expected;
         self.status = SlipStatus {
             mu_hat: self.mu_hat,
             mu_used: self.mu_cfg,
@@ -387,6 +488,7 @@ impl SlipGuard {
         let w = G * mass_kg.max(0.0);
         if now {
             self.expected = w;
+            self.lift_told = w;
             self.pending = None;
         } else {
             self.pending = Some(w);
@@ -400,6 +502,8 @@ impl SlipGuard {
         self.reset();
         // The pads show the load carried: no prior.
         self.expected = 0.0;
+        self.lift_told = 0.0;
+        self.supported = false;
         self.ratio_verified = self.mu_cfg[0].max(self.mu_cfg[1]);
         self.adopted = true;
     }
@@ -418,6 +522,14 @@ impl SlipGuard {
         } else {
             self.mu_cfg[i]
         }
+    }
+
+    /// Whether the object has not yet been seen carried since the clamp: no load has been verified
+    /// (steady for `settle_time`) with the pads carrying upwards at least 80 % of it and
+    /// `SUPPORT_MIN_LOAD` (the load they feel on a support is its friction and drag, or a
+    /// transient of eq. (8) relieving a press, not the object's weight). False after an adoption.
+    pub fn on_support(&self) -> bool {
+        self.supported
     }
 
     /// The last status.
@@ -479,6 +591,7 @@ impl SlipGuard {
         if self.fresh {
             self.fresh = false;
             self.load = load_now;
+            self.carried_up = w_a[5];
             self.steady_ref = load_now;
             self.verified = load_now;
             if !self.adopted {
@@ -489,10 +602,17 @@ impl SlipGuard {
                 // the squeeze to f_max there (tried: the 24-cell grid's mean final squeeze rose
                 // from 36 to 57 N). Open, issue 14.
                 self.ratio_verified = ratio[0].max(ratio[1]);
+            } else {
+                // An adopted clamp holds its load now, at whatever ratio the previous instance
+                // left it (its μ̂ is lost with it): that ratio was seen sticking too (measured: a
+                // pad at 0.171 against μ_cfg 0.15 started a rise that doubled the squeeze after
+                // a restart).
+                self.ratio_verified = self.ratio_verified.max(ratio[0].max(ratio[1]));
             }
             self.ratio_prev = ratio;
         } else {
             self.load += a * (load_now - self.load);
+            self.carried_up += a * (w_a[5] - self.carried_up);
         }
         let load = self.load;
         // The kinetic signature, held for `KINETIC_TIME`: a pad slides.
@@ -544,6 +664,7 @@ impl SlipGuard {
             self.steady_time += dt;
         }
         let mut verified_now = false;
+        let mut new_load_verified = false;
         if self.steady_time >= cfg.settle_time && (self.rising || self.episode) && !kinetic {
             // Verified: the load is carried; the floor decays from here.
             self.rising = false;
@@ -551,12 +672,16 @@ impl SlipGuard {
             self.verified = load;
             if self.episode && self.mass <= 0.0 {
                 self.mass = load / G;
+                new_load_verified = true;
             }
             self.episode = false;
             self.lost_time = 0.0;
             self.ratio_verified = rho;
             verified_now = true;
             action.latch_weight = cfg.auto_tare;
+            if self.carried_up >= SUPPORT_MIN_LOAD && self.carried_up >= 0.8 * load {
+                self.supported = false;
+            }
         } else if self.steady_time >= cfg.settle_time
             && load < self.verified - band
             && !decaying_floor
@@ -645,11 +770,16 @@ impl SlipGuard {
             self.decay_dwell = 0.0;
         }
 
-        // Weight prior: until a load of 80 % of it was verified, squeeze for it at μ_low (the
+        // Weight prior: until a load of 80 % of it was verified and is carried upwards (a press
+        // onto the support is not the weight), squeeze for it at μ_low (the
         // floor of a sticking load of that weight); then the guard's own estimate takes over and
         // the floor decays from the prior's level, probing μ on the way.
         if self.expected > 0.0 {
-            if self.verified >= 0.8 * self.expected && !self.rising && !self.episode {
+            if self.verified >= 0.8 * self.expected
+                && self.carried_up >= 0.8 * self.expected
+                && !self.rising
+                && !self.episode
+            {
                 self.expected = 0.0;
             } else {
                 let f = (self.expected / (2.0 * cfg.mu_low) + margin).min(self.f_max);
@@ -697,6 +827,7 @@ impl SlipGuard {
             self.ep_time += dt;
             self.ep_i1 += load * dt;
             self.ep_i2 += self.ep_i1 * dt;
+            self.ep_loads.push(load, dt);
             if self.mass > 0.0 {
                 self.slide_estimate(squeeze);
             }
@@ -722,6 +853,11 @@ impl SlipGuard {
                 self.status.lost = true;
             }
         } else if verified_now {
+            // A new load's episode, closed by its verification: m̂ is known now, and the estimate
+            // starts where the pads began to carry the box (not while it stood on a support).
+            if new_load_verified {
+                (self.ep_time, self.ep_i1, self.ep_i2) = self.ep_loads.since_support(self.verified);
+            }
             self.slide_estimate(squeeze);
             self.speed = 0.0;
         }
@@ -744,6 +880,7 @@ impl SlipGuard {
         self.status.distance = self.distance;
         self.status.speed = self.speed;
         self.status.expected_load = self.expected;
+        self.status.on_support = self.supported;
         action
     }
 
@@ -756,6 +893,7 @@ impl SlipGuard {
         self.ep_time = 0.0;
         self.ep_i1 = 0.0;
         self.ep_i2 = 0.0;
+        self.ep_loads.clear();
         self.speed = 0.0;
         self.distance = 0.0;
         self.event_raised = false;
@@ -764,6 +902,56 @@ impl SlipGuard {
         self.plateau_ratio = ratio[0].max(ratio[1]);
         self.plateau_squeeze = 0.0;
         self.status.arm = if ratio[0] >= ratio[1] { 0 } else { 1 };
+    }
+
+    /// A slide the lift shows, with a weight prior: call after [`SlipGuard::update`] each Clamped
+    /// cycle with the pads' height (m, base z up: the object frame from the measured joints).
+    ///
+    /// Until the told load is carried upwards (the pads hold less than 90 % of it), the
+    /// object still rests on its support: it has not risen. The pads rising above the lowest
+    /// height they had since the clamp, by h, have then slid along it by h (their contact's own
+    /// give is ≈ 0.2 mm at 16 N in the emulator, 1e5 N/m). h > `event_distance` raises the `slip`
+    /// event (once per clamp) with d = h and v = the pads' rising speed. This names the slide
+    /// the forces cannot show: pads sliding steadily up a box at f_max carry a constant μ f_n at
+    /// a constant ratio, as a sticking box would (measured before: gradual lifts beyond capacity
+    /// slid 30–150 mm unnamed when told the mass). A told mass above the true one by more than
+    /// 1/0.9 raises it too (the lifted box does not load the pads with what was told); either
+    /// way the operator learns the told load is not in the pads.
+    pub fn observe_lift(&mut self, height: f64, dt: f64) {
+        if !self.cfg.enabled || !height.is_finite() {
+            return;
+        }
+        if self.lift_told <= 0.0 || self.carried_up >= 0.9 * self.lift_told {
+            // Nothing told, or the told load is carried: the object is off its support.
+            self.lift_told = 0.0;
+            self.lift_ref = None;
+            return;
+        }
+        let prev = self.lift_height;
+        self.lift_height = height;
+        let r = self.lift_ref.get_or_insert(height);
+        if height < *r {
+            *r = height;
+        }
+        let rise = height - *r;
+        if rise > self.status.distance {
+            self.status.distance = rise;
+            self.status.speed = if dt > 0.0 {
+                ((height - prev) / dt).max(0.0)
+            } else {
+                0.0
+            };
+        }
+        if rise > self.cfg.event_distance && !self.lift_raised {
+            self.lift_raised = true;
+            self.status.event = true;
+            self.status.event_squeeze = 0.5 * (self.f_n[0] + self.f_n[1]);
+            self.status.arm = if self.status.ratio[0] >= self.status.ratio[1] {
+                0
+            } else {
+                1
+            };
+        }
     }
 
     /// v = g T − ∫L dt / m̂, d = ½ g T² − ∬L dt² / m̂ since the episode began (≥ 0); raises the
@@ -836,6 +1024,65 @@ mod tests {
             t += DT;
         }
         (None, g)
+    }
+
+    /// Told 2 kg, on the support; the pads go up at 5 cm/s carrying `carried` N. Returns the
+    /// cycles until the first `slip` event (None: none in 0.2 s) and the guard.
+    fn lift_with(told_kg: Option<f64>, carried: f64) -> (Option<usize>, SlipGuard) {
+        let mut g = guard();
+        if let Some(m) = told_kg {
+            g.expect_load(m, true);
+        }
+        let mut z = 0.2;
+        // On the support at 80 N, nothing carried, the pads still.
+        for _ in 0..200 {
+            run(&mut g, 80.0, 0.0, 40.0, DT);
+            g.observe_lift(z, DT);
+        }
+        // A small press first: the pads sink 0.5 mm (the lowest height is the reference).
+        for _ in 0..50 {
+            z -= 1e-5;
+            run(&mut g, 80.0, 0.0, 40.0, DT);
+            g.observe_lift(z, DT);
+        }
+        let mut first = None;
+        let mut events = 0;
+        for k in 0..200 {
+            z += 0.05 * DT;
+            run(&mut g, 80.0, carried, 40.0, DT);
+            g.observe_lift(z, DT);
+            if g.status().event {
+                events += 1;
+                first.get_or_insert(k);
+            }
+        }
+        assert!(events <= 1, "once per clamp: {events} events");
+        (first, g)
+    }
+
+    #[test]
+    fn pads_rising_while_the_told_load_is_not_carried_name_the_slide_after_1_mm() {
+        // 2 kg told (19.6 N), the pads carry 16 N (μ_true 0.1 at 80 N): the box stays on its
+        // support and the pads slide up along it. 1 mm at 5 cm/s is 20 cycles.
+        let (first, g) = lift_with(Some(2.0), 16.0);
+        let k = first.expect("a slip event");
+        assert!((20..=22).contains(&k), "named after {k} cycles");
+        let st = g.status();
+        assert!(
+            (st.distance - 0.01).abs() < 0.5e-3,
+            "distance {}",
+            st.distance
+        );
+        assert!((st.speed - 0.05).abs() < 1e-6, "speed {}", st.speed);
+        assert!((st.event_squeeze - 80.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_lift_that_carries_the_told_load_or_nothing_told_raises_no_slip() {
+        // 2 kg told and carried (19.6 N ≥ 90 %): the box rises with the pads.
+        assert_eq!(lift_with(Some(2.0), 19.0).0, None);
+        // Nothing told: the lift alone proves nothing (the load is whatever the box weighs).
+        assert_eq!(lift_with(None, 16.0).0, None);
     }
 
     #[test]

@@ -1076,6 +1076,21 @@ impl Simulation {
                         .collect::<Vec<_>>()
                         .join(","),
                 );
+                println!(
+                    "   xd_a_c={:.4?} weight={:.2?} x_a_err={:.4?} |qd1|={:.4} |qd|={:.4}",
+                    d.xd_a_c.as_slice(),
+                    d.weight.as_slice(),
+                    d.x_a_err.as_slice(),
+                    d.qd_1.norm(),
+                    d.qd_cmd.norm()
+                );
+                println!(
+                    "   gt_contact0={:.2?} gt_contact1={:.2?} gt_sensor0={:.2?} support={:.2?}",
+                    tr.contact_wrench[0].as_slice(),
+                    tr.contact_wrench[1].as_slice(),
+                    tr.sensor_wrench[0].as_slice(),
+                    tr.support_force,
+                );
                 let n0 = tr.pad_pose[0].rotation * Vector3::x();
                 let n1 = tr.pad_pose[1].rotation * Vector3::x();
                 let p0 = tr.pad_pose[0].translation.vector;

@@ -54,7 +54,10 @@ fn step_responses(mass: f64, mu: f64, pre: f64, levels: &[f64]) -> (Vec<Step>, f
     s.object.mu = mu;
     s.controller.constant_squeeze = pre;
     let mut sim = Simulation::new(&config(), &s).expect("simulation starts up");
-    sim.run_cycles(3000).expect("runs");
+    // Settled before the first step: the table goes at 1.5 s, the weight is tared at 2.5 s and
+    // eq. (8) brings the box back to its pose with B_a,z / K_a,z = 0.75 s (without a weight
+    // latched at the clamp, the box sagged m g / K_a,z = 1 cm meanwhile).
+    sim.run_cycles(5000).expect("runs");
     assert_eq!(sim.engine().output().phase, control::Phase::Clamped);
     let f_max = sim.engine().controller().config().contact.f_max;
     let slip0 = sim.emulator().truth().slip_distance;

@@ -58,13 +58,17 @@ fn boxes_below_and_above_the_modelled_mu_are_held_lifted_gradually_lifted_and_st
     assert!(r.failures.is_empty(), "{:?}", r.failures);
 }
 
+/// Told its mass (the lift is then caught: blind, the squeeze on the table is eq. (9)'s for no
+/// load, and since the pads no longer press the box into the table the reflex alone loses this
+/// box at μ 0.1 — 87 mm on the full grid, docs/capacity.md), the floor's decay after the lift
+/// probes the friction and the onset measures μ̂ (measured: 0.0997, max slip 0.98 mm).
 #[test]
 fn a_lift_at_mu_0_1_measures_mu_hat_within_15_percent_from_the_slip_onset() {
     let cell = CellSpec {
         loading: Loading::Lifted,
         mass: 0.8,
         mu: 0.1,
-        prior: None,
+        prior: Some(1.0),
     };
     let cfg = shipped_config().expect("shipped configuration");
     let toml = cell.scenario_toml(
@@ -92,29 +96,29 @@ fn a_lift_at_mu_0_1_measures_mu_hat_within_15_percent_from_the_slip_onset() {
     );
 }
 
-/// The table removed at once under boxes of 1.2 and 1.6 kg: the reflex alone lets them slide
+/// The table removed at once under boxes of 1.2 to 2.0 kg: the reflex alone lets them slide
 /// (measured without the prior: 1.2 kg at μ 0.2 24 mm, 1.6 kg 66 mm) — no squeeze loop of a
 /// position-controlled grip rises fast enough (≈ 300 N/s here) to catch a box near the capacity
 /// before it has fallen 5 mm. Told the weight before the clamp (`expect_load`), the guard
-/// squeezes for it on the table: held, and the prior hands over to the measured load (no fault;
-/// the slide estimate may still name a `slip` of the arms' sag, which is not a slide —
-/// docs/capacity.md). The squeeze sits at f_max before these lifts and rings there: its peak is
-/// bounded by f_max + 6 % (measured 84.4 N at 1.2 kg, μ 0.3: item 4 of issue 14, f_max + 5 %,
-/// is not met at the limit). 2.0 kg at μ 0.2 is left out: it is in the heavy instant removal's
-/// gap (the pad load peaks at 1.24–1.5 m g while the squeeze dips; 6.1 mm on the full grid).
+/// squeezes for it on the table: held, and the prior hands over to the measured load once the
+/// pads carry it upwards (no fault). The squeeze sits at f_max before these lifts; its peak
+/// stays within f_max + 5 % (item 4 of issue 14; measured 81.3 N). Before the pads stopped
+/// pressing the box into the table (a 12.7 N press at 80 N, latched as a negative weight, which
+/// made the removal a 52 N step for a 39 N box), 2.0 kg at μ 0.2 slid 6.1 mm and the peak was
+/// 84.4 N.
 #[test]
 fn a_weight_prior_holds_boxes_the_reflex_cannot_catch_when_the_table_goes_at_once() {
     let r = sweep_grid(&Grid {
-        masses: vec![1.2, 1.6],
+        masses: vec![1.2, 1.6, 2.0],
         mus: vec![0.2, 0.3],
         loadings: vec![Loading::Lifted],
         prior: Some(1.0),
     });
-    assert_eq!(r.cells.len(), 4);
+    assert_eq!(r.cells.len(), 6);
     let mut bad = Vec::new();
     for c in &r.cells {
         assert!(c.holdable, "{}", c.name);
-        if c.outcome != Outcome::Held || c.squeeze_peak_n > 1.06 * 80.0 || !c.faults.is_empty() {
+        if c.outcome != Outcome::Held || c.squeeze_peak_n > 1.05 * 80.0 || !c.faults.is_empty() {
             bad.push(format!(
                 "{}: {:?}, slip {:.1} mm, squeeze peak {:.1} N, {:?} {:?}",
                 c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
@@ -175,4 +179,35 @@ fn boxes_beyond_the_capacity_end_with_a_named_fault_or_slip_never_silently() {
             || c.warnings.iter().any(|w| w == "slip");
         assert!(named, "{}: {:?} {:?}", c.name, c.warnings, c.faults);
     }
+}
+
+/// Told the mass, a box lifted gradually beyond the capacity stays on the table while the pads
+/// slide up along it at a steady ratio and f_max — a slide the pad forces cannot show (before:
+/// 30–150 mm, none named, on the told full grid). The guard reads it from the lift: the pads
+/// rose while the told load was not carried (`SlipGuard::observe_lift`). Named `slip` within
+/// 50 ms of the true slip passing 1 mm (measured on the full grid: 1–20 ms), and not before it
+/// started.
+#[test]
+fn a_told_box_the_pads_slide_up_on_is_named_within_50_ms_of_1_mm() {
+    let r = sweep_grid(&Grid {
+        masses: vec![4.0, 4.8],
+        mus: vec![0.1, 0.2],
+        loadings: vec![Loading::Gradual],
+        prior: Some(1.0),
+    });
+    assert_eq!(r.cells.len(), 4);
+    let mut bad = Vec::new();
+    for c in &r.cells {
+        assert!(!c.holdable, "{}", c.name);
+        let on_time = c
+            .slip_named_after_ms
+            .is_some_and(|ms| (-20.0..=50.0).contains(&ms));
+        if c.max_slip_mm <= 5.0 || !c.warnings.iter().any(|w| w == "slip") || !on_time {
+            bad.push(format!(
+                "{}: slip {:.1} mm, named after {:?} ms, {:?} {:?}",
+                c.name, c.max_slip_mm, c.slip_named_after_ms, c.warnings, c.faults
+            ));
+        }
+    }
+    assert!(bad.is_empty(), "{bad:#?}");
 }
