@@ -29,7 +29,7 @@ mod protocol;
 mod server;
 mod strict;
 
-pub use client::{CtlClientError, parse_ctl_args, request};
+pub use client::{CtlClientError, request};
 pub use protocol::{
     ErrorCode, ErrorKind, ErrorView, LoopView, NodeView, PoseView, RecordAction, Reply, Request,
     RtView, StatusView,

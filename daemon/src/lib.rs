@@ -2,6 +2,7 @@
 //! real-time service around it (configuration, real-time loop, operator interface, faults, logs,
 //! telemetry).
 
+pub mod cli;
 pub mod config;
 pub mod ctl;
 pub mod engine;

@@ -5,10 +5,12 @@
 //! clampd check-config [--config F] [--skip-files]
 //!                                        validate, print the resolved configuration and bus load
 //! clampd ctl [--config F | --socket S] <status | clamp | release | hold |
-//!            move-object X Y Z [ROLL PITCH YAW] | tare-object | squeeze optimized|constant |
-//!            reset-fault | record start|stop>
+//!            move-object X Y Z [ROLL PITCH YAW] | tare-object | expect-load KG |
+//!            squeeze optimized|constant | reset-fault | record start|stop>
+//! clampd --completions SHELL | --man DIR  completion script, man pages
 //! ```
-//! Exit codes: 0 success, 1 runtime failure, 2 usage or configuration error.
+//! The command line is `clampd::cli::clampd::Cli` (clap). Exit codes: 0 success, 1 runtime
+//! failure, 2 usage or configuration error, 3 clamped without torque.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -16,6 +18,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use can_protocol::{CanBus, Received, SocketCanBus, bus::SocketCanConfig};
+use clampd::cli::Pace;
+use clampd::cli::clampd::{Cli, Command, CtlArgs};
 use clampd::config::{Config, DEFAULT_CONFIG_PATH};
 use clampd::ctl::{self, Request};
 use clampd::engine::{Engine, WallPump};
@@ -25,24 +29,8 @@ use clampd::service::{
     self, EngineContext, SdNotifier, ServiceOptions, Started, StartupError, TelemetryRecording,
 };
 use clampd::telemetry::Schema;
+use clap::{CommandFactory, Parser};
 use control::model::DualArmModel;
-
-const USAGE: &str = "\
-usage:
-  clampd [run] [--config FILE] [--pace X]
-      Run the daemon. --pace X (0 < X <= 1) runs the loop at X times the configured
-      cycle rate (e.g. 0.1: a 1 kHz configuration at 100 Hz), for tests on loaded machines.
-  clampd check-config [--config FILE] [--skip-files]
-      Run every check `clampd run` runs before its first CAN frame (the file, the URDF loaded
-      and the model built, frames, ctl.group, directories, rt.cpu), print the configuration
-      with every default filled in and the bus-load table; exit 2 on any error, listing all.
-      --skip-files checks the file alone (not the URDF, groups, directories or CPUs of this
-      machine).
-  clampd ctl [--config FILE | --socket PATH] COMMAND
-      COMMAND: status | clamp | release | hold | move-object X Y Z [ROLL PITCH YAW]
-               | tare-object | squeeze optimized|constant | reset-fault
-               | record start | record stop
-The default configuration file is /etc/clampd/clampd.toml.";
 
 /// The robot's engine: SocketCAN on every configured interface, sleeping while it waits.
 type RobotEngine = Engine<TappedBus, WallPump>;
@@ -151,90 +139,22 @@ fn start_engine(ctx: EngineContext<'_>) -> Result<Started<RobotEngine>, StartupE
     })
 }
 
-struct Args {
-    words: Vec<String>,
-    config: Option<PathBuf>,
-    socket: Option<PathBuf>,
-    pace: Option<f64>,
-    skip_files: bool,
-}
-
-fn parse_args(raw: Vec<String>) -> Result<Args, String> {
-    let mut a = Args {
-        words: Vec::new(),
-        config: None,
-        socket: None,
-        pace: None,
-        skip_files: false,
-    };
-    let mut it = raw.into_iter();
-    while let Some(w) = it.next() {
-        match w.as_str() {
-            "--config" | "-c" => {
-                a.config = Some(it.next().ok_or("--config needs a file")?.into());
-            }
-            "--socket" => a.socket = Some(it.next().ok_or("--socket needs a path")?.into()),
-            "--pace" => {
-                let v = it.next().ok_or("--pace needs a number")?;
-                let p: f64 = v
-                    .parse()
-                    .map_err(|_| format!("--pace = {v:?} is not a number"))?;
-                if !(p.is_finite() && p > 0.0 && p <= 1.0) {
-                    return Err(format!(
-                        "--pace = {v:?}: must be a number in (0, 1] (a fraction of cycle_rate_hz)"
-                    ));
-                }
-                a.pace = Some(p);
-            }
-            "--skip-files" => a.skip_files = true,
-            s if s.starts_with("--") && !a.words.is_empty() && a.words[0] == "ctl" => {
-                return Err(format!("unknown option {s:?}"));
-            }
-            s if s.starts_with("--") => return Err(format!("unknown option {s:?}")),
-            _ => a.words.push(w),
-        }
-    }
-    Ok(a)
-}
-
 fn main() -> ExitCode {
-    let raw: Vec<String> = std::env::args().skip(1).collect();
-    if raw.iter().any(|a| a == "--help" || a == "-h") {
-        println!("{USAGE}");
-        return ExitCode::SUCCESS;
+    // Usage errors exit 2 (clap), --help and --version 0.
+    let cli = Cli::parse();
+    if let Some(code) = cli.generate.run::<Cli>() {
+        return code;
     }
-    if raw.iter().any(|a| a == "--version" || a == "-V") {
-        println!("clampd {}", env!("CARGO_PKG_VERSION"));
-        return ExitCode::SUCCESS;
-    }
-    let args = match parse_args(raw) {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("clampd: {e}\n{USAGE}");
-            return ExitCode::from(2);
-        }
-    };
-    let sub = args
-        .words
-        .first()
-        .cloned()
-        .unwrap_or_else(|| "run".to_owned());
-    match sub.as_str() {
-        "run" if args.words.len() <= 1 => cmd_run(&args),
-        "check-config" if args.words.len() == 1 => cmd_check(&args),
-        "ctl" => cmd_ctl(&args),
-        _ => {
-            eprintln!(
-                "clampd: unknown command {:?}\n{USAGE}",
-                args.words.join(" ")
-            );
-            ExitCode::from(2)
-        }
+    let command = cli.resolve().unwrap_or_else(|e| e.exit());
+    match command {
+        Command::Run(run) => cmd_run(&cli, run.pace.unwrap_or(Pace::REAL_TIME)),
+        Command::CheckConfig(check) => cmd_check(&cli, check.skip_files),
+        Command::Ctl(ctl) => cmd_ctl(&cli, &ctl),
     }
 }
 
-fn config_path(args: &Args) -> PathBuf {
-    args.config
+fn config_path(cli: &Cli) -> PathBuf {
+    cli.config
         .clone()
         .unwrap_or_else(|| PathBuf::from(DEFAULT_CONFIG_PATH))
 }
@@ -247,8 +167,8 @@ fn print_config_error(e: &clampd::config::ConfigError) {
     }
 }
 
-fn cmd_run(args: &Args) -> ExitCode {
-    let path = config_path(args);
+fn cmd_run(cli: &Cli, pace: Pace) -> ExitCode {
+    let path = config_path(cli);
     // Every check of check-config, before the first CAN frame (before NMT, enable and tare).
     let config = match clampd::preflight::check_file(&path) {
         Ok(c) => c.config,
@@ -259,9 +179,10 @@ fn cmd_run(args: &Args) -> ExitCode {
     };
     // The pace against the configured rate (a period over 10 s is refused): a usage error,
     // before any bus is touched.
-    if let Err(e) = clampd::rt::LoopSettings::from_config(&config, args.pace.unwrap_or(1.0)) {
-        eprintln!("clampd: {e}\n{USAGE}");
-        return ExitCode::from(2);
+    if let Err(e) = clampd::rt::LoopSettings::from_config(&config, pace.get()) {
+        Cli::command()
+            .error(clap::error::ErrorKind::ValueValidation, e)
+            .exit();
     }
     if let Err(e) = clampd::logging::init(&config.logging.level) {
         eprintln!("clampd: {e}");
@@ -269,7 +190,7 @@ fn cmd_run(args: &Args) -> ExitCode {
     }
     let opts = ServiceOptions {
         config_path: path,
-        pace: args.pace.unwrap_or(1.0),
+        pace: pace.get(),
         notifier: Box::new(SdNotifier::default()),
     };
     match service::run(config, opts, start_engine) {
@@ -296,9 +217,9 @@ fn cmd_run(args: &Args) -> ExitCode {
     }
 }
 
-fn cmd_check(args: &Args) -> ExitCode {
-    let path = config_path(args);
-    let checked = if args.skip_files {
+fn cmd_check(cli: &Cli, skip_files: bool) -> ExitCode {
+    let path = config_path(cli);
+    let checked = if skip_files {
         Config::load(&path)
     } else {
         clampd::preflight::check_file(&path).map(|c| c.config)
@@ -331,15 +252,9 @@ fn cmd_check(args: &Args) -> ExitCode {
     }
 }
 
-fn cmd_ctl(args: &Args) -> ExitCode {
-    let request = match ctl::parse_ctl_args(&args.words[1..]) {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("clampd ctl: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    let socket = match (&args.socket, &args.config) {
+fn cmd_ctl(cli: &Cli, args: &CtlArgs) -> ExitCode {
+    let request = args.command.request();
+    let socket = match (&args.socket, &cli.config) {
         (Some(s), _) => s.clone(),
         (None, Some(c)) => match Config::load(c) {
             Ok(cfg) => cfg.ctl.socket,

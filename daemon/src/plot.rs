@@ -74,25 +74,13 @@ pub enum PlotError {
         /// Rows it holds.
         rows: usize,
     },
-    /// Bad command line.
-    #[error("{0}\n\n{USAGE}")]
+    /// Bad command line, or a call without the inputs it needs.
+    #[error("{0}")]
     Usage(String),
 }
 
 /// Result of the plotting layer.
 pub type Result<T, E = PlotError> = std::result::Result<T, E>;
-
-/// Usage of `clampd-plot` (and `clampd plot`).
-pub const USAGE: &str =
-    "usage: clampd-plot [TELEMETRY.csv ...] [REPORT.json ...] --out DIR [--size WxH]
-  TELEMETRY.csv  a clampd telemetry file, or the parts of one rotated recording in order: writes
-                 fig5_internal_force.png, fig7_disturbances.png, fig9_joint6_limit.png
-                 (a figure whose columns are missing is skipped and named)
-  REPORT.json    run reports (fields `strategy`, `held`, numeric metrics such as
-                 `max_box_displacement_arm_only_m`, `max_joint_limit_violation_rad`):
-                 writes comparison.png
-  --out DIR      output directory (created if missing)
-  --size WxH     figure size in pixels (default 1600x900)";
 
 /// Pixel size of the figures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -1282,66 +1270,17 @@ pub struct PlotArgs {
 }
 
 impl PlotArgs {
-    /// Parses the arguments after the program name. Files ending in `.json` are run reports, the
-    /// other positional arguments are telemetry files (the parts of one recording, in order).
+    /// Parses the arguments after the program name (`clampd::cli::plot::PlotCli`, as
+    /// `clampd-plot` does). Files ending in `.json` are run reports, the other positional
+    /// arguments are telemetry files (the parts of one recording, in order).
     pub fn parse<I: IntoIterator<Item = String>>(args: I) -> Result<Self> {
-        let mut telemetry: Vec<PathBuf> = Vec::new();
-        let mut reports = Vec::new();
-        let mut out = None;
-        let mut options = PlotOptions::default();
-        let mut it = args.into_iter();
-        while let Some(a) = it.next() {
-            match a.as_str() {
-                "--out" | "-o" => {
-                    out = Some(PathBuf::from(it.next().ok_or_else(|| {
-                        PlotError::Usage("--out needs a directory".into())
-                    })?))
-                }
-                "--size" => {
-                    let v = it
-                        .next()
-                        .ok_or_else(|| PlotError::Usage("--size needs WxH".into()))?;
-                    options = parse_size(&v)?;
-                }
-                "-h" | "--help" => return Err(PlotError::Usage("help requested".into())),
-                s if s.starts_with('-') => {
-                    return Err(PlotError::Usage(format!("unknown option `{s}`")));
-                }
-                s if s.to_ascii_lowercase().ends_with(".json") => reports.push(PathBuf::from(s)),
-                s => telemetry.push(PathBuf::from(s)),
-            }
-        }
-        let out = out.ok_or_else(|| PlotError::Usage("--out DIR is required".into()))?;
-        if telemetry.is_empty() && reports.is_empty() {
-            return Err(PlotError::Usage(
-                "give a telemetry file, run reports, or both".into(),
-            ));
-        }
-        Ok(Self {
-            telemetry,
-            reports,
-            out,
-            options,
-        })
+        use clap::Parser;
+        crate::cli::plot::PlotCli::try_parse_from(
+            std::iter::once("clampd-plot".to_owned()).chain(args),
+        )
+        .map(|cli| cli.plot_args())
+        .map_err(|e| PlotError::Usage(e.to_string()))
     }
-}
-
-fn parse_size(v: &str) -> Result<PlotOptions> {
-    let bad = || {
-        PlotError::Usage(format!(
-            "--size `{v}`: expected WxH, each 200..=8000 pixels"
-        ))
-    };
-    let (w, h) = v.split_once(['x', 'X']).ok_or_else(bad)?;
-    let w: u32 = w.parse().map_err(|_| bad())?;
-    let h: u32 = h.parse().map_err(|_| bad())?;
-    if !(200..=8000).contains(&w) || !(200..=8000).contains(&h) {
-        return Err(bad());
-    }
-    Ok(PlotOptions {
-        width: w,
-        height: h,
-    })
 }
 
 /// Runs a parsed command: the run's figures, then `comparison.png` if reports were given.

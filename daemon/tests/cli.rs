@@ -1,4 +1,6 @@
-//! The `clampd` command line: check-config, run (a missing CAN interface and bad options fail clearly, naming them), ctl errors.
+//! The `clampd` and `clampd-plot` command lines: check-config, run (a missing CAN interface and
+//! bad options fail clearly, naming them), ctl errors, usage errors exit 2, `--version`,
+//! per-subcommand help, the completion scripts and man pages.
 
 mod common;
 
@@ -133,8 +135,13 @@ fn run_refuses_a_bad_pace_and_unknown_options() {
         "--pace",
         "2",
     ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--pace"));
+    // clap names the option and the value, the value type the range.
+    assert!(
+        stderr.contains("invalid value '2' for '--pace <X>'") && stderr.contains("(0, 1]"),
+        "{stderr}"
+    );
     // Issue 21: `--pace 1e-30` panicked (exit 101) converting the period. Every out-of-range,
     // non-finite or unparsable pace is a usage error naming the option, before any bus is touched.
     for pace in [
@@ -153,16 +160,32 @@ fn run_refuses_a_bad_pace_and_unknown_options() {
         assert!(stderr.contains("--pace"), "--pace {pace}: {stderr}");
         assert!(!stderr.contains("panicked"), "--pace {pace}: {stderr}");
     }
-    let out = clampd(&["run", "--turbo"]);
+    for args in [
+        &["run", "--turbo"][..],
+        &["--turbo"],
+        &["check-config", "--turbo"],
+        &["ctl", "--turbo", "status"],
+        &["ctl", "status", "--turbo"],
+    ] {
+        let out = clampd(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("unexpected argument '--turbo'"),
+            "{args:?}: {stderr}"
+        );
+    }
+    // --pace belongs to run.
+    let out = clampd(&["--pace", "0.5", "check-config"]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--turbo"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--pace is an option of `clampd run`"));
 }
 
 #[test]
 fn ctl_reports_usage_errors_and_an_absent_daemon() {
     let out = clampd(&["ctl", "--socket", "/nonexistent/ctl.sock", "fly"]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown ctl command"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unrecognized subcommand 'fly'"));
     let out = clampd(&["ctl", "--socket", "/nonexistent/ctl.sock", "status"]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
@@ -286,4 +309,226 @@ fn a_huge_junk_file_gets_a_short_error() {
         assert!(stderr.len() < 8192, "{} bytes of error", stderr.len());
         assert!(stderr.contains(needle), "{stderr}");
     }
+}
+
+fn plot(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_clampd-plot"))
+        .args(args)
+        .output()
+        .expect("run clampd-plot")
+}
+
+#[test]
+fn clampd_plot_usage_errors_exit_2_naming_the_option_and_the_value() {
+    for (args, needle) in [
+        (
+            &["run.csv", "--out", "x", "--size", "10x10"][..],
+            "invalid value '10x10' for '--size <WxH>'",
+        ),
+        (
+            &["run.csv", "--out", "x", "--size", "-640x480"],
+            "'-640x480'",
+        ),
+        (
+            &["run.csv", "--out", "x", "--bogus"],
+            "unexpected argument '--bogus'",
+        ),
+        (&["run.csv"], "--out <DIR>"),
+        (&["--out", "figs"], "<FILE>..."),
+    ] {
+        let out = plot(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn every_command_has_its_help_and_the_version() {
+    let version = format!("{}\n", env!("CARGO_PKG_VERSION"));
+    for (args, name) in [
+        (&["--version"][..], "clampd"),
+        (&["run", "--version"], "clampd-run"),
+        (&["ctl", "status", "-V"], "clampd-ctl-status"),
+    ] {
+        let out = clampd(args);
+        assert!(out.status.success(), "{args:?}");
+        assert_eq!(
+            String::from_utf8_lossy(&out.stdout),
+            format!("{name} {version}")
+        );
+    }
+    let out = plot(&["--version"]);
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout),
+        format!("clampd-plot {version}")
+    );
+    for (args, needles) in [
+        (
+            &["--help"][..],
+            &[
+                "run",
+                "check-config",
+                "ctl",
+                "--config",
+                "--pace",
+                "Exit codes",
+            ][..],
+        ),
+        (&["run", "--help"], &["--pace <X>", "(0, 1]", "SIGTERM"]),
+        (&["check-config", "--help"], &["--skip-files", "bus-load"]),
+        (
+            &["ctl", "--help"],
+            &["--socket <PATH>", "move-object", "expect-load", "record"],
+        ),
+        (
+            &["ctl", "move-object", "--help"],
+            &["<X> <Y> <Z> [ROLL] [PITCH] [YAW]"],
+        ),
+        (
+            &["ctl", "squeeze", "--help"],
+            &["optimized", "constant", "eq. (9)"],
+        ),
+        (&["help", "ctl", "record"], &["start", "stop"]),
+    ] {
+        let out = clampd(args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{args:?}");
+        for n in needles {
+            assert!(stdout.contains(n), "{args:?}: {n:?} not in {stdout}");
+        }
+    }
+    let out = plot(&["--help"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success());
+    for n in ["--out <DIR>", "--size <WxH>", "1600x900", ".json"] {
+        assert!(stdout.contains(n), "{n:?} not in {stdout}");
+    }
+}
+
+/// Every visible subcommand (nested) and long option of a command line, as `(path, name)`.
+fn names(cmd: &clap::Command, path: &str, out: &mut Vec<(String, String)>) {
+    for a in cmd.get_arguments().filter(|a| !a.is_hide_set()) {
+        if let Some(l) = a.get_long() {
+            out.push((path.to_owned(), format!("--{l}")));
+        }
+    }
+    for sub in cmd.get_subcommands().filter(|s| !s.is_hide_set()) {
+        if sub.get_name() == "help" {
+            continue;
+        }
+        out.push((path.to_owned(), sub.get_name().to_owned()));
+        names(sub, &format!("{path}-{}", sub.get_name()), out);
+    }
+}
+
+/// `NAME --completions bash` and `NAME --man DIR`, run as a packager would, name every
+/// subcommand and long option of the binary's definition, and each page opens as a man page.
+fn check_generated(bin: &str, cmd: clap::Command, expected_pages: &[&str], must: &[&str]) {
+    let name = cmd.get_name().to_owned();
+    let out = Command::new(bin)
+        .args(["--completions", "bash"])
+        .output()
+        .expect("completions");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bash = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        bash.contains(&format!("complete -F _{}", name.replace('-', "__")))
+            || bash.contains(&format!("_{name}()")),
+        "{bash:.400}"
+    );
+    let mut all = Vec::new();
+    names(&cmd, &name, &mut all);
+    assert!(all.len() >= must.len());
+    for (_, n) in &all {
+        assert!(
+            bash.contains(n.as_str()),
+            "{name}: bash completion lacks {n}"
+        );
+    }
+    for n in must {
+        assert!(bash.contains(n), "{name}: bash completion lacks {n}");
+    }
+    let dir = common::temp_dir("cli", &format!("man-{name}"));
+    let out = Command::new(bin)
+        .arg("--man")
+        .arg(&dir)
+        .output()
+        .expect("man");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for page in expected_pages {
+        let text = std::fs::read_to_string(dir.join(format!("{page}.1")))
+            .unwrap_or_else(|e| panic!("{page}.1: {e}"));
+        assert!(
+            text.contains(&format!(".TH {page} 1 ")),
+            "{page}: {text:.300}"
+        );
+        assert!(
+            text.contains(".SH SYNOPSIS") && text.contains(".SH OPTIONS"),
+            "{page}"
+        );
+    }
+    // Each option appears on the page of its command (roff escapes `-` as `\-`).
+    for (page, n) in &all {
+        let text = std::fs::read_to_string(dir.join(format!("{page}.1")))
+            .unwrap_or_else(|e| panic!("{page}.1: {e}"));
+        assert!(text.contains(&n.replace('-', "\\-")), "{page}.1 lacks {n}");
+    }
+    // man(1) renders the page when it is installed.
+    let top = dir.join(format!("{name}.1"));
+    if let Ok(out) = Command::new("man")
+        .arg("-l")
+        .arg(&top)
+        .env("MANPAGER", "cat")
+        .output()
+        && out.status.success()
+    {
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("SYNOPSIS"), "{text:.400}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn completions_and_man_pages_name_every_subcommand_and_option() {
+    use clap::CommandFactory;
+    check_generated(
+        env!("CARGO_BIN_EXE_clampd"),
+        clampd::cli::clampd::Cli::command(),
+        &[
+            "clampd",
+            "clampd-run",
+            "clampd-check-config",
+            "clampd-ctl",
+            "clampd-ctl-move-object",
+            "clampd-ctl-record",
+        ],
+        &[
+            "check-config",
+            "move-object",
+            "--skip-files",
+            "--pace",
+            "--socket",
+            "optimized",
+        ],
+    );
+    check_generated(
+        env!("CARGO_BIN_EXE_clampd-plot"),
+        clampd::cli::plot::PlotCli::command(),
+        &["clampd-plot"],
+        &["--out", "--size"],
+    );
+    // Generation is exclusive: with another argument it is a usage error.
+    let out = clampd(&["--completions", "bash", "--config", "x.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = clampd(&["--completions", "tcsh"]);
+    assert_eq!(out.status.code(), Some(2));
 }

@@ -1,27 +1,20 @@
 //! `clampd-plot <telemetry.csv> [report.json ...] --out DIR`: the paper's figures from a telemetry
-//! file and a comparison chart from run reports (see `clampd::plot`).
+//! file and a comparison chart from run reports (see `clampd::plot`; the command line is
+//! `clampd::cli::plot::PlotCli`).
 
 use std::process::ExitCode;
 
-use clampd::plot::{self, PlotArgs, PlotError};
+use clampd::cli::plot::PlotCli;
+use clampd::plot;
+use clap::Parser;
 
 fn main() -> ExitCode {
-    if std::env::args().skip(1).any(|a| a == "-h" || a == "--help") {
-        println!("{}", plot::USAGE);
-        return ExitCode::SUCCESS;
+    // Usage errors exit 2, --help and --version 0 (clap).
+    let cli = PlotCli::parse();
+    if let Some(code) = cli.generate.run::<PlotCli>() {
+        return code;
     }
-    let args = match PlotArgs::parse(std::env::args().skip(1)) {
-        Ok(a) => a,
-        Err(e @ PlotError::Usage(_)) => {
-            eprintln!("clampd-plot: {e}");
-            return ExitCode::from(2);
-        }
-        Err(e) => {
-            eprintln!("clampd-plot: {e}");
-            return ExitCode::FAILURE;
-        }
-    };
-    match plot::run(&args) {
+    match plot::run(&cli.plot_args()) {
         Ok(report) => {
             for path in &report.written {
                 println!("wrote {}", path.display());
