@@ -7,6 +7,7 @@
 //!
 //! See `docs/emulator.md` for the models, their parameters and the lockstep protocol.
 
+pub mod cli;
 pub mod emulator;
 pub mod error;
 pub mod physics;

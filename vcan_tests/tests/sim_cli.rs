@@ -1,5 +1,6 @@
-//! `clampd-sim`'s numeric options: every out-of-range, non-finite or unparsable value is a usage
-//! error (exit 2) naming the option, before anything runs; none panics or runs for ever.
+//! The command lines of `clampd-sim` and `clampd-emu`: every out-of-range, non-finite or
+//! unparsable value and every unknown option is a usage error (exit 2) naming the option, before
+//! anything runs; none panics or runs for ever. `--version`, help, completions and man pages.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -30,5 +31,150 @@ fn bad_pace_and_decimate_values_are_usage_errors() {
         assert!(stderr.contains(opt), "{opt} {value}: {stderr}");
         assert!(!stderr.contains("panicked"), "{opt} {value}: {stderr}");
         assert!(t.elapsed() < Duration::from_secs(10), "{opt} {value}");
+    }
+}
+
+fn run(bin: &str, args: &[&str]) -> std::process::Output {
+    Command::new(bin).args(args).output().expect("run")
+}
+
+#[test]
+fn unknown_options_and_bad_values_exit_2_on_every_simulation_binary() {
+    let sim = env!("CARGO_BIN_EXE_clampd-sim");
+    let emu = env!("CARGO_BIN_EXE_clampd-emu");
+    for (bin, args, needle) in [
+        (sim, &["--turbo"][..], "unexpected argument '--turbo'"),
+        (sim, &["sweep", "--turbo"], "unexpected argument '--turbo'"),
+        (sim, &["--pace", "0"], "invalid value '0' for '--pace <X>'"),
+        (sim, &["--pace", "2000"], "[0.001, 1000]"),
+        (sim, &["sweep", "--jobs", "0"], "'--jobs <N>'"),
+        (sim, &["sweep", "--prior", "1", "--no-prior"], "--no-prior"),
+        (sim, &["sweep", "--grid", "huge"], "unknown preset"),
+        (emu, &["--turbo"], "unexpected argument '--turbo'"),
+        (emu, &["--pace", "0.5"], "unexpected argument '--pace'"),
+        (
+            emu,
+            &["--watch-from", "-1"],
+            "invalid value '-1' for '--watch-from <S>'",
+        ),
+        (emu, &["--watch-from", "nan"], "not finite"),
+        (
+            emu,
+            &["--completions", "bash", "--vcan"],
+            "cannot be used with",
+        ),
+    ] {
+        let out = run(bin, args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{bin} {args:?}: {stderr}");
+        assert!(stderr.contains(needle), "{bin} {args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn help_version_completions_and_man_pages_of_the_simulation_binaries() {
+    let sim = env!("CARGO_BIN_EXE_clampd-sim");
+    let emu = env!("CARGO_BIN_EXE_clampd-emu");
+    let version = env!("CARGO_PKG_VERSION");
+    for (bin, name) in [(sim, "clampd-sim"), (emu, "clampd-emu")] {
+        let out = run(bin, &["--version"]);
+        assert!(out.status.success());
+        assert_eq!(
+            String::from_utf8_lossy(&out.stdout),
+            format!("{name} {version}\n")
+        );
+    }
+    for (bin, args, needles) in [
+        (
+            sim,
+            &["--help"][..],
+            &["sweep", "--pace <X>", "--decimate <N>", "SCENARIO.toml"][..],
+        ),
+        (
+            sim,
+            &["sweep", "--help"],
+            &[
+                "--grid <small|full>",
+                "--masses <LIST>",
+                "--replot",
+                "capacity",
+            ],
+        ),
+        (
+            emu,
+            &["--help"],
+            &["--fault <SPEC>", "--watch-from <S>", "kind=heartbeat_stop"],
+        ),
+    ] {
+        let out = run(bin, args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{args:?}");
+        for n in needles {
+            assert!(stdout.contains(n), "{args:?}: {n:?} not in {stdout}");
+        }
+    }
+    // The completion scripts and man pages name the real subcommands and options.
+    for (bin, names, pages) in [
+        (
+            sim,
+            &[
+                "sweep",
+                "--pace",
+                "--decimate",
+                "--no-plots",
+                "--masses",
+                "--replot",
+            ][..],
+            &["clampd-sim", "clampd-sim-sweep"][..],
+        ),
+        (
+            emu,
+            &[
+                "--vcan",
+                "--fault",
+                "--start-on-signal",
+                "--watch-from",
+                "--truth",
+            ],
+            &["clampd-emu"],
+        ),
+    ] {
+        let out = run(bin, &["--completions", "bash"]);
+        assert!(out.status.success());
+        let bash = String::from_utf8_lossy(&out.stdout);
+        for n in names {
+            assert!(bash.contains(n), "{bin}: completion lacks {n}");
+        }
+        let dir = std::env::temp_dir().join(format!(
+            "clampd_sim_cli_man_{}_{}",
+            pages[0],
+            std::process::id()
+        ));
+        let out = Command::new(bin)
+            .arg("--man")
+            .arg(&dir)
+            .output()
+            .expect("man");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let all: String = pages
+            .iter()
+            .map(|p| {
+                let text = std::fs::read_to_string(dir.join(format!("{p}.1")))
+                    .unwrap_or_else(|e| panic!("{p}.1: {e}"));
+                assert!(text.contains(&format!(".TH {p} 1 ")), "{p}");
+                text
+            })
+            .collect();
+        for n in names.iter().filter(|n| n.starts_with("--")) {
+            assert!(
+                all.contains(&n.replace('-', "\\-")),
+                "{bin}: man pages lack {n}"
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -4,8 +4,11 @@
 //!
 //! ```text
 //! clampd-emu [--config FILE] [--vcan] [--urdf FILE] [--scenario FILE] [--truth FILE]
-//!            [--fault SPEC]... [--start-on-signal]
+//!            [--fault SPEC]... [--start-on-signal] [--watch-from S]
+//! clampd-emu --completions SHELL | --man DIR
 //! ```
+//!
+//! The command line is `vcan_tests::cli::EmuCli` (clap; usage errors exit 2).
 //!
 //! `--config`: the daemon configuration (default `config/clampd.toml` of the repository): buses,
 //! nodes and CAN-level joint units. `--vcan`: map every bus interface `canN` to `vcanN`.
@@ -38,7 +41,7 @@
 use std::cell::Cell;
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::ExitCode;
 use std::rc::Rc;
 use std::sync::Arc;
@@ -47,9 +50,12 @@ use std::time::Duration;
 
 use can_protocol::node::SYNC_ID;
 use can_protocol::{CanBus, Frame, Instant, Received, SocketCanBus, bus::SocketCanConfig};
+use clampd::cli::Seconds;
 use clampd::config::Config;
+use clap::Parser;
 use nalgebra::{Vector3, Vector6};
 use serde::Serialize;
+use vcan_tests::cli::EmuCli;
 use vcan_tests::emulator::{Emulator, Fault};
 use vcan_tests::physics::{BoxWrench, LinkForce, Load};
 use vcan_tests::scenario::{Event, EventKind, Scenario};
@@ -161,70 +167,6 @@ impl CanBus for OneSyncPerPoll {
         }
         Ok(rx)
     }
-}
-
-fn usage() -> &'static str {
-    "usage: clampd-emu [--config FILE] [--vcan] [--urdf FILE] [--scenario FILE] [--truth FILE]\n\
-     \x20                 [--fault SPEC]... [--start-on-signal] [--watch-from S]\n\
-     Runs the emulated robot on the configuration's CAN interfaces until SIGTERM/SIGINT.\n\
-     SPEC: kind=heartbeat_stop,node=N,at=S[,until=S] | kind=drive_fault,node=N,code=0x2310,at=S[,until=S]\n\
-     \x20     | kind=ft_stale,sensor=0|1,at=S,until=S | kind=ft_saturate,sensor=0|1,force=N,at=S,until=S\n\
-     \x20     | kind=drop_frames|corrupt_frames,bus=NAME|INDEX,probability=P,at=S,until=S\n\
-     Times are simulated seconds from the timeline start (first physics cycle, or the first after\n\
-     SIGUSR1 with --start-on-signal). --watch-from S: from timeline time S on, the truth file\n\
-     keeps the smallest pad normal forces and the largest joint-target step of a cycle (`watch`)."
-}
-
-struct Args {
-    config: PathBuf,
-    vcan: bool,
-    urdf: Option<PathBuf>,
-    scenario: Option<PathBuf>,
-    truth: Option<PathBuf>,
-    faults: Vec<String>,
-    start_on_signal: bool,
-    watch_from: Option<f64>,
-}
-
-fn parse_args() -> Result<Args, String> {
-    let mut a = Args {
-        config: Path::new(REPO).join("config/clampd.toml"),
-        vcan: false,
-        urdf: None,
-        scenario: None,
-        truth: None,
-        faults: Vec::new(),
-        start_on_signal: false,
-        watch_from: None,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(arg) = it.next() {
-        let mut value = |name: &str| {
-            it.next()
-                .ok_or_else(|| format!("{name} needs a value\n{}", usage()))
-        };
-        match arg.as_str() {
-            "--config" => a.config = value("--config")?.into(),
-            "--urdf" => a.urdf = Some(value("--urdf")?.into()),
-            "--scenario" => a.scenario = Some(value("--scenario")?.into()),
-            "--truth" => a.truth = Some(value("--truth")?.into()),
-            "--fault" => a.faults.push(value("--fault")?),
-            "--vcan" => a.vcan = true,
-            "--start-on-signal" => a.start_on_signal = true,
-            "--watch-from" => {
-                let v = value("--watch-from")?;
-                let t: f64 = v
-                    .parse()
-                    .ok()
-                    .filter(|t: &f64| t.is_finite() && *t >= 0.0)
-                    .ok_or_else(|| format!("--watch-from `{v}`: not a time >= 0 s\n{}", usage()))?;
-                a.watch_from = Some(t);
-            }
-            "-h" | "--help" => return Err(usage().to_string()),
-            s => return Err(format!("unknown argument `{s}`\n{}", usage())),
-        }
-    }
-    Ok(a)
 }
 
 /// `canN` → `vcanN`; any other name is kept.
@@ -877,9 +819,9 @@ struct Prepared {
 }
 
 /// Reads and validates the configuration, the scenario and the faults (errors: exit 2).
-fn prepare(a: &Args) -> Result<Prepared, String> {
-    let mut cfg = Config::load(&a.config).map_err(|e| e.to_string())?;
-    cfg.urdf = match &a.urdf {
+fn prepare(a: &EmuCli) -> Result<Prepared, String> {
+    let mut cfg = Config::load(&a.setup.config).map_err(|e| e.to_string())?;
+    cfg.urdf = match &a.setup.urdf {
         Some(u) => u.clone(),
         // The shipped configuration names the installed path; in the repository use the repo's URDF.
         None if !cfg.urdf.exists() => Path::new(REPO).join("config/robot/dual_arm.urdf"),
@@ -907,7 +849,7 @@ fn prepare(a: &Args) -> Result<Prepared, String> {
     })
 }
 
-fn run(a: &Args, p: Prepared) -> Result<(), String> {
+fn run(a: &EmuCli, p: Prepared) -> Result<(), String> {
     let Prepared {
         cfg,
         scenario,
@@ -970,7 +912,7 @@ fn run(a: &Args, p: Prepared) -> Result<(), String> {
         let rounds = emulator.poll(now);
         if rounds > 0 {
             timeline.after_cycle(&emulator);
-            if let (Some(from), Some(t)) = (a.watch_from, timeline.time(&emulator))
+            if let (Some(Seconds(from)), Some(t)) = (a.watch_from, timeline.time(&emulator))
                 && t >= from
             {
                 watch
@@ -1025,13 +967,11 @@ fn run(a: &Args, p: Prepared) -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    let args = match parse_args() {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("clampd-emu: {e}");
-            return ExitCode::from(2);
-        }
-    };
+    // Usage errors exit 2, --help and --version 0 (clap).
+    let args = EmuCli::parse();
+    if let Some(code) = args.generate.run::<EmuCli>() {
+        return code;
+    }
     let prepared = match prepare(&args) {
         Ok(p) => p,
         Err(e) => {

@@ -6,7 +6,10 @@
 //! clampd-sim SCENARIO.toml [--report R.json] [--telemetry T.csv] [--pace X]
 //! options: --config FILE (default config/clampd.toml)   --urdf FILE   --out DIR   --decimate N
 //! clampd-sim sweep [--grid small|full] [--masses ..] [--mu ..] [--loadings ..] [--jobs N] [--out DIR]
+//! clampd-sim --completions SHELL | --man DIR
 //! ```
+//!
+//! The command line is `vcan_tests::cli::SimCli` (clap; usage errors exit 2).
 //!
 //! `sweep` is the capacity map (`vcan_tests::sweep`, `docs/capacity.md`): box mass × true μ ×
 //! loading, each cell a closed-loop run, held / slipped / lost against the friction capacity; it
@@ -16,9 +19,12 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use clampd::cli::Pace;
 use clampd::config::Config;
+use clap::Parser;
+use vcan_tests::cli::{SimCli, SimCommand, SweepCli};
 use vcan_tests::sim::{self, Report, SimOptions};
-use vcan_tests::sweep::{self, Grid, Squeeze};
+use vcan_tests::sweep;
 
 const REPO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
@@ -42,83 +48,8 @@ const J6_TOL_REACH: f64 = 2e-3;
 /// ...and never exceeds it by more than this (true position, every cycle).
 const J6_TOL_EXCEED: f64 = 1e-4;
 
-struct Args {
-    scenarios: Vec<PathBuf>,
-    config: PathBuf,
-    urdf: Option<PathBuf>,
-    report: Option<PathBuf>,
-    telemetry: Option<PathBuf>,
-    out: PathBuf,
-    pace: Option<f64>,
-    decimate: Option<u32>,
-    no_plots: bool,
-}
-
-fn usage() -> &'static str {
-    "usage: clampd-sim [SCENARIO.toml ...] [--config FILE] [--urdf FILE] [--report FILE] \
-     [--telemetry FILE] [--out DIR] [--pace X] [--decimate N] [--no-plots]\n\
-     With no scenario: runs the paper's experiments and the HQP-vs-baselines comparison into --out (default out/).\n\
-     clampd-sim sweep --help: the capacity map."
-}
-
-fn parse_args() -> Result<Args, String> {
-    let mut a = Args {
-        scenarios: Vec::new(),
-        config: Path::new(REPO).join("config/clampd.toml"),
-        urdf: None,
-        report: None,
-        telemetry: None,
-        out: PathBuf::from("out"),
-        pace: None,
-        decimate: None,
-        no_plots: false,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(arg) = it.next() {
-        let mut value = |name: &str| {
-            it.next()
-                .ok_or_else(|| format!("{name} needs a value\n{}", usage()))
-        };
-        match arg.as_str() {
-            "--config" => a.config = PathBuf::from(value("--config")?),
-            "--urdf" => a.urdf = Some(PathBuf::from(value("--urdf")?)),
-            "--report" => a.report = Some(PathBuf::from(value("--report")?)),
-            "--telemetry" => a.telemetry = Some(PathBuf::from(value("--telemetry")?)),
-            "--out" => a.out = PathBuf::from(value("--out")?),
-            "--pace" => {
-                let v = value("--pace")?;
-                let x: f64 = v
-                    .parse()
-                    .map_err(|_| format!("--pace: `{v}` is not a number"))?;
-                // Below 1e-3 a 10 s scenario takes hours of wall clock (and the pacing clamps
-                // at 1e-6 anyway); above 1e3 pacing is indistinguishable from none.
-                if !(x.is_finite() && (1e-3..=1e3).contains(&x)) {
-                    return Err(format!(
-                        "--pace: `{v}` must be a number in [0.001, 1000] (1 = real time)"
-                    ));
-                }
-                a.pace = Some(x);
-            }
-            "--decimate" => {
-                let v = value("--decimate")?;
-                a.decimate = Some(
-                    v.parse()
-                        .ok()
-                        .filter(|&n: &u32| n >= 1)
-                        .ok_or_else(|| format!("--decimate: `{v}` is not a positive integer"))?,
-                );
-            }
-            "--no-plots" => a.no_plots = true,
-            "-h" | "--help" => return Err(usage().to_string()),
-            s if s.starts_with("--") => return Err(format!("unknown option `{s}`\n{}", usage())),
-            s => a.scenarios.push(PathBuf::from(s)),
-        }
-    }
-    Ok(a)
-}
-
-fn load_config(a: &Args) -> Result<Config, String> {
-    load_config_from(&a.config, a.urdf.as_deref())
+fn load_config(a: &SimCli) -> Result<Config, String> {
+    load_config_from(&a.setup.config, a.setup.urdf.as_deref())
 }
 
 fn load_config_from(config: &Path, urdf: Option<&Path>) -> Result<Config, String> {
@@ -144,7 +75,7 @@ fn run_one(
     Ok(r)
 }
 
-fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
+fn paper(cfg: &Config, a: &SimCli) -> Result<(), String> {
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let dir = Path::new(REPO).join("config/scenarios");
     let mut failures = Vec::new();
@@ -155,7 +86,7 @@ fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
         let opts = SimOptions {
             telemetry: Some(run_dir.join("telemetry.csv")),
             telemetry_decimation: a.decimate,
-            pace: a.pace,
+            pace: a.pace.map(Pace::get),
             stop_when_lost: false,
         };
         let report_path = run_dir.join("report.json");
@@ -190,7 +121,7 @@ fn paper(cfg: &Config, a: &Args) -> Result<(), String> {
             let opts = SimOptions {
                 telemetry: None,
                 telemetry_decimation: None,
-                pace: a.pace,
+                pace: a.pace.map(Pace::get),
                 stop_when_lost: false,
             };
             let r = simulation.run(&opts).map_err(|e| format!("{tag}: {e}"))?;
@@ -319,116 +250,8 @@ fn plot_comparison(reports: &[PathBuf], out: &Path) -> Result<(), String> {
         .map_err(|e| format!("comparison plot: {e}"))
 }
 
-struct SweepArgs {
-    grid: Grid,
-    config: PathBuf,
-    urdf: Option<PathBuf>,
-    out: PathBuf,
-    jobs: usize,
-    squeeze: Squeeze,
-    no_plots: bool,
-    replot: Option<PathBuf>,
-}
-
-fn sweep_usage() -> &'static str {
-    "usage: clampd-sim sweep [--grid small|full] [--masses LIST] [--mu LIST] \
-     [--loadings lifted,gradual,stacked] [--constant-squeeze N] [--prior S | --no-prior] \
-     [--config FILE] [--urdf FILE] [--out DIR] [--jobs N] [--no-plots]\n\
-     --prior S: before each clamp the operator tells the box's mass times S (expect_load; default 1);\n\
-     --no-prior: nothing is told (the reflex alone).\n\
-     clampd-sim sweep --replot DIR/sweep/sweep.json: redraws its capacity_map.png and table.\n\
-     LIST: a,b,c or start:stop:step. --masses, --mu and --loadings replace the preset's (default small).\n\
-     Writes DIR/sweep/sweep.json, capacity_map.png and the cells' scenarios (DIR default out/);\n\
-     exits 1 if a holdable cell (m g <= 0.9 * 2 mu f_max) was not held."
-}
-
-fn parse_sweep_args(args: impl Iterator<Item = String>) -> Result<SweepArgs, String> {
-    let mut grid = None;
-    let (mut masses, mut mus, mut loadings) = (None, None, None);
-    let mut prior = None;
-    let mut a = SweepArgs {
-        grid: Grid::small(),
-        config: Path::new(REPO).join("config/clampd.toml"),
-        urdf: None,
-        out: PathBuf::from("out"),
-        jobs: sweep::default_jobs(),
-        squeeze: Squeeze::Optimized,
-        no_plots: false,
-        replot: None,
-    };
-    let mut it = args;
-    while let Some(arg) = it.next() {
-        let mut value = |name: &str| {
-            it.next()
-                .ok_or_else(|| format!("{name} needs a value\n{}", sweep_usage()))
-        };
-        let e = |e: sweep::SweepError| e.to_string();
-        match arg.as_str() {
-            "--grid" => grid = Some(Grid::preset(&value("--grid")?).map_err(e)?),
-            "--masses" => {
-                masses = Some(
-                    sweep::parse_values("--masses", &value("--masses")?, 0.01, 50.0).map_err(e)?,
-                )
-            }
-            "--mu" => {
-                mus = Some(sweep::parse_values("--mu", &value("--mu")?, 0.01, 2.0).map_err(e)?)
-            }
-            "--loadings" => {
-                loadings = Some(sweep::parse_loadings(&value("--loadings")?).map_err(e)?)
-            }
-            "--constant-squeeze" => {
-                let v = value("--constant-squeeze")?;
-                let f = sweep::parse_values("--constant-squeeze", &v, 0.1, 1000.0).map_err(e)?;
-                if f.len() != 1 {
-                    return Err(format!("--constant-squeeze: `{v}`: one force in N"));
-                }
-                a.squeeze = Squeeze::Constant(f[0]);
-            }
-            "--prior" => {
-                let v = value("--prior")?;
-                let s = sweep::parse_values("--prior", &v, 0.0, 10.0).map_err(e)?;
-                if s.len() != 1 {
-                    return Err(format!("--prior: `{v}`: one factor"));
-                }
-                prior = Some(Some(s[0]));
-            }
-            "--no-prior" => prior = Some(None),
-            "--config" => a.config = PathBuf::from(value("--config")?),
-            "--urdf" => a.urdf = Some(PathBuf::from(value("--urdf")?)),
-            "--out" => a.out = PathBuf::from(value("--out")?),
-            "--jobs" => {
-                let v = value("--jobs")?;
-                a.jobs = match v.parse::<usize>() {
-                    Ok(n) if (1..=256).contains(&n) => n,
-                    _ => return Err(format!("--jobs: `{v}` is not a whole number in 1..=256")),
-                };
-            }
-            "--no-plots" => a.no_plots = true,
-            "--replot" => a.replot = Some(PathBuf::from(value("--replot")?)),
-            "-h" | "--help" => return Err(sweep_usage().to_string()),
-            s => return Err(format!("sweep: unknown argument `{s}`\n{}", sweep_usage())),
-        }
-    }
-    if let Some(g) = grid {
-        a.grid = g;
-    }
-    if let Some(m) = masses {
-        a.grid.masses = m;
-    }
-    if let Some(m) = mus {
-        a.grid.mus = m;
-    }
-    if let Some(l) = loadings {
-        a.grid.loadings = l;
-    }
-    if let Some(p) = prior {
-        a.grid.prior = p;
-    }
-    Ok(a)
-}
-
 /// `clampd-sim sweep`: Ok(true) if every holdable cell was held.
-fn sweep_main(a: &SweepArgs) -> Result<bool, String> {
+fn sweep_main(a: &SweepCli) -> Result<bool, String> {
     if let Some(json) = &a.replot {
         let report = sweep::SweepReport::read_json(json).map_err(|e| e.to_string())?;
         let png = json.with_file_name("capacity_map.png");
@@ -436,33 +259,33 @@ fn sweep_main(a: &SweepArgs) -> Result<bool, String> {
         println!("{}\n{}", report.table(), png.display());
         return Ok(report.failures.is_empty());
     }
-    let cfg = load_config_from(&a.config, a.urdf.as_deref())?;
+    let cfg = load_config_from(&a.setup.config, a.setup.urdf.as_deref())?;
     let dir = a.out.join("sweep");
     let scenarios = dir.join("scenarios");
     std::fs::create_dir_all(&scenarios).map_err(|e| format!("{}: {e}", scenarios.display()))?;
-    let cells = a.grid.cells();
+    let grid = a.grid();
+    let squeeze = a.squeeze();
+    let jobs = a.jobs();
+    let cells = grid.cells();
     println!(
         "sweep: {} cells ({} masses × {} μ × {} loadings), {} jobs, {:?} squeeze",
         cells.len(),
-        a.grid.masses.len(),
-        a.grid.mus.len(),
-        a.grid.loadings.len(),
-        a.jobs.min(cells.len()),
-        a.squeeze
+        grid.masses.len(),
+        grid.mus.len(),
+        grid.loadings.len(),
+        jobs.min(cells.len()),
+        squeeze
     );
     // Each cell's scenario, so that any cell can be re-run: clampd-sim DIR/sweep/scenarios/NAME.toml
     for spec in &cells {
-        let toml = spec.scenario_toml(a.squeeze, cfg.controller.object_admittance.max_pose_speed);
+        let toml = spec.scenario_toml(squeeze, cfg.controller.object_admittance.max_pose_speed);
         let path = scenarios.join(format!("{}.toml", spec.name()));
         std::fs::write(&path, toml).map_err(|e| format!("{}: {e}", path.display()))?;
     }
     let done = std::sync::atomic::AtomicUsize::new(0);
     let n = cells.len();
-    let settings = sweep::Settings {
-        jobs: a.jobs,
-        squeeze: a.squeeze,
-    };
-    let report = sweep::run(&cfg, &a.config, &a.grid, &settings, |c| {
+    let settings = sweep::Settings { jobs, squeeze };
+    let report = sweep::run(&cfg, &a.setup.config, &grid, &settings, |c| {
         let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         eprintln!(
             "[{k:>3}/{n}] {:<28} {:<8} slip {:>7.1} mm  squeeze final {:>5.1} N peak {:>5.1} N  {}",
@@ -503,15 +326,13 @@ fn sweep_main(a: &SweepArgs) -> Result<bool, String> {
 }
 
 fn main() -> ExitCode {
-    if std::env::args().nth(1).as_deref() == Some("sweep") {
-        let a = match parse_sweep_args(std::env::args().skip(2)) {
-            Ok(a) => a,
-            Err(e) => {
-                eprintln!("clampd-sim: {e}");
-                return ExitCode::from(2);
-            }
-        };
-        return match sweep_main(&a) {
+    // Usage errors exit 2, --help and --version 0 (clap).
+    let a = SimCli::parse();
+    if let Some(code) = a.generate.run::<SimCli>() {
+        return code;
+    }
+    if let Some(SimCommand::Sweep(sweep)) = &a.command {
+        return match sweep_main(sweep) {
             Ok(true) => ExitCode::SUCCESS,
             Ok(false) => ExitCode::FAILURE,
             Err(e) => {
@@ -520,13 +341,6 @@ fn main() -> ExitCode {
             }
         };
     }
-    let a = match parse_args() {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("clampd-sim: {e}");
-            return ExitCode::from(2);
-        }
-    };
     let cfg = match load_config(&a) {
         Ok(c) => c,
         Err(e) => {
@@ -540,7 +354,7 @@ fn main() -> ExitCode {
         let opts = SimOptions {
             telemetry: a.telemetry.clone(),
             telemetry_decimation: a.decimate,
-            pace: a.pace,
+            pace: a.pace.map(Pace::get),
             stop_when_lost: false,
         };
         a.scenarios
