@@ -26,6 +26,7 @@ const PLACEHOLDERS: &[(&str, &str)] = &[
     ("DIR", "d"),
     ("X", "0.5"),
     ("KG", "1.5"),
+    ("SHELL", "bash"),
 ];
 
 /// One invocation found: where, the program, its arguments.
@@ -34,14 +35,21 @@ struct Invocation {
     origin: String,
     program: &'static str,
     args: Vec<String>,
-    /// Named in prose (an inline code span: "`clampd ctl squeeze`"): it may leave out a
-    /// required argument or subcommand, but whatever it names must exist and its values parse.
+    /// Named in prose (an inline code span: "`clampd ctl squeeze`", "`clampd run --pace`"): it may
+    /// leave out a required argument, subcommand or the value of its last option, but whatever it
+    /// names must exist and its values parse.
     mention: bool,
 }
 
 /// `words` (a command line split at white space) as an invocation, if it starts with one of the
 /// programs (bare, with a path, or as `cargo run … --bin NAME -- ARGS`).
 fn invocation(origin: &str, words: &[&str]) -> Option<Invocation> {
+    // The shell's redirections and command separators end the command line.
+    let end = words
+        .iter()
+        .position(|w| matches!(*w, ">" | ">>" | "<" | "|" | "||" | "&&" | ";" | "&"))
+        .unwrap_or(words.len());
+    let words = &words[..end];
     let (program, rest) = if let Some(i) = words.iter().position(|w| *w == "--bin") {
         let name = words.get(i + 1)?;
         let program = PROGRAMS.iter().find(|p| *p == name)?;
@@ -191,6 +199,14 @@ fn parses(inv: &Invocation) -> Result<(), String> {
                         | ErrorKind::MissingSubcommand
                         | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
                 ) =>
+        {
+            Ok(())
+        }
+        // An option named in prose without its value (`clampd run --pace`).
+        Err(e)
+            if inv.mention
+                && e.kind() == ErrorKind::InvalidValue
+                && inv.args.last().is_some_and(|a| a.starts_with("--")) =>
         {
             Ok(())
         }
