@@ -1278,8 +1278,14 @@ impl PlotArgs {
         crate::cli::plot::PlotCli::try_parse_from(
             std::iter::once("clampd-plot".to_owned()).chain(args),
         )
-        .map(|cli| cli.plot_args())
         .map_err(|e| PlotError::Usage(e.to_string()))
+        .and_then(|cli| match cli.out {
+            Some(_) => Ok(cli.plot_args()),
+            // Only --completions or --man (exclusive) parse without --out: the binary's.
+            None => Err(PlotError::Usage(
+                "--completions and --man are for the clampd-plot binary".into(),
+            )),
+        })
     }
 }
 

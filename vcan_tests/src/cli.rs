@@ -3,6 +3,7 @@
 //! packaging options `--completions SHELL` and `--man DIR`). Usage errors exit 2, naming the
 //! option and the value.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use clampd::cli::{Generate, Pace, Seconds};
@@ -213,8 +214,8 @@ pub struct EmuCli {
     #[arg(long, value_name = "FILE")]
     pub truth: Option<PathBuf>,
     /// A fault to inject (repeatable; see SPEC below; checked against the configuration)
-    #[arg(long = "fault", value_name = "SPEC")]
-    pub faults: Vec<String>,
+    #[arg(long = "fault", value_name = "SPEC", value_parser = KeyValues::parse)]
+    pub faults: Vec<KeyValues>,
     /// Start the timeline at SIGUSR1, not at the first physics cycle
     #[arg(long)]
     pub start_on_signal: bool,
@@ -227,6 +228,33 @@ pub struct EmuCli {
     pub generate: Generate,
 }
 
+/// `key=value,…` pairs, each key once (`clampd-emu --fault SPEC`; what the keys mean is checked
+/// against the configuration once it is read).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct KeyValues(pub BTreeMap<String, String>);
+
+impl KeyValues {
+    /// Parses `k=v,k=v`; blanks around keys and values and empty parts are ignored.
+    pub fn parse(s: &str) -> Result<KeyValues, String> {
+        let mut kv = BTreeMap::new();
+        for part in s.split(',').filter(|p| !p.trim().is_empty()) {
+            let (k, v) = part
+                .split_once('=')
+                .ok_or_else(|| format!("`{part}` is not key=value"))?;
+            if kv
+                .insert(k.trim().to_string(), v.trim().to_string())
+                .is_some()
+            {
+                return Err(format!("key `{}` given twice", k.trim()));
+            }
+        }
+        if kv.is_empty() {
+            return Err("no key=value pair".into());
+        }
+        Ok(KeyValues(kv))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use clap::CommandFactory;
@@ -237,6 +265,26 @@ mod tests {
     fn the_definitions_are_consistent() {
         SimCli::command().debug_assert();
         EmuCli::command().debug_assert();
+    }
+
+    #[test]
+    fn fault_specs_are_key_value_pairs_each_key_once() {
+        let kv = KeyValues::parse("kind=heartbeat_stop, node=4,at=1,until=3").expect("valid");
+        assert_eq!(kv.0.get("node").map(String::as_str), Some("4"));
+        assert_eq!(kv.0.len(), 4);
+        assert!(
+            KeyValues::parse("kind=a,kind=b")
+                .unwrap_err()
+                .contains("twice")
+        );
+        assert!(KeyValues::parse("kind").unwrap_err().contains("key=value"));
+        assert!(KeyValues::parse("").is_err());
+        let e = EmuCli::try_parse_from(["clampd-emu", "--fault", "node4"]).expect_err("bad");
+        assert!(
+            e.to_string()
+                .contains("invalid value 'node4' for '--fault <SPEC>'"),
+            "{e}"
+        );
     }
 
     #[test]

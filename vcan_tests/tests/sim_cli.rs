@@ -57,6 +57,17 @@ fn unknown_options_and_bad_values_exit_2_on_every_simulation_binary() {
             &["--watch-from", "-1"],
             "invalid value '-1' for '--watch-from <S>'",
         ),
+        (
+            emu,
+            &["--fault", "node4"],
+            "invalid value 'node4' for '--fault <SPEC>'",
+        ),
+        // A fault is checked against the configuration once it is read: still exit 2.
+        (
+            emu,
+            &["--fault", "kind=heartbeat_stop,node=99,at=1"],
+            "--fault 1: node = 99",
+        ),
         (emu, &["--watch-from", "nan"], "not finite"),
         (
             emu,

@@ -81,5 +81,12 @@ mod tests {
         assert_eq!(a.reports, [PathBuf::from("r.JSON")]);
         assert_eq!(a.out, PathBuf::from("figs"));
         assert_eq!(a.options, PlotOptions::default());
+        // The library parser has no use for the packaging options.
+        for line in [&["--man", "d"][..], &["--completions", "bash"]] {
+            assert!(matches!(
+                PlotArgs::parse(line.iter().map(|s| s.to_string())),
+                Err(crate::plot::PlotError::Usage(_))
+            ));
+        }
     }
 }

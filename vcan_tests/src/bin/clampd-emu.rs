@@ -347,23 +347,6 @@ impl FaultSpec {
         Ok(FaultSpec { kind, at, until })
     }
 
-    /// `key=value,key=value` (the command line form).
-    fn parse_cli(spec: &str, origin: &str, cfg: &Config) -> Result<Self, String> {
-        let mut kv = BTreeMap::new();
-        for part in spec.split(',').filter(|p| !p.trim().is_empty()) {
-            let (k, v) = part
-                .split_once('=')
-                .ok_or_else(|| format!("{origin}: `{part}` is not key=value"))?;
-            if kv
-                .insert(k.trim().to_string(), v.trim().to_string())
-                .is_some()
-            {
-                return Err(format!("{origin}: key `{}` given twice", k.trim()));
-            }
-        }
-        Self::parse(&kv, origin, cfg)
-    }
-
     /// The emulator's fault, its times moved by `t0` (the world time of the timeline start).
     fn to_fault(self, t0: f64) -> Fault {
         let (at, until) = (self.at + t0, self.until + t0);
@@ -836,8 +819,8 @@ fn prepare(a: &EmuCli) -> Result<Prepared, String> {
         ),
     };
     for (i, spec) in a.faults.iter().enumerate() {
-        faults.push(FaultSpec::parse_cli(
-            spec,
+        faults.push(FaultSpec::parse(
+            &spec.0,
             &format!("--fault {}", i + 1),
             &cfg,
         )?);
