@@ -333,6 +333,11 @@ fn clampd_plot_usage_errors_exit_2_naming_the_option_and_the_value() {
             &["run.csv", "--out", "x", "--bogus"],
             "unexpected argument '--bogus'",
         ),
+        // clampd-plot has no pace.
+        (
+            &["run.csv", "--out", "x", "--pace", "0.5"],
+            "unexpected argument '--pace'",
+        ),
         (&["run.csv"], "--out <DIR>"),
         (&["--out", "figs"], "<FILE>..."),
     ] {
