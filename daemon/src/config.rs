@@ -391,6 +391,9 @@ pub struct TelemetryConfig {
     pub queue_rows: usize,
     /// Start recording when the daemon starts. Default false.
     pub record_on_start: bool,
+    /// File format of the recordings: `"mcap"` (Foxglove Studio, PlotJuggler) or `"csv"`.
+    /// Default `"csv"`.
+    pub format: crate::telemetry::FileFormat,
 }
 
 impl Default for TelemetryConfig {
@@ -401,6 +404,7 @@ impl Default for TelemetryConfig {
             max_files: 8,
             queue_rows: 4096,
             record_on_start: false,
+            format: crate::telemetry::FileFormat::Csv,
         }
     }
 }

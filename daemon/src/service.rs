@@ -107,6 +107,7 @@ impl TelemetryRecording {
             max_bytes_per_file: t.max_file_bytes,
             max_files: t.max_files as usize,
             queue_rows: t.queue_rows,
+            format: t.format,
             ..crate::telemetry::RecorderConfig::default()
         };
         let (recorder, producer) = crate::telemetry::Recorder::spawn(rc, schema)?;

@@ -15,19 +15,25 @@
 //!
 //! The file format is described in `docs/telemetry.md`.
 
+mod channels;
 mod error;
 mod format;
+mod mcap_file;
 mod reader;
 mod recorder;
 mod schema;
 
+pub use channels::{ChannelLayout, ChannelSpec, DROPPED_TOPIC, EVENTS_TOPIC, WRENCH_AXES, time_ns};
 pub use error::{ParseErrorKind, Result, TelemetryError};
 pub use format::{
     CsvWriter, EVENT_LABEL_CAPACITY, Event, EventLabel, FORMAT_MAGIC, FORMAT_VERSION,
-    MAX_VALUE_CHARS, Metadata, Source, format_utc, parse_utc, write_value,
+    LEGACY_FORMAT_VERSION, MAX_VALUE_CHARS, Metadata, Source, format_utc, parse_utc, sidecar_path,
+    write_value,
 };
-pub use reader::{Telemetry, read, read_parts, read_path};
+pub use mcap_file::{END_METADATA_NAME, METADATA_NAME, McapWriter, is_mcap, read_mcap};
+pub use reader::{Telemetry, read, read_csv, read_parts, read_path};
 pub use recorder::{
-    PushOutcome, Recorder, RecorderConfig, RecorderStats, RecordingSummary, TelemetryProducer,
+    FileFormat, FileWriter, PushOutcome, Recorder, RecorderConfig, RecorderStats, RecordingSummary,
+    TelemetryProducer,
 };
 pub use schema::{Column, JOINT_NAMES, Schema, joint_column};

@@ -9,7 +9,7 @@ use clampd::plot::{
     Figure, PlotArgs, PlotError, PlotOptions, plot_comparison, plot_file, read_report,
 };
 use clampd::telemetry::{
-    CsvWriter, Event, Metadata, ParseErrorKind, Schema, Source, TelemetryError,
+    CsvWriter, Event, Metadata, ParseErrorKind, Schema, Source, TelemetryError, sidecar_path,
 };
 
 fn scratch(name: &str) -> PathBuf {
@@ -47,7 +47,9 @@ fn synthetic_run(dir: &Path, ground_truth: bool) -> PathBuf {
     .with_event(Event::window(3.5, 3.8, "pull arms").expect("event"));
     let path = dir.join(if ground_truth { "sim.csv" } else { "robot.csv" });
     let file = std::io::BufWriter::new(std::fs::File::create(&path).expect("create"));
-    let mut w = CsvWriter::new(file, &path, &schema, &meta).expect("header");
+    let mut w = CsvWriter::new(file, &path, &schema, &meta)
+        .and_then(|w| w.with_sidecar(sidecar_path(&path)))
+        .expect("header");
     let mut row = vec![0.0; schema.len()];
     let mut squeeze = 0.0;
     let bump = |t: f64, a: f64, b: f64| {
@@ -229,6 +231,7 @@ fn figures_whose_columns_are_missing_are_skipped_and_named() {
         &schema,
         &meta,
     )
+    .and_then(|w| w.with_sidecar(sidecar_path(&path)))
     .expect("header");
     for k in 0..100 {
         let t = k as f64 * 2e-3;
@@ -259,6 +262,7 @@ fn plotting_a_truncated_file_fails_naming_the_file_and_line() {
     let text = std::fs::read(&run).expect("read");
     let cut = dir.join("cut.csv");
     std::fs::write(&cut, &text[..text.len() * 2 / 3]).expect("write");
+    std::fs::copy(sidecar_path(&run), sidecar_path(&cut)).expect("sidecar");
     let lines = text[..text.len() * 2 / 3]
         .iter()
         .filter(|&&b| b == b'\n')
@@ -444,6 +448,7 @@ fn the_binary_writes_figures_and_exits_non_zero_naming_a_broken_file() {
     let cut = dir.join("cut.csv");
     let text = std::fs::read(&run).expect("read");
     std::fs::write(&cut, &text[..text.len() - 10]).expect("write");
+    std::fs::copy(sidecar_path(&run), sidecar_path(&cut)).expect("sidecar");
     let failed = Command::new(env!("CARGO_BIN_EXE_clampd-plot"))
         .arg(&cut)
         .arg("--out")

@@ -6,8 +6,8 @@ use std::time::{Duration, Instant, UNIX_EPOCH};
 
 use clampd::telemetry::{
     CsvWriter, Event, EventLabel, MAX_VALUE_CHARS, Metadata, ParseErrorKind, PushOutcome, Recorder,
-    RecorderConfig, Schema, Source, TelemetryError, format_utc, parse_utc, read, read_parts,
-    read_path, write_value,
+    RecorderConfig, Schema, Source, TelemetryError, format_utc, parse_utc, read, read_csv,
+    read_parts, read_path, sidecar_path, write_value,
 };
 use proptest::prelude::*;
 
@@ -174,7 +174,18 @@ fn rotation_keeps_every_file_within_max_bytes_and_at_most_max_files() {
         .expect("dir")
         .map(|e| e.expect("entry").path())
         .collect();
-    assert_eq!(on_disk.len(), 3, "max_files = 3, found {on_disk:?}");
+    // Each CSV with its sidecar; a deleted part's sidecar went with it.
+    assert_eq!(on_disk.len(), 6, "max_files = 3, found {on_disk:?}");
+    for f in &summary.files {
+        assert!(sidecar_path(f).exists(), "{} has its sidecar", f.display());
+    }
+    for f in &summary.deleted {
+        assert!(
+            !sidecar_path(f).exists(),
+            "{}'s sidecar is gone",
+            f.display()
+        );
+    }
     assert_eq!(summary.files.len(), 3);
     let mut expected_t = None;
     let mut parts = Vec::new();
@@ -217,6 +228,7 @@ fn rotation_keeps_every_file_within_max_bytes_and_at_most_max_files() {
         &small_schema(),
         &meta("other"),
     )
+    .and_then(|w| w.with_sidecar(sidecar_path(&foreign)))
     .expect("header");
     w.write_row(&[0.0; 5]).expect("row");
     w.finish().expect("finish");
@@ -353,20 +365,25 @@ fn invalid_recorder_settings_name_the_key() {
     }
 }
 
-/// A complete file in memory, written with the plain writer.
-fn file_text(rows: usize) -> String {
+/// A complete file in memory, written with the plain writer: the CSV and its sidecar's text.
+fn file_pair(rows: usize) -> (String, String) {
     let schema = small_schema();
     let mut w = CsvWriter::new(Vec::new(), "mem.csv", &schema, &meta("mem")).expect("header");
     for k in 0..rows {
         w.write_row(&[k as f64 * 1e-3, 10.5, 10.0, 0.79, 120.0])
             .expect("row");
     }
+    let sidecar = w.sidecar_text(true);
     let (bytes, _) = w.finish().expect("finish");
-    String::from_utf8(bytes).expect("utf8")
+    (String::from_utf8(bytes).expect("utf8"), sidecar)
 }
 
-fn parse_error(text: &str) -> (PathBuf, usize, usize, ParseErrorKind) {
-    match read(text.as_bytes(), "broken.csv") {
+fn file_text(rows: usize) -> String {
+    file_pair(rows).0
+}
+
+fn parse_error_with(text: &str, sidecar: &str) -> (PathBuf, usize, usize, ParseErrorKind) {
+    match read_csv(text.as_bytes(), Some(sidecar), "broken.csv") {
         Err(TelemetryError::Parse {
             file,
             line,
@@ -377,17 +394,24 @@ fn parse_error(text: &str) -> (PathBuf, usize, usize, ParseErrorKind) {
     }
 }
 
+/// A parse error of `text` read with the sidecar of a complete file of as many rows.
+fn parse_error(text: &str) -> (PathBuf, usize, usize, ParseErrorKind) {
+    let rows = text.lines().count().saturating_sub(1);
+    parse_error_with(text, &file_pair(rows).1)
+}
+
 #[test]
 fn a_file_cut_mid_row_is_a_truncation_error_naming_file_and_line() {
     let text = file_text(20);
-    let end = text.rfind("# end").expect("end line");
-    let cut = &text[..end - 5]; // inside the last data row
+    let cut = &text[..text.len() - 5]; // inside the last data row
     let last_line = cut.lines().count();
     let (file, line, column, kind) = parse_error(cut);
     assert_eq!(file, PathBuf::from("broken.csv"));
     assert_eq!((line, column), (last_line, 1));
     assert_eq!(kind, ParseErrorKind::TruncatedLine);
-    let shown = read(cut.as_bytes(), "broken.csv").unwrap_err().to_string();
+    let shown = read_csv(cut.as_bytes(), Some(&file_pair(20).1), "broken.csv")
+        .unwrap_err()
+        .to_string();
     assert!(
         shown.starts_with(&format!("broken.csv:{last_line}:1:")),
         "{shown}"
@@ -395,16 +419,16 @@ fn a_file_cut_mid_row_is_a_truncation_error_naming_file_and_line() {
 }
 
 #[test]
-fn a_row_missing_before_the_end_line_is_detected() {
-    let text = file_text(5);
+fn a_row_missing_before_the_end_is_detected() {
+    let (text, sidecar) = file_pair(5);
     let mut lines: Vec<&str> = text.lines().collect();
-    let header = lines
-        .iter()
-        .position(|l| l.starts_with("t[s]"))
-        .expect("header");
-    lines.remove(header + 3);
+    assert!(
+        lines[0].starts_with("t[s],"),
+        "the header is the first line"
+    );
+    lines.remove(3);
     let broken = lines.join("\n") + "\n";
-    let (_, line, _, kind) = parse_error(&broken);
+    let (_, line, _, kind) = parse_error_with(&broken, &sidecar);
     assert_eq!(line, lines.len());
     assert_eq!(
         kind,
@@ -413,9 +437,14 @@ fn a_row_missing_before_the_end_line_is_detected() {
             found: 4
         }
     );
-    // Cut cleanly at a row boundary (a crash between flushes): readable, but marked incomplete.
-    let end = text.rfind("# end").expect("end line");
-    let partial = read(&text.as_bytes()[..end], "partial.csv").expect("rows are intact");
+    // The sidecar of a file still being written (or of a crash) has no end: readable, but
+    // marked incomplete.
+    let open = sidecar.replace(
+        "\"end\": {\n    \"dropped\": 0,\n    \"rows\": 5\n  }",
+        "\"end\": null",
+    );
+    assert_ne!(open, sidecar, "{sidecar}");
+    let partial = read_csv(text.as_bytes(), Some(&open), "partial.csv").expect("rows are intact");
     assert_eq!(partial.rows(), 5);
     assert!(!partial.is_complete());
 }
@@ -423,9 +452,8 @@ fn a_row_missing_before_the_end_line_is_detected() {
 #[test]
 fn a_short_row_names_line_and_column() {
     let text = file_text(3).replacen("0.002,10.5,10,0.79,120\n", "0.002,10.5,10\n", 1);
-    let header_line = text.lines().position(|l| l.starts_with("t[s]")).expect("h") + 1;
     let (_, line, column, kind) = parse_error(&text);
-    assert_eq!(line, header_line + 3);
+    assert_eq!(line, 4);
     assert_eq!(column, 4);
     assert_eq!(
         kind,
@@ -439,9 +467,8 @@ fn a_short_row_names_line_and_column() {
 #[test]
 fn a_non_number_names_line_column_and_column_name() {
     let text = file_text(2).replacen("0.001,10.5,", "0.001,ten,", 1);
-    let header_line = text.lines().position(|l| l.starts_with("t[s]")).expect("h") + 1;
     let (_, line, column, kind) = parse_error(&text);
-    assert_eq!((line, column), (header_line + 2, 2));
+    assert_eq!((line, column), (3, 2));
     assert_eq!(
         kind,
         ParseErrorKind::BadNumber {
@@ -452,7 +479,7 @@ fn a_non_number_names_line_column_and_column_name() {
 }
 
 #[test]
-fn a_foreign_csv_is_rejected_as_not_telemetry() {
+fn a_foreign_csv_is_rejected_as_not_telemetry_and_ours_needs_its_sidecar() {
     let (file, line, column, kind) = parse_error("time,force\n0,1\n0.001,2\n");
     assert_eq!(file, PathBuf::from("broken.csv"));
     assert_eq!((line, column), (1, 1));
@@ -462,16 +489,14 @@ fn a_foreign_csv_is_rejected_as_not_telemetry() {
             found: "time,force".into()
         }
     );
-    // A pandas export of our own file (comments stripped) is foreign too.
-    let stripped: String = file_text(2)
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    assert!(matches!(
-        parse_error(&stripped).3,
-        ParseErrorKind::NotTelemetry { .. }
-    ));
+    // Our CSV without its sidecar: named, with the sidecar's path.
+    match read(file_text(2).as_bytes(), "run.csv") {
+        Err(TelemetryError::Parse {
+            kind: ParseErrorKind::NoSidecar { sidecar },
+            ..
+        }) => assert_eq!(sidecar, "run.csv.meta.json"),
+        other => panic!("expected NoSidecar, got {other:?}"),
+    }
     assert!(matches!(
         read(&[0xff, 0xfe, 0x00][..], "bin").unwrap_err(),
         TelemetryError::Parse {
@@ -482,48 +507,75 @@ fn a_foreign_csv_is_rejected_as_not_telemetry() {
 }
 
 #[test]
-fn a_newer_format_version_and_missing_metadata_are_named() {
-    let text = file_text(1);
-    let (_, line, _, kind) =
-        parse_error(&text.replace("# format_version: 1", "# format_version: 2"));
-    assert_eq!(line, 2);
+fn a_newer_format_version_a_bad_sidecar_and_a_bad_header_are_named() {
+    let (text, sidecar) = file_pair(1);
+    let newer = sidecar.replace("\"format_version\": 2", "\"format_version\": 3");
+    assert_ne!(newer, sidecar);
     assert!(matches!(
-        kind,
-        ParseErrorKind::UnsupportedVersion { supported: 1, .. }
+        parse_error_with(&text, &newer).3,
+        ParseErrorKind::UnsupportedVersion { supported: 2, .. }
     ));
-    let no_rate: String = text
-        .lines()
-        .filter(|l| !l.starts_with("# cycle_rate_hz"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    assert_eq!(
-        parse_error(&no_rate).3,
-        ParseErrorKind::MissingMetadata {
-            key: "cycle_rate_hz"
+    let no_rate = sidecar.replace("\"cycle_rate_hz\"", "\"cycle_rate\"");
+    match parse_error_with(&text, &no_rate).3 {
+        ParseErrorKind::BadSidecar { sidecar, reason } => {
+            assert_eq!(sidecar, "broken.csv.meta.json");
+            assert!(reason.contains("cycle_rate_hz"), "{reason}");
         }
-    );
+        other => panic!("expected BadSidecar, got {other:?}"),
+    }
+    assert!(matches!(
+        parse_error_with(&text, "{not json").3,
+        ParseErrorKind::BadSidecar { .. }
+    ));
     let bad_unit = text.replace("squeeze[N],", "squeeze[N,");
     assert!(matches!(
-        parse_error(&bad_unit).3,
+        parse_error_with(&bad_unit, &sidecar).3,
         ParseErrorKind::BadHeader { .. }
     ));
+    let renamed = text.replace("squeeze[N],", "squeeze[kN],");
+    let (line, column) = {
+        let e = parse_error_with(&renamed, &sidecar);
+        (e.1, e.2)
+    };
+    assert_eq!(
+        (line, column),
+        (1, 2),
+        "a header that differs from the sidecar's columns"
+    );
 }
 
 #[test]
-fn the_file_is_plain_csv_after_dropping_comment_lines() {
-    // What `pd.read_csv(f, comment='#')` and a spreadsheet see: one header, equal-width rows.
-    let text = file_text(10);
-    let table: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+fn the_csv_starts_with_its_header_and_the_metadata_is_in_the_sidecar() {
+    // What PlotJuggler's CSV loader, `pd.read_csv(f)` and a spreadsheet see: the header on the
+    // first line, equal-width rows, nothing else.
+    let (text, sidecar) = file_pair(10);
+    let table: Vec<&str> = text.lines().collect();
     assert_eq!(
         table[0],
         "t[s],squeeze[N],squeeze_target[N],q_left_j6[rad],step_us[us]"
     );
     assert_eq!(table.len(), 11);
     assert!(table.iter().all(|l| l.split(',').count() == 5));
-    assert!(text.starts_with("# format: clampd-telemetry\n# format_version: 1\n"));
-    assert!(text.contains("# event: 0.5 load +0.8 kg\n"));
-    assert!(text.contains("# event: 1..1.5 push box x\n"));
-    assert!(text.contains("# start_time: 2026-12-14T10:56:06.123456789Z\n"));
+    assert!(!text.contains('#'));
+    let v: serde_json::Value = serde_json::from_str(&sidecar).expect("JSON sidecar");
+    assert_eq!(v["format"], "clampd-telemetry");
+    assert_eq!(v["format_version"], 2);
+    assert_eq!(v["start_time"], "2026-12-14T10:56:06.123456789Z");
+    assert_eq!(v["columns"][1], "squeeze[N]");
+    assert_eq!(v["events"][0]["label"], "load +0.8 kg");
+    assert_eq!(v["events"][1]["end_s"], 1.5);
+    assert_eq!(v["end"]["rows"], 10);
+    // A version 1 file (metadata lines first) still reads.
+    let legacy_meta = meta("legacy");
+    let mut legacy = legacy_meta
+        .header_text(&small_schema(), 0)
+        .expect("v1 header");
+    assert!(legacy.starts_with("# format: clampd-telemetry\n# format_version: 1\n"));
+    legacy.push_str("0,1,2,3,4\n# event: 0 pull arms\n0.001,1,2,3,4\n# end: rows=2 dropped=0\n");
+    let old = read(legacy.as_bytes(), "old.csv").expect("version 1 reads");
+    assert_eq!(old.rows(), 2);
+    assert!(old.is_complete());
+    assert_eq!(old.events().len(), 3);
 }
 
 #[test]
@@ -582,9 +634,9 @@ fn the_clampd_schema_holds_the_engine_column_contract() {
         assert!(sim.index_of(name).is_some(), "sim schema lacks {name}");
         assert!(robot.index_of(name).is_none(), "robot schema has {name}");
     }
-    // 11 scalars + 5 × 14 joint columns + step time + 8 slip-guard columns; ground truth adds
-    // 5 + 14 + 1.
-    assert_eq!(robot.len(), 11 + 70 + 1 + 8);
+    // 11 scalars + 5 × 14 joint columns + step time + 8 slip-guard columns + 3 × 14 (q̇, torque
+    // from current, current) + 4 wrenches × 6; ground truth adds 5 + 14 + 1.
+    assert_eq!(robot.len(), 11 + 70 + 1 + 8 + 42 + 24);
     assert_eq!(sim.len(), robot.len() + 20);
     // The engine fills rows by position (`Engine::telemetry_row`): the order is part of the
     // contract. Blocks of 14 joints in the project's joint order, left arm first.
@@ -619,12 +671,29 @@ fn the_clampd_schema_holds_the_engine_column_contract() {
     assert_eq!(robot.index_of("step_us"), Some(81));
     assert_eq!(robot.index_of("slip_floor"), Some(82));
     assert_eq!(robot.index_of("slip_distance"), Some(89));
-    assert_eq!(sim.index_of("gt_box_x"), Some(90));
-    assert_eq!(sim.index_of("gt_tau_ext_left_j1"), Some(95));
-    assert_eq!(sim.index_of("gt_squeeze"), Some(109));
+    for (block, (prefix, unit)) in [("qd", "rad/s"), ("tau_motor", "Nm"), ("current", "A")]
+        .iter()
+        .enumerate()
+    {
+        for (j, joint) in clampd::telemetry::JOINT_NAMES.iter().enumerate() {
+            assert_eq!(
+                sim.index_of(&format!("{prefix}_{joint}[{unit}]")),
+                Some(90 + 14 * block + j)
+            );
+        }
+    }
+    // Force x y z [N], torque x y z [Nm]: compensated then raw, left pad then right.
+    assert_eq!(robot.index_of("wrench_left_fx[N]"), Some(132));
+    assert_eq!(robot.index_of("wrench_left_tz[Nm]"), Some(137));
+    assert_eq!(robot.index_of("wrench_left_raw_fx[N]"), Some(138));
+    assert_eq!(robot.index_of("wrench_right_fx[N]"), Some(144));
+    assert_eq!(robot.index_of("wrench_right_raw_tz[Nm]"), Some(155));
+    assert_eq!(sim.index_of("gt_box_x"), Some(156));
+    assert_eq!(sim.index_of("gt_tau_ext_left_j1"), Some(161));
+    assert_eq!(sim.index_of("gt_squeeze"), Some(175));
     assert_eq!(
         robot.columns(),
-        &sim.columns()[..90],
+        &sim.columns()[..156],
         "the robot schema is a prefix"
     );
 }
@@ -732,8 +801,9 @@ fn the_size_bound_holds_for_event_lines_in_a_narrow_schema() {
     };
     let schema = Schema::from_pairs([("t", "s")]).expect("schema");
     let quiet = Metadata::new(Source::Robot, "narrow", 1000.0, UNIX_EPOCH);
-    // Room for the header, one row and the end line, but not for an event line: refused.
-    let header = quiet.header_text(&schema, u32::MAX).expect("header").len() as u64;
+    // Room for the header row `t[s]`, one row and the end allowance, but not for an event line:
+    // refused.
+    let header = "t[s]\n".len() as u64;
     let tight = RecorderConfig {
         max_bytes_per_file: header + 25 + 64 + 20,
         ..cfg.clone()

@@ -16,7 +16,7 @@ use can_protocol::{Instant, MemoryBus, MemoryPort};
 use clampd::config::Config;
 use clampd::engine::{Engine, EngineError, Pump};
 use clampd::rt::{Command, CycleOutcome, EngineState, Severity};
-use clampd::telemetry::{CsvWriter, Event as TelemetryEvent, Metadata, Schema, Source};
+use clampd::telemetry::{Event as TelemetryEvent, FileWriter, Metadata, Schema, Source};
 use control::config::{ForceMode, Redundancy};
 use control::model::DualArmModel;
 use control::{ControllerConfig, Phase};
@@ -1106,10 +1106,6 @@ impl Simulation {
         let schema = Schema::clampd(true);
         let mut writer = match &opts.telemetry {
             Some(path) => {
-                let file = std::fs::File::create(path).map_err(|source| SimError::Io {
-                    path: path.display().to_string(),
-                    source,
-                })?;
                 let mut meta = Metadata::new(
                     Source::Sim,
                     self.scenario.name.clone(),
@@ -1130,12 +1126,8 @@ impl Simulation {
                     "strategy".into(),
                     format!("{:?}", self.scenario.controller.strategy).to_lowercase(),
                 ));
-                Some(CsvWriter::new(
-                    std::io::BufWriter::new(file),
-                    path.clone(),
-                    &schema,
-                    &meta,
-                )?)
+                // CSV, or MCAP for a `.mcap` path.
+                Some(FileWriter::create(path, &schema, &meta)?)
             }
             None => None,
         };

@@ -73,6 +73,52 @@ fn the_clamped_cyclic_path_of_engine_controller_and_bus_allocates_nothing() {
     assert_eq!(n, 0, "{n} heap allocations in 3000 clamped cycles");
 }
 
+/// The telemetry row (every column of `Schema::clampd(false)`, the motor currents, q̇ and both
+/// pads' raw and compensated wrenches included) is filled without allocating, and the new
+/// columns carry the clamp's physics: pad forces of the squeeze, currents that hold the arms.
+#[test]
+fn filling_the_telemetry_row_allocates_nothing_and_carries_currents_and_wrenches() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = shipped_config().expect("config");
+    let mut sim = clamped(&cfg, "the box is clamped before counting");
+    let schema = clampd::telemetry::Schema::clampd(false);
+    let mut row = vec![f64::NAN; schema.len()];
+    let before = ALLOCS.load(Ordering::Relaxed);
+    for k in 0..500 {
+        sim.run_bare_cycles(1);
+        let n = sim.engine().telemetry_row(&mut row, k as f64 * 1e-3, 100.0);
+        assert_eq!(n, row.len(), "the engine fills every column of the schema");
+    }
+    let n = ALLOCS.load(Ordering::Relaxed) - before;
+    assert_eq!(
+        n, 0,
+        "{n} heap allocations in 500 cycles with a telemetry row each"
+    );
+    let col = |name: &str| row[schema.index_of(name).expect(name)];
+    let force = |side: &str, kind: &str| {
+        ["fx", "fy", "fz"]
+            .iter()
+            .map(|a| col(&format!("wrench_{side}{kind}_{a}")).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    for side in ["left", "right"] {
+        let f = force(side, "");
+        assert!(f > 5.0, "{side} pad force {f} N while clamped");
+        assert!(force(side, "_raw").is_finite());
+    }
+    let currents: Vec<f64> = clampd::telemetry::JOINT_NAMES
+        .iter()
+        .map(|j| col(&format!("current_{j}")))
+        .collect();
+    assert!(currents.iter().all(|a| a.is_finite()), "{currents:?}");
+    assert!(currents.iter().any(|a| a.abs() > 0.01), "{currents:?}");
+    for j in clampd::telemetry::JOINT_NAMES {
+        assert!(col(&format!("qd_{j}")).is_finite());
+        assert!(col(&format!("tau_motor_{j}")).is_finite());
+    }
+}
+
 #[test]
 fn the_cyclic_path_allocates_nothing_with_the_squeeze_at_f_max_and_eq9_in_overload() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

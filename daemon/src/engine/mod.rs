@@ -1625,8 +1625,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     /// Fills the controller part of a telemetry row in the column order of
     /// [`crate::telemetry::Schema::clampd`] (everything before the ground-truth columns): time `t`
     /// (s), phase code, squeeze, target, PID command, object pose and its setpoint, τ̂_ext, τ̂_l, q,
-    /// q_target, upper limits, step time, the slip guard's columns. Returns the number of values
-    /// written. Allocation-free.
+    /// q_target, upper limits, step time, the slip guard's columns, q̇, the torque from the motor
+    /// current, the motor current (NaN before a drive's first feedback), per pad the compensated
+    /// and the raw wrench. Returns the number of values written. Allocation-free.
     pub fn telemetry_row(&self, row: &mut [f64], t: f64, step_us: f64) -> usize {
         let out = self.controller.output();
         let d = &out.diag;
@@ -1681,6 +1682,29 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         put(sl.ratio[0]);
         put(sl.ratio[1]);
         put(sl.distance);
+        for j in 0..NJ {
+            put(d.qd[j]);
+        }
+        for j in 0..NJ {
+            put(self.meas.tau[j]);
+        }
+        for j in 0..NJ {
+            let amps = self.master.feedback(j).and_then(|(fb, _)| {
+                Some(self.master.drive(j)?.units().current_to_amps(fb.current))
+            });
+            put(amps.unwrap_or(f64::NAN));
+        }
+        // Wrenches are `[m; f]`; the columns are force x y z, then torque x y z.
+        for s in 0..2 {
+            let w = &self.meas.wrench[s];
+            for k in [3, 4, 5, 0, 1, 2] {
+                put(w[k]);
+            }
+            let raw = &self.sensors[s].driver.reading().raw;
+            for k in [3, 4, 5, 0, 1, 2] {
+                put(raw[k]);
+            }
+        }
         i
     }
 

@@ -60,6 +60,14 @@ pub enum TelemetryError {
         /// Number of values given.
         found: usize,
     },
+    /// An MCAP file could not be written or read (the `mcap` crate's error).
+    #[error("MCAP telemetry {}: {message}", file.display())]
+    Mcap {
+        /// The file.
+        file: PathBuf,
+        /// What the `mcap` crate or the telemetry reader reported.
+        message: String,
+    },
     /// A file could not be parsed; `line` and `column` are 1-based (`column` counts CSV fields, or
     /// is 1 for a whole-line problem).
     #[error("{}:{line}:{column}: {kind}", file.display())]
@@ -210,4 +218,19 @@ pub enum ParseErrorKind {
     /// The file is not valid UTF-8.
     #[error("the file is not UTF-8 text")]
     NotUtf8,
+    /// A CSV with the header on its first line (format version 2) keeps its metadata in a
+    /// sidecar `<file>.meta.json`, which is missing.
+    #[error("no metadata sidecar `{sidecar}` (the CSV's metadata, events and end are kept there)")]
+    NoSidecar {
+        /// The sidecar's path.
+        sidecar: String,
+    },
+    /// The sidecar is not the JSON object the writer writes.
+    #[error("metadata sidecar `{sidecar}`: {reason}")]
+    BadSidecar {
+        /// The sidecar's path.
+        sidecar: String,
+        /// What is wrong.
+        reason: String,
+    },
 }

@@ -12,8 +12,20 @@ use super::schema::Schema;
 /// Value of the first metadata line, `# format: clampd-telemetry`, that identifies the format.
 pub const FORMAT_MAGIC: &str = "clampd-telemetry";
 
-/// Version of the format this code writes and reads (`# format_version: 1`).
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the format this code writes: 2, the CSV header on the first line and the metadata in
+/// a sidecar `<file>.meta.json` (and the same `format_version` in an MCAP file's metadata). The
+/// reader also reads version 1 ([`LEGACY_FORMAT_VERSION`]).
+pub const FORMAT_VERSION: u32 = 2;
+
+/// Version 1: the metadata as `# key: value` lines before the CSV header (still read).
+pub const LEGACY_FORMAT_VERSION: u32 = 1;
+
+/// The sidecar of a CSV telemetry file: `run.csv` → `run.csv.meta.json`.
+pub fn sidecar_path(csv: &std::path::Path) -> PathBuf {
+    let mut s = csv.as_os_str().to_owned();
+    s.push(".meta.json");
+    PathBuf::from(s)
+}
 
 /// Upper bound on the characters [`write_value`] emits for one value (`-2.2250738585072014e-308`).
 pub const MAX_VALUE_CHARS: usize = 24;
@@ -198,6 +210,15 @@ impl Event {
         Event::checked(start, end, label).map_err(|e| e.to_string())
     }
 
+    /// The event as the sidecar's and MCAP's JSON object `{start_s, end_s, label}`.
+    pub(crate) fn to_json(self) -> serde_json::Value {
+        serde_json::json!({
+            "start_s": self.start_s,
+            "end_s": self.end_s,
+            "label": self.label.as_str(),
+        })
+    }
+
     fn write_line(&self, out: &mut String) {
         out.push_str("# event: ");
         write_value(out, self.start_s);
@@ -321,12 +342,14 @@ impl Metadata {
         Ok(())
     }
 
-    /// The metadata and header lines of part `part` of a recording (with line terminators).
+    /// The metadata and header lines of part `part` in the legacy layout (format version 1, the
+    /// metadata as `# key: value` lines before the header row; with line terminators). The reader
+    /// still reads it; the writers write version 2.
     pub fn header_text(&self, schema: &Schema, part: u32) -> Result<String> {
         self.validate()?;
         let mut s = String::with_capacity(256 + schema.len() * 24);
         let _ = writeln!(s, "# format: {FORMAT_MAGIC}");
-        let _ = writeln!(s, "# format_version: {FORMAT_VERSION}");
+        let _ = writeln!(s, "# format_version: {LEGACY_FORMAT_VERSION}");
         let _ = writeln!(s, "# source: {}", self.source);
         let _ = writeln!(s, "# scenario: {}", self.scenario);
         s.push_str("# cycle_rate_hz: ");
@@ -438,9 +461,12 @@ fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
     era * 146_097 + doe - 719_468
 }
 
-/// Writes one telemetry file to any `io::Write`: the metadata and header lines on construction,
-/// then rows, inline events and drop notes, and the `# end:` line on [`finish`](Self::finish).
-/// Not buffered itself: wrap files in a `BufWriter`.
+/// Writes one telemetry CSV to any `io::Write`: the header row on construction (the first line,
+/// as PlotJuggler's and every CSV loader expect), then one line per row. The metadata, the events
+/// and drop notes raised while writing and the end (`rows`, `dropped`) go to a JSON sidecar,
+/// [`sidecar_text`](Self::sidecar_text), written to `<file>.meta.json` by
+/// [`with_sidecar`](Self::with_sidecar), on every [`flush`](Self::flush) that has news and on
+/// [`finish`](Self::finish). Not buffered itself: wrap files in a `BufWriter`.
 #[derive(Debug)]
 pub struct CsvWriter<W: Write> {
     out: W,
@@ -450,15 +476,22 @@ pub struct CsvWriter<W: Write> {
     bytes: u64,
     rows: u64,
     dropped: u64,
+    meta: Metadata,
+    columns: Vec<String>,
+    part: u32,
+    events: Vec<Event>,
+    drops: Vec<(u64, u64)>,
+    sidecar: Option<PathBuf>,
+    sidecar_stale: bool,
 }
 
 impl<W: Write> CsvWriter<W> {
-    /// Writes the header of part 0 to `out`; `name` names the destination in errors.
+    /// Writes the header row of part 0 to `out`; `name` names the destination in errors.
     pub fn new(out: W, name: impl Into<PathBuf>, schema: &Schema, meta: &Metadata) -> Result<Self> {
         Self::with_part(out, name, schema, meta, 0)
     }
 
-    /// Writes the header of part `part` (rotation index) to `out`.
+    /// Writes the header row of part `part` (rotation index) to `out`.
     pub fn with_part(
         out: W,
         name: impl Into<PathBuf>,
@@ -466,7 +499,7 @@ impl<W: Write> CsvWriter<W> {
         meta: &Metadata,
         part: u32,
     ) -> Result<Self> {
-        let header = meta.header_text(schema, part)?;
+        meta.validate()?;
         let mut w = Self {
             out,
             name: name.into(),
@@ -475,10 +508,84 @@ impl<W: Write> CsvWriter<W> {
             bytes: 0,
             rows: 0,
             dropped: 0,
+            meta: meta.clone(),
+            columns: schema.columns().iter().map(|c| c.header()).collect(),
+            part,
+            events: Vec::new(),
+            drops: Vec::new(),
+            sidecar: None,
+            sidecar_stale: true,
         };
-        w.line.push_str(&header);
+        w.line.push_str(&schema.header_line());
+        w.line.push('\n');
         w.emit()?;
         Ok(w)
+    }
+
+    /// Keeps the sidecar at `path` (normally [`sidecar_path`] of the CSV) and writes it now.
+    pub fn with_sidecar(mut self, path: impl Into<PathBuf>) -> Result<Self> {
+        self.sidecar = Some(path.into());
+        self.write_sidecar(false)?;
+        Ok(self)
+    }
+
+    /// The sidecar JSON: `format`, `format_version`, `source`, `scenario`, `cycle_rate_hz`,
+    /// `start_time`, `part`, `columns` (the header cells), `extra`, `events` (the schedule, then
+    /// those written), `dropped` (`[{after_row, rows}]`) and `end` (`{rows, dropped}` once
+    /// `closed`, else null).
+    pub fn sidecar_text(&self, closed: bool) -> String {
+        let mut extra = serde_json::Map::new();
+        for (k, v) in &self.meta.extra {
+            extra.insert(k.clone(), serde_json::Value::from(v.as_str()));
+        }
+        let events: Vec<serde_json::Value> = self
+            .meta
+            .events
+            .iter()
+            .chain(&self.events)
+            .map(|e| e.to_json())
+            .collect();
+        let drops: Vec<serde_json::Value> = self
+            .drops
+            .iter()
+            .map(|(after, n)| serde_json::json!({"after_row": after, "rows": n}))
+            .collect();
+        let end = closed.then(|| serde_json::json!({"rows": self.rows, "dropped": self.dropped}));
+        let v = serde_json::json!({
+            "format": FORMAT_MAGIC,
+            "format_version": FORMAT_VERSION,
+            "source": self.meta.source.to_string(),
+            "scenario": self.meta.scenario,
+            "cycle_rate_hz": self.meta.cycle_rate_hz,
+            "start_time": format_utc(self.meta.start_time).unwrap_or_default(),
+            "part": self.part,
+            "columns": self.columns,
+            "extra": extra,
+            "events": events,
+            "dropped": drops,
+            "end": end,
+        });
+        let mut text = serde_json::to_string_pretty(&v).unwrap_or_default();
+        text.push('\n');
+        text
+    }
+
+    /// Writes the sidecar (to a temporary file renamed over it, so a reader never sees half).
+    fn write_sidecar(&mut self, closed: bool) -> Result<()> {
+        let Some(path) = self.sidecar.clone() else {
+            return Ok(());
+        };
+        let mut tmp = path.clone().into_os_string();
+        tmp.push(".tmp");
+        let tmp = PathBuf::from(tmp);
+        let io = |source| TelemetryError::Io {
+            path: path.clone(),
+            source,
+        };
+        std::fs::write(&tmp, self.sidecar_text(closed)).map_err(io)?;
+        std::fs::rename(&tmp, &path).map_err(io)?;
+        self.sidecar_stale = false;
+        Ok(())
     }
 
     fn emit(&mut self) -> Result<()> {
@@ -514,22 +621,23 @@ impl<W: Write> CsvWriter<W> {
         Ok(())
     }
 
-    /// Writes an event line at the current position.
+    /// Records an event raised while writing (kept in the sidecar's `events`).
     pub fn write_event(&mut self, event: &Event) -> Result<()> {
-        self.line.clear();
-        event.write_line(&mut self.line);
-        self.emit()
+        self.events.push(*event);
+        self.sidecar_stale = true;
+        Ok(())
     }
 
-    /// Notes that `n` rows were dropped (by a full queue) at this point: `# dropped: n`.
+    /// Notes that `n` rows were dropped (by a full queue) after the rows written so far (kept in
+    /// the sidecar's `dropped`).
     pub fn write_dropped(&mut self, n: u64) -> Result<()> {
-        self.line.clear();
-        let _ = writeln!(self.line, "# dropped: {n}");
+        self.drops.push((self.rows, n));
         self.dropped += n;
-        self.emit()
+        self.sidecar_stale = true;
+        Ok(())
     }
 
-    /// Bytes written so far (header included).
+    /// Bytes of CSV written so far (header row included; the sidecar is separate).
     pub fn bytes_written(&self) -> u64 {
         self.bytes
     }
@@ -539,25 +647,26 @@ impl<W: Write> CsvWriter<W> {
         self.rows
     }
 
-    /// Flushes the underlying writer.
+    /// Flushes the underlying writer, and rewrites the sidecar if events or drops were noted.
     pub fn flush(&mut self) -> Result<()> {
         self.out.flush().map_err(|source| TelemetryError::Io {
             path: self.name.clone(),
             source,
-        })
+        })?;
+        if self.sidecar_stale {
+            self.write_sidecar(false)?;
+        }
+        Ok(())
     }
 
-    /// Writes `# end: rows=N dropped=M` (which lets the reader detect missing rows), flushes and
-    /// returns the underlying writer and the total bytes written.
+    /// Flushes, writes the sidecar with its `end` (which lets the reader detect missing rows) and
+    /// returns the underlying writer and the CSV bytes written.
     pub fn finish(mut self) -> Result<(W, u64)> {
-        self.line.clear();
-        let _ = writeln!(
-            self.line,
-            "# end: rows={} dropped={}",
-            self.rows, self.dropped
-        );
-        self.emit()?;
-        self.flush()?;
+        self.out.flush().map_err(|source| TelemetryError::Io {
+            path: self.name.clone(),
+            source,
+        })?;
+        self.write_sidecar(true)?;
         Ok((self.out, self.bytes))
     }
 }

@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 
 use super::error::{ParseErrorKind, Result, TelemetryError};
 use super::format::{
-    Event, FORMAT_MAGIC, FORMAT_VERSION, Metadata, Source, is_reserved_key, parse_utc,
+    Event, FORMAT_MAGIC, FORMAT_VERSION, LEGACY_FORMAT_VERSION, Metadata, Source, is_reserved_key,
+    parse_utc, sidecar_path,
 };
 use super::schema::{Column, Schema};
 
@@ -23,6 +24,27 @@ pub struct Telemetry {
 }
 
 impl Telemetry {
+    /// Assembles a read file (the MCAP reader's result).
+    pub(crate) fn from_parts(
+        file: PathBuf,
+        metadata: Metadata,
+        part: u32,
+        schema: Schema,
+        data: Vec<Vec<f64>>,
+        dropped_rows: u64,
+        complete: bool,
+    ) -> Self {
+        Self {
+            file,
+            metadata,
+            part,
+            schema,
+            data,
+            dropped_rows,
+            complete,
+        }
+    }
+
     /// The file this was read from (or the name given to [`read`]).
     pub fn file(&self) -> &Path {
         &self.file
@@ -135,40 +157,84 @@ pub fn read_parts<P: AsRef<Path>>(paths: &[P]) -> Result<Telemetry> {
     Ok(run)
 }
 
-/// Reads the telemetry file at `path`.
+/// Reads the telemetry file at `path`: CSV, or MCAP (recognised by its magic bytes).
 pub fn read_path(path: impl AsRef<Path>) -> Result<Telemetry> {
     let path = path.as_ref();
-    let file = std::fs::File::open(path).map_err(|source| TelemetryError::Io {
+    let bytes = std::fs::read(path).map_err(|source| TelemetryError::Io {
         path: path.to_owned(),
         source,
     })?;
-    read(file, path)
+    if super::mcap_file::is_mcap(&bytes) {
+        return super::mcap_file::read_mcap(&bytes, path);
+    }
+    if !bytes.starts_with(b"t[s]") {
+        return read(bytes.as_slice(), path);
+    }
+    let side = sidecar_path(path);
+    let sidecar = match std::fs::read_to_string(&side) {
+        Ok(text) => Some(text),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(source) => return Err(TelemetryError::Io { path: side, source }),
+    };
+    read_csv(bytes.as_slice(), sidecar.as_deref(), path)
 }
 
-/// Reads telemetry from `input`; `name` names the source in errors.
-pub fn read(mut input: impl Read, name: impl Into<PathBuf>) -> Result<Telemetry> {
+/// Reads a CSV of format version 2 (the header row first) from `input` with its sidecar's text
+/// (`None`: no sidecar, a [`ParseErrorKind::NoSidecar`] error); `name` names the CSV in errors, the
+/// sidecar is `name.meta.json`. A version 1 text (metadata lines first) is read as by [`read`].
+pub fn read_csv(
+    mut input: impl Read,
+    sidecar: Option<&str>,
+    name: impl Into<PathBuf>,
+) -> Result<Telemetry> {
     let file = name.into();
+    let text = read_text(&mut input, &file)?;
+    let parser = Parser::new(file);
+    if !looks_like_header(&text) {
+        // Version 1, or a foreign file (rejected as `NotTelemetry` by the version 1 parser).
+        return parser.parse(&text);
+    }
+    parser.parse_v2(&text, sidecar)
+}
+
+fn read_text(input: &mut impl Read, file: &Path) -> Result<String> {
     let mut bytes = Vec::new();
     input
         .read_to_end(&mut bytes)
         .map_err(|source| TelemetryError::Io {
-            path: file.clone(),
+            path: file.to_owned(),
             source,
         })?;
-    let text = match String::from_utf8(bytes) {
-        Ok(t) => t,
+    match String::from_utf8(bytes) {
+        Ok(t) => Ok(t),
         Err(e) => {
             let at = e.utf8_error().valid_up_to();
             let line = e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() + 1;
-            return Err(TelemetryError::Parse {
-                file,
+            Err(TelemetryError::Parse {
+                file: file.to_owned(),
                 line,
                 column: 1,
                 kind: ParseErrorKind::NotUtf8,
-            });
+            })
         }
-    };
-    Parser::new(file).parse(&text)
+    }
+}
+
+/// Reads a version 1 telemetry CSV (metadata lines first) from `input`; `name` names the source
+/// in errors. A version 2 CSV (header row first) needs its sidecar: [`read_csv`] or [`read_path`].
+pub fn read(mut input: impl Read, name: impl Into<PathBuf>) -> Result<Telemetry> {
+    let file = name.into();
+    let text = read_text(&mut input, &file)?;
+    let parser = Parser::new(file);
+    if looks_like_header(&text) {
+        return parser.parse_v2(&text, None);
+    }
+    parser.parse(&text)
+}
+
+/// Whether the first line is a `t[s],…` header row (a version 2 CSV).
+fn looks_like_header(text: &str) -> bool {
+    text.starts_with("t[s],") || text.starts_with("t[s]\n") || text == "t[s]"
 }
 
 #[derive(Default)]
@@ -359,17 +425,249 @@ impl Parser {
         })
     }
 
+    /// Version 2: the header row on line 1, one row per further line; metadata, events, drops and
+    /// the end in the sidecar JSON.
+    fn parse_v2(self, text: &str, sidecar: Option<&str>) -> Result<Telemetry> {
+        let side = sidecar_path(&self.file).display().to_string();
+        let Some(sidecar) = sidecar else {
+            return Err(self.err(1, 1, ParseErrorKind::NoSidecar { sidecar: side }));
+        };
+        let bad = |reason: String| {
+            self.err(
+                1,
+                1,
+                ParseErrorKind::BadSidecar {
+                    sidecar: side.clone(),
+                    reason,
+                },
+            )
+        };
+        let v: serde_json::Value =
+            serde_json::from_str(sidecar).map_err(|e| bad(format!("not JSON: {e}")))?;
+        let str_of = |k: &str| {
+            v.get(k)
+                .and_then(serde_json::Value::as_str)
+                .ok_or_else(|| bad(format!("`{k}` is missing or not a string")))
+        };
+        let num_of = |k: &str| {
+            v.get(k)
+                .and_then(serde_json::Value::as_f64)
+                .ok_or_else(|| bad(format!("`{k}` is missing or not a number")))
+        };
+        if str_of("format")? != FORMAT_MAGIC {
+            return Err(bad(format!("`format` is not `{FORMAT_MAGIC}`")));
+        }
+        let version = num_of("format_version")?;
+        if version != f64::from(FORMAT_VERSION) {
+            return Err(self.err(
+                1,
+                1,
+                ParseErrorKind::UnsupportedVersion {
+                    found: version.to_string(),
+                    supported: FORMAT_VERSION,
+                },
+            ));
+        }
+        let source: Source = str_of("source")?
+            .parse()
+            .map_err(|_| bad("`source` is not `sim` or `robot`".into()))?;
+        let scenario = str_of("scenario")?.to_owned();
+        let cycle_rate_hz = num_of("cycle_rate_hz")?;
+        let start_time =
+            parse_utc(str_of("start_time")?).map_err(|e| bad(format!("`start_time`: {e}")))?;
+        let part = u32::try_from(
+            v.get("part")
+                .and_then(serde_json::Value::as_u64)
+                .unwrap_or(0),
+        )
+        .map_err(|_| bad("`part` is out of range".into()))?;
+        let mut extra = Vec::new();
+        if let Some(map) = v.get("extra").and_then(serde_json::Value::as_object) {
+            for (k, x) in map {
+                let x = x
+                    .as_str()
+                    .ok_or_else(|| bad(format!("`extra.{k}` is not a string")))?;
+                extra.push((k.clone(), x.to_owned()));
+            }
+        }
+        let mut events = Vec::new();
+        for e in v
+            .get("events")
+            .and_then(serde_json::Value::as_array)
+            .into_iter()
+            .flatten()
+        {
+            let start = e.get("start_s").and_then(serde_json::Value::as_f64);
+            let end = e.get("end_s").and_then(serde_json::Value::as_f64);
+            let label = e.get("label").and_then(serde_json::Value::as_str);
+            let (Some(start), Some(label)) = (start, label) else {
+                return Err(bad(format!("event {e} lacks `start_s` or `label`")));
+            };
+            let ev = match end {
+                Some(end) => Event::window(start, end, label),
+                None => Event::at(start, label),
+            }
+            .map_err(|err| bad(err.to_string()))?;
+            events.push(ev);
+        }
+        events.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        let dropped: u64 = v
+            .get("dropped")
+            .and_then(serde_json::Value::as_array)
+            .into_iter()
+            .flatten()
+            .filter_map(|d| d.get("rows").and_then(serde_json::Value::as_u64))
+            .sum();
+        let end_rows = match v.get("end") {
+            None | Some(serde_json::Value::Null) => None,
+            Some(e) => Some(
+                e.get("rows")
+                    .and_then(serde_json::Value::as_u64)
+                    .ok_or_else(|| bad("`end.rows` is not a count".into()))?,
+            ),
+        };
+        let announced: Vec<&str> = v
+            .get("columns")
+            .and_then(serde_json::Value::as_array)
+            .ok_or_else(|| bad("`columns` is missing".into()))?
+            .iter()
+            .map(|c| c.as_str().unwrap_or(""))
+            .collect();
+
+        let terminated = text.ends_with('\n');
+        let mut lines: Vec<&str> = text.split('\n').collect();
+        if terminated {
+            lines.pop();
+        }
+        let n_lines = lines.len();
+        if n_lines == 0 || (n_lines == 1 && !terminated) {
+            return Err(self.err(1, 1, ParseErrorKind::NoHeader));
+        }
+        let header = lines[0].trim_end_matches('\r');
+        let mut columns = Vec::new();
+        for (j, cell) in header.split(',').enumerate() {
+            columns.push(
+                super::schema::Column::parse_header(cell).map_err(|k| self.err(1, j + 1, k))?,
+            );
+        }
+        if columns.len() != announced.len() {
+            return Err(self.err(
+                1,
+                1,
+                ParseErrorKind::ColumnCount {
+                    expected: announced.len(),
+                    found: columns.len(),
+                },
+            ));
+        }
+        if let Some((j, c)) = columns
+            .iter()
+            .enumerate()
+            .find(|(j, c)| c.header() != announced[*j])
+        {
+            return Err(self.err(
+                1,
+                j + 1,
+                ParseErrorKind::BadHeader {
+                    cell: c.header(),
+                    reason: format!("the sidecar announces `{}` here", announced[j]),
+                },
+            ));
+        }
+        let schema = Schema::new(columns).map_err(|e| {
+            self.err(
+                1,
+                1,
+                ParseErrorKind::BadHeader {
+                    cell: header.chars().take(80).collect(),
+                    reason: e.to_string(),
+                },
+            )
+        })?;
+        let width = schema.len();
+        let mut data: Vec<Vec<f64>> = (0..width).map(|_| Vec::with_capacity(1024)).collect();
+        let mut rows: u64 = 0;
+        for (i, raw) in lines.iter().enumerate().skip(1) {
+            let lineno = i + 1;
+            if !terminated && i + 1 == n_lines {
+                return Err(self.err(lineno, 1, ParseErrorKind::TruncatedLine));
+            }
+            let line = raw.trim_end_matches('\r');
+            if line.is_empty() {
+                continue;
+            }
+            let mut found = 0;
+            for (j, field) in line.split(',').enumerate() {
+                found = j + 1;
+                if j >= width {
+                    continue;
+                }
+                let x = field.trim().parse::<f64>().map_err(|_| {
+                    self.err(
+                        lineno,
+                        j + 1,
+                        ParseErrorKind::BadNumber {
+                            text: field.chars().take(40).collect(),
+                            column: schema.columns()[j].header(),
+                        },
+                    )
+                })?;
+                data[j].push(x);
+            }
+            if found != width {
+                return Err(self.err(
+                    lineno,
+                    found.min(width) + 1,
+                    ParseErrorKind::FieldCount {
+                        expected: width,
+                        found,
+                    },
+                ));
+            }
+            rows += 1;
+        }
+        if let Some(announced) = end_rows
+            && announced != rows
+        {
+            return Err(self.err(
+                n_lines,
+                1,
+                ParseErrorKind::RowCountMismatch {
+                    announced,
+                    found: rows,
+                },
+            ));
+        }
+        let metadata = Metadata {
+            source,
+            scenario,
+            cycle_rate_hz,
+            start_time,
+            events,
+            extra,
+        };
+        Ok(Telemetry {
+            file: self.file,
+            metadata,
+            part,
+            schema,
+            data,
+            dropped_rows: dropped,
+            complete: end_rows.is_some(),
+        })
+    }
+
     fn meta_line(&self, meta: &mut Pending, line: usize, key: &str, value: &str) -> Result<()> {
         match key {
             "format" => return Err(self.bad_meta(line, key, value, "repeated `format` line")),
             "format_version" => {
-                if value.parse::<u32>().ok() != Some(FORMAT_VERSION) {
+                if value.parse::<u32>().ok() != Some(LEGACY_FORMAT_VERSION) {
                     return Err(self.err(
                         line,
                         1,
                         ParseErrorKind::UnsupportedVersion {
                             found: value.chars().take(20).collect(),
-                            supported: FORMAT_VERSION,
+                            supported: LEGACY_FORMAT_VERSION,
                         },
                     ));
                 }

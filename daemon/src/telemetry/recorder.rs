@@ -14,19 +14,58 @@ use std::time::{Duration, Instant, UNIX_EPOCH};
 use super::error::{Result, TelemetryError};
 use super::format::{
     CsvWriter, Event, MAX_AUX_LINE_BYTES, MAX_END_LINE_BYTES, MAX_VALUE_CHARS, Metadata,
+    sidecar_path,
 };
+use super::mcap_file::McapWriter;
 use super::schema::Schema;
+
+/// The file format of a recording: CSV (`.csv`, a text export PlotJuggler and pandas read) or MCAP
+/// (`.mcap`, JSON-schema channels, LZ4-compressed chunks: Foxglove Studio, PlotJuggler's MCAP
+/// loader). Config value `"csv"` / `"mcap"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FileFormat {
+    /// `.csv`
+    #[default]
+    Csv,
+    /// `.mcap`
+    Mcap,
+}
+
+impl FileFormat {
+    /// The file extension without the dot.
+    pub fn extension(self) -> &'static str {
+        match self {
+            FileFormat::Csv => "csv",
+            FileFormat::Mcap => "mcap",
+        }
+    }
+
+    /// The format of a path by its extension (`.mcap` → MCAP, anything else CSV).
+    pub fn of_path(path: &Path) -> Self {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+        {
+            FileFormat::Mcap
+        } else {
+            FileFormat::Csv
+        }
+    }
+}
 
 /// Settings of the [`Recorder`]. Disk use is bounded by `max_bytes_per_file × max_files`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecorderConfig {
     /// Directory of the telemetry files (created if missing). Default `/var/lib/clampd/telemetry`.
     pub dir: PathBuf,
-    /// File name prefix: files are `<prefix>-<UTC start>-<part>.csv`. Default `clampd`.
+    /// File name prefix: files are `<prefix>-<UTC start>-<part>.csv` (or `.mcap`). Default `clampd`.
     pub file_prefix: String,
+    /// CSV or MCAP. Default CSV.
+    pub format: FileFormat,
     /// A file is closed and the next part opened before it would exceed this size. Default 64 MiB.
     pub max_bytes_per_file: u64,
-    /// At most this many `<prefix>-*.csv` files are kept in `dir`; the oldest is deleted when a new
+    /// At most this many `<prefix>-*.csv` / `<prefix>-*.mcap` files are kept in `dir`; the oldest is deleted when a new
     /// one is opened. Default 32.
     pub max_files: usize,
     /// Capacity of the row queue, in rows. Default 2000 (2 s at 1 kHz).
@@ -44,6 +83,7 @@ impl Default for RecorderConfig {
         Self {
             dir: PathBuf::from("/var/lib/clampd/telemetry"),
             file_prefix: "clampd".into(),
+            format: FileFormat::Csv,
             max_bytes_per_file: 64 << 20,
             max_files: 32,
             queue_rows: 2000,
@@ -371,7 +411,7 @@ impl Drop for Recorder {
     }
 }
 
-/// Files `<prefix>-*.csv` already in `dir`, oldest first (modification time, then name).
+/// Files `<prefix>-*.csv` and `<prefix>-*.mcap` already in `dir`, oldest first (modification time, then name).
 fn existing_files(dir: &Path, prefix: &str) -> VecDeque<PathBuf> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return VecDeque::new();
@@ -392,8 +432,9 @@ fn existing_files(dir: &Path, prefix: &str) -> VecDeque<PathBuf> {
 }
 
 fn is_ours(name: &str, prefix: &str) -> bool {
-    name.strip_prefix(prefix)
-        .is_some_and(|rest| rest.starts_with('-') && rest.ends_with(".csv"))
+    name.strip_prefix(prefix).is_some_and(|rest| {
+        rest.starts_with('-') && (rest.ends_with(".csv") || rest.ends_with(".mcap"))
+    })
 }
 
 struct Active {
@@ -401,7 +442,7 @@ struct Active {
     base: String,
     part: u32,
     path: PathBuf,
-    writer: Option<CsvWriter<BufWriter<File>>>,
+    writer: Option<PartWriter>,
     files: Vec<PathBuf>,
     deleted: Vec<PathBuf>,
     rows: u64,
@@ -548,7 +589,7 @@ impl Writer {
         let Some(w) = active.writer.as_ref() else {
             return false;
         };
-        if w.bytes_written() + line_bytes + MAX_END_LINE_BYTES <= max {
+        if w.size_if_closed() + w.room_for(line_bytes) <= max {
             return true;
         }
         if let Err(e) = self.rotate() {
@@ -563,8 +604,7 @@ impl Writer {
             return Err(TelemetryError::NotRecording);
         };
         if let Some(w) = active.writer.take() {
-            let (_, bytes) = w.finish()?;
-            active.bytes_closed += bytes;
+            active.bytes_closed += w.finish()?;
         }
         active.part += 1;
         let part = active.part;
@@ -572,16 +612,19 @@ impl Writer {
         self.open_part(&base, part)
     }
 
-    /// Opens `<base>-<part>.csv`, deleting the oldest files first so at most `max_files` remain.
+    /// Opens `<base>-<part>.csv` (or `.mcap`), deleting the oldest files first so at most `max_files` remain.
     fn open_part(&mut self, base: &str, part: u32) -> Result<()> {
         while self.known_files.len() >= self.config.max_files {
             let Some(old) = self.known_files.pop_front() else {
                 break;
             };
-            match std::fs::remove_file(&old) {
-                Ok(()) => {}
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(source) => return Err(TelemetryError::Io { path: old, source }),
+            // A CSV goes with its metadata sidecar.
+            for path in [sidecar_path(&old), old.clone()] {
+                match std::fs::remove_file(&path) {
+                    Ok(()) => {}
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(source) => return Err(TelemetryError::Io { path, source }),
+                }
             }
             if let Some(active) = self.active.as_mut()
                 && let Some(pos) = active.files.iter().position(|f| *f == old)
@@ -590,7 +633,8 @@ impl Writer {
                 active.deleted.push(old);
             }
         }
-        let path = self.config.dir.join(format!("{base}-{part:04}.csv"));
+        let ext = self.config.format.extension();
+        let path = self.config.dir.join(format!("{base}-{part:04}.{ext}"));
         let file = OpenOptions::new()
             .write(true)
             .create_new(true)
@@ -602,13 +646,21 @@ impl Writer {
         let Some(active) = self.active.as_mut() else {
             return Err(TelemetryError::NotRecording);
         };
-        let writer = CsvWriter::with_part(
-            BufWriter::with_capacity(256 * 1024, file),
-            path.clone(),
-            &self.schema,
-            &active.meta,
-            part,
-        )?;
+        let out = BufWriter::with_capacity(256 * 1024, file);
+        let writer = match self.config.format {
+            FileFormat::Csv => PartWriter::Csv(
+                CsvWriter::with_part(out, path.clone(), &self.schema, &active.meta, part)?
+                    .with_sidecar(sidecar_path(&path))?,
+            ),
+            FileFormat::Mcap => PartWriter::Mcap(McapWriter::new(
+                out,
+                path.clone(),
+                &self.schema,
+                &active.meta,
+                part,
+                mcap_chunk_bytes(self.config.max_bytes_per_file),
+            )?),
+        };
         active.writer = Some(writer);
         active.path = path.clone();
         active.files.push(path.clone());
@@ -622,16 +674,31 @@ impl Writer {
                 path: active.path.clone(),
             });
         }
-        // Worst case of the header: the largest part number.
-        let header_bytes = meta.header_text(&self.schema, u32::MAX)?.len() as u64;
         // A fresh part must take the header, the largest line (a row or an event/drop note) and
-        // the end line; `ensure_room` relies on it after rotating.
-        let needed = header_bytes + self.row_bytes_max.max(MAX_AUX_LINE_BYTES) + MAX_END_LINE_BYTES;
-        if needed > self.config.max_bytes_per_file {
+        // the end; `ensure_room` relies on it after rotating.
+        let (header_bytes, row_bytes) = match self.config.format {
+            FileFormat::Csv => (
+                self.schema.header_line().len() as u64 + 1 + MAX_END_LINE_BYTES,
+                self.row_bytes_max.max(MAX_AUX_LINE_BYTES),
+            ),
+            FileFormat::Mcap => {
+                let probe = McapWriter::new(
+                    std::io::Cursor::new(Vec::new()),
+                    "<size probe>",
+                    &self.schema,
+                    &meta,
+                    u32::MAX,
+                    mcap_chunk_bytes(self.config.max_bytes_per_file),
+                )?;
+                let w = PartWriter::Probe(probe);
+                (w.size_if_closed(), w.room_for(self.row_bytes_max))
+            }
+        };
+        if header_bytes + row_bytes > self.config.max_bytes_per_file {
             return Err(TelemetryError::FileBoundTooSmall {
                 max_bytes: self.config.max_bytes_per_file,
                 header_bytes,
-                row_bytes: self.row_bytes_max.max(MAX_AUX_LINE_BYTES),
+                row_bytes,
             });
         }
         std::fs::create_dir_all(&self.config.dir).map_err(|source| TelemetryError::Io {
@@ -641,7 +708,8 @@ impl Writer {
         let stamp = file_stamp(&meta);
         let mut base = format!("{}-{stamp}", self.config.file_prefix);
         let mut run = 1;
-        while self.config.dir.join(format!("{base}-0000.csv")).exists() {
+        let ext = self.config.format.extension();
+        while self.config.dir.join(format!("{base}-0000.{ext}")).exists() {
             base = format!("{}-{stamp}-r{run}", self.config.file_prefix);
             run += 1;
         }
@@ -689,7 +757,7 @@ impl Writer {
         let mut bytes = active.bytes_closed;
         if let Some(w) = active.writer.take() {
             match w.finish() {
-                Ok((_, b)) => bytes += b,
+                Ok(b) => bytes += b,
                 Err(e) => {
                     active.failure.get_or_insert(e);
                 }
@@ -743,4 +811,141 @@ fn file_stamp(meta: &Metadata) -> String {
         .filter(|c| c.is_ascii_digit() || *c == 'T')
         .collect();
     format!("{compact}Z")
+}
+
+/// The uncompressed chunk size of MCAP parts: 1 MiB, or an eighth of a small file bound (4 KiB at
+/// least), so an open chunk never dominates the size bound.
+fn mcap_chunk_bytes(max_bytes_per_file: u64) -> u64 {
+    (max_bytes_per_file / 8).clamp(
+        4096,
+        McapWriter::<std::io::Cursor<Vec<u8>>>::DEFAULT_CHUNK_BYTES,
+    )
+}
+
+/// The open part of a recording, in its format.
+enum PartWriter {
+    Csv(CsvWriter<BufWriter<File>>),
+    Mcap(McapWriter<BufWriter<File>>),
+    /// Only to size a fresh MCAP part before the first is opened.
+    Probe(McapWriter<std::io::Cursor<Vec<u8>>>),
+}
+
+impl PartWriter {
+    /// The file's size if it were closed now (an upper bound for MCAP).
+    fn size_if_closed(&self) -> u64 {
+        match self {
+            PartWriter::Csv(w) => w.bytes_written() + MAX_END_LINE_BYTES,
+            PartWriter::Mcap(w) => w.worst_case_bytes(),
+            PartWriter::Probe(w) => w.worst_case_bytes(),
+        }
+    }
+
+    /// Bytes to keep free for a line of at most `csv_line_bytes` as CSV (a row, an event or a drop
+    /// note); for MCAP the worst case of one row's messages or an event.
+    fn room_for(&self, csv_line_bytes: u64) -> u64 {
+        let mcap = |row_max: u64| {
+            let m = row_max.max(MAX_AUX_LINE_BYTES + 256);
+            m + m / 200 + 64
+        };
+        match self {
+            PartWriter::Csv(_) => csv_line_bytes,
+            PartWriter::Mcap(w) => mcap(w.row_bytes_max()),
+            PartWriter::Probe(w) => mcap(w.row_bytes_max()),
+        }
+    }
+
+    fn write_row(&mut self, row: &[f64]) -> Result<()> {
+        match self {
+            PartWriter::Csv(w) => w.write_row(row),
+            PartWriter::Mcap(w) => w.write_row(row),
+            PartWriter::Probe(w) => w.write_row(row),
+        }
+    }
+
+    fn write_event(&mut self, e: &Event) -> Result<()> {
+        match self {
+            PartWriter::Csv(w) => w.write_event(e),
+            PartWriter::Mcap(w) => w.write_event(e),
+            PartWriter::Probe(w) => w.write_event(e),
+        }
+    }
+
+    fn write_dropped(&mut self, n: u64) -> Result<()> {
+        match self {
+            PartWriter::Csv(w) => w.write_dropped(n),
+            PartWriter::Mcap(w) => w.write_dropped(n),
+            PartWriter::Probe(w) => w.write_dropped(n),
+        }
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        match self {
+            PartWriter::Csv(w) => w.flush(),
+            PartWriter::Mcap(w) => w.flush(),
+            PartWriter::Probe(w) => w.flush(),
+        }
+    }
+
+    /// Closes the part (CSV: the `# end:` line; MCAP: the end record, summary and footer);
+    /// returns its bytes.
+    fn finish(self) -> Result<u64> {
+        match self {
+            PartWriter::Csv(w) => w.finish().map(|(_, b)| b),
+            PartWriter::Mcap(w) => w.finish(),
+            PartWriter::Probe(w) => w.finish(),
+        }
+    }
+}
+
+/// A telemetry file in the format its extension names (`.mcap` → MCAP, otherwise CSV), for
+/// writers that are not the recorder (the simulation's `--telemetry FILE`).
+pub struct FileWriter(PartWriter);
+
+impl std::fmt::Debug for FileWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let kind = match &self.0 {
+            PartWriter::Csv(_) => "csv",
+            _ => "mcap",
+        };
+        f.debug_tuple("FileWriter").field(&kind).finish()
+    }
+}
+
+impl FileWriter {
+    /// Creates `path` and writes its header (CSV) or header, schemas, channels and metadata (MCAP).
+    pub fn create(path: &Path, schema: &Schema, meta: &Metadata) -> Result<Self> {
+        let file = File::create(path).map_err(|source| TelemetryError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let out = BufWriter::with_capacity(256 * 1024, file);
+        Ok(Self(match FileFormat::of_path(path) {
+            FileFormat::Csv => PartWriter::Csv(
+                CsvWriter::new(out, path, schema, meta)?.with_sidecar(sidecar_path(path))?,
+            ),
+            FileFormat::Mcap => PartWriter::Mcap(McapWriter::new(
+                out,
+                path,
+                schema,
+                meta,
+                0,
+                McapWriter::<BufWriter<File>>::DEFAULT_CHUNK_BYTES,
+            )?),
+        }))
+    }
+
+    /// Writes one row.
+    pub fn write_row(&mut self, row: &[f64]) -> Result<()> {
+        self.0.write_row(row)
+    }
+
+    /// Writes an event at the current position.
+    pub fn write_event(&mut self, event: &Event) -> Result<()> {
+        self.0.write_event(event)
+    }
+
+    /// Closes the file; returns its bytes.
+    pub fn finish(self) -> Result<u64> {
+        self.0.finish()
+    }
 }

@@ -140,7 +140,10 @@ impl Schema {
     /// `tau_ext_<joint>[Nm]` (eq. (12) estimate of τ_ext), `tau_l_<joint>[Nm]` (eq. (12) estimate
     /// of the load torque τ_l), `q_<joint>[rad]`, `q_target_<joint>[rad]`, `qlim_hi_<joint>[rad]`,
     /// `step_us[us]`, the slip guard's `slip_floor[N]`, `slip_load[N]`, `slip_verified_load[N]`,
-    /// `mu_hat_left|right[-]`, `slip_ratio_left|right[-]`, `slip_distance[m]`; with `ground_truth` (simulation) also `gt_box_x|y|z[m]`,
+    /// `mu_hat_left|right[-]`, `slip_ratio_left|right[-]`, `slip_distance[m]`, `qd_<joint>[rad/s]`,
+    /// `tau_motor_<joint>[Nm]` (torque from the motor current), `current_<joint>[A]`,
+    /// `wrench_<side>_<axis>` (compensated, pad frame) and `wrench_<side>_raw_<axis>` (raw,
+    /// sensor frame) for axes `fx fy fz [N]`, `tx ty tz [Nm]`; with `ground_truth` (simulation) also `gt_box_x|y|z[m]`,
     /// `gt_slip_left[m]`, `gt_slip_right[m]`, `gt_tau_ext_<joint>[Nm]`, `gt_squeeze[N]`.
     pub fn clampd(ground_truth: bool) -> Self {
         let mut pairs: Vec<(String, &str)> = vec![
@@ -178,6 +181,23 @@ impl Schema {
             ("slip_ratio_right".into(), "-"),
             ("slip_distance".into(), "m"),
         ]);
+        // What the observer and the F/T chain are debugged with: q̇ (the controller's), the
+        // joint torque from the motor current (0x6078), the current itself, and per pad the
+        // compensated wrench W_i (pad frame, what the controller uses) and the raw calibrated
+        // reading W_s (sensor frame, before bias and tool weight).
+        for (prefix, unit) in [("qd", "rad/s"), ("tau_motor", "Nm"), ("current", "A")] {
+            pairs.extend(JOINT_NAMES.iter().map(|j| (joint_column(prefix, j), unit)));
+        }
+        for side in ["left", "right"] {
+            for kind in ["", "_raw"] {
+                for (axis, unit) in super::channels::WRENCH_AXES
+                    .iter()
+                    .zip(["N", "N", "N", "Nm", "Nm", "Nm"])
+                {
+                    pairs.push((format!("wrench_{side}{kind}_{axis}"), unit));
+                }
+            }
+        }
         if ground_truth {
             pairs.extend([
                 ("gt_box_x".into(), "m"),
