@@ -5,13 +5,15 @@
 //!   always `t[s]`. [`Schema::clampd`] builds the column-name contract the engine fills.
 //! - [`Metadata`] / [`Event`]: file metadata (format version, source, scenario, cycle rate, start
 //!   time, timed events such as `load +0.8 kg` or the window `push box x`).
-//! - [`CsvWriter`]: writes the format to any `io::Write` (the simulation can use it directly).
+//! - [`CsvWriter`]: writes the CSV (header row first, metadata in a `.meta.json` sidecar) to any
+//!   `io::Write`; [`McapWriter`]: writes MCAP (JSON-schema channels derived from the schema by
+//!   [`ChannelLayout`], LZ4 chunks) to any `Write + Seek`; [`FileWriter`] picks one by extension.
 //! - [`Recorder`] / [`TelemetryProducer`]: the daemon's path. The real-time thread pushes rows into a
 //!   preallocated lock-free SPSC queue (`rtrb`): a bounded copy, no allocation, never blocks; a full
 //!   queue drops the row and counts it. A writer thread formats the rows into buffered, size-bounded,
 //!   rotating files. Recording starts and stops at run time.
-//! - [`read_path`] / [`Telemetry`]: reads a file back, columns by name, with typed errors naming the
-//!   file, line and column.
+//! - [`read_path`] / [`Telemetry`]: reads a file back (CSV or MCAP), columns by name, with typed
+//!   errors naming the file, line and column.
 //!
 //! The file format is described in `docs/telemetry.md`.
 

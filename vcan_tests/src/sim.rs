@@ -7,7 +7,8 @@
 //! runs ahead on a second thread while the engine computes the current one (pipelining, see
 //! [`Simulation::set_pipelined`]); results are bit-for-bit those of the sequential loop. A run follows a [`Scenario`]: operator
 //! commands and physical events at their times; the result is a [`Report`] (the paper's outcome
-//! measures, JSON) and optionally a telemetry CSV with every controller quantity and the ground truth.
+//! measures, JSON) and optionally a telemetry file (CSV with its sidecar, or MCAP for a `.mcap`
+//! path) with every controller quantity and the ground truth.
 
 use std::path::Path;
 use std::time::Duration;
