@@ -38,4 +38,7 @@ pub use recorder::{
     FileFormat, FileWriter, PushOutcome, Recorder, RecorderConfig, RecorderStats, RecordingSummary,
     TelemetryProducer,
 };
-pub use schema::{Column, JOINT_NAMES, Schema, joint_column};
+pub use schema::{
+    BlockShape, CLAMPD_ROW, Column, GROUND_TRUTH_ROW, JOINT_NAMES, Quantity, RowBlock, Schema,
+    joint_column,
+};

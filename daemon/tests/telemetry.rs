@@ -603,6 +603,20 @@ fn schema_rejects_duplicates_bad_names_and_a_first_column_other_than_time() {
 }
 
 #[test]
+fn the_schema_and_the_engine_row_come_from_one_table_of_distinct_quantities() {
+    use clampd::telemetry::{CLAMPD_ROW, GROUND_TRUTH_ROW};
+    let robot: usize = CLAMPD_ROW.iter().map(|b| b.width()).sum();
+    let truth: usize = GROUND_TRUTH_ROW.iter().map(|b| b.width()).sum();
+    assert_eq!(Schema::clampd(false).len(), robot);
+    assert_eq!(Schema::clampd(true).len(), robot + truth);
+    let mut seen = Vec::new();
+    for b in CLAMPD_ROW.iter().chain(&GROUND_TRUTH_ROW) {
+        assert!(!seen.contains(&b.quantity), "{:?} twice", b.quantity);
+        seen.push(b.quantity);
+    }
+}
+
+#[test]
 fn the_clampd_schema_holds_the_engine_column_contract() {
     let sim = Schema::clampd(true);
     let robot = Schema::clampd(false);

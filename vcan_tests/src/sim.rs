@@ -1184,30 +1184,28 @@ impl Simulation {
     }
 }
 
-/// Ground-truth columns of the telemetry (after the controller's), in `Schema::clampd(true)` order.
+/// Ground-truth columns of the telemetry (after the controller's): the blocks of
+/// `GROUND_TRUTH_ROW`, the table `Schema::clampd(true)` builds its columns from.
 fn fill_truth(row: &mut [f64], truth: &crate::physics::GroundTruth) {
+    use clampd::telemetry::Quantity as Q;
     let p = truth.box_pose.translation.vector;
     let mut i = 0;
-    for v in [
-        p.x,
-        p.y,
-        p.z,
-        truth.slip_distance[0],
-        truth.slip_distance[1],
-    ] {
-        if let Some(c) = row.get_mut(i) {
-            *c = v;
+    for block in &clampd::telemetry::GROUND_TRUTH_ROW {
+        for k in 0..block.width() {
+            let v = match block.quantity {
+                Q::GtBoxPosition => p.get(k).copied().unwrap_or(f64::NAN),
+                Q::GtSlipLeft => truth.slip_distance[0],
+                Q::GtSlipRight => truth.slip_distance[1],
+                Q::GtTauExt => truth.tau_ext.get(k).copied().unwrap_or(f64::NAN),
+                Q::GtSqueeze => 0.5 * (truth.normal_force[0] + truth.normal_force[1]),
+                // The controller's quantities are the engine's (`Engine::telemetry_row`).
+                _ => f64::NAN,
+            };
+            if let Some(c) = row.get_mut(i) {
+                *c = v;
+            }
+            i += 1;
         }
-        i += 1;
-    }
-    for j in 0..14 {
-        if let Some(c) = row.get_mut(i) {
-            *c = truth.tau_ext[j];
-        }
-        i += 1;
-    }
-    if let Some(c) = row.get_mut(i) {
-        *c = 0.5 * (truth.normal_force[0] + truth.normal_force[1]);
     }
 }
 

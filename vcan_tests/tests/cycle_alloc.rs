@@ -117,6 +117,20 @@ fn filling_the_telemetry_row_allocates_nothing_and_carries_currents_and_wrenches
         assert!(col(&format!("qd_{j}")).is_finite());
         assert!(col(&format!("tau_motor_{j}")).is_finite());
     }
+    // The columns hold the engine's values under their names (the table drives both).
+    let d = &sim.engine().controller().output().diag;
+    assert_eq!(col("squeeze"), d.squeeze_force);
+    assert_eq!(col("squeeze_cmd"), d.w_r_target[3]);
+    assert_eq!(col("obj_y"), d.x_a.translation.y);
+    assert_eq!(col("mu_hat_right"), d.slip.mu_hat[1]);
+    for (k, j) in clampd::telemetry::JOINT_NAMES.iter().enumerate() {
+        assert_eq!(col(&format!("tau_ext_{j}")), d.tau_ext[k]);
+        assert_eq!(col(&format!("qd_{j}")), d.qd[k]);
+        assert_eq!(
+            col(&format!("q_target_{j}")),
+            sim.engine().held_targets()[k]
+        );
+    }
 }
 
 #[test]

@@ -1622,90 +1622,91 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         self.faults.protocol_error_count()
     }
 
-    /// Fills the controller part of a telemetry row in the column order of
-    /// [`crate::telemetry::Schema::clampd`] (everything before the ground-truth columns): time `t`
-    /// (s), phase code, squeeze, target, PID command, object pose and its setpoint, τ̂_ext, τ̂_l, q,
+    /// Fills the controller part of a telemetry row: the blocks of
+    /// [`crate::telemetry::CLAMPD_ROW`] in order, the one table [`crate::telemetry::Schema::clampd`]
+    /// also builds its columns from (so header and values cannot be out of step): time `t` (s),
+    /// phase code, squeeze, target, PID command, object pose and its setpoint, τ̂_ext, τ̂_l, q,
     /// q_target, upper limits, step time, the slip guard's columns, q̇, the torque from the motor
     /// current, the motor current (NaN before a drive's first feedback), per pad the compensated
-    /// and the raw wrench. Returns the number of values written. Allocation-free.
+    /// and the raw wrench. Returns the number of values written (the schema's width).
+    /// Allocation-free.
     pub fn telemetry_row(&self, row: &mut [f64], t: f64, step_us: f64) -> usize {
-        let out = self.controller.output();
-        let d = &out.diag;
-        let lim = self.model.limits();
         let mut i = 0;
-        let mut put = |v: f64| {
-            if let Some(c) = row.get_mut(i) {
-                *c = v;
-            }
-            i += 1;
-        };
-        put(t);
-        put(phase_code(out.phase));
-        put(d.squeeze_force);
-        put(d.squeeze_target);
-        put(d.w_r_target[3]);
-        for k in 0..3 {
-            put(d.x_a.translation.vector[k]);
-        }
-        // Before the clamp there is no object setpoint (the controller reports the identity): record
-        // the estimate itself, so plots are not scaled by a meaningless zero.
-        let x_d = if d.x_a_d.translation.vector.norm() > 0.0 {
-            &d.x_a_d
-        } else {
-            &d.x_a
-        };
-        for k in 0..3 {
-            put(x_d.translation.vector[k]);
-        }
-        for j in 0..NJ {
-            put(d.tau_ext[j]);
-        }
-        for j in 0..NJ {
-            put(d.tau_l[j]);
-        }
-        for j in 0..NJ {
-            put(self.meas.q[j]);
-        }
-        for j in 0..NJ {
-            put(self.q_hold[j]);
-        }
-        for j in 0..NJ {
-            put(lim.upper[j]);
-        }
-        put(step_us);
-        let sl = &d.slip;
-        put(sl.floor);
-        put(sl.load);
-        put(sl.verified_load);
-        put(sl.mu_hat[0]);
-        put(sl.mu_hat[1]);
-        put(sl.ratio[0]);
-        put(sl.ratio[1]);
-        put(sl.distance);
-        for j in 0..NJ {
-            put(d.qd[j]);
-        }
-        for j in 0..NJ {
-            put(self.meas.tau[j]);
-        }
-        for j in 0..NJ {
-            let amps = self.master.feedback(j).and_then(|(fb, _)| {
-                Some(self.master.drive(j)?.units().current_to_amps(fb.current))
-            });
-            put(amps.unwrap_or(f64::NAN));
-        }
-        // Wrenches are `[m; f]`; the columns are force x y z, then torque x y z.
-        for s in 0..2 {
-            let w = &self.meas.wrench[s];
-            for k in [3, 4, 5, 0, 1, 2] {
-                put(w[k]);
-            }
-            let raw = &self.sensors[s].driver.reading().raw;
-            for k in [3, 4, 5, 0, 1, 2] {
-                put(raw[k]);
+        for block in &crate::telemetry::CLAMPD_ROW {
+            for k in 0..block.width() {
+                if let Some(c) = row.get_mut(i) {
+                    *c = self.telemetry_value(block.quantity, k, t, step_us);
+                }
+                i += 1;
             }
         }
         i
+    }
+
+    /// Element `k` of a telemetry block (joint `k`, axis `k`, …). The ground truth is not the
+    /// engine's to know: NaN.
+    fn telemetry_value(
+        &self,
+        q: crate::telemetry::Quantity,
+        k: usize,
+        t: f64,
+        step_us: f64,
+    ) -> f64 {
+        use crate::telemetry::Quantity as Q;
+        let out = self.controller.output();
+        let d = &out.diag;
+        let sl = &d.slip;
+        let joint = |v: &SVector<f64, NJ>| v.get(k).copied().unwrap_or(f64::NAN);
+        // Wrench columns are force x y z, then torque x y z; the vectors are `[m; f]`.
+        let axis = (k + 3) % 6;
+        match q {
+            Q::Time => t,
+            Q::Phase => phase_code(out.phase),
+            Q::Squeeze => d.squeeze_force,
+            Q::SqueezeTarget => d.squeeze_target,
+            Q::SqueezeCmd => d.w_r_target[3],
+            Q::ObjectPosition => d.x_a.translation.vector.get(k).copied().unwrap_or(f64::NAN),
+            Q::ObjectSetpoint => {
+                // Before the clamp there is no object setpoint (the controller reports the
+                // identity): record the estimate itself, so plots are not scaled by a
+                // meaningless zero.
+                let x_d = if d.x_a_d.translation.vector.norm() > 0.0 {
+                    &d.x_a_d
+                } else {
+                    &d.x_a
+                };
+                x_d.translation.vector.get(k).copied().unwrap_or(f64::NAN)
+            }
+            Q::TauExt => joint(&d.tau_ext),
+            Q::TauLoad => joint(&d.tau_l),
+            Q::Position => joint(&self.meas.q),
+            Q::PositionTarget => joint(&self.q_hold),
+            Q::UpperLimit => joint(&self.model.limits().upper),
+            Q::StepTime => step_us,
+            Q::SlipFloor => sl.floor,
+            Q::SlipLoad => sl.load,
+            Q::SlipVerifiedLoad => sl.verified_load,
+            Q::MuHatLeft => sl.mu_hat[0],
+            Q::MuHatRight => sl.mu_hat[1],
+            Q::SlipRatioLeft => sl.ratio[0],
+            Q::SlipRatioRight => sl.ratio[1],
+            Q::SlipDistance => sl.distance,
+            Q::Velocity => joint(&d.qd),
+            Q::MotorTorque => joint(&self.meas.tau),
+            Q::MotorCurrent => self
+                .master
+                .feedback(k)
+                .and_then(|(fb, _)| Some(self.master.drive(k)?.units().current_to_amps(fb.current)))
+                .unwrap_or(f64::NAN),
+            Q::Wrench(side) => self.meas.wrench.get(side).map_or(f64::NAN, |w| w[axis]),
+            Q::RawWrench(side) => self
+                .sensors
+                .get(side)
+                .map_or(f64::NAN, |s| s.driver.reading().raw[axis]),
+            Q::GtBoxPosition | Q::GtSlipLeft | Q::GtSlipRight | Q::GtTauExt | Q::GtSqueeze => {
+                f64::NAN
+            }
+        }
     }
 
     /// Number of configured nodes.

@@ -4,6 +4,196 @@ use std::collections::HashMap;
 
 use super::error::{ParseErrorKind, Result, TelemetryError};
 
+/// What a block of the clampd telemetry row holds. [`CLAMPD_ROW`] lists the blocks in column
+/// order; `Schema::clampd` and the engine's row writer both iterate that one table, so the header
+/// and the values cannot be out of step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Quantity {
+    /// Time since start (s).
+    Time,
+    /// Controller phase code.
+    Phase,
+    /// Actual internal normal force.
+    Squeeze,
+    /// Desired internal force (eq. 9 / the constant).
+    SqueezeTarget,
+    /// Commanded internal force after the PID (eq. 10).
+    SqueezeCmd,
+    /// Object position estimate, x y z.
+    ObjectPosition,
+    /// Desired object position, x y z.
+    ObjectSetpoint,
+    /// τ̂_ext (eq. 12), per joint.
+    TauExt,
+    /// τ̂_l (eq. 12), per joint.
+    TauLoad,
+    /// Measured position, per joint.
+    Position,
+    /// Target sent to the drive, per joint.
+    PositionTarget,
+    /// Upper position limit, per joint.
+    UpperLimit,
+    /// Controller step time.
+    StepTime,
+    /// Slip guard: squeeze floor.
+    SlipFloor,
+    /// Slip guard: carried load.
+    SlipLoad,
+    /// Slip guard: last verified load.
+    SlipVerifiedLoad,
+    /// Slip guard: μ̂ of the left pad.
+    MuHatLeft,
+    /// Slip guard: μ̂ of the right pad.
+    MuHatRight,
+    /// Slip guard: |f_t| / f_n of the left pad.
+    SlipRatioLeft,
+    /// Slip guard: |f_t| / f_n of the right pad.
+    SlipRatioRight,
+    /// Slip guard: slide estimate.
+    SlipDistance,
+    /// Joint velocity q̇ the controller uses, per joint.
+    Velocity,
+    /// Joint torque from the motor current, per joint.
+    MotorTorque,
+    /// Motor current, per joint.
+    MotorCurrent,
+    /// Compensated wrench W_i of a pad (0 left, 1 right), pad frame: fx fy fz tx ty tz.
+    Wrench(usize),
+    /// Raw calibrated reading W_s of a pad's sensor, sensor frame: fx fy fz tx ty tz.
+    RawWrench(usize),
+    /// Simulation: true box position x y z.
+    GtBoxPosition,
+    /// Simulation: slip of the left pad.
+    GtSlipLeft,
+    /// Simulation: slip of the right pad.
+    GtSlipRight,
+    /// Simulation: true external torques, per joint.
+    GtTauExt,
+    /// Simulation: true internal force.
+    GtSqueeze,
+}
+
+/// How many columns a block spans and how they are named.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BlockShape {
+    /// One column `name[unit]`.
+    Scalar,
+    /// Three columns `name_x`, `name_y`, `name_z`.
+    Xyz,
+    /// One column per joint, `name_<joint>` in [`JOINT_NAMES`] order.
+    Joints,
+    /// Six columns `name_fx`, `_fy`, `_fz` (unit N) and `_tx`, `_ty`, `_tz` (unit Nm).
+    Wrench,
+}
+
+/// One block of the clampd telemetry row: a quantity, its column name (or prefix) and unit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RowBlock {
+    /// Column name, or prefix of the block's columns.
+    pub name: &'static str,
+    /// Unit (a wrench block's is ignored: N and Nm).
+    pub unit: &'static str,
+    /// How the block expands to columns.
+    pub shape: BlockShape,
+    /// What it holds.
+    pub quantity: Quantity,
+}
+
+impl RowBlock {
+    const fn new(name: &'static str, unit: &'static str, shape: BlockShape, q: Quantity) -> Self {
+        Self {
+            name,
+            unit,
+            shape,
+            quantity: q,
+        }
+    }
+
+    /// Number of columns.
+    pub const fn width(&self) -> usize {
+        match self.shape {
+            BlockShape::Scalar => 1,
+            BlockShape::Xyz => 3,
+            BlockShape::Joints => JOINT_NAMES.len(),
+            BlockShape::Wrench => 6,
+        }
+    }
+
+    /// The block's columns, in order.
+    pub fn columns(&self) -> Vec<Column> {
+        let col = |name: String, unit: &str| Column {
+            name,
+            unit: unit.to_owned(),
+        };
+        match self.shape {
+            BlockShape::Scalar => vec![col(self.name.to_owned(), self.unit)],
+            BlockShape::Xyz => ["x", "y", "z"]
+                .iter()
+                .map(|a| col(format!("{}_{a}", self.name), self.unit))
+                .collect(),
+            BlockShape::Joints => JOINT_NAMES
+                .iter()
+                .map(|j| col(joint_column(self.name, j), self.unit))
+                .collect(),
+            BlockShape::Wrench => super::channels::WRENCH_AXES
+                .iter()
+                .zip(["N", "N", "N", "Nm", "Nm", "Nm"])
+                .map(|(a, u)| col(format!("{}_{a}", self.name), u))
+                .collect(),
+        }
+    }
+}
+
+use BlockShape::{Joints, Scalar, Wrench as W6, Xyz};
+
+/// The controller's part of the clampd telemetry row, in column order (see [`Schema::clampd`]).
+pub const CLAMPD_ROW: [RowBlock; 28] = [
+    RowBlock::new("t", "s", Scalar, Quantity::Time),
+    RowBlock::new("phase", "-", Scalar, Quantity::Phase),
+    RowBlock::new("squeeze", "N", Scalar, Quantity::Squeeze),
+    RowBlock::new("squeeze_target", "N", Scalar, Quantity::SqueezeTarget),
+    RowBlock::new("squeeze_cmd", "N", Scalar, Quantity::SqueezeCmd),
+    RowBlock::new("obj", "m", Xyz, Quantity::ObjectPosition),
+    RowBlock::new("obj_d", "m", Xyz, Quantity::ObjectSetpoint),
+    RowBlock::new("tau_ext", "Nm", Joints, Quantity::TauExt),
+    RowBlock::new("tau_l", "Nm", Joints, Quantity::TauLoad),
+    RowBlock::new("q", "rad", Joints, Quantity::Position),
+    RowBlock::new("q_target", "rad", Joints, Quantity::PositionTarget),
+    RowBlock::new("qlim_hi", "rad", Joints, Quantity::UpperLimit),
+    RowBlock::new("step_us", "us", Scalar, Quantity::StepTime),
+    // The slip guard (`control::slip`).
+    RowBlock::new("slip_floor", "N", Scalar, Quantity::SlipFloor),
+    RowBlock::new("slip_load", "N", Scalar, Quantity::SlipLoad),
+    RowBlock::new(
+        "slip_verified_load",
+        "N",
+        Scalar,
+        Quantity::SlipVerifiedLoad,
+    ),
+    RowBlock::new("mu_hat_left", "-", Scalar, Quantity::MuHatLeft),
+    RowBlock::new("mu_hat_right", "-", Scalar, Quantity::MuHatRight),
+    RowBlock::new("slip_ratio_left", "-", Scalar, Quantity::SlipRatioLeft),
+    RowBlock::new("slip_ratio_right", "-", Scalar, Quantity::SlipRatioRight),
+    RowBlock::new("slip_distance", "m", Scalar, Quantity::SlipDistance),
+    // What the observer and the F/T chain are debugged with.
+    RowBlock::new("qd", "rad/s", Joints, Quantity::Velocity),
+    RowBlock::new("tau_motor", "Nm", Joints, Quantity::MotorTorque),
+    RowBlock::new("current", "A", Joints, Quantity::MotorCurrent),
+    RowBlock::new("wrench_left", "", W6, Quantity::Wrench(0)),
+    RowBlock::new("wrench_left_raw", "", W6, Quantity::RawWrench(0)),
+    RowBlock::new("wrench_right", "", W6, Quantity::Wrench(1)),
+    RowBlock::new("wrench_right_raw", "", W6, Quantity::RawWrench(1)),
+];
+
+/// The simulation's ground truth, after [`CLAMPD_ROW`] in `Schema::clampd(true)`.
+pub const GROUND_TRUTH_ROW: [RowBlock; 5] = [
+    RowBlock::new("gt_box", "m", Xyz, Quantity::GtBoxPosition),
+    RowBlock::new("gt_slip_left", "m", Scalar, Quantity::GtSlipLeft),
+    RowBlock::new("gt_slip_right", "m", Scalar, Quantity::GtSlipRight),
+    RowBlock::new("gt_tau_ext", "Nm", Joints, Quantity::GtTauExt),
+    RowBlock::new("gt_squeeze", "N", Scalar, Quantity::GtSqueeze),
+];
+
 /// The 14 joints in the project-wide order (`docs/CONVENTIONS.md`): left arm, then right arm.
 pub const JOINT_NAMES: [&str; 14] = [
     "left_j1", "left_j2", "left_j3", "left_j4", "left_j5", "left_j6", "left_j7", "right_j1",
@@ -133,94 +323,28 @@ impl Schema {
         Self::new(columns)
     }
 
-    /// The column-name contract the engine fills, in this order:
-    /// `t[s]`, `phase[-]`, `squeeze[N]` (actual internal normal force), `squeeze_target[N]`
-    /// (the optimal W*_r,dx of eq. (9) or the constant), `squeeze_cmd[N]` (after the PID of
-    /// eq. (10)), `obj_x|y|z[m]` (object position estimate), `obj_d_x|y|z[m]` (desired),
-    /// `tau_ext_<joint>[Nm]` (eq. (12) estimate of τ_ext), `tau_l_<joint>[Nm]` (eq. (12) estimate
-    /// of the load torque τ_l), `q_<joint>[rad]`, `q_target_<joint>[rad]`, `qlim_hi_<joint>[rad]`,
-    /// `step_us[us]`, the slip guard's `slip_floor[N]`, `slip_load[N]`, `slip_verified_load[N]`,
-    /// `mu_hat_left|right[-]`, `slip_ratio_left|right[-]`, `slip_distance[m]`, `qd_<joint>[rad/s]`,
-    /// `tau_motor_<joint>[Nm]` (torque from the motor current), `current_<joint>[A]`,
-    /// `wrench_<side>_<axis>` (compensated, pad frame) and `wrench_<side>_raw_<axis>` (raw,
-    /// sensor frame) for axes `fx fy fz [N]`, `tx ty tz [Nm]`; with `ground_truth` (simulation) also `gt_box_x|y|z[m]`,
-    /// `gt_slip_left[m]`, `gt_slip_right[m]`, `gt_tau_ext_<joint>[Nm]`, `gt_squeeze[N]`.
+    /// The column-name contract the engine fills: the blocks of [`CLAMPD_ROW`] (and, with
+    /// `ground_truth`, [`GROUND_TRUTH_ROW`]) in order, each expanded to its columns
+    /// ([`RowBlock::columns`]): `t[s]`, `phase[-]`, `squeeze[N]` (actual internal normal force),
+    /// `squeeze_target[N]` (the optimal W*_r,dx of eq. (9) or the constant), `squeeze_cmd[N]`
+    /// (after the PID of eq. (10)), `obj_x|y|z[m]` (object position estimate), `obj_d_x|y|z[m]`
+    /// (desired), `tau_ext_<joint>[Nm]` (eq. (12) estimate of τ_ext), `tau_l_<joint>[Nm]` (eq. (12)
+    /// estimate of the load torque τ_l), `q_<joint>[rad]`, `q_target_<joint>[rad]`,
+    /// `qlim_hi_<joint>[rad]`, `step_us[us]`, the slip guard's `slip_floor[N]`, `slip_load[N]`,
+    /// `slip_verified_load[N]`, `mu_hat_left|right[-]`, `slip_ratio_left|right[-]`,
+    /// `slip_distance[m]`, `qd_<joint>[rad/s]`, `tau_motor_<joint>[Nm]` (torque from the motor
+    /// current), `current_<joint>[A]`, `wrench_<side>_<axis>` (compensated, pad frame) and
+    /// `wrench_<side>_raw_<axis>` (raw, sensor frame) for axes `fx fy fz [N]`, `tx ty tz [Nm]`;
+    /// with `ground_truth` (simulation) also `gt_box_x|y|z[m]`, `gt_slip_left[m]`,
+    /// `gt_slip_right[m]`, `gt_tau_ext_<joint>[Nm]`, `gt_squeeze[N]`.
     pub fn clampd(ground_truth: bool) -> Self {
-        let mut pairs: Vec<(String, &str)> = vec![
-            ("t".into(), "s"),
-            ("phase".into(), "-"),
-            ("squeeze".into(), "N"),
-            ("squeeze_target".into(), "N"),
-            ("squeeze_cmd".into(), "N"),
-            ("obj_x".into(), "m"),
-            ("obj_y".into(), "m"),
-            ("obj_z".into(), "m"),
-            ("obj_d_x".into(), "m"),
-            ("obj_d_y".into(), "m"),
-            ("obj_d_z".into(), "m"),
-        ];
-        for (prefix, unit) in [
-            ("tau_ext", "Nm"),
-            ("tau_l", "Nm"),
-            ("q", "rad"),
-            ("q_target", "rad"),
-            ("qlim_hi", "rad"),
-        ] {
-            pairs.extend(JOINT_NAMES.iter().map(|j| (joint_column(prefix, j), unit)));
-        }
-        pairs.push(("step_us".into(), "us"));
-        // The slip guard (`control::slip`): squeeze floor, carried and verified load, μ̂ and the
-        // tangential/normal ratio per pad, the episode's slide estimate.
-        pairs.extend([
-            ("slip_floor".into(), "N"),
-            ("slip_load".into(), "N"),
-            ("slip_verified_load".into(), "N"),
-            ("mu_hat_left".into(), "-"),
-            ("mu_hat_right".into(), "-"),
-            ("slip_ratio_left".into(), "-"),
-            ("slip_ratio_right".into(), "-"),
-            ("slip_distance".into(), "m"),
-        ]);
-        // What the observer and the F/T chain are debugged with: q̇ (the controller's), the
-        // joint torque from the motor current (0x6078), the current itself, and per pad the
-        // compensated wrench W_i (pad frame, what the controller uses) and the raw calibrated
-        // reading W_s (sensor frame, before bias and tool weight).
-        for (prefix, unit) in [("qd", "rad/s"), ("tau_motor", "Nm"), ("current", "A")] {
-            pairs.extend(JOINT_NAMES.iter().map(|j| (joint_column(prefix, j), unit)));
-        }
-        for side in ["left", "right"] {
-            for kind in ["", "_raw"] {
-                for (axis, unit) in super::channels::WRENCH_AXES
-                    .iter()
-                    .zip(["N", "N", "N", "Nm", "Nm", "Nm"])
-                {
-                    pairs.push((format!("wrench_{side}{kind}_{axis}"), unit));
-                }
-            }
-        }
-        if ground_truth {
-            pairs.extend([
-                ("gt_box_x".into(), "m"),
-                ("gt_box_y".into(), "m"),
-                ("gt_box_z".into(), "m"),
-                ("gt_slip_left".into(), "m"),
-                ("gt_slip_right".into(), "m"),
-            ]);
-            pairs.extend(
-                JOINT_NAMES
-                    .iter()
-                    .map(|j| (joint_column("gt_tau_ext", j), "Nm")),
-            );
-            pairs.push(("gt_squeeze".into(), "N"));
-        }
-        let columns = pairs
-            .into_iter()
-            .map(|(name, unit)| Column {
-                name,
-                unit: unit.to_owned(),
-            })
+        let gt: &[RowBlock] = if ground_truth { &GROUND_TRUTH_ROW } else { &[] };
+        let columns = CLAMPD_ROW
+            .iter()
+            .chain(gt)
+            .flat_map(RowBlock::columns)
             .collect();
-        // The names above are valid and unique by construction; `new` re-checks them.
+        // The names of the table are valid and unique by construction; `new` re-checks them.
         match Self::new(columns) {
             Ok(s) => s,
             Err(e) => unreachable!("the built-in clampd schema is valid: {e}"),
