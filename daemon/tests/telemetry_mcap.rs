@@ -287,7 +287,8 @@ fn a_recording_opens_in_the_mcap_crate_with_channels_schemas_and_content() {
 #[test]
 fn mcap_rotates_within_its_size_bound_and_the_parts_read_as_one_run() {
     let dir = scratch("rotate");
-    let bound = 96 * 1024;
+    // The daemon's smallest `telemetry.max_file_bytes`, with the simulation's widest schema.
+    let bound = 64 * 1024;
     let (schema, files) = record_mcap(&dir, bound, 2000);
     assert!(files.len() >= 3, "{} parts", files.len());
     for f in &files {
