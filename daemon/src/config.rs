@@ -391,8 +391,9 @@ pub struct TelemetryConfig {
     pub queue_rows: usize,
     /// Start recording when the daemon starts. Default false.
     pub record_on_start: bool,
-    /// File format of the recordings: `"mcap"` (Foxglove Studio, PlotJuggler) or `"csv"`.
-    /// Default `"csv"`.
+    /// File format of the recordings: `"mcap"` (Foxglove Studio, PlotJuggler; JSON-schema
+    /// channels, LZ4 chunks) or `"csv"` (a text export with a `.meta.json` sidecar). Default
+    /// `"mcap"`.
     pub format: crate::telemetry::FileFormat,
 }
 
@@ -404,7 +405,7 @@ impl Default for TelemetryConfig {
             max_files: 8,
             queue_rows: 4096,
             record_on_start: false,
-            format: crate::telemetry::FileFormat::Csv,
+            format: crate::telemetry::FileFormat::Mcap,
         }
     }
 }

@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, UNIX_EPOCH};
 
 use clampd::telemetry::{
-    CsvWriter, Event, EventLabel, MAX_VALUE_CHARS, Metadata, ParseErrorKind, PushOutcome, Recorder,
-    RecorderConfig, Schema, Source, TelemetryError, format_utc, parse_utc, read, read_csv,
-    read_parts, read_path, sidecar_path, write_value,
+    CsvWriter, Event, EventLabel, FileFormat, MAX_VALUE_CHARS, Metadata, ParseErrorKind,
+    PushOutcome, Recorder, RecorderConfig, Schema, Source, TelemetryError, format_utc, parse_utc,
+    read, read_csv, read_parts, read_path, sidecar_path, write_value,
 };
 use proptest::prelude::*;
 
@@ -767,13 +767,21 @@ proptest! {
 
 #[test]
 fn the_writer_sustains_well_over_the_1khz_cycle_rate_with_the_full_sim_schema() {
-    // 102 columns of full-precision values, as the simulation records them. The queue holds the
-    // whole burst, so the time to `stop` measures the writer thread's formatting and writing.
-    let dir = scratch("throughput");
+    for format in [FileFormat::Csv, FileFormat::Mcap] {
+        writer_throughput(format);
+    }
+}
+
+fn writer_throughput(format: FileFormat) {
+    // 176 columns of full-precision values, as the simulation records them. The queue holds the
+    // whole burst, so the time to `stop` measures the writer thread's formatting and writing (for
+    // MCAP: 9 JSON messages per row, LZ4 chunks).
+    let dir = scratch(&format!("throughput-{}", format.extension()));
     let schema = Schema::clampd(true);
     let rows = 10_000;
     let cfg = RecorderConfig {
         queue_rows: rows,
+        format,
         ..config(&dir)
     };
     let (recorder, mut producer) = Recorder::spawn(cfg, schema.clone()).expect("spawn");
@@ -792,13 +800,13 @@ fn the_writer_sustains_well_over_the_1khz_cycle_rate_with_the_full_sim_schema() 
     assert_eq!(summary.rows_written, rows as u64);
     let rate = rows as f64 / elapsed.as_secs_f64();
     eprintln!(
-        "writer: {rows} rows × {} columns in {elapsed:?} = {rate:.0} rows/s, {} bytes",
+        "{format:?} writer: {rows} rows × {} columns in {elapsed:?} = {rate:.0} rows/s, {} bytes",
         schema.len(),
         summary.bytes_written
     );
     assert!(
         rate > 3000.0,
-        "the writer must keep up with a 1 kHz cycle with margin: {rate:.0} rows/s"
+        "the {format:?} writer must keep up with a 1 kHz cycle with margin: {rate:.0} rows/s"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -277,16 +277,16 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
     let mut files: Vec<PathBuf> = std::fs::read_dir(&tel_dir)
         .expect("telemetry dir")
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e == "csv"))
+        .filter(|p| p.is_file())
         .collect();
     files.sort();
-    for f in &files {
-        assert!(
-            clampd::telemetry::sidecar_path(f).is_file(),
-            "{} has its metadata sidecar",
-            f.display()
-        );
-    }
+    // The shipped configuration records MCAP (`telemetry.format = "mcap"`).
+    assert!(
+        files
+            .iter()
+            .all(|f| f.extension().is_some_and(|e| e == "mcap")),
+        "{files:?}"
+    );
     println!("files: {files:?}");
     assert!(
         files.len() >= 2,
