@@ -337,6 +337,24 @@ fn a_cut_mcap_reads_up_to_its_last_complete_row_or_errors_by_name() {
     for (r, x) in t.time().iter().enumerate() {
         assert_eq!(*x, r as f64 * 0.001);
     }
+    // Cut anywhere or with a byte flipped: a prefix of the rows or a named error, never a panic.
+    let probe = dir.join("probe.mcap");
+    // Densely over the header and the first chunk (where a flipped byte once made the `mcap`
+    // crate's flattening reader reserve 8 EB and abort), sparsely over the rest.
+    let dense = (8..bytes.len().min(4000)).step_by(7);
+    for at in dense.chain((4000..bytes.len()).step_by(bytes.len() / 40)) {
+        std::fs::write(&probe, &bytes[..at]).unwrap();
+        match read_path(&probe) {
+            Ok(t) => assert!(t.rows() <= 300),
+            Err(e) => assert!(e.to_string().contains("probe.mcap"), "{e}"),
+        }
+        let mut flipped = bytes.clone();
+        flipped[at] ^= 0x5a;
+        std::fs::write(&probe, &flipped).unwrap();
+        if let Err(e) = read_path(&probe) {
+            assert!(e.to_string().contains("probe.mcap"), "{e}");
+        }
+    }
     // Only the magic: a named error, no panic.
     let stub = dir.join("stub.mcap");
     std::fs::write(&stub, &bytes[..8]).unwrap();

@@ -377,27 +377,21 @@ pub fn read_mcap(bytes: &[u8], file: impl Into<PathBuf>) -> Result<super::Teleme
         file: file.clone(),
         message: m,
     };
-    let options = mcap::read::Options::IgnoreEndMagic.into();
     let mut map: Option<BTreeMap<String, String>> = None;
     let mut end: Option<BTreeMap<String, String>> = None;
-    let mut cut = false;
-    let records = mcap::read::LinearReader::new_with_options(bytes, options)
-        .map_err(|e| bad(format!("not an MCAP file: {e}")))?;
-    for r in records {
-        match r {
-            Ok(mcap::records::Record::Metadata(m)) if m.name == METADATA_NAME => {
+    if !is_mcap(bytes) {
+        return Err(bad("not an MCAP file (no MCAP magic)".into()));
+    }
+    let mut cut = for_each_record(bytes, |r| {
+        if let mcap::records::Record::Metadata(m) = r {
+            if m.name == METADATA_NAME {
                 map.get_or_insert(m.metadata);
-            }
-            Ok(mcap::records::Record::Metadata(m)) if m.name == END_METADATA_NAME => {
+            } else if m.name == END_METADATA_NAME {
                 end = Some(m.metadata);
             }
-            Ok(_) => {}
-            Err(_) => {
-                cut = true;
-                break;
-            }
         }
-    }
+        Ok(())
+    })?;
     let Some(map) = map else {
         return Err(bad(format!(
             "no `{METADATA_NAME}` metadata record: not a clampd telemetry file"
@@ -423,7 +417,9 @@ pub fn read_mcap(bytes: &[u8], file: impl Into<PathBuf>) -> Result<super::Teleme
             "unsupported telemetry format_version {version} (this reader reads {FORMAT_VERSION})"
         )));
     }
-    let source: Source = get("source")?.parse()?;
+    let source: Source = get("source")?
+        .parse()
+        .map_err(|e: TelemetryError| bad(format!("metadata `source`: {e}")))?;
     let rate = get("cycle_rate_hz")?;
     let cycle_rate_hz = rate
         .parse::<f64>()
@@ -439,7 +435,7 @@ pub fn read_mcap(bytes: &[u8], file: impl Into<PathBuf>) -> Result<super::Teleme
         .map(Column::parse_header)
         .collect::<std::result::Result<Vec<_>, ParseErrorKind>>()
         .map_err(|e| bad(format!("metadata `columns`: {e}")))?;
-    let schema = Schema::new(columns)?;
+    let schema = Schema::new(columns).map_err(|e| bad(format!("metadata `columns`: {e}")))?;
     let mut meta = Metadata::new(source, get("scenario")?.clone(), cycle_rate_hz, start_time);
     meta.extra = map
         .iter()
@@ -463,40 +459,47 @@ pub fn read_mcap(bytes: &[u8], file: impl Into<PathBuf>) -> Result<super::Teleme
     }
     let mut data: Vec<Vec<f64>> = vec![Vec::new(); schema.len()];
     let mut dropped = 0u64;
-    let stream = mcap::MessageStream::new_with_options(bytes, options)
-        .map_err(|e| bad(format!("not an MCAP file: {e}")))?;
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
-            Err(_) => {
-                cut = true;
-                break;
+    let mut channel_topics: BTreeMap<u16, String> = BTreeMap::new();
+    let mut events = Vec::new();
+    cut |= for_each_record(bytes, |r| {
+        let (header, payload) = match r {
+            mcap::records::Record::Channel(c) => {
+                channel_topics.insert(c.id, c.topic);
+                return Ok(());
             }
+            mcap::records::Record::Message { header, data } => (header, data),
+            _ => return Ok(()),
         };
-        let topic = m.channel.topic.as_str();
+        let Some(topic) = channel_topics.get(&header.channel_id) else {
+            return Err(bad(format!(
+                "message {} on channel {} that was not defined",
+                header.sequence, header.channel_id
+            )));
+        };
+        let topic = topic.as_str();
         let parse = |data: &[u8]| {
             serde_json::from_slice::<serde_json::Value>(data).map_err(|e| {
                 bad(format!(
                     "message {} on {topic} is not JSON: {e}",
-                    m.sequence
+                    header.sequence
                 ))
             })
         };
         if let Some(&k) = topics.get(topic) {
-            let v = parse(&m.data)?;
+            let v = parse(&payload)?;
             for &(c, p) in &per_channel[k] {
                 let x = match v.pointer(p) {
                     Some(serde_json::Value::Null) => f64::NAN,
                     Some(x) => x.as_f64().ok_or_else(|| {
                         bad(format!(
                             "message {} on {topic}: `{p}` is not a number",
-                            m.sequence
+                            header.sequence
                         ))
                     })?,
                     None => {
                         return Err(bad(format!(
                             "message {} on {topic} has no `{p}` (column {})",
-                            m.sequence,
+                            header.sequence,
                             schema.columns()[c].header()
                         )));
                     }
@@ -504,7 +507,7 @@ pub fn read_mcap(bytes: &[u8], file: impl Into<PathBuf>) -> Result<super::Teleme
                 data[c].push(x);
             }
         } else if topic == EVENTS_TOPIC {
-            let v = parse(&m.data)?;
+            let v = parse(&payload)?;
             let label = v.get("label").and_then(|l| l.as_str()).unwrap_or("");
             let start_s = v.get("start_s").and_then(serde_json::Value::as_f64);
             let end_s = v.get("end_s").and_then(serde_json::Value::as_f64);
@@ -513,16 +516,19 @@ pub fn read_mcap(bytes: &[u8], file: impl Into<PathBuf>) -> Result<super::Teleme
                     Some(e) => Event::window(s, e, label),
                     None => Event::at(s, label),
                 },
-                None => Err(bad(format!("event {v} has no `start_s`"))),
-            }?;
-            meta.events.push(event);
+                None => return Err(bad(format!("event {v} has no `start_s`"))),
+            }
+            .map_err(|e| bad(format!("event {v}: {e}")))?;
+            events.push(event);
         } else if topic == DROPPED_TOPIC {
-            dropped += parse(&m.data)?
+            dropped += parse(&payload)?
                 .get("rows")
                 .and_then(serde_json::Value::as_u64)
                 .unwrap_or(0);
         }
-    }
+        Ok(())
+    })?;
+    meta.events = events;
     let rows = data.iter().map(Vec::len).min().unwrap_or(0);
     let longest = data.iter().map(Vec::len).max().unwrap_or(0);
     let complete = end.is_some() && !cut;
@@ -547,4 +553,45 @@ pub fn read_mcap(bytes: &[u8], file: impl Into<PathBuf>) -> Result<super::Teleme
     Ok(super::Telemetry::from_parts(
         file, meta, part, schema, data, dropped, complete,
     ))
+}
+
+/// The largest record (or decompressed chunk) the reader accepts: far above the writer's 1 MiB
+/// chunks. The `mcap` crate's flattening readers set no such limit, and a corrupt length inside a
+/// decompressed chunk would then make them reserve that many bytes, which aborts the process
+/// instead of returning an error.
+const RECORD_LIMIT: usize = 64 << 20;
+
+/// Calls `f` with every record of `bytes`, chunks unpacked (CRCs checked, records bounded by
+/// [`RECORD_LIMIT`], the end magic optional). Returns whether the file ended early or in a
+/// corrupt record (the records before were all given to `f`); an error of `f` is returned as is.
+fn for_each_record(
+    bytes: &[u8],
+    mut f: impl FnMut(mcap::records::Record<'_>) -> Result<()>,
+) -> Result<bool> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_record_length_limit(RECORD_LIMIT)
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true),
+    );
+    let mut rest = bytes;
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            Ok(LinearReadEvent::Record { data, opcode }) => {
+                match mcap::parse_record(opcode, data) {
+                    Ok(record) => f(record)?,
+                    Err(_) => return Ok(true),
+                }
+            }
+            Err(_) => return Ok(true),
+        }
+    }
+    Ok(false)
 }
