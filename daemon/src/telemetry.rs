@@ -36,7 +36,7 @@ pub use mcap_file::{END_METADATA_NAME, METADATA_NAME, McapWriter, is_mcap, read_
 pub use reader::{Telemetry, read, read_csv, read_parts, read_path};
 pub use recorder::{
     FileFormat, FileWriter, PushOutcome, Recorder, RecorderConfig, RecorderStats, RecordingSummary,
-    TelemetryProducer,
+    TelemetryProducer, export,
 };
 pub use schema::{
     BlockShape, CLAMPD_ROW, Column, GROUND_TRUTH_ROW, JOINT_NAMES, Quantity, RowBlock, Schema,

@@ -433,3 +433,30 @@ fn python_mcap_reads_the_recording() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("ok: 10 channels"), "{stdout}");
 }
+
+/// `export` converts a read run into the other format: an MCAP recording becomes a CSV with its
+/// sidecar (the export for pandas and spreadsheets) and back, rows, columns and events kept.
+#[test]
+fn an_mcap_recording_exports_to_csv_and_back_with_its_rows_and_events() {
+    let dir = scratch("export");
+    let (schema, files) = record_mcap(&dir, 64 << 20, 250);
+    let run = read_path(&files[0]).expect("mcap");
+    let csv = dir.join("export.csv");
+    clampd::telemetry::export(&run, &csv).expect("export csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().next(), Some(schema.header_line().as_str()));
+    let back = read_path(&csv).expect("csv");
+    let again = dir.join("again.mcap");
+    clampd::telemetry::export(&back, &again).expect("export mcap");
+    let again = read_path(&again).expect("mcap again");
+    for t in [&back, &again] {
+        assert!(t.is_complete());
+        assert_eq!(t.schema(), &schema);
+        assert_eq!(t.rows(), 250);
+        assert_eq!(t.events(), run.events());
+        assert_eq!(t.metadata().start_time, run.metadata().start_time);
+        for c in schema.columns() {
+            assert_eq!(t.require(c.name()).unwrap(), run.require(c.name()).unwrap());
+        }
+    }
+}

@@ -949,3 +949,25 @@ impl FileWriter {
         self.0.finish()
     }
 }
+
+/// Writes a read run to `path` in the format its extension names: an MCAP recording exported as
+/// CSV (with its sidecar) for pandas or a spreadsheet, or a CSV converted to MCAP for Foxglove.
+/// The rows, schema, metadata and events are kept (the events as the new file's schedule); the
+/// run's dropped rows are noted once at the end. Returns the bytes written.
+pub fn export(run: &super::Telemetry, path: &Path) -> Result<u64> {
+    let mut w = FileWriter::create(path, run.schema(), run.metadata())?;
+    let columns: Vec<&[f64]> = (0..run.schema().len())
+        .map(|c| run.require(run.schema().columns()[c].name()))
+        .collect::<Result<_>>()?;
+    let mut row = vec![0.0; columns.len()];
+    for r in 0..run.rows() {
+        for (v, col) in row.iter_mut().zip(&columns) {
+            *v = col[r];
+        }
+        w.write_row(&row)?;
+    }
+    if run.dropped_rows() > 0 {
+        w.0.write_dropped(run.dropped_rows())?;
+    }
+    w.finish()
+}
