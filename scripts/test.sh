@@ -22,14 +22,15 @@ if ! command -v log2asc >/dev/null 2>&1; then
         exit 1
     fi
 fi
-# The MCAP telemetry test reads a recording back with python `mcap` (PyPI, an independent reader);
-# on a fresh machine it is installed here. Without it that test fails, it does not skip.
-if ! python3 -c 'import mcap.reader' >/dev/null 2>&1; then
-    echo "== installing python mcap (independent MCAP reader)"
+# The MCAP telemetry test reads a recording back with python `mcap` and validates its messages with
+# `jsonschema` (PyPI, independent of clampd's code); on a fresh machine they are installed here.
+# Without them that test fails, it does not skip.
+if ! python3 -c 'import mcap.reader, jsonschema' >/dev/null 2>&1; then
+    echo "== installing python mcap and jsonschema (independent MCAP reader and schema check)"
     # (--break-system-packages only where a Debian python refuses user installs, PEP 668.)
-    python3 -m pip install --quiet 'mcap>=1.2' >&2 ||
-        python3 -m pip install --quiet --break-system-packages 'mcap>=1.2' >&2 || {
-        echo "test.sh: could not install python mcap (pip install mcap)" >&2
+    python3 -m pip install --quiet 'mcap>=1.2' 'jsonschema>=4.18' >&2 ||
+        python3 -m pip install --quiet --break-system-packages 'mcap>=1.2' 'jsonschema>=4.18' >&2 || {
+        echo "test.sh: could not install python mcap and jsonschema (pip install mcap jsonschema)" >&2
         exit 1
     }
 fi

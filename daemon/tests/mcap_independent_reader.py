@@ -1,14 +1,17 @@
 #!/usr/bin/env python3
-"""Independent check of a clampd MCAP recording with python `mcap` (PyPI).
+"""Independent check of a clampd MCAP recording with python `mcap` and `jsonschema` (PyPI).
 
 Usage: mcap_independent_reader.py FILE.mcap EXPECT_JSON
 EXPECT_JSON: {"row": N, "rows": R, "<column>": value, ...} for columns q_left_j6,
-wrench_left_raw_tz and squeeze of row N. Exits non-zero (with the reason) on any mismatch, and
-when python `mcap` is not installed: the test that runs this must fail, not skip.
+wrench_left_raw_tz and squeeze of row N. Every message of row N and the first of every other
+channel is validated against its channel's JSON schema (draft 2020-12). Exits non-zero (with the
+reason) on any mismatch, and when python `mcap` or `jsonschema` is not installed: the test that
+runs this must fail, not skip.
 """
 import json
 import sys
 
+from jsonschema import Draft202012Validator
 from mcap.reader import make_reader
 
 CHANNELS = {
@@ -57,11 +60,23 @@ def main():
         if metas.get("clampd_end", {}).get("rows") != str(expect["rows"]):
             fail(f"clampd_end metadata: {metas.get('clampd_end')}")
 
+        validators = {}
+        for ch in summary.channels.values():
+            js = json.loads(summary.schemas[ch.schema_id].data)
+            Draft202012Validator.check_schema(js)
+            validators[ch.topic] = Draft202012Validator(js)
+
         n = expect["row"]
         seen = {}
         counts = {}
+        validated = 0
         for schema, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if counts[channel.topic] == 1 or message.sequence == n:
+                errors = list(validators[channel.topic].iter_errors(json.loads(message.data)))
+                if errors:
+                    fail(f"{channel.topic} message {message.sequence} breaks its schema: {errors[0].message}")
+                validated += 1
             if message.sequence == n and channel.topic in ("/joint_states", "/wrench/left/raw", "/clamp"):
                 seen[channel.topic] = (message, json.loads(message.data))
         for topic in ("/joint_states", "/joints", "/clamp", "/wrench/left"):
@@ -80,6 +95,7 @@ def main():
         _, c = seen["/clamp"]
         if c["squeeze"] != expect["squeeze"] or c["t"] != n * 0.001:
             fail(f"clamp: {c}")
+    print(f"ok: {validated} messages valid against their JSON schemas")
     print(f"ok: {len(CHANNELS)} channels, {len(chunks)} lz4 chunks, row {n} matches")
 
 

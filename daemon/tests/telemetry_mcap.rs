@@ -402,8 +402,9 @@ fn plots_of_the_mcap_and_the_csv_of_one_run_are_identical() {
     }
 }
 
-/// python `mcap` (PyPI; `scripts/test.sh` installs it) opens a recording and checks channels,
-/// schemas and one message: an independent reader of the file.
+/// python `mcap` and `jsonschema` (PyPI; `scripts/test.sh` installs them) open a recording, check
+/// channels, schemas and one row's messages, and validate messages against their channels' JSON
+/// schemas: an independent reader of the file and of the schemas.
 #[test]
 fn python_mcap_reads_the_recording() {
     let dir = scratch("python");
@@ -432,6 +433,12 @@ fn python_mcap_reads_the_recording() {
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("ok: 10 channels"), "{stdout}");
+    // The first message of the 9 channels with messages, and row 42's messages on the 8 row
+    // channels (its /events message, if any, is not row 42's).
+    assert!(
+        stdout.contains("ok: 17 messages valid against their JSON schemas"),
+        "{stdout}"
+    );
 }
 
 /// `export` converts a read run into the other format: an MCAP recording becomes a CSV with its
