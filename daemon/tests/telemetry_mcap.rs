@@ -467,3 +467,35 @@ fn an_mcap_recording_exports_to_csv_and_back_with_its_rows_and_events() {
         }
     }
 }
+
+/// The size bound rests on `row_bytes_max`: a row of the longest values (24 characters each, the
+/// largest stamp) grows the file's worst case by no more than it.
+#[test]
+fn the_longest_row_fits_the_row_bound_the_rotation_uses() {
+    let schema = Schema::clampd(true);
+    let mut w = McapWriter::new(
+        std::io::Cursor::new(Vec::new()),
+        "mem.mcap",
+        &schema,
+        &meta(),
+        0,
+        1 << 30,
+    )
+    .unwrap();
+    let mut worst = vec![-2.225_073_858_507_201_4e-308; schema.len()];
+    worst[0] = f64::MAX;
+    let before = w.worst_case_bytes();
+    w.write_row(&worst).unwrap();
+    let grown = w.worst_case_bytes() - before;
+    assert!(
+        grown <= w.row_bytes_max(),
+        "{grown} > {}",
+        w.row_bytes_max()
+    );
+    // And not absurdly above it: the bound is measured, not guessed.
+    assert!(
+        w.row_bytes_max() < grown + grown / 50 + 256,
+        "{} vs {grown}",
+        w.row_bytes_max()
+    );
+}

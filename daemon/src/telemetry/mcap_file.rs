@@ -79,6 +79,7 @@ pub struct McapWriter<W: Write + Seek> {
     open_chunk_messages: u64,
     chunks: u64,
     summary_bytes: u64,
+    row_bytes_max: u64,
     rows: u64,
     dropped: u64,
     last_t: f64,
@@ -196,6 +197,18 @@ impl<W: Write + Seek> McapWriter<W> {
         .map_err(|e| mcap_err(&name, e))?;
         // Statistics, metadata indexes, summary offsets, footer, magic; the end metadata record.
         summary_bytes += 1024 + meta_len.min(1 << 16);
+        // The longest row: every value at the longest text (24 characters), the time at the
+        // longest stamp; measured once on the real layout, keys and all.
+        let mut worst = vec![-2.225_073_858_507_201_4e-308; schema.len()];
+        if let Some(t) = worst.first_mut() {
+            *t = f64::MAX;
+        }
+        let mut message = String::with_capacity(schema.len() * 48 + 512);
+        let mut row_bytes_max = 64;
+        for k in 0..layout.channels().len() {
+            layout.write_message(k, &worst, &mut message);
+            row_bytes_max += message.len() as u64 + MESSAGE_OVERHEAD + INDEX_ENTRY;
+        }
         let mut w = Self {
             out,
             name,
@@ -204,7 +217,8 @@ impl<W: Write + Seek> McapWriter<W> {
             event_channel,
             dropped_channel,
             end,
-            message: String::with_capacity(schema.len() * 26 + 512),
+            message,
+            row_bytes_max,
             chunk_bytes: chunk_bytes.max(4096),
             open_chunk_bytes: 0,
             open_chunk_messages: 0,
@@ -226,11 +240,11 @@ impl<W: Write + Seek> McapWriter<W> {
         &self.layout
     }
 
-    /// Upper bound on the uncompressed bytes one row adds (all its messages, JSON at 26 bytes per
-    /// value plus the fixed text), used to check a size bound before writing.
+    /// Upper bound on the uncompressed bytes one row adds (all its messages with their record
+    /// and index overhead, every value at its longest text), used to check a size bound before
+    /// writing.
     pub fn row_bytes_max(&self) -> u64 {
-        let channels = self.layout.channels().len() as u64;
-        self.width as u64 * 26 + channels * (MESSAGE_OVERHEAD + INDEX_ENTRY + 400)
+        self.row_bytes_max
     }
 
     fn put(&mut self, channel_id: u16, sequence: u32, t: f64) -> Result<()> {
