@@ -86,7 +86,8 @@ pub type Result<T, E = PlotError> = std::result::Result<T, E>;
 pub const USAGE: &str =
     "usage: clampd-plot [TELEMETRY.csv ...] [REPORT.json ...] --out DIR [--size WxH]
   TELEMETRY.csv  a clampd telemetry file (.csv with its .meta.json, or .mcap), or the parts of
-                 one rotated recording in order: writes fig5_internal_force.png, fig7_disturbances.png, fig9_joint6_limit.png
+                 one rotated recording in order: writes fig5_internal_force.png,
+                 fig7_disturbances.png, fig9_joint6_limit.png
                  (a figure whose columns are missing is skipped and named)
   REPORT.json    run reports (fields `strategy`, `held`, numeric metrics such as
                  `max_box_displacement_arm_only_m`, `max_joint_limit_violation_rad`):

@@ -1623,13 +1623,13 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     }
 
     /// Fills the controller part of a telemetry row: the blocks of
-    /// [`crate::telemetry::CLAMPD_ROW`] in order, the one table [`crate::telemetry::Schema::clampd`]
-    /// also builds its columns from (so header and values cannot be out of step): time `t` (s),
-    /// phase code, squeeze, target, PID command, object pose and its setpoint, τ̂_ext, τ̂_l, q,
-    /// q_target, upper limits, step time, the slip guard's columns, q̇, the torque from the motor
-    /// current, the motor current (NaN before a drive's first feedback), per pad the compensated
-    /// and the raw wrench. Returns the number of values written (the schema's width).
-    /// Allocation-free.
+    /// [`crate::telemetry::CLAMPD_ROW`] in order, the one table
+    /// [`crate::telemetry::Schema::clampd`] also builds its columns from (so header and values
+    /// cannot be out of step): time `t` (s), phase code, squeeze, target, PID command, object pose
+    /// and its setpoint, τ̂_ext, τ̂_l, q, q_target, upper limits, step time, the slip guard's
+    /// columns, q̇, the torque from the motor current, the motor current (NaN before a drive's
+    /// first feedback), per pad the compensated and the raw wrench. Returns the number of values
+    /// written (the schema's width). Allocation-free.
     pub fn telemetry_row(&self, row: &mut [f64], t: f64, step_us: f64) -> usize {
         let mut i = 0;
         for block in &crate::telemetry::CLAMPD_ROW {

@@ -11,7 +11,8 @@
 //!   complete group `<prefix>_fx … _tz` becomes topic `/<prefix with `_` as `/`>`.
 //! - `/joints`: every other complete per-joint group `<prefix>_<joint>` as an array `<prefix>`
 //!   over `name` (τ̂_ext, τ̂_l, targets, limits, currents …).
-//! - `/ground_truth`: every column starting with `gt_` (simulation only), scalars and per-joint arrays.
+//! - `/ground_truth`: every column starting with `gt_` (simulation only), scalars and per-joint
+//!   arrays.
 //! - `/clamp`: every other column (`t`, phase, squeeze, object pose, slip guard …).
 
 use std::fmt::Write as _;
@@ -300,7 +301,8 @@ impl ChannelLayout {
         let num = |c: usize| {
             json!({
                 "type": ["number", "null"],
-                "description": format!("{} [{}] (null: not finite)", cols[c].name(), cols[c].unit()),
+                "description":
+                    format!("{} [{}] (null: not finite)", cols[c].name(), cols[c].unit()),
             })
         };
         let array = |g: &[usize; NJ], what: &str| {
@@ -308,8 +310,14 @@ impl ChannelLayout {
                 "type": "array",
                 "items": {"type": ["number", "null"]},
                 "minItems": NJ, "maxItems": NJ,
-                "description": format!("{what} [{}], per joint in `name` order (columns {}_<joint>)",
-                    cols[g[0]].unit(), cols[g[0]].name().trim_end_matches(JOINT_NAMES[0]).trim_end_matches('_')),
+                "description": format!(
+                    "{what} [{}], per joint in `name` order (columns {}_<joint>)",
+                    cols[g[0]].unit(),
+                    cols[g[0]]
+                        .name()
+                        .trim_end_matches(JOINT_NAMES[0])
+                        .trim_end_matches('_')
+                ),
             })
         };
         let names = json!({
@@ -336,7 +344,11 @@ impl ChannelLayout {
                 let opt = |g: &Option<[usize; NJ]>, what: &str| match g {
                     Some(g) => array(g, what),
                     None => {
-                        json!({"type": "array", "maxItems": 0, "description": format!("{what}: not recorded")})
+                        json!({
+                            "type": "array",
+                            "maxItems": 0,
+                            "description": format!("{what}: not recorded"),
+                        })
                     }
                 };
                 (
@@ -514,7 +526,10 @@ pub(crate) fn events_schema() -> Value {
         "type": "object",
         "properties": {
             "start_s": {"type": "number", "description": "start or instant [s]"},
-            "end_s": {"type": ["number", "null"], "description": "end of a window [s], null for an instant"},
+            "end_s": {
+                "type": ["number", "null"],
+                "description": "end of a window [s], null for an instant",
+            },
             "label": {"type": "string"},
         },
     })

@@ -1,6 +1,7 @@
 //! Telemetry as MCAP: JSON-schema channels (see [`ChannelLayout`]), LZ4-compressed chunks, the
 //! run's metadata as MCAP metadata records. Foxglove Studio, PlotJuggler's MCAP loader and the
-//! `mcap` readers open it; [`read_mcap`](super::read_mcap) reads it back into a [`Telemetry`](super::Telemetry).
+//! `mcap` readers open it; [`read_mcap`](super::read_mcap) reads it back into a
+//! [`Telemetry`](super::Telemetry).
 
 use std::collections::BTreeMap;
 use std::io::{Seek, SeekFrom, Write};
@@ -16,8 +17,8 @@ use super::format::{Event, FORMAT_MAGIC, FORMAT_VERSION, Metadata, format_utc, w
 use super::schema::Schema;
 
 /// Name of the MCAP metadata record with the run's metadata (`format`, `format_version`,
-/// `source`, `scenario`, `cycle_rate_hz`, `start_time`, `part`, `columns` — the CSV header line —
-/// and the extra keys).
+/// `source`, `scenario`, `cycle_rate_hz`, `start_time`, `part`, `columns` — the CSV header
+/// line — and the extra keys).
 pub const METADATA_NAME: &str = "clampd";
 /// Name of the metadata record written when a file is closed cleanly (`rows`, `dropped`).
 pub const END_METADATA_NAME: &str = "clampd_end";

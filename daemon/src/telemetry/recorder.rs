@@ -59,14 +59,15 @@ impl FileFormat {
 pub struct RecorderConfig {
     /// Directory of the telemetry files (created if missing). Default `/var/lib/clampd/telemetry`.
     pub dir: PathBuf,
-    /// File name prefix: files are `<prefix>-<UTC start>-<part>.csv` (or `.mcap`). Default `clampd`.
+    /// File name prefix: files are `<prefix>-<UTC start>-<part>.csv` (or `.mcap`). Default
+    /// `clampd`.
     pub file_prefix: String,
     /// CSV or MCAP. Default CSV.
     pub format: FileFormat,
     /// A file is closed and the next part opened before it would exceed this size. Default 64 MiB.
     pub max_bytes_per_file: u64,
-    /// At most this many `<prefix>-*.csv` / `<prefix>-*.mcap` files are kept in `dir`; the oldest is deleted when a new
-    /// one is opened. Default 32.
+    /// At most this many `<prefix>-*.csv` / `<prefix>-*.mcap` files are kept in `dir`; the oldest
+    /// is deleted when a new one is opened. Default 32.
     pub max_files: usize,
     /// Capacity of the row queue, in rows. Default 2000 (2 s at 1 kHz).
     pub queue_rows: usize,
@@ -411,7 +412,8 @@ impl Drop for Recorder {
     }
 }
 
-/// Files `<prefix>-*.csv` and `<prefix>-*.mcap` already in `dir`, oldest first (modification time, then name).
+/// Files `<prefix>-*.csv` and `<prefix>-*.mcap` already in `dir`, oldest first (modification
+/// time, then name).
 fn existing_files(dir: &Path, prefix: &str) -> VecDeque<PathBuf> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return VecDeque::new();
@@ -612,7 +614,8 @@ impl Writer {
         self.open_part(&base, part)
     }
 
-    /// Opens `<base>-<part>.csv` (or `.mcap`), deleting the oldest files first so at most `max_files` remain.
+    /// Opens `<base>-<part>.csv` (or `.mcap`), deleting the oldest files first so at most
+    /// `max_files` remain.
     fn open_part(&mut self, base: &str, part: u32) -> Result<()> {
         while self.known_files.len() >= self.config.max_files {
             let Some(old) = self.known_files.pop_front() else {
