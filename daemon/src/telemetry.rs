@@ -25,7 +25,10 @@ mod reader;
 mod recorder;
 mod schema;
 
-pub use channels::{ChannelLayout, ChannelSpec, DROPPED_TOPIC, EVENTS_TOPIC, WRENCH_AXES, time_ns};
+pub use channels::{
+    ChannelLayout, ChannelSpec, DROPPED_TOPIC, EVENTS_SCHEMA_NAME, EVENTS_TOPIC, WRENCH_AXES,
+    time_ns,
+};
 pub use error::{ParseErrorKind, Result, TelemetryError};
 pub use format::{
     CsvWriter, EVENT_LABEL_CAPACITY, Event, EventLabel, FORMAT_MAGIC, FORMAT_VERSION,

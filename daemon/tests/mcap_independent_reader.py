@@ -23,7 +23,7 @@ CHANNELS = {
     "/joints": "clampd.Joints",
     "/clamp": "clampd.Clamp",
     "/ground_truth": "clampd.GroundTruth",
-    "/events": "clampd.Event",
+    "/events": "foxglove.Log",
     "/telemetry/dropped": "clampd.Dropped",
 }
 

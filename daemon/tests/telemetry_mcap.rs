@@ -209,7 +209,7 @@ fn a_recording_opens_in_the_mcap_crate_with_channels_schemas_and_content() {
     }
     let expect = [
         ("/clamp", "clampd.Clamp", 300),
-        ("/events", "clampd.Event", 3),
+        ("/events", "foxglove.Log", 3),
         ("/ground_truth", "clampd.GroundTruth", 300),
         ("/joint_states", "clampd.JointState", 300),
         ("/joints", "clampd.Joints", 300),
@@ -257,6 +257,25 @@ fn a_recording_opens_in_the_mcap_crate_with_channels_schemas_and_content() {
         .expect("wrench");
     let fz = schema.index_of("wrench_right_fz").unwrap();
     assert_eq!(w["wrench"]["force"]["z"].as_f64(), Some(r[fz]));
+    // The run-time event, shaped like foxglove.Log (Foxglove's Log panel) with clampd's fields.
+    let (.., ev) = msgs
+        .iter()
+        .find(|m| m.0 == "/events" && m.5["label"] == "fault left_j3")
+        .expect("the run-time event");
+    assert_eq!(ev["message"], "fault left_j3");
+    assert_eq!(ev["level"], 4, "a fault is an ERROR");
+    assert_eq!(ev["timestamp"]["sec"], 0);
+    assert_eq!(ev["timestamp"]["nsec"], 150_000_000);
+    assert_eq!(ev["start_s"].as_f64(), Some(0.15));
+    assert_eq!(ev["end_s"], serde_json::Value::Null);
+    let (.., window) = msgs
+        .iter()
+        .find(|m| m.0 == "/events" && m.5["label"] == "push box x")
+        .expect("the scheduled window");
+    assert_eq!(
+        (window["level"].as_u64(), window["end_s"].as_f64()),
+        (Some(2), Some(0.2))
+    );
     // The run's metadata record.
     let meta_index = summary
         .metadata_indexes

@@ -517,14 +517,32 @@ pub fn time_ns(t: f64) -> u64 {
     (t * 1e9).round() as u64
 }
 
+/// Schema name of the `/events` channel: its messages are shaped like Foxglove's `foxglove.Log`
+/// (so Foxglove Studio's Log panel lists the run's events) and carry clampd's event fields.
+pub const EVENTS_SCHEMA_NAME: &str = "foxglove.Log";
+
 /// The JSON schema of the `/events` channel.
 pub(crate) fn events_schema() -> Value {
     json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": "clampd.Event",
-        "description": "an instant (end_s null) or a window of the run, on the t[s] axis",
+        "title": EVENTS_SCHEMA_NAME,
+        "description": "an instant (end_s null) or a window of the run, on the t[s] axis, shaped \
+            like foxglove.Log",
         "type": "object",
         "properties": {
+            "timestamp": {
+                "type": "object",
+                "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+                "description": "start_s (robot clock)",
+            },
+            "level": {
+                "type": "integer",
+                "description": "foxglove.Log level: 2 (INFO), 4 (ERROR) for a label starting with `fault`",
+            },
+            "message": {"type": "string", "description": "the label"},
+            "name": {"type": "string", "description": "`clampd`"},
+            "file": {"type": "string"},
+            "line": {"type": "integer"},
             "start_s": {"type": "number", "description": "start or instant [s]"},
             "end_s": {
                 "type": ["number", "null"],

@@ -4,13 +4,15 @@
 //! [`Telemetry`](super::Telemetry).
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::io::{Seek, SeekFrom, Write};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use super::channels::{
-    ChannelLayout, DROPPED_TOPIC, EVENTS_TOPIC, dropped_schema, events_schema, time_ns,
+    ChannelLayout, DROPPED_TOPIC, EVENTS_SCHEMA_NAME, EVENTS_TOPIC, dropped_schema, events_schema,
+    time_ns,
 };
 use super::error::{Result, TelemetryError};
 use super::format::{Event, FORMAT_MAGIC, FORMAT_VERSION, Metadata, format_utc, write_value};
@@ -185,7 +187,7 @@ impl<W: Write + Seek> McapWriter<W> {
                 layout.json_schema(schema, k),
             )?);
         }
-        let event_channel = add(&mut out, "clampd.Event", EVENTS_TOPIC, events_schema())?;
+        let event_channel = add(&mut out, EVENTS_SCHEMA_NAME, EVENTS_TOPIC, events_schema())?;
         let dropped_channel = add(&mut out, "clampd.Dropped", DROPPED_TOPIC, dropped_schema())?;
         let meta_len: u64 = map
             .iter()
@@ -294,8 +296,22 @@ impl<W: Write + Seek> McapWriter<W> {
 
     /// Writes an event on `/events` at its start time.
     pub fn write_event(&mut self, event: &Event) -> Result<()> {
+        let label = serde_json::Value::from(event.label.as_str()).to_string();
+        let ns = time_ns(event.start_s);
+        let level = if event.label.as_str().starts_with("fault") {
+            4
+        } else {
+            2
+        };
         self.message.clear();
-        self.message.push_str("{\"start_s\":");
+        // Shaped like foxglove.Log, then clampd's own fields.
+        let _ = write!(
+            self.message,
+            "{{\"timestamp\":{{\"sec\":{},\"nsec\":{}}},\"level\":{level},\"message\":{label},\
+             \"name\":\"clampd\",\"file\":\"\",\"line\":0,\"start_s\":",
+            ns / 1_000_000_000,
+            ns % 1_000_000_000
+        );
         write_value(&mut self.message, event.start_s);
         self.message.push_str(",\"end_s\":");
         match event.end_s {
@@ -303,9 +319,7 @@ impl<W: Write + Seek> McapWriter<W> {
             None => self.message.push_str("null"),
         }
         self.message.push_str(",\"label\":");
-        // A label is printable text without control characters (checked by `EventLabel`).
-        self.message
-            .push_str(&serde_json::Value::from(event.label.as_str()).to_string());
+        self.message.push_str(&label);
         self.message.push('}');
         self.put(self.event_channel, 0, event.start_s)?;
         self.close_chunk_if_full()
