@@ -133,6 +133,73 @@ fn filling_the_telemetry_row_allocates_nothing_and_carries_currents_and_wrenches
     }
 }
 
+/// The engine's events of a cycle become telemetry events (`state hold`, …): with a producer
+/// attached, a state change inside the counted cycles allocates nothing (labels on the stack,
+/// events `Copy`); recorded, the change is in the file at its time.
+#[test]
+fn engine_events_mark_the_recording_without_allocating() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = shipped_config().expect("config");
+    let mut sim = clamped(&cfg, "the box is clamped before counting");
+    let dir = std::env::temp_dir().join(format!("clampd-alloc-events-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (recorder, producer) = clampd::telemetry::Recorder::spawn(
+        clampd::telemetry::RecorderConfig {
+            dir: dir.clone(),
+            format: clampd::telemetry::FileFormat::Mcap,
+            ..clampd::telemetry::RecorderConfig::default()
+        },
+        clampd::telemetry::Schema::clampd(false),
+    )
+    .expect("recorder");
+    sim.engine_mut().set_telemetry(producer);
+    // The writer thread's own first allocations (thread start, channel set-up) happen on a
+    // start/stop round trip before counting: it is a different thread, but the counter is global.
+    let meta = || {
+        clampd::telemetry::Metadata::new(
+            clampd::telemetry::Source::Sim,
+            "events",
+            1000.0,
+            std::time::SystemTime::now(),
+        )
+    };
+    recorder.start(meta()).expect("warm-up start");
+    recorder.stop().expect("warm-up stop");
+    sim.engine_mut()
+        .apply_command(&clampd::rt::Command::Hold)
+        .expect("hold accepted");
+    let before = ALLOCS.load(Ordering::Relaxed);
+    sim.run_bare_cycles(200);
+    let n = ALLOCS.load(Ordering::Relaxed) - before;
+    assert_eq!(
+        sim.engine().state(),
+        EngineState::Hold,
+        "the state changed while counted"
+    );
+    assert_eq!(
+        n, 0,
+        "{n} heap allocations in 200 cycles with a state change and telemetry"
+    );
+
+    // Recorded: a clamp from hold, its state changes in the file.
+    let path = recorder.start(meta()).expect("start");
+    sim.engine_mut()
+        .apply_command(&clampd::rt::Command::Clamp)
+        .expect("clamp accepted");
+    sim.run_bare_cycles(300);
+    let summary = recorder.stop().expect("stop");
+    assert_eq!(summary.files, [path]);
+    let run = clampd::telemetry::read_parts(&summary.files).expect("read back");
+    let labels: Vec<&str> = run.events().iter().map(|e| e.label.as_str()).collect();
+    assert!(
+        labels.iter().any(|l| l.starts_with("state ")),
+        "state changes in the recording: {labels:?}"
+    );
+    let t0 = run.time()[0];
+    assert!(run.events().iter().all(|e| e.start_s >= t0), "{labels:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn the_cyclic_path_allocates_nothing_with_the_squeeze_at_f_max_and_eq9_in_overload() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

@@ -1260,6 +1260,16 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             self.telemetry_row(&mut row, t, step_us);
             // Only a row of the wrong width errors, which `set_telemetry` rules out.
             let _ = producer.push_row(&row);
+            // This cycle's events mark the recording (`state clamped`, `fault heartbeat_lost`, …):
+            // labels built on the stack, events `Copy`, a full event queue drops and counts.
+            for e in self.outcome.events.iter() {
+                let mut buf = [0u8; crate::telemetry::EVENT_LABEL_CAPACITY];
+                if let Ok(label) = crate::telemetry::EventLabel::new(telemetry_label(e, &mut buf))
+                    && let Ok(ev) = crate::telemetry::Event::checked(t, None, label)
+                {
+                    let _ = producer.push_event(ev);
+                }
+            }
             self.telemetry = Some((producer, row));
         }
         &self.outcome
@@ -1752,6 +1762,31 @@ fn pose_of(iso: &Isometry3<f64>) -> crate::rt::ObjectPose {
         position: [iso.translation.x, iso.translation.y, iso.translation.z],
         rpy: [r, p, y],
     }
+}
+
+/// The telemetry label of an engine event, written into `buf` (no allocation): `state <to>` for a
+/// state change, `fault <name>` / `warning <name>` by its severity, else its name.
+fn telemetry_label<'a>(
+    e: &Event,
+    buf: &'a mut [u8; crate::telemetry::EVENT_LABEL_CAPACITY],
+) -> &'a str {
+    let (prefix, name) = match e {
+        Event::StateChanged { to, .. } => ("state ", to.name()),
+        _ => match e.severity() {
+            crate::rt::Severity::Fault => ("fault ", e.name()),
+            crate::rt::Severity::Warning => ("warning ", e.name()),
+            _ => ("", e.name()),
+        },
+    };
+    let mut n = 0;
+    for &b in prefix.as_bytes().iter().chain(name.as_bytes()) {
+        if let Some(slot) = buf.get_mut(n) {
+            *slot = b;
+            n += 1;
+        }
+    }
+    // ASCII prefixes and names: always UTF-8.
+    std::str::from_utf8(&buf[..n]).unwrap_or("event")
 }
 
 /// Numeric phase code of the telemetry's `phase` column.

@@ -537,7 +537,8 @@ pub(crate) fn events_schema() -> Value {
             },
             "level": {
                 "type": "integer",
-                "description": "foxglove.Log level: 2 (INFO), 4 (ERROR) for a label starting with `fault`",
+                "description": "foxglove.Log level: 4 (ERROR) for a label starting with `fault`, \
+                    3 (WARNING) with `warning`, else 2 (INFO)",
             },
             "message": {"type": "string", "description": "the label"},
             "name": {"type": "string", "description": "`clampd`"},

@@ -298,10 +298,10 @@ impl<W: Write + Seek> McapWriter<W> {
     pub fn write_event(&mut self, event: &Event) -> Result<()> {
         let label = serde_json::Value::from(event.label.as_str()).to_string();
         let ns = time_ns(event.start_s);
-        let level = if event.label.as_str().starts_with("fault") {
-            4
-        } else {
-            2
+        let level = match event.label.as_str() {
+            l if l.starts_with("fault") => 4,
+            l if l.starts_with("warning") => 3,
+            _ => 2,
         };
         self.message.clear();
         // Shaped like foxglove.Log, then clampd's own fields.
