@@ -32,8 +32,8 @@ pub use channels::{
 pub use error::{ParseErrorKind, Result, TelemetryError};
 pub use format::{
     CsvWriter, EVENT_LABEL_CAPACITY, Event, EventLabel, FORMAT_MAGIC, FORMAT_VERSION,
-    LEGACY_FORMAT_VERSION, MAX_VALUE_CHARS, Metadata, Source, format_utc, parse_utc, sidecar_path,
-    write_value,
+    LEGACY_FORMAT_VERSION, MAX_SIDECAR_EVENTS, MAX_VALUE_CHARS, Metadata, Source, format_utc,
+    parse_utc, sidecar_path, write_value,
 };
 pub use mcap_file::{END_METADATA_NAME, METADATA_NAME, McapWriter, is_mcap, read_mcap};
 pub use reader::{Telemetry, read, read_csv, read_parts, read_path};

@@ -565,6 +565,20 @@ fn the_csv_starts_with_its_header_and_the_metadata_is_in_the_sidecar() {
     assert_eq!(v["events"][0]["label"], "load +0.8 kg");
     assert_eq!(v["events"][1]["end_s"], 1.5);
     assert_eq!(v["end"]["rows"], 10);
+    assert_eq!(v["events_dropped"], 0);
+    // An event storm: the sidecar keeps MAX_SIDECAR_EVENTS and counts the rest.
+    let mut w = CsvWriter::new(Vec::new(), "storm.csv", &small_schema(), &meta("storm")).unwrap();
+    let e = Event::at(0.0, "warning slip").unwrap();
+    for _ in 0..clampd::telemetry::MAX_SIDECAR_EVENTS + 5 {
+        w.write_event(&e).unwrap();
+    }
+    let storm: serde_json::Value = serde_json::from_str(&w.sidecar_text(true)).unwrap();
+    assert_eq!(storm["events_dropped"], 5);
+    assert_eq!(
+        storm["events"].as_array().map(Vec::len),
+        Some(clampd::telemetry::MAX_SIDECAR_EVENTS + 2),
+        "the schedule's 2 and the kept run-time events"
+    );
     // A version 1 file (metadata lines first) still reads.
     let legacy_meta = meta("legacy");
     let mut legacy = legacy_meta

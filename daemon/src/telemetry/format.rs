@@ -37,6 +37,10 @@ pub const EVENT_LABEL_CAPACITY: usize = 63;
 pub(crate) const MAX_AUX_LINE_BYTES: u64 =
     (9 + 2 * MAX_VALUE_CHARS + 2 + 1 + EVENT_LABEL_CAPACITY + 1) as u64;
 
+/// Run-time events one CSV's sidecar keeps; later ones are only counted (`events_dropped`), so an
+/// event storm cannot grow the sidecar, and its rewrite at every flush, without bound.
+pub const MAX_SIDECAR_EVENTS: usize = 10_000;
+
 /// Upper bound on the bytes of the `# end: rows=… dropped=…` line.
 pub(crate) const MAX_END_LINE_BYTES: u64 = 64;
 
@@ -481,6 +485,7 @@ pub struct CsvWriter<W: Write> {
     part: u32,
     events: Vec<Event>,
     drops: Vec<(u64, u64)>,
+    events_dropped: u64,
     sidecar: Option<PathBuf>,
     sidecar_stale: bool,
 }
@@ -513,6 +518,7 @@ impl<W: Write> CsvWriter<W> {
             part,
             events: Vec::new(),
             drops: Vec::new(),
+            events_dropped: 0,
             sidecar: None,
             sidecar_stale: true,
         };
@@ -563,6 +569,7 @@ impl<W: Write> CsvWriter<W> {
             "extra": extra,
             "events": events,
             "dropped": drops,
+            "events_dropped": self.events_dropped,
             "end": end,
         });
         let mut text = serde_json::to_string_pretty(&v).unwrap_or_default();
@@ -621,9 +628,14 @@ impl<W: Write> CsvWriter<W> {
         Ok(())
     }
 
-    /// Records an event raised while writing (kept in the sidecar's `events`).
+    /// Records an event raised while writing (kept in the sidecar's `events`; beyond
+    /// [`MAX_SIDECAR_EVENTS`] only counted in `events_dropped`).
     pub fn write_event(&mut self, event: &Event) -> Result<()> {
-        self.events.push(*event);
+        if self.events.len() < MAX_SIDECAR_EVENTS {
+            self.events.push(*event);
+        } else {
+            self.events_dropped += 1;
+        }
         self.sidecar_stale = true;
         Ok(())
     }
