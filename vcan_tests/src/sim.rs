@@ -7,7 +7,8 @@
 //! runs ahead on a second thread while the engine computes the current one (pipelining, see
 //! [`Simulation::set_pipelined`]); results are bit-for-bit those of the sequential loop. A run follows a [`Scenario`]: operator
 //! commands and physical events at their times; the result is a [`Report`] (the paper's outcome
-//! measures, JSON) and optionally a telemetry CSV with every controller quantity and the ground truth.
+//! measures, JSON) and optionally a telemetry file (CSV with its sidecar, or MCAP for a `.mcap`
+//! path) with every controller quantity and the ground truth.
 
 use std::path::Path;
 use std::time::Duration;
@@ -16,7 +17,7 @@ use can_protocol::{Instant, MemoryBus, MemoryPort};
 use clampd::config::Config;
 use clampd::engine::{Engine, EngineError, Pump};
 use clampd::rt::{Command, CycleOutcome, EngineState, Severity};
-use clampd::telemetry::{CsvWriter, Event as TelemetryEvent, Metadata, Schema, Source};
+use clampd::telemetry::{Event as TelemetryEvent, FileWriter, Metadata, Schema, Source};
 use control::config::{ForceMode, Redundancy};
 use control::model::DualArmModel;
 use control::{ControllerConfig, Phase};
@@ -1121,10 +1122,6 @@ impl Simulation {
         let schema = Schema::clampd(true);
         let mut writer = match &opts.telemetry {
             Some(path) => {
-                let file = std::fs::File::create(path).map_err(|source| SimError::Io {
-                    path: path.display().to_string(),
-                    source,
-                })?;
                 let mut meta = Metadata::new(
                     Source::Sim,
                     self.scenario.name.clone(),
@@ -1145,12 +1142,8 @@ impl Simulation {
                     "strategy".into(),
                     format!("{:?}", self.scenario.controller.strategy).to_lowercase(),
                 ));
-                Some(CsvWriter::new(
-                    std::io::BufWriter::new(file),
-                    path.clone(),
-                    &schema,
-                    &meta,
-                )?)
+                // CSV, or MCAP for a `.mcap` path.
+                Some(FileWriter::create(path, &schema, &meta)?)
             }
             None => None,
         };
@@ -1206,30 +1199,28 @@ impl Simulation {
     }
 }
 
-/// Ground-truth columns of the telemetry (after the controller's), in `Schema::clampd(true)` order.
+/// Ground-truth columns of the telemetry (after the controller's): the blocks of
+/// `GROUND_TRUTH_ROW`, the table `Schema::clampd(true)` builds its columns from.
 fn fill_truth(row: &mut [f64], truth: &crate::physics::GroundTruth) {
+    use clampd::telemetry::Quantity as Q;
     let p = truth.box_pose.translation.vector;
     let mut i = 0;
-    for v in [
-        p.x,
-        p.y,
-        p.z,
-        truth.slip_distance[0],
-        truth.slip_distance[1],
-    ] {
-        if let Some(c) = row.get_mut(i) {
-            *c = v;
+    for block in &clampd::telemetry::GROUND_TRUTH_ROW {
+        for k in 0..block.width() {
+            let v = match block.quantity {
+                Q::GtBoxPosition => p.get(k).copied().unwrap_or(f64::NAN),
+                Q::GtSlipLeft => truth.slip_distance[0],
+                Q::GtSlipRight => truth.slip_distance[1],
+                Q::GtTauExt => truth.tau_ext.get(k).copied().unwrap_or(f64::NAN),
+                Q::GtSqueeze => 0.5 * (truth.normal_force[0] + truth.normal_force[1]),
+                // The controller's quantities are the engine's (`Engine::telemetry_row`).
+                _ => f64::NAN,
+            };
+            if let Some(c) = row.get_mut(i) {
+                *c = v;
+            }
+            i += 1;
         }
-        i += 1;
-    }
-    for j in 0..14 {
-        if let Some(c) = row.get_mut(i) {
-            *c = truth.tau_ext[j];
-        }
-        i += 1;
-    }
-    if let Some(c) = row.get_mut(i) {
-        *c = 0.5 * (truth.normal_force[0] + truth.normal_force[1]);
     }
 }
 

@@ -280,6 +280,13 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
         .filter(|p| p.is_file())
         .collect();
     files.sort();
+    // The shipped configuration records MCAP (`telemetry.format = "mcap"`).
+    assert!(
+        files
+            .iter()
+            .all(|f| f.extension().is_some_and(|e| e == "mcap")),
+        "{files:?}"
+    );
     println!("files: {files:?}");
     assert!(
         files.len() >= 2,

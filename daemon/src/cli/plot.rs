@@ -10,7 +10,8 @@ use crate::plot::{PlotArgs, PlotOptions};
 /// The paper's figures from a telemetry recording, a comparison chart from run
 /// reports.
 ///
-/// A telemetry file, or the parts of one rotated recording in order, gives
+/// A telemetry file (`.mcap`, or `.csv` with its `.csv.meta.json` sidecar), or the parts of one
+/// rotated recording in order, gives
 /// fig5_internal_force.png, fig7_disturbances.png and fig9_joint6_limit.png (a figure whose
 /// columns are missing is skipped and named). Run reports (`*.json`: fields `strategy`, `held`,
 /// numeric metrics such as `max_box_displacement_arm_only_m`, `max_joint_limit_violation_rad`)
@@ -22,8 +23,8 @@ use crate::plot::{PlotArgs, PlotOptions};
     after_help = "Exit codes: 0 success, 1 an unreadable input or unwritable output, 2 usage error."
 )]
 pub struct PlotCli {
-    /// Telemetry files (the parts of one recording, in order) and run reports (names ending in
-    /// .json)
+    /// Telemetry files (.mcap or .csv; the parts of one recording, in order) and run reports
+    /// (names ending in .json)
     #[arg(value_name = "FILE", required = true)]
     pub files: Vec<PathBuf>,
     /// Output directory (created if missing)
