@@ -524,8 +524,9 @@ impl SlipGuard {
         }
     }
 
-    /// Whether the object has not yet been seen carried since the clamp: no load has been verified
-    /// (steady for `settle_time`) with the pads carrying upwards at least 80 % of it and
+    /// Whether the object has not yet been seen carried since the clamp: neither the first Clamped
+    /// cycle's load nor a load verified later (steady for `settle_time`) had the pads carrying
+    /// upwards at least 80 % of it and
     /// `SUPPORT_MIN_LOAD` (the load they feel on a support is its friction and drag, or a
     /// transient of eq. (8) relieving a press, not the object's weight). False after an adoption.
     pub fn on_support(&self) -> bool {
@@ -592,6 +593,11 @@ impl SlipGuard {
             self.fresh = false;
             self.load = load_now;
             self.carried_up = w_a[5];
+            // Clamped in the air: the first cycle's load (verified from here, as below) is
+            // carried already.
+            if self.carried_up >= SUPPORT_MIN_LOAD && self.carried_up >= 0.8 * load_now {
+                self.supported = false;
+            }
             self.steady_ref = load_now;
             self.verified = load_now;
             if !self.adopted {
