@@ -849,7 +849,7 @@ fn first_seen<'a>(items: impl IntoIterator<Item = &'a str>) -> Vec<&'a str> {
     out
 }
 
-/// `comparison.png`: one panel per metric (those of [`COMPARISON_METRICS`] first), the bars
+/// `comparison.png`: one panel per metric (those of `COMPARISON_METRICS` first), the bars
 /// grouped by scenario (x axis) and coloured by strategy (legend), each labelled with its value;
 /// a run that lost the object is marked `LOST`. Lengths are in mm, angles in mrad.
 pub fn plot_comparison(reports: &[RunReport], path: &Path, opts: &PlotOptions) -> Result<()> {

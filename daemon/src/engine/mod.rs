@@ -577,7 +577,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         &self.master
     }
 
-    /// The time origin of the `std::time::Instant`s of [`Engine::cycle`].
+    /// The time origin of the `std::time::Instant`s of `Engine::cycle`.
     pub fn epoch(&self) -> std::time::Instant {
         self.epoch
     }
