@@ -22,6 +22,12 @@ pub const DEVICE_TYPE_SERVO: u32 = 0x0002_0192;
 /// [`process_sync`](Self::process_sync): the TPDOs go out with those values, the RPDOs received
 /// before this SYNC are applied, and the drive state machine runs on the new controlword.
 ///
+/// Outside the cycle, as CiA 402 allows: at boot-up (and NMT reset node) the drive completes its
+/// self-test and shows Switch on disabled at once (transition 1, no SYNC needed), and a
+/// controlword written by SDO (Pre-operational or Operational) runs the state machine on
+/// receipt, so 0x6041 read right after shows the new state. An asynchronous RPDO (types
+/// 254/255) carrying the controlword is applied on receipt too; a synchronous one at the SYNC.
+///
 /// Power-on PDO defaults are deliberately not the compact cyclic mapping (TPDO1 = statusword,
 /// RPDO1 = controlword), so the master's remapping is exercised.
 #[derive(Debug, Clone)]
@@ -124,20 +130,27 @@ impl DriveDevice {
             .set(obj::MODES_OF_OPERATION_DISPLAY, 0, Value::I8(mode));
     }
 
-    /// Boots (boot-up message, Pre-operational).
-    pub fn start(&mut self, now: Instant) {
+    /// A fresh state machine after its self-test: Switch on disabled (transition 1).
+    fn power_on(&mut self) {
         self.drive = Cia402Drive::new();
+        self.drive.complete_self_test();
         self.sync_statusword();
+    }
+
+    /// Boots (boot-up message, Pre-operational); the drive shows Switch on disabled.
+    pub fn start(&mut self, now: Instant) {
+        self.power_on();
         self.dev.start(now);
     }
 
-    /// Processes a received frame. On NMT reset node the drive state machine restarts too.
+    /// Processes a received frame. On NMT reset node the drive state machine restarts too (in
+    /// Switch on disabled); a controlword written by SDO runs the state machine at once.
     pub fn on_frame(&mut self, frame: &Frame, now: Instant) -> Option<DeviceEvent> {
         let ev = self.dev.on_frame(frame, now);
         match ev {
-            Some(DeviceEvent::Reset { application: true }) => {
-                self.drive = Cia402Drive::new();
-                self.sync_statusword();
+            Some(DeviceEvent::Reset { application: true }) => self.power_on(),
+            Some(DeviceEvent::Written { index, .. }) if index == obj::CONTROLWORD => {
+                self.run_drive();
             }
             Some(DeviceEvent::Written { index, .. }) if index == obj::MODES_OF_OPERATION => {
                 self.sync_statusword();

@@ -81,8 +81,8 @@ impl Default for Cia402Drive {
 }
 
 impl Cia402Drive {
-    /// A drive just powered: Not ready to switch on (it goes to Switch on disabled on the first
-    /// `apply`).
+    /// A drive just powered, before its self-test: Not ready to switch on (it goes to Switch on
+    /// disabled with [`complete_self_test`](Self::complete_self_test), or on the first `apply`).
     pub fn new() -> Self {
         Self {
             state: DriveState::NotReadyToSwitchOn,
@@ -102,6 +102,18 @@ impl Cia402Drive {
             extra_status: 0,
             holding_commands: HoldingCommands::default(),
         }
+    }
+
+    /// Transition 1: the self-test and initialisation are done, Not ready to switch on → Switch
+    /// on disabled, with no controlword (CiA 402 makes this step automatic; a drive shows Switch
+    /// on disabled from its boot-up on). Only from Not ready to switch on: every other state
+    /// (Fault, a holding drive, ...) is kept. Returns whether the transition happened.
+    pub fn complete_self_test(&mut self) -> bool {
+        if self.state != DriveState::NotReadyToSwitchOn {
+            return false;
+        }
+        self.state = DriveState::SwitchOnDisabled;
+        true
     }
 
     /// The controlwords applied while the drive held, per command.
@@ -247,6 +259,27 @@ mod tests {
         let s = d.apply(cw::ENABLE_OPERATION);
         assert_eq!(DriveState::from_statusword(s), DriveState::OperationEnabled);
         assert!(s & sw::QUICK_STOP != 0);
+    }
+
+    #[test]
+    fn self_test_leaves_only_not_ready_to_switch_on() {
+        let mut d = Cia402Drive::new();
+        assert!(d.complete_self_test());
+        assert_eq!(d.state(), DriveState::SwitchOnDisabled);
+        assert_eq!(d.statusword() & 0x6F, 0x40);
+        for s in [
+            DriveState::SwitchOnDisabled,
+            DriveState::ReadyToSwitchOn,
+            DriveState::SwitchedOn,
+            DriveState::OperationEnabled,
+            DriveState::QuickStopActive,
+            DriveState::FaultReactionActive,
+            DriveState::Fault,
+        ] {
+            let mut d = Cia402Drive::in_state(s);
+            assert!(!d.complete_self_test(), "{s:?}");
+            assert_eq!(d.state(), s);
+        }
     }
 
     #[test]
