@@ -528,3 +528,38 @@ fn a_drive_answers_sdo_before_the_first_sync_with_its_position_and_only_its_supp
     assert_eq!(r[0], 0x80, "abort: {r:02x?}");
     assert_eq!(u32::from_le_bytes([r[4], r[5], r[6], r[7]]), 0x0609_0031);
 }
+
+/// A third-party master bringing a drive up by SDO in Pre-operational (issue 22): the statusword
+/// is Switch on disabled from boot-up on (transition 1 needs no SYNC), each controlword written by
+/// SDO takes effect on receipt, and no SYNC round runs meanwhile (no node is Operational).
+#[test]
+fn a_drive_runs_its_state_machine_on_sdo_controlwords_before_any_sync() {
+    let (mut emu, buses, topo) = emulator(EmulatorConfig::default());
+    let p = topo.joint(3).expect("placement");
+    let mut port = buses[p.bus].attach();
+    emu.poll(Instant::from_millis(0)); // boot-up, no SYNC
+    let read = [0x40, 0x41, 0x60, 0, 0, 0, 0, 0];
+    let r = sdo_raw(&mut emu, &mut port, p.node, read);
+    assert_eq!(r[0], 0x4B, "expedited 2-byte upload: {r:02x?}");
+    assert_eq!(
+        u16::from_le_bytes([r[4], r[5]]),
+        0x0240,
+        "Switch on disabled at boot-up"
+    );
+    for (cw, want) in [(0x06u8, 0x0231u16), (0x07, 0x0233), (0x0F, 0x1237)] {
+        let r = sdo_raw(
+            &mut emu,
+            &mut port,
+            p.node,
+            [0x2B, 0x40, 0x60, 0, cw, 0, 0, 0],
+        );
+        assert_eq!(r[0], 0x60, "download confirmed: {r:02x?}");
+        let r = sdo_raw(&mut emu, &mut port, p.node, read);
+        assert_eq!(
+            u16::from_le_bytes([r[4], r[5]]),
+            want,
+            "0x6041 after 0x6040 = {cw:#04x}"
+        );
+    }
+    assert_eq!(emu.counters().rounds, 0, "no SYNC round ran");
+}
