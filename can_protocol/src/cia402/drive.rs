@@ -32,7 +32,8 @@ fn decode(c: u16) -> Command {
 }
 
 /// The controlwords a drive applied while it held (Operation enabled or Quick stop active),
-/// counted per command (one count per cycle the command was applied): emulated drives record
+/// counted per command (one count per cycle the command was applied, and one per controlword
+/// written by SDO or asynchronous RPDO, which the device applies on receipt): emulated drives record
 /// them so tests can assert that no master ever dropped the torque of a holding drive.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct HoldingCommands {
@@ -60,8 +61,9 @@ impl HoldingCommands {
 
 /// The drive's power state machine (device side).
 ///
-/// Call [`Cia402Drive::apply`] once per cycle with the active controlword; it returns the
-/// statusword. [`raise_fault`](Self::raise_fault) (e.g. with an EMCY) goes to Fault reaction
+/// Call [`complete_self_test`](Self::complete_self_test) at power-on (transition 1), then
+/// [`Cia402Drive::apply`] once per cycle with the active controlword and on each controlword
+/// written outside the cycle; it returns the statusword. [`raise_fault`](Self::raise_fault) (e.g. with an EMCY) goes to Fault reaction
 /// active, then Fault on the next cycle; a rising edge of controlword bit 7 resets it once the
 /// fault condition is cleared. Quick stop from Operation enabled stays in Quick stop active
 /// (option code 6 behaviour) until Disable voltage or Enable operation.
