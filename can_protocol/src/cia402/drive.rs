@@ -32,7 +32,8 @@ fn decode(c: u16) -> Command {
 }
 
 /// The controlwords a drive applied while it held (Operation enabled or Quick stop active),
-/// counted per command (one count per cycle the command was applied): emulated drives record
+/// counted per command (one count per cycle the command was applied, and one per controlword
+/// written by SDO or asynchronous RPDO, which the device applies on receipt): emulated drives record
 /// them so tests can assert that no master ever dropped the torque of a holding drive.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct HoldingCommands {
@@ -60,8 +61,9 @@ impl HoldingCommands {
 
 /// The drive's power state machine (device side).
 ///
-/// Call [`Cia402Drive::apply`] once per cycle with the active controlword; it returns the
-/// statusword. [`raise_fault`](Self::raise_fault) (e.g. with an EMCY) goes to Fault reaction
+/// Call [`complete_self_test`](Self::complete_self_test) at power-on (transition 1), then
+/// [`Cia402Drive::apply`] once per cycle with the active controlword and on each controlword
+/// written outside the cycle; it returns the statusword. [`raise_fault`](Self::raise_fault) (e.g. with an EMCY) goes to Fault reaction
 /// active, then Fault on the next cycle; a rising edge of controlword bit 7 resets it once the
 /// fault condition is cleared. Quick stop from Operation enabled stays in Quick stop active
 /// (option code 6 behaviour) until Disable voltage or Enable operation.
@@ -81,8 +83,8 @@ impl Default for Cia402Drive {
 }
 
 impl Cia402Drive {
-    /// A drive just powered: Not ready to switch on (it goes to Switch on disabled on the first
-    /// `apply`).
+    /// A drive just powered, before its self-test: Not ready to switch on (it goes to Switch on
+    /// disabled with [`complete_self_test`](Self::complete_self_test), or on the first `apply`).
     pub fn new() -> Self {
         Self {
             state: DriveState::NotReadyToSwitchOn,
@@ -102,6 +104,18 @@ impl Cia402Drive {
             extra_status: 0,
             holding_commands: HoldingCommands::default(),
         }
+    }
+
+    /// Transition 1: the self-test and initialisation are done, Not ready to switch on → Switch
+    /// on disabled, with no controlword (CiA 402 makes this step automatic; a drive shows Switch
+    /// on disabled from its boot-up on). Only from Not ready to switch on: every other state
+    /// (Fault, a holding drive, ...) is kept. Returns whether the transition happened.
+    pub fn complete_self_test(&mut self) -> bool {
+        if self.state != DriveState::NotReadyToSwitchOn {
+            return false;
+        }
+        self.state = DriveState::SwitchOnDisabled;
+        true
     }
 
     /// The controlwords applied while the drive held, per command.
@@ -247,6 +261,27 @@ mod tests {
         let s = d.apply(cw::ENABLE_OPERATION);
         assert_eq!(DriveState::from_statusword(s), DriveState::OperationEnabled);
         assert!(s & sw::QUICK_STOP != 0);
+    }
+
+    #[test]
+    fn self_test_leaves_only_not_ready_to_switch_on() {
+        let mut d = Cia402Drive::new();
+        assert!(d.complete_self_test());
+        assert_eq!(d.state(), DriveState::SwitchOnDisabled);
+        assert_eq!(d.statusword() & 0x6F, 0x40);
+        for s in [
+            DriveState::SwitchOnDisabled,
+            DriveState::ReadyToSwitchOn,
+            DriveState::SwitchedOn,
+            DriveState::OperationEnabled,
+            DriveState::QuickStopActive,
+            DriveState::FaultReactionActive,
+            DriveState::Fault,
+        ] {
+            let mut d = Cia402Drive::in_state(s);
+            assert!(!d.complete_self_test(), "{s:?}");
+            assert_eq!(d.state(), s);
+        }
     }
 
     #[test]
