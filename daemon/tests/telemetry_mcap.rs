@@ -487,6 +487,59 @@ fn an_mcap_recording_exports_to_csv_and_back_with_its_rows_and_events() {
     }
 }
 
+/// `clampd-plot --export FILE`: the field engineer's conversion of a rotated MCAP recording (its
+/// parts, in order) into one CSV with its sidecar, every row and column kept; plotting options
+/// with it, or a run report among its inputs, are usage errors (exit 2).
+#[test]
+fn clampd_plot_exports_the_parts_of_a_recording_into_one_csv() {
+    let dir = scratch("cli-export");
+    let (schema, files) = record_mcap(&dir, 64 << 10, 600);
+    assert!(files.len() > 1, "rotated into {} parts", files.len());
+    let csv = dir.join("all.csv");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_clampd-plot"))
+        .args(&files)
+        .arg("--export")
+        .arg(&csv)
+        .output()
+        .expect("run clampd-plot");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("(600 rows)"));
+    let run = read_parts(&files).expect("mcap parts");
+    let back = read_path(&csv).expect("csv");
+    assert_eq!(back.schema(), &schema);
+    assert_eq!(back.rows(), 600);
+    assert_eq!(back.events(), run.events());
+    for c in schema.columns() {
+        assert_eq!(
+            back.require(c.name()).unwrap(),
+            run.require(c.name()).unwrap()
+        );
+    }
+    for args in [
+        vec!["--export", "x.csv", "--out", "figs"],
+        vec!["--export", "x.csv", "--size", "800x600"],
+        vec!["report.json", "--export", "x.csv"],
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_clampd-plot"))
+            .arg(&files[0])
+            .args(&args)
+            .current_dir(&dir)
+            .output()
+            .expect("run clampd-plot");
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The size bound rests on `row_bytes_max`: a row of the longest values (24 characters each, the
 /// largest stamp) grows the file's worst case by no more than it.
 #[test]

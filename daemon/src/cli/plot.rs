@@ -15,7 +15,8 @@ use crate::plot::{PlotArgs, PlotOptions};
 /// fig5_internal_force.png, fig7_disturbances.png and fig9_joint6_limit.png (a figure whose
 /// columns are missing is skipped and named). Run reports (`*.json`: fields `strategy`, `held`,
 /// numeric metrics such as `max_box_displacement_arm_only_m`, `max_joint_limit_violation_rad`)
-/// give comparison.png.
+/// give comparison.png. With `--export FILE` the recording is instead converted into FILE, in
+/// the format its extension names (`.csv` with its sidecar, or `.mcap`).
 #[derive(Debug, Clone, Parser)]
 #[command(
     name = "clampd-plot",
@@ -28,8 +29,12 @@ pub struct PlotCli {
     #[arg(value_name = "FILE", required = true)]
     pub files: Vec<PathBuf>,
     /// Output directory (created if missing)
-    #[arg(short, long, value_name = "DIR", required = true)]
+    #[arg(short, long, value_name = "DIR", required_unless_present = "export")]
     pub out: Option<PathBuf>,
+    /// Convert the recording (its parts, in order) into FILE instead of plotting: `.csv` (with its
+    /// `.csv.meta.json` sidecar) or `.mcap`, by the extension
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["out", "size"])]
+    pub export: Option<PathBuf>,
     /// Figure size in pixels, each 200..=8000
     #[arg(
         long,
