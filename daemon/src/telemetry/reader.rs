@@ -306,7 +306,7 @@ impl Parser {
         let truncated_at = |i: usize| !terminated && i + 1 == n_lines;
 
         let mut meta = Pending::default();
-        let mut header: Option<(Schema, usize)> = None;
+        let mut header: Option<Schema> = None;
         let mut data: Vec<Vec<f64>> = Vec::new();
         let mut rows: u64 = 0;
         let mut dropped: u64 = 0;
@@ -364,43 +364,15 @@ impl Parser {
                     data = (0..schema.len())
                         .map(|_| Vec::with_capacity(1024))
                         .collect();
-                    let width = schema.len();
-                    header = Some((schema, width));
+                    header = Some(schema);
                 }
-                Some((schema, width)) => {
-                    let mut found = 0;
-                    for (j, field) in line.split(',').enumerate() {
-                        found = j + 1;
-                        if j >= *width {
-                            continue;
-                        }
-                        let v = field.trim().parse::<f64>().map_err(|_| {
-                            self.err(
-                                lineno,
-                                j + 1,
-                                ParseErrorKind::BadNumber {
-                                    text: field.chars().take(40).collect(),
-                                    column: schema.columns()[j].header(),
-                                },
-                            )
-                        })?;
-                        data[j].push(v);
-                    }
-                    if found != *width {
-                        return Err(self.err(
-                            lineno,
-                            found.min(*width) + 1,
-                            ParseErrorKind::FieldCount {
-                                expected: *width,
-                                found,
-                            },
-                        ));
-                    }
+                Some(schema) => {
+                    self.data_row(schema, lineno, line, &mut data)?;
                     rows += 1;
                 }
             }
         }
-        let Some((schema, _)) = header else {
+        let Some(schema) = header else {
             return Err(self.err(n_lines.max(1), 1, ParseErrorKind::NoHeader));
         };
         let mut events = meta.events;
@@ -596,34 +568,7 @@ impl Parser {
             if line.is_empty() {
                 continue;
             }
-            let mut found = 0;
-            for (j, field) in line.split(',').enumerate() {
-                found = j + 1;
-                if j >= width {
-                    continue;
-                }
-                let x = field.trim().parse::<f64>().map_err(|_| {
-                    self.err(
-                        lineno,
-                        j + 1,
-                        ParseErrorKind::BadNumber {
-                            text: field.chars().take(40).collect(),
-                            column: schema.columns()[j].header(),
-                        },
-                    )
-                })?;
-                data[j].push(x);
-            }
-            if found != width {
-                return Err(self.err(
-                    lineno,
-                    found.min(width) + 1,
-                    ParseErrorKind::FieldCount {
-                        expected: width,
-                        found,
-                    },
-                ));
-            }
+            self.data_row(&schema, lineno, line, &mut data)?;
             rows += 1;
         }
         if let Some(announced) = end_rows
@@ -655,6 +600,47 @@ impl Parser {
             dropped_rows: dropped,
             complete: end_rows.is_some(),
         })
+    }
+
+    /// One data line of either CSV version: a number per column of `schema`, appended to `data`
+    /// (one vector per column); a bad number or a wrong field count is an error at line `lineno`.
+    fn data_row(
+        &self,
+        schema: &Schema,
+        lineno: usize,
+        line: &str,
+        data: &mut [Vec<f64>],
+    ) -> Result<()> {
+        let width = schema.len();
+        let mut found = 0;
+        for (j, field) in line.split(',').enumerate() {
+            found = j + 1;
+            if j >= width {
+                continue;
+            }
+            let x = field.trim().parse::<f64>().map_err(|_| {
+                self.err(
+                    lineno,
+                    j + 1,
+                    ParseErrorKind::BadNumber {
+                        text: field.chars().take(40).collect(),
+                        column: schema.columns()[j].header(),
+                    },
+                )
+            })?;
+            data[j].push(x);
+        }
+        if found != width {
+            return Err(self.err(
+                lineno,
+                found.min(width) + 1,
+                ParseErrorKind::FieldCount {
+                    expected: width,
+                    found,
+                },
+            ));
+        }
+        Ok(())
     }
 
     fn meta_line(&self, meta: &mut Pending, line: usize, key: &str, value: &str) -> Result<()> {
