@@ -165,6 +165,11 @@ impl EpisodeLoads {
     }
 }
 
+/// The pad (0 left, 1 right) with the larger ratio |f_t| / f_n; the left one on a tie.
+fn larger_ratio_pad(ratio: &[f64; 2]) -> u8 {
+    if ratio[0] >= ratio[1] { 0 } else { 1 }
+}
+
 /// The kinetic-friction signature of one pad, over an exponentially weighted window: a sliding
 /// contact's tangential force follows μ_k f_n, so while f_n varies (a squeeze that rises, rings
 /// or dips) f_t varies in proportion — strongly correlated with f_n, with a slope equal to the
@@ -533,6 +538,12 @@ impl SlipGuard {
         self.supported
     }
 
+    /// The pads carry `load` upwards: at least 80 % of it and `SUPPORT_MIN_LOAD` (not a support's
+    /// drag or a press onto it).
+    fn carries(&self, load: f64) -> bool {
+        self.carried_up >= SUPPORT_MIN_LOAD && self.carried_up >= 0.8 * load
+    }
+
     /// The last status.
     pub fn status(&self) -> &SlipStatus {
         &self.status
@@ -595,7 +606,7 @@ impl SlipGuard {
             self.carried_up = w_a[5];
             // Clamped in the air: the first cycle's load (verified from here, as below) is
             // carried already.
-            if self.carried_up >= SUPPORT_MIN_LOAD && self.carried_up >= 0.8 * load_now {
+            if self.carries(load_now) {
                 self.supported = false;
             }
             self.steady_ref = load_now;
@@ -685,7 +696,7 @@ impl SlipGuard {
             self.ratio_verified = rho;
             verified_now = true;
             action.latch_weight = cfg.auto_tare;
-            if self.carried_up >= SUPPORT_MIN_LOAD && self.carried_up >= 0.8 * load {
+            if self.carries(load) {
                 self.supported = false;
             }
         } else if self.steady_time >= cfg.settle_time
@@ -728,11 +739,7 @@ impl SlipGuard {
         if decaying && near_edge && (self.onset_time >= ONSET_TIME || window_onset) {
             self.onset_time = 0.0;
             self.windows = LoadWindows::default();
-            let k = if self.ratio_prev[0] >= self.ratio_prev[1] {
-                0
-            } else {
-                1
-            };
+            let k = usize::from(larger_ratio_pad(&self.ratio_prev));
             let rho = self.ratio_prev[k];
             if rho > 0.0 {
                 self.mu_hat[k] = rho;
@@ -907,7 +914,7 @@ impl SlipGuard {
         self.slide_seen = false;
         self.plateau_ratio = ratio[0].max(ratio[1]);
         self.plateau_squeeze = 0.0;
-        self.status.arm = if ratio[0] >= ratio[1] { 0 } else { 1 };
+        self.status.arm = larger_ratio_pad(ratio);
     }
 
     /// A slide the lift shows, with a weight prior: call after [`SlipGuard::update`] each Clamped
@@ -952,11 +959,7 @@ impl SlipGuard {
             self.lift_raised = true;
             self.status.event = true;
             self.status.event_squeeze = 0.5 * (self.f_n[0] + self.f_n[1]);
-            self.status.arm = if self.status.ratio[0] >= self.status.ratio[1] {
-                0
-            } else {
-                1
-            };
+            self.status.arm = larger_ratio_pad(&self.status.ratio);
         }
     }
 
