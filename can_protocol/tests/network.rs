@@ -683,16 +683,7 @@ fn a_deferred_drive_is_sent_no_nmt_command_until_it_is_released() {
 
 #[test]
 fn enable_over_the_bus_reaches_operation_enabled_from_every_drive_start_state() {
-    for start in [
-        DriveState::NotReadyToSwitchOn,
-        DriveState::SwitchOnDisabled,
-        DriveState::ReadyToSwitchOn,
-        DriveState::SwitchedOn,
-        DriveState::OperationEnabled,
-        DriveState::QuickStopActive,
-        DriveState::FaultReactionActive,
-        DriveState::Fault,
-    ] {
+    for start in DriveState::DEFINED {
         let mut sim = Sim::default_topology();
         sim.boot();
         for _ in 0..300 {

@@ -269,15 +269,10 @@ mod tests {
         assert!(d.complete_self_test());
         assert_eq!(d.state(), DriveState::SwitchOnDisabled);
         assert_eq!(d.statusword() & 0x6F, 0x40);
-        for s in [
-            DriveState::SwitchOnDisabled,
-            DriveState::ReadyToSwitchOn,
-            DriveState::SwitchedOn,
-            DriveState::OperationEnabled,
-            DriveState::QuickStopActive,
-            DriveState::FaultReactionActive,
-            DriveState::Fault,
-        ] {
+        for s in DriveState::DEFINED
+            .into_iter()
+            .filter(|&s| s != DriveState::NotReadyToSwitchOn)
+        {
             let mut d = Cia402Drive::in_state(s);
             assert!(!d.complete_self_test(), "{s:?}");
             assert_eq!(d.state(), s);

@@ -380,16 +380,7 @@ mod tests {
 
     #[test]
     fn enable_reaches_operation_enabled_from_every_start_state() {
-        for s in [
-            DriveState::NotReadyToSwitchOn,
-            DriveState::SwitchOnDisabled,
-            DriveState::ReadyToSwitchOn,
-            DriveState::SwitchedOn,
-            DriveState::OperationEnabled,
-            DriveState::QuickStopActive,
-            DriveState::FaultReactionActive,
-            DriveState::Fault,
-        ] {
+        for s in DriveState::DEFINED {
             let (cycles, m, d) = run_to_enabled(s);
             assert_eq!(d.state(), DriveState::OperationEnabled, "from {s:?}");
             assert!(cycles <= 6, "from {s:?} took {cycles} cycles");

@@ -124,6 +124,18 @@ pub enum DriveState {
 }
 
 impl DriveState {
+    /// Every state of the power state machine (`Unknown` aside), in the standard's order.
+    pub const DEFINED: [DriveState; 8] = [
+        DriveState::NotReadyToSwitchOn,
+        DriveState::SwitchOnDisabled,
+        DriveState::ReadyToSwitchOn,
+        DriveState::SwitchedOn,
+        DriveState::OperationEnabled,
+        DriveState::QuickStopActive,
+        DriveState::FaultReactionActive,
+        DriveState::Fault,
+    ];
+
     /// Decodes the state from a statusword (REFERENCE.md §3 masks).
     pub const fn from_statusword(s: u16) -> Self {
         if s & 0x4F == 0x00 {
@@ -376,16 +388,7 @@ mod tests {
         ] {
             assert_eq!(DriveState::from_statusword(s), st, "statusword {s:#06X}");
         }
-        for st in [
-            DriveState::NotReadyToSwitchOn,
-            DriveState::SwitchOnDisabled,
-            DriveState::ReadyToSwitchOn,
-            DriveState::SwitchedOn,
-            DriveState::OperationEnabled,
-            DriveState::QuickStopActive,
-            DriveState::FaultReactionActive,
-            DriveState::Fault,
-        ] {
+        for st in DriveState::DEFINED {
             assert_eq!(DriveState::from_statusword(st.statusword_bits()), st);
         }
     }
