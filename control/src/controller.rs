@@ -964,6 +964,8 @@ impl Controller {
                 if action.latch_weight {
                     self.object.latch_weight();
                 }
+                self.object
+                    .follow_weight(&w_a, self.slip.status().expected_load);
                 let st = *self.slip.status();
                 if st.event {
                     self.out.flags.insert(Flags::SLIP);

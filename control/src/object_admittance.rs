@@ -84,6 +84,21 @@ impl ObjectAdmittance {
         );
     }
 
+    /// Follows a told weight as it arrives (beyond the paper): with a weight prior of `told`
+    /// newtons in force (the operator's `expect_load`, not yet seen carried), Ĝ_a,z becomes the
+    /// largest vertical load the pads have carried so far, at most the told weight, so eq. (8)
+    /// does not answer the arriving weight by moving the object down. The latch
+    /// ([`latch_weight`](Self::latch_weight)) follows the weight through the 50 ms filter, too
+    /// slowly for a table removed at once: a told 5.6 kg box at μ 0.4 sagged 12 mm, eq. (8)
+    /// commanding 0.09 m/s down, and slid 12 mm (3 mm with this). A load beyond the told weight
+    /// (a push down, the sag's overshoot) stays with eq. (8); a press onto the support (W_a,z < 0)
+    /// is never weight; the estimate never falls back while the prior is in force.
+    pub fn follow_weight(&mut self, w_a: &Vector6<f64>, told: f64) {
+        if told > 0.0 {
+            self.weight[5] = self.weight[5].min((-w_a[5]).clamp(-told, 0.0));
+        }
+    }
+
     /// The latched estimate Ĝ_a (zero when the feed-forward is disabled).
     pub fn weight(&self) -> Vector6<f64> {
         if self.feedforward {
@@ -212,6 +227,39 @@ mod tests {
         assert_eq!(a.weight()[5], 0.0);
         let v = a.command(&pressed, &Vector6::zeros(), &Vector6::zeros(), 0.001);
         assert!((v[5] - 12.0 / 300.0).abs() < 1e-12, "{v:?}");
+    }
+
+    #[test]
+    fn a_told_weight_is_followed_as_it_arrives_up_to_the_told_value_and_never_back() {
+        // Told 40 N (≈ 4.1 kg), nothing latched yet (the box on its table).
+        let mut a = admittance();
+        let zero = Vector6::zeros();
+        a.reset_weight(&zero);
+        let carried = |f: f64| Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, f);
+        // A press onto the support (W_a,z < 0) is no weight.
+        a.follow_weight(&carried(-5.0), 40.0);
+        assert_eq!(a.weight()[5], 0.0);
+        // The table goes: the load arrives within a few cycles; eq. (8) sees none of it.
+        for f in [10.0, 25.0, 38.0] {
+            a.follow_weight(&carried(f), 40.0);
+            assert_eq!(a.weight()[5], -f);
+            let v = a.command(&carried(f), &zero, &zero, 0.001);
+            assert!(v.norm() < 1e-12, "{f} N: {v:?}");
+        }
+        // An overshoot beyond the told weight (the arms' sag) and a push down on the box stay
+        // with eq. (8): only the told 40 N are cancelled.
+        a.follow_weight(&carried(55.0), 40.0);
+        assert_eq!(a.weight()[5], -40.0);
+        let v = a.command(&carried(55.0), &zero, &zero, 0.001);
+        assert!((v[5] + 15.0 / 300.0).abs() < 1e-12, "{v:?}");
+        // The load swinging back (rattle) does not take the estimate back down.
+        a.follow_weight(&carried(20.0), 40.0);
+        assert_eq!(a.weight()[5], -40.0);
+        // No weight told: nothing followed.
+        let mut b = admittance();
+        b.reset_weight(&zero);
+        b.follow_weight(&carried(30.0), 0.0);
+        assert_eq!(b.weight()[5], 0.0);
     }
 
     #[test]

@@ -90,6 +90,83 @@ impl LoadWindows {
     }
 }
 
+/// Band (fraction of the plateau ratio) within which a pad's ratio counts as level
+/// ([`PadPlateaus`]).
+const PLATEAU_BAND: f64 = 0.04;
+/// Fall of a pad's normal force (fraction) along a level ratio that makes it a slide: a sticking
+/// pad's ratio would have risen by as much ([`PadPlateaus`]).
+const PLATEAU_FALL: f64 = 0.10;
+
+/// A pad that slides while the decay lowers the squeeze, told from the pad's own forces in the
+/// `DECAY_DWELL` means. A sticking pad keeps its tangential force while its normal force falls,
+/// so its ratio ρ_i = |f_t,i| / f_n,i rises as 1 / f_n,i; a pad at its friction edge sheds load to
+/// the other pad instead, and its ratio stays level at μ while f_n,i falls. Measured (0.4 kg at true
+/// μ 0.1, the decay from 47 N): from 3.0 s the left pad's ratio stayed at 0.098–0.099 while the
+/// squeeze fell 23.8 → 20.2 N, its |f_t| 2.33 → 1.96 N and the right pad's 1.57 → 1.94 N, the
+/// carried load unchanged (3.79–3.81 N) — invisible to the load tests — and the box crept 0.25 mm;
+/// a load stacked at 3.5 s then slid 50 mm. A level ratio (within ±`PLATEAU_BAND`) over a fall of
+/// f_n,i by `PLATEAU_FALL` at a ratio ≥ 0.9 μ_low is such an onset; the elasticity of a sticking
+/// pad whose share drifts with the arms (measured: the right pad's |f_t| fell 17 % over a 35 %
+/// squeeze fall) is ≈ 0.5, which this does not reach.
+#[derive(Debug, Clone, Copy, Default)]
+struct PadPlateaus {
+    f_n: [f64; 2],
+    f_t: [f64; 2],
+    time: f64,
+    n: u32,
+    /// Per pad: the plateau's ratio and the normal force where it began (0: none).
+    ratio: [f64; 2],
+    start_f_n: [f64; 2],
+}
+
+impl PadPlateaus {
+    /// Adds one sample of each pad's f_n, |f_t|; at the end of a window returns the pad whose
+    /// ratio stayed level over a `PLATEAU_FALL` fall of its normal force at a ratio ≥ `min_ratio`,
+    /// with that ratio.
+    fn push(
+        &mut self,
+        f_n: [f64; 2],
+        f_t: [f64; 2],
+        min_ratio: f64,
+        dt: f64,
+    ) -> Option<(usize, f64)> {
+        for i in 0..2 {
+            self.f_n[i] += f_n[i];
+            self.f_t[i] += f_t[i];
+        }
+        self.n += 1;
+        self.time += dt;
+        if self.time < DECAY_DWELL - 1e-9 {
+            return None;
+        }
+        let n = f64::from(self.n);
+        let mut found: Option<(usize, f64)> = None;
+        for i in 0..2 {
+            let f_n = self.f_n[i] / n;
+            let f_t = self.f_t[i] / n;
+            self.f_n[i] = 0.0;
+            self.f_t[i] = 0.0;
+            if f_n <= MIN_NORMAL {
+                self.ratio[i] = 0.0;
+                continue;
+            }
+            let rho = f_t / f_n;
+            if self.ratio[i] <= 0.0 || (rho - self.ratio[i]).abs() > PLATEAU_BAND * self.ratio[i] {
+                self.ratio[i] = rho;
+                self.start_f_n[i] = f_n;
+            } else if f_n <= (1.0 - PLATEAU_FALL) * self.start_f_n[i]
+                && self.ratio[i] >= min_ratio
+                && found.is_none_or(|(_, r)| self.ratio[i] > r)
+            {
+                found = Some((i, self.ratio[i]));
+            }
+        }
+        self.n = 0;
+        self.time = 0.0;
+        found
+    }
+}
+
 /// Block length (s) and capacity of the episode's load log ([`EpisodeLoads`]): 5 ms blocks,
 /// 5.12 s.
 const LOG_BLOCK: f64 = 0.005;
@@ -348,6 +425,7 @@ pub struct SlipGuard {
     fine_rise_time: f64,
     decay_dwell: f64,
     windows: LoadWindows,
+    plateaus: PadPlateaus,
     mu_hat: [f64; 2],
     ratio_prev: [f64; 2],
     // Episode and its slide estimate.
@@ -417,6 +495,7 @@ impl SlipGuard {
             fine_rise_time: 0.0,
             decay_dwell: 0.0,
             windows: LoadWindows::default(),
+            plateaus: PadPlateaus::default(),
             mu_hat: [0.0; 2],
             ratio_prev: [0.0; 2],
             episode: false,
@@ -463,6 +542,7 @@ impl SlipGuard {
         self.decay_dwell = 0.0;
         self.fine_rise_time = 0.0;
         self.windows = LoadWindows::default();
+        self.plateaus = PadPlateaus::default();
         self.mu_hat = [self.prior(0), self.prior(1)];
         self.episode = false;
         self.mass = 0.0;
@@ -586,9 +666,13 @@ impl SlipGuard {
         let mut ratio = [0.0; 2];
         let a_k = lowpass_gain(dt, KINETIC_WINDOW);
         let mut sliding = false;
+        let mut pad_f_n = [0.0; 2];
+        let mut pad_f_t = [0.0; 2];
         for i in 0..2 {
             let f_n = local[i][FX].max(0.0);
             let f_t = local[i][4].hypot(local[i][5]);
+            pad_f_n[i] = f_n;
+            pad_f_t[i] = f_t;
             self.kinetic[i].update(f_n, f_t, a_k);
             sliding |= self.kinetic[i].sliding(self.cfg.mu_low);
             if self.fresh {
@@ -745,28 +829,46 @@ impl SlipGuard {
         // The same loss, smaller and slower, in the 50 ms means: below the previous window's by
         // max(0.045 N, 1.2 % L_v).
         let mut window_onset = false;
+        // A pad that sheds its load to the other at a level ratio (`PadPlateaus`).
+        let mut pad_onset = None;
         if decaying {
             if let Some((mean, prev)) = self.windows.push(load_now, dt) {
                 window_onset = mean < prev - 0.045_f64.max(0.012 * self.verified);
             }
+            pad_onset = self.plateaus.push(pad_f_n, pad_f_t, 0.9 * cfg.mu_low, dt);
         } else {
             self.windows = LoadWindows::default();
+            self.plateaus = PadPlateaus::default();
         }
         // Either only with a pad at a ratio friction can give at: below 0.9 μ_low the loss is a
         // transient of the squeeze, not a slide (it would set μ̂ below μ_low and the squeeze to
         // f_max; measured: a false onset at a ratio of 0.03 after a 1.6 N step at 45 N).
         let near_edge = self.ratio_prev[0].max(self.ratio_prev[1]) >= 0.9 * cfg.mu_low;
-        if decaying && near_edge && (self.onset_time >= ONSET_TIME || window_onset) {
+        if decaying
+            && ((near_edge && (self.onset_time >= ONSET_TIME || window_onset))
+                || pad_onset.is_some())
+        {
             self.onset_time = 0.0;
             self.windows = LoadWindows::default();
-            let k = usize::from(larger_ratio_pad(&self.ratio_prev));
-            let rho = self.ratio_prev[k];
-            if rho > 0.0 {
+            self.plateaus = PadPlateaus::default();
+            if let Some((k, rho)) = pad_onset {
+                // Pad k is at its edge; the other took its load and sticks at its own ratio. One
+                // object on two like pads: the other's μ̂ is bounded by k's as after a load loss
+                // (left at the prior, eq. (9) moved the load onto it until it too sat at its
+                // edge, measured at 0.098 of 0.1, and a load stacked then slid 6.8 mm).
                 self.mu_hat[k] = rho;
-                // The other pad slides with it (one body): its ratio bounds its μ̂ too.
                 let o = 1 - k;
-                if self.ratio_prev[o] > 0.0 {
-                    self.mu_hat[o] = self.mu_hat[o].min(self.ratio_prev[o].max(rho));
+                self.mu_hat[o] = self.mu_hat[o].min(self.ratio_prev[o].max(rho));
+            } else {
+                let k = usize::from(larger_ratio_pad(&self.ratio_prev));
+                let rho = self.ratio_prev[k];
+                if rho > 0.0 {
+                    self.mu_hat[k] = rho;
+                    // The other pad slides with it (one body): its ratio bounds its μ̂ too.
+                    let o = 1 - k;
+                    if self.ratio_prev[o] > 0.0 {
+                        self.mu_hat[o] = self.mu_hat[o].min(self.ratio_prev[o].max(rho));
+                    }
                 }
             }
             self.status.onsets = self.status.onsets.saturating_add(1);
@@ -1124,6 +1226,57 @@ mod tests {
         let mu = g.status().mu_hat[0];
         assert!((0.095..=0.105).contains(&mu), "μ̂ {mu}");
         assert!(g.status().floor >= 19.0 / 0.8, "floor {}", g.status().floor);
+    }
+
+    /// A 3.8 N box carried unequally while the squeeze follows the floor down to eq. (9)'s 12 N:
+    /// the left pad's tangential force is `left(f)` of the squeeze f, the right pad's the rest —
+    /// the carried load never changes, so only the pads' own ratios can tell. Returns the squeeze
+    /// at the first onset (None: none in 6 s) and the guard.
+    fn decay_sharing(left: impl Fn(f64) -> f64) -> (Option<f64>, SlipGuard) {
+        let mut g = guard();
+        let (w, target) = (3.8, 12.0);
+        run(&mut g, 15.0, 0.0, target, 0.05);
+        let mut squeeze: f64 = 15.0;
+        for _ in 0..6000 {
+            let f_l = left(squeeze).min(w);
+            let local = [
+                Vector6::new(0.0, 0.0, 0.0, squeeze, 0.0, f_l),
+                Vector6::new(0.0, 0.0, 0.0, squeeze, 0.0, w - f_l),
+            ];
+            let w_a = Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, w);
+            let a = g.update(&local, &w_a, squeeze, target, 1.0, true, DT);
+            if g.status().onsets > 0 {
+                return (Some(squeeze), g);
+            }
+            squeeze = a.floor.max(target);
+        }
+        (None, g)
+    }
+
+    #[test]
+    fn a_pad_that_sheds_its_load_at_a_level_ratio_is_an_onset() {
+        // The left pad carries 60 % (2.28 N) and reaches its edge μ = 0.1 at 22.8 N; below, it
+        // carries 0.1 f and the right pad the rest: the load stays 3.8 N (the emulated 0.4 kg
+        // box at μ 0.1, docs/controller.md, slip guard item 12).
+        let (at, g) = decay_sharing(|f| 2.28_f64.min(0.1 * f));
+        let at = at.expect("an onset");
+        // Found within a fall of the squeeze of ≈ PLATEAU_FALL below the edge plus a window.
+        assert!(at < 22.8 && at > 0.85 * 22.8, "onset at {at:.2} N");
+        let mu = g.status().mu_hat;
+        assert!((0.097..=0.103).contains(&mu[0]), "μ̂ left {}", mu[0]);
+        // The right pad sticks, at most at the left's ratio: its μ̂ is bounded by it.
+        assert!(mu[1] <= mu[0] + 1e-9, "μ̂ right {}", mu[1]);
+        // The floor goes back above the edge with the safety factor.
+        assert!(g.status().floor >= at / 0.8, "floor {}", g.status().floor);
+    }
+
+    #[test]
+    fn a_sticking_pad_whose_share_drifts_with_the_squeeze_is_no_onset() {
+        // |f_t| ∝ √f: the share drifts as the arms relax (measured elasticity ≈ 0.5) and the
+        // ratio still rises as the squeeze falls; nothing slides, no onset down to eq. (9)'s 12 N.
+        let (at, g) = decay_sharing(|f| 2.28 * (f / 40.0).sqrt());
+        assert_eq!(at, None, "no onset, μ̂ {:?}", g.status().mu_hat);
+        assert!(g.status().mu_hat[0] > 0.15);
     }
 
     #[test]

@@ -132,6 +132,10 @@ pub struct SweepCli {
     /// Tell nothing before the clamps (the slip reflex alone)
     #[arg(long)]
     pub no_prior: bool,
+    /// Delays of the first stacked load, s (each in [0, 30]): one stacked cell per delay, named
+    /// ..._dD [default: 0]
+    #[arg(long, value_name = "LIST", value_parser = |s: &str| sweep::parse_values("--load-delays", s, 0.0, 30.0).map(List))]
+    pub load_delays: Option<List>,
     /// Configuration and URDF.
     #[command(flatten)]
     pub setup: Setup,
@@ -161,6 +165,9 @@ impl SweepCli {
         }
         if let Some(Loadings(l)) = &self.loadings {
             g.loadings = l.clone();
+        }
+        if let Some(List(d)) = &self.load_delays {
+            g.load_delays = d.clone();
         }
         if self.no_prior {
             g.prior = None;

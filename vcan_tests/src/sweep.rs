@@ -123,6 +123,10 @@ pub struct Grid {
     /// The weight prior the operator gives before the clamp (`expect_load`), as a fraction of the
     /// box's mass (the base box's for `stacked`; its loads arrive unannounced); `None`: none.
     pub prior: Option<f64>,
+    /// Delays of the first stacked load beyond its usual time (s; `stacked` cells only, one cell
+    /// per delay; `[0.0]`: the usual time). The timing axis: a load that arrives while the floor
+    /// of the slip guard probes the friction edge is the hardest moment of a stack.
+    pub load_delays: Vec<f64>,
 }
 
 impl Grid {
@@ -135,6 +139,7 @@ impl Grid {
             mus: vec![0.1, 0.3],
             loadings: Loading::ALL.to_vec(),
             prior: Some(1.0),
+            load_delays: vec![0.0],
         }
     }
 
@@ -148,6 +153,7 @@ impl Grid {
             mus: vec![0.1, 0.15, 0.2, 0.25, 0.3, 0.4],
             loadings: Loading::ALL.to_vec(),
             prior: Some(1.0),
+            load_delays: vec![0.0],
         }
     }
 
@@ -164,18 +170,28 @@ impl Grid {
         }
     }
 
-    /// The cells, loading-major, then μ, then mass (the order of the JSON rows).
+    /// The cells, loading-major, then μ, then mass, then load delay (the order of the JSON rows).
     pub fn cells(&self) -> Vec<CellSpec> {
         let mut v = Vec::with_capacity(self.masses.len() * self.mus.len() * self.loadings.len());
+        let no_delay = [0.0];
         for &loading in &self.loadings {
+            // Only a stack has loads to delay.
+            let delays: &[f64] = if loading == Loading::Stacked && !self.load_delays.is_empty() {
+                &self.load_delays
+            } else {
+                &no_delay
+            };
             for &mu in &self.mus {
                 for &mass in &self.masses {
-                    v.push(CellSpec {
-                        loading,
-                        mass,
-                        mu,
-                        prior: self.prior,
-                    });
+                    for &load_delay in delays {
+                        v.push(CellSpec {
+                            loading,
+                            mass,
+                            mu,
+                            prior: self.prior,
+                            load_delay,
+                        });
+                    }
                 }
             }
         }
@@ -274,6 +290,8 @@ pub struct CellSpec {
     pub mu: f64,
     /// Weight prior told before the clamp, as a fraction of the (base) box's mass; `None`: none.
     pub prior: Option<f64>,
+    /// Delay of the first stacked load beyond its usual time (s; 0 for the other loadings).
+    pub load_delay: f64,
 }
 
 /// `1.2` → `1p20` (scenario names allow letters, digits, `_`, `-`).
@@ -284,12 +302,17 @@ fn tag(x: f64) -> String {
 impl CellSpec {
     /// The cell's name, e.g. `lifted_mu0p20_m1p20`.
     pub fn name(&self) -> String {
-        format!(
+        let name = format!(
             "{}_mu{}_m{}",
             self.loading.name(),
             tag(self.mu),
             tag(self.mass)
-        )
+        );
+        if self.load_delay > 0.0 {
+            format!("{name}_d{}", tag(self.load_delay))
+        } else {
+            name
+        }
     }
 
     /// The stacked loads (kg each, equal steps of at most [`STACK_STEP_MAX_KG`]) and the base box.
@@ -359,7 +382,7 @@ impl CellSpec {
             Loading::Stacked => {
                 let (base, loads) = self.stack();
                 let tare = SETTLE_S + 1.0;
-                let first = tare + 1.0;
+                let first = tare + 1.0 + self.load_delay.max(0.0);
                 let mut events = told(base)
                     + &event(0.0, "kind = \"clamp\"")
                     + &event(SETTLE_S, "kind = \"remove_support\"")
@@ -445,6 +468,9 @@ pub struct CellResult {
     pub mass_kg: f64,
     /// True friction coefficient.
     pub mu_true: f64,
+    /// Delay of the first stacked load beyond its usual time (s).
+    #[serde(default)]
+    pub load_delay_s: f64,
     /// 2 μ_true f_max / g (kg).
     pub capacity_kg: f64,
     /// m g ≤ 0.9 · 2 μ_true f_max.
@@ -567,6 +593,9 @@ pub struct SweepReport {
     pub mu_true: Vec<f64>,
     /// Grid loadings.
     pub loadings: Vec<Loading>,
+    /// Delays of the first stacked load (s).
+    #[serde(default)]
+    pub load_delays_s: Vec<f64>,
     /// Cells run in parallel.
     pub jobs: usize,
     /// Wall time of the sweep (s).
@@ -600,8 +629,31 @@ impl SweepReport {
         std::fs::write(path, text).map_err(|e| io(e.to_string()))
     }
 
+    /// The worst cell at (loading, mass, μ) — with load delays there is one per delay: a failure
+    /// first, then lost, slipped, not lifted, held, then the larger slip.
+    fn worst(&self, loading: Loading, mass: f64, mu: f64) -> Option<&CellResult> {
+        let rank = |c: &CellResult| {
+            let o = match c.outcome {
+                Outcome::Lost => 3,
+                Outcome::Slipped => 2,
+                Outcome::NotLifted => 1,
+                Outcome::Held => 0,
+            };
+            (c.failed(), o)
+        };
+        self.cells
+            .iter()
+            .filter(|c| c.loading == loading && c.mass_kg == mass && c.mu_true == mu)
+            .max_by(|a, b| {
+                rank(a)
+                    .cmp(&rank(b))
+                    .then(a.max_slip_mm.total_cmp(&b.max_slip_mm))
+            })
+    }
+
     /// The summary table: per loading, masses down, μ across; each cell `held`/`slip N`/`LOST`
-    /// with the slip in mm, `*` on holdable cells, `!` on holdable cells not held.
+    /// with the slip in mm, `*` on holdable cells, `!` on holdable cells not held (with load
+    /// delays, the worst cell of each).
     pub fn table(&self) -> String {
         let mut s = String::new();
         for &loading in &self.loadings {
@@ -620,10 +672,7 @@ impl SweepReport {
             for &m in &self.masses_kg {
                 s += &format!("{:<14}", format!("  {m:.2} kg"));
                 for &mu in &self.mu_true {
-                    let c = self
-                        .cells
-                        .iter()
-                        .find(|c| c.loading == loading && c.mass_kg == m && c.mu_true == mu);
+                    let c = self.worst(loading, m, mu);
                     let text = match c {
                         None => "-".to_string(),
                         Some(c) => {
@@ -692,6 +741,11 @@ impl SweepReport {
                     .cells
                     .iter()
                     .filter(|c| c.loading == l)
+                    // One point per (μ, mass): the worst of its load delays.
+                    .filter(|c| {
+                        self.worst(l, c.mass_kg, c.mu_true)
+                            .is_some_and(|w| std::ptr::eq(w, *c))
+                    })
                     .map(|c| CapacityPoint {
                         mu: c.mu_true,
                         mass_kg: c.mass_kg,
@@ -779,6 +833,7 @@ pub fn run_cell(
         loading: spec.loading,
         mass_kg: spec.mass,
         mu_true: spec.mu,
+        load_delay_s: spec.load_delay,
         capacity_kg: spec.capacity_kg(f_max),
         holdable: spec.holdable(f_max),
         outcome: Outcome::of(&r),
@@ -890,6 +945,7 @@ pub fn run(
         masses_kg: grid.masses.clone(),
         mu_true: grid.mus.clone(),
         loadings: grid.loadings.clone(),
+        load_delays_s: grid.load_delays.clone(),
         jobs,
         wall_s,
         simulated_s: rows.iter().map(|r| r.simulated_s).sum(),
@@ -909,6 +965,7 @@ mod tests {
             mass,
             mu: 0.2,
             prior: None,
+            load_delay: 0.0,
         };
         assert_eq!(c(0.2).stack(), (0.2, vec![]));
         assert_eq!(c(0.4).stack(), (0.4, vec![]));
@@ -936,12 +993,53 @@ mod tests {
     }
 
     #[test]
+    fn load_delays_make_one_stacked_cell_each_with_its_first_load_later() {
+        let cfg = crate::sim::shipped_config().expect("shipped config");
+        let grid = Grid {
+            masses: vec![1.2],
+            mus: vec![0.1],
+            loadings: Loading::ALL.to_vec(),
+            prior: Some(1.0),
+            load_delays: vec![0.0, 0.6],
+        };
+        let cells = grid.cells();
+        let names: Vec<String> = cells.iter().map(CellSpec::name).collect();
+        // Lifted and gradual have no loads to delay: one cell each; stacked one per delay.
+        assert_eq!(
+            names,
+            [
+                "lifted_mu0p10_m1p20",
+                "gradual_mu0p10_m1p20",
+                "stacked_mu0p10_m1p20",
+                "stacked_mu0p10_m1p20_d0p60"
+            ]
+        );
+        let first_load = |spec: &CellSpec| {
+            let s = cell_scenario(&cfg, spec, Squeeze::Optimized).expect("valid");
+            let t = s
+                .events
+                .iter()
+                .find(|e| matches!(e.kind, crate::scenario::EventKind::AddLoad { .. }))
+                .map(|e| e.at)
+                .expect("a stacked load");
+            (t, s.duration)
+        };
+        let (t0, d0) = first_load(&cells[2]);
+        let (t1, d1) = first_load(&cells[3]);
+        assert!(
+            (t1 - t0 - 0.6).abs() < 1e-9 && (d1 - d0 - 0.6).abs() < 1e-9,
+            "{t0} {t1}"
+        );
+    }
+
+    #[test]
     fn holdable_is_nine_tenths_of_twice_mu_f_max() {
         let c = |mass, mu| CellSpec {
             loading: Loading::Lifted,
             mass,
             mu,
             prior: None,
+            load_delay: 0.0,
         };
         // 2 · 0.2 · 80 / 9.81 = 3.262 kg; 0.9 of it = 2.936 kg.
         assert!(c(2.93, 0.2).holdable(80.0));
@@ -972,6 +1070,7 @@ mod tests {
             mass: 12.0,
             mu: 0.3,
             prior: None,
+            load_delay: 0.0,
         };
         let e = cell_scenario(&cfg, &heavy, Squeeze::Optimized)
             .unwrap_err()

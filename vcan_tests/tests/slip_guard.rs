@@ -41,6 +41,7 @@ fn boxes_below_and_above_the_modelled_mu_are_held_lifted_gradually_lifted_and_st
         loadings: vec![Loading::Lifted, Loading::Gradual, Loading::Stacked],
         // The operator tells the base box's mass (`expect_load`); stacked loads come untold.
         prior: Some(1.0),
+        load_delays: vec![0.0],
     });
     assert_eq!(r.cells.len(), 24);
     let f_max = 80.0;
@@ -69,6 +70,7 @@ fn a_lift_at_mu_0_1_measures_mu_hat_within_15_percent_from_the_slip_onset() {
         mass: 0.8,
         mu: 0.1,
         prior: Some(1.0),
+        load_delay: 0.0,
     };
     let cfg = shipped_config().expect("shipped configuration");
     let toml = cell.scenario_toml(
@@ -113,6 +115,7 @@ fn a_weight_prior_holds_boxes_the_reflex_cannot_catch_when_the_table_goes_at_onc
         mus: vec![0.2, 0.3],
         loadings: vec![Loading::Lifted],
         prior: Some(1.0),
+        load_delays: vec![0.0],
     });
     assert_eq!(r.cells.len(), 6);
     let mut bad = Vec::new();
@@ -143,6 +146,7 @@ fn heavy_boxes_that_slide_at_f_max_are_named() {
         mus: vec![0.3, 0.4],
         loadings: vec![Loading::Lifted],
         prior: Some(1.0),
+        load_delays: vec![0.0],
     });
     let mut silent = Vec::new();
     for c in &r.cells {
@@ -164,6 +168,7 @@ fn boxes_beyond_the_capacity_end_with_a_named_fault_or_slip_never_silently() {
         mus: vec![0.1],
         loadings: vec![Loading::Lifted, Loading::Gradual, Loading::Stacked],
         prior: None,
+        load_delays: vec![0.0],
     });
     for c in &r.cells {
         assert!(!c.holdable, "{}", c.name);
@@ -186,6 +191,7 @@ fn a_told_box_the_pads_slide_up_on_is_named_within_50_ms_of_1_mm() {
         mus: vec![0.1, 0.2],
         loadings: vec![Loading::Gradual],
         prior: Some(1.0),
+        load_delays: vec![0.0],
     });
     assert_eq!(r.cells.len(), 4);
     let mut bad = Vec::new();
@@ -220,6 +226,7 @@ fn heavy_boxes_lifted_at_once_at_f_max_are_held_without_ringing() {
         mus: vec![0.3, 0.4],
         loadings: vec![Loading::Lifted],
         prior: Some(1.0),
+        load_delays: vec![0.0],
     });
     assert_eq!(r.cells.len(), 4);
     let mut bad = Vec::new();
@@ -230,6 +237,76 @@ fn heavy_boxes_lifted_at_once_at_f_max_are_held_without_ringing() {
                 "{}: {:?}, slip {:.2} mm, squeeze peak {:.1} N, {:?} {:?}",
                 c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
             ));
+        }
+    }
+    assert!(bad.is_empty(), "{bad:#?}");
+}
+
+/// Told boxes at 0.86–0.89 of the friction capacity, the table removed at once: held (slip ≤ 5 mm;
+/// measured 0.2–3.1 mm) with the squeeze inside f_max + 5 %. With eq. (8)'s weight latched only
+/// through its 50 ms filter (main d36d5d2) the hands sagged 12 mm under the arriving load, the
+/// squeeze dipped 9 % and 5.6 kg at μ 0.4 slid 11.9 mm, 3.9 kg at μ 0.27 8.0 mm; the told weight
+/// is now followed as it arrives (`ObjectAdmittance::follow_weight`). The cell beyond 0.9 of the
+/// capacity (5.6 kg at μ 0.27) is not judged.
+#[test]
+fn told_boxes_near_capacity_lifted_at_once_are_held() {
+    let r = sweep_grid(&Grid {
+        masses: vec![3.9, 5.6],
+        mus: vec![0.27, 0.4],
+        loadings: vec![Loading::Lifted],
+        prior: Some(1.0),
+        load_delays: vec![0.0],
+    });
+    assert_eq!(r.cells.len(), 4);
+    let holdable: Vec<_> = r.cells.iter().filter(|c| c.holdable).collect();
+    assert_eq!(
+        holdable.len(),
+        3,
+        "{:?}",
+        r.cells.iter().map(|c| &c.name).collect::<Vec<_>>()
+    );
+    let bad: Vec<_> = holdable
+        .iter()
+        .filter(|c| {
+            c.outcome != Outcome::Held || c.max_slip_mm > 5.0 || c.squeeze_peak_n > 1.05 * 80.0
+        })
+        .map(|c| {
+            format!(
+                "{}: {:?}, slip {:.2} mm, squeeze peak {:.1} N, {:?} {:?}",
+                c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
+            )
+        })
+        .collect();
+    assert!(bad.is_empty(), "{bad:#?}");
+}
+
+/// The timing axis: loads stacked onto a box at true μ 0.1 (below the modelled 0.15) at four
+/// moments of the slip guard's decay, told the base box and blind: every cell held (slip ≤ 5 mm).
+/// The decay probes the friction edge, and a load that arrives while the box sits there slides —
+/// a stacked load cannot show itself in the carried load once friction caps it. On main d36d5d2
+/// five of the 16 slid 5.6–87 mm (told delayed 0.4 and 0.8 s, blind 0.4 s); the onsets of
+/// a pad that sheds its load at a level ratio (`control::slip`, item 12 of the slip guard in
+/// docs/controller.md) now find the edge before the load comes (measured: ≤ 0.5 mm in all 16).
+#[test]
+fn loads_stacked_at_any_moment_of_the_decay_at_mu_below_the_model_are_held() {
+    let mut bad = Vec::new();
+    for prior in [Some(1.0), None] {
+        let r = sweep_grid(&Grid {
+            masses: vec![0.8, 1.2],
+            mus: vec![0.1],
+            loadings: vec![Loading::Stacked],
+            prior,
+            load_delays: vec![0.0, 0.4, 0.8, 1.2],
+        });
+        assert_eq!(r.cells.len(), 8);
+        for c in &r.cells {
+            assert!(c.holdable, "{}", c.name);
+            if c.outcome != Outcome::Held || c.max_slip_mm > 5.0 || c.squeeze_peak_n > 1.05 * 80.0 {
+                bad.push(format!(
+                    "{} (prior {prior:?}): {:?}, slip {:.2} mm, squeeze peak {:.1} N, {:?} {:?}",
+                    c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
+                ));
+            }
         }
     }
     assert!(bad.is_empty(), "{bad:#?}");

@@ -18,6 +18,7 @@ fn grid() -> Grid {
         mus: vec![0.4],
         loadings: vec![Loading::Lifted],
         prior: Some(1.0),
+        load_delays: vec![0.0],
     }
 }
 
