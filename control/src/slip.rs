@@ -54,6 +54,13 @@ const KINETIC_WINDOW: f64 = 0.03;
 const KINETIC_TIME: f64 = 0.02;
 /// Dwell (s) between two steps of the floor's decay ([`SlipGuard::update`]).
 const DECAY_DWELL: f64 = 0.05;
+/// How long a told load must be held short at the limit to name the slide, s
+/// ([`SlipGuard::observe_lift`]).
+const SHORT_TIME: f64 = 0.02;
+/// Time constant (s) of the slow carried load a sudden transfer is measured against, and the
+/// longest time (s) from that transfer to the start of the plateau ([`SlipGuard::observe_lift`]).
+const SHORT_RISE_TAU: f64 = 0.05;
+const SHORT_AFTER_RISE: f64 = 0.1;
 /// Means of the carried load over successive `DECAY_DWELL` windows while the floor decays. A box
 /// that starts to slide at the friction edge carries a few hundredths of a newton less than its
 /// weight, and the squeeze it slides at holds itself up (the friction drags the pads inwards):
@@ -455,6 +462,14 @@ pub struct SlipGuard {
     lift_told: f64,
     lift_height: f64,
     lift_raised: bool,
+    // The told load held short at the limit ([`SlipGuard::observe_lift`]): the plateau's
+    // carried load (N) and how long it has lasted (s).
+    short_ref: f64,
+    short_time: f64,
+    // A 50 ms low-pass of the carried upward load and the time since it was last outrun by
+    // 10 % of the told load (a sudden transfer of the weight onto the pads), s.
+    short_slow: f64,
+    short_since_rise: f64,
     // The object has not yet been seen carried upwards since the clamp (on its support).
     supported: bool,
     status: SlipStatus,
@@ -519,6 +534,10 @@ impl SlipGuard {
             lift_told: 0.0,
             lift_height: 0.0,
             lift_raised: false,
+            short_ref: 0.0,
+            short_time: 0.0,
+            short_slow: 0.0,
+            short_since_rise: f64::INFINITY,
             supported: true,
             status: SlipStatus::default(),
         };
@@ -554,6 +573,10 @@ impl SlipGuard {
         self.kinetic_time = 0.0;
         self.lift_ref = None;
         self.lift_raised = false;
+        self.short_ref = 0.0;
+        self.short_time = 0.0;
+        self.short_slow = 0.0;
+        self.short_since_rise = f64::INFINITY;
         self.supported = true;
         self.expected = self
             .pending
@@ -1052,6 +1075,17 @@ impl SlipGuard {
     /// slid 30–150 mm unnamed when told the mass). A told mass above the true one by more than
     /// 1/0.9 raises it too (the lifted box does not load the pads with what was told); either
     /// way the operator learns the told load is not in the pads.
+    ///
+    /// *Held short at the limit.* A box whose support goes at once does not lift the pads: it
+    /// falls. Beyond the capacity the pads then carry a plateau of 2 μ f_max < m g with the
+    /// squeeze at f_max, and the box accelerates at g − L/m — named before only when it had
+    /// fallen out, 140–410 ms after the 1 mm. Told m: the weight coming onto the pads at once
+    /// (the carried upward load outrunning its 50 ms low-pass by 0.1 m g), then within 0.1 s a
+    /// steady (±3 % of m g for `SHORT_TIME`) upward load between 0.25 and 0.9 m g with the
+    /// squeeze at ≥ 0.95 f_max are a
+    /// box the pads cannot hold — it slides, whether or not the pads rise — and raise the event
+    /// (d = ½ (g − L/m) T², v = (g − L/m) T over the plateau: lower bounds). A held box's load
+    /// passes that band in its ramp without a plateau, and overshoots m g.
     pub fn observe_lift(&mut self, height: f64, dt: f64) {
         if !self.cfg.enabled || !height.is_finite() {
             return;
@@ -1062,6 +1096,7 @@ impl SlipGuard {
             self.lift_ref = None;
             return;
         }
+        self.held_short(dt);
         let prev = self.lift_height;
         self.lift_height = height;
         let r = self.lift_ref.get_or_insert(height);
@@ -1080,6 +1115,44 @@ impl SlipGuard {
         if rise > self.cfg.event_distance && !self.lift_raised {
             self.lift_raised = true;
             self.status.event = true;
+            self.status.event_squeeze = 0.5 * (self.f_n[0] + self.f_n[1]);
+            self.status.arm = larger_ratio_pad(&self.status.ratio);
+        }
+    }
+
+    /// The told load held short at the limit (see [`observe_lift`](Self::observe_lift)).
+    fn held_short(&mut self, dt: f64) {
+        let told = self.lift_told;
+        let load = self.carried_up;
+        self.short_slow += lowpass_gain(dt, SHORT_RISE_TAU) * (load - self.short_slow);
+        if load - self.short_slow > 0.1 * told {
+            self.short_since_rise = 0.0;
+        } else {
+            self.short_since_rise += dt;
+        }
+        let at_limit = 0.5 * (self.f_n[0] + self.f_n[1]) >= 0.95 * self.f_max;
+        // The weight came onto the pads at once (the support went), not over a lift or a slow
+        // hand-over on the support (the weight feed-forward of eq. (8) following a told weight
+        // lets the pads take part of it on the table: 1.6 kg at μ 0.25 at f_max carried 4–8 N,
+        // steady, before the table went).
+        let sudden = self.short_since_rise <= SHORT_AFTER_RISE;
+        if !at_limit
+            || load < 0.25 * told
+            || (load - self.short_ref).abs() > 0.03 * told
+            || (!sudden && self.short_time <= 0.0)
+        {
+            self.short_ref = load;
+            self.short_time = 0.0;
+            return;
+        }
+        self.short_time += dt;
+        if self.short_time >= SHORT_TIME && !self.lift_raised {
+            let t = self.short_time;
+            let a = G * (1.0 - load / told).max(0.0);
+            self.lift_raised = true;
+            self.status.event = true;
+            self.status.distance = self.status.distance.max(0.5 * a * t * t);
+            self.status.speed = a * t;
             self.status.event_squeeze = 0.5 * (self.f_n[0] + self.f_n[1]);
             self.status.arm = larger_ratio_pad(&self.status.ratio);
         }
@@ -1277,6 +1350,40 @@ mod tests {
         let (at, g) = decay_sharing(|f| 2.28 * (f / 40.0).sqrt());
         assert_eq!(at, None, "no onset, μ̂ {:?}", g.status().mu_hat);
         assert!(g.status().mu_hat[0] > 0.15);
+    }
+
+    /// Told 4 kg (39.2 N) and squeezed at f_max on the support; then the carried load follows
+    /// `load(t)` (t from 0 in s) with the pads still. Returns the time of the first `slip` event
+    /// (None: none within 0.5 s).
+    fn held_short_with(load: impl Fn(f64) -> f64) -> Option<f64> {
+        let mut g = guard();
+        g.expect_load(4.0, true);
+        for _ in 0..500 {
+            run(&mut g, 80.0, 0.0, 80.0, DT);
+            g.observe_lift(0.2, DT);
+        }
+        for k in 0..500 {
+            let t = k as f64 * DT;
+            run(&mut g, 80.0, load(t), 80.0, DT);
+            g.observe_lift(0.2, DT);
+            if g.status().event {
+                return Some(t);
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_told_load_held_short_at_the_limit_after_the_support_goes_is_a_slide() {
+        // Beyond the capacity: the table goes, the pads take 16 N (2 μ f_max at μ 0.1) within
+        // 10 ms and can take no more — the box falls at g − L/m. Named within 60 ms.
+        let t = held_short_with(|t| 16.0 * (t / 0.01).min(1.0)).expect("named");
+        assert!(t <= 0.06, "named after {t:.3} s");
+        // Held: the load ramps through the band to the told weight and overshoots — no slide.
+        assert_eq!(held_short_with(|t| 45.0 * (t / 0.02).min(1.0)), None);
+        // Handed over slowly on the support (0.25–0.9 of the told load, steady, but no sudden
+        // transfer): not named.
+        assert_eq!(held_short_with(|t| 12.0 * (t / 0.4).min(1.0)), None);
     }
 
     #[test]

@@ -311,3 +311,35 @@ fn loads_stacked_at_any_moment_of_the_decay_at_mu_below_the_model_are_held() {
     }
     assert!(bad.is_empty(), "{bad:#?}");
 }
+
+/// Told boxes beyond the friction capacity (1.2–2.5 × of it) lifted at once: each slides out of
+/// the grip, and `slip` is raised within 50 ms of the true slip passing 1 mm (measured 18–31 ms):
+/// the pads take the told weight's 2 μ f_max share at once and can take no more at f_max
+/// (`SlipGuard::observe_lift`, "held short at the limit"). On main d36d5d2 the same cells were
+/// named 147–234 ms after the 1 mm, when the box had all but fallen out.
+#[test]
+fn told_boxes_beyond_capacity_lifted_at_once_are_named_within_50_ms() {
+    let r = sweep_grid(&Grid {
+        masses: vec![4.0, 5.6],
+        mus: vec![0.1, 0.2],
+        loadings: vec![Loading::Lifted],
+        prior: Some(1.0),
+        load_delays: vec![0.0],
+    });
+    assert_eq!(r.cells.len(), 4);
+    let mut bad = Vec::new();
+    for c in &r.cells {
+        assert!(!c.holdable, "{}", c.name);
+        let named = c.slip_named_after_ms;
+        if c.max_slip_mm <= 5.0
+            || !c.warnings.iter().any(|w| w == "slip")
+            || !named.is_some_and(|t| t <= 50.0)
+        {
+            bad.push(format!(
+                "{}: {:?}, slip {:.1} mm, named {named:?} ms after 1 mm, {:?} {:?}",
+                c.name, c.outcome, c.max_slip_mm, c.warnings, c.faults
+            ));
+        }
+    }
+    assert!(bad.is_empty(), "{bad:#?}");
+}
