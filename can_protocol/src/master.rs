@@ -15,7 +15,7 @@ use crate::cia402::{DriveCommand, DriveEvent, DriveFeedback, DriveMaster, JointU
 use crate::counters::{RxCounters, bump};
 use crate::emcy::Emcy;
 use crate::frame::{CanId, Frame};
-use crate::nmt::{NmtCommand, NmtState, NodeEvent, NodeMonitor, nmt_frame};
+use crate::nmt::{HeartbeatProducer, NmtCommand, NmtState, NodeEvent, NodeMonitor, nmt_frame};
 use crate::node::{CobKind, NodeId, classify, rpdo_id, tpdo_id};
 use crate::sdo::{SdoClient, SdoOp, SdoSequence, SequenceStatus};
 use crate::sync::SyncProducer;
@@ -48,7 +48,66 @@ pub struct MasterConfig {
     /// an object is never reset (its reset could drop the holding torque): it fails at once.
     /// An SDO abort (the device refuses a value) is not retried.
     pub boot_attempts: u32,
+    /// The master's own heartbeat and each drive's reaction to losing it (`None`, the default:
+    /// no master heartbeat, and the drives' 0x1016, 0x6007 and 0x605A are not written).
+    pub master_heartbeat: Option<MasterHeartbeat>,
 }
+
+/// The master's heartbeat (CiA 301: COB-ID 0x700 + `node`, state Operational 0x05, every
+/// `period`) and what each CiA 402 drive is set up to do when it stops (the PC crashed, the
+/// daemon was killed): the drive consumes the heartbeat (0x1016:01 = `node` << 16 | consumer
+/// time in ms) and, when `consumer_time` passes without one while it is in Operation enabled,
+/// performs its abort connection option 0x6007 (`abort_connection_option`; 3 = quick stop)
+/// with its quick stop option 0x605A (`quick_stop_option`; 5–8 = stay in Quick stop active,
+/// holding position with the power stage on). A restarted master adopts a drive in Quick stop
+/// active ([`BusMaster::start`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MasterHeartbeat {
+    /// The master's node id (not used by any node on the bus).
+    pub node: NodeId,
+    /// Heartbeat producer period of the master.
+    pub period: Duration,
+    /// Consumer time written to each drive in 0x1016:01 (whole ms, at most 65 535 ms); zero
+    /// writes none of 0x1016, 0x6007, 0x605A.
+    pub consumer_time: Duration,
+    /// 0x6007 abort connection option code written to each drive (CiA 402-2: 0 no action,
+    /// 1 fault, 2 disable voltage, 3 quick stop).
+    pub abort_connection_option: i16,
+    /// 0x605A quick stop option code written to each drive (CiA 402-2: 0 disable drive
+    /// function; 1–4 slow down on the slow-down ramp / quick-stop ramp / current limit / voltage
+    /// limit, then Switch on disabled; 5–8 the same, then stay in Quick stop active).
+    pub quick_stop_option: i16,
+}
+
+impl MasterHeartbeat {
+    /// 0x1016:01 for this master: node id in bits 16..23, the consumer time in ms in bits 0..15
+    /// (saturating at 65 535 ms).
+    pub fn consumer_entry(&self) -> u32 {
+        let ms = u16::try_from(self.consumer_time.as_millis()).unwrap_or(u16::MAX);
+        (u32::from(self.node.raw()) << 16) | u32::from(ms)
+    }
+
+    /// The SDO writes of a drive's set-up: 0x1016:01, 0x6007, 0x605A (none with a zero
+    /// consumer time).
+    pub fn drive_setup(&self) -> Vec<SdoOp> {
+        use crate::cia402::obj;
+        if self.consumer_time.is_zero() {
+            return Vec::new();
+        }
+        vec![
+            SdoOp::write_u32(CONSUMER_HEARTBEAT_TIME, 1, self.consumer_entry()),
+            SdoOp::write_i16(
+                obj::ABORT_CONNECTION_OPTION,
+                0,
+                self.abort_connection_option,
+            ),
+            SdoOp::write_i16(obj::QUICK_STOP_OPTION, 0, self.quick_stop_option),
+        ]
+    }
+}
+
+/// 0x1016 consumer heartbeat time (ARRAY of UNSIGNED32: node id << 16 | time in ms).
+pub const CONSUMER_HEARTBEAT_TIME: u16 = 0x1016;
 
 impl Default for MasterConfig {
     fn default() -> Self {
@@ -60,6 +119,7 @@ impl Default for MasterConfig {
             boot_timeout: Duration::from_secs(2),
             enable_timeout: Duration::from_millis(200),
             boot_attempts: 3,
+            master_heartbeat: None,
         }
     }
 }
@@ -263,6 +323,7 @@ pub struct BusMaster<B: CanBus> {
     bus: B,
     config: MasterConfig,
     sync: SyncProducer,
+    heartbeat: Option<HeartbeatProducer>,
     monitor: NodeMonitor,
     nodes: Vec<NodeSlot>,
     drives: Vec<DriveSlot>,
@@ -279,6 +340,9 @@ impl<B: CanBus> BusMaster<B> {
     pub fn new(bus: B, config: MasterConfig) -> Self {
         Self {
             sync: SyncProducer::new(config.cycle),
+            heartbeat: config
+                .master_heartbeat
+                .map(|h| HeartbeatProducer::new(h.node, h.period)),
             bus,
             config,
             monitor: NodeMonitor::new(),
@@ -379,6 +443,57 @@ impl<B: CanBus> BusMaster<B> {
         }
     }
 
+    /// Sets the master heartbeat's period and the consumer time written to each drive
+    /// (0x1016:01; e.g. both scaled for a slowed loop, as [`set_heartbeat`](Self::set_heartbeat)).
+    /// Nothing without a [`MasterConfig::master_heartbeat`]. The period applies at once; the
+    /// consumer time to the set-up sequences not yet started (call it before
+    /// [`start`](Self::start)).
+    pub fn set_master_heartbeat(&mut self, period: Duration, consumer_time: Duration) {
+        let Some(h) = self.config.master_heartbeat.as_mut() else {
+            return;
+        };
+        h.period = period;
+        if !h.consumer_time.is_zero() {
+            h.consumer_time = consumer_time;
+        }
+        let entry = h.consumer_entry();
+        if let Some(p) = self.heartbeat.as_mut() {
+            p.set_period(period);
+        }
+        for n in self.nodes.iter_mut().filter(|n| n.drive.is_some()) {
+            let ops: Vec<SdoOp> = n
+                .seq
+                .ops()
+                .iter()
+                .map(|op| match op {
+                    SdoOp::Write {
+                        index: CONSUMER_HEARTBEAT_TIME,
+                        sub: 1,
+                        ..
+                    } => SdoOp::write_u32(CONSUMER_HEARTBEAT_TIME, 1, entry),
+                    other => other.clone(),
+                })
+                .collect();
+            n.seq = SdoSequence::new(ops);
+        }
+    }
+
+    /// Master heartbeats sent on this bus.
+    pub fn heartbeats_sent(&self) -> u64 {
+        self.heartbeat.as_ref().map_or(0, HeartbeatProducer::sent)
+    }
+
+    /// Sends the master heartbeat if it is due (after [`start`](Self::start) only).
+    fn produce_heartbeat(&mut self, now: Instant) -> Result<()> {
+        if !self.started {
+            return Ok(());
+        }
+        if let Some(f) = self.heartbeat.as_mut().and_then(|p| p.poll(now)) {
+            self.bus.send(&f)?;
+        }
+        Ok(())
+    }
+
     /// The timing in use.
     pub fn config(&self) -> &MasterConfig {
         &self.config
@@ -425,6 +540,9 @@ impl<B: CanBus> BusMaster<B> {
         self.check_new(spec.node)?;
         let master = DriveMaster::new(&spec.joint, spec.units, self.config.enable_timeout)?;
         let mut ops = self.base_setup(true);
+        if let Some(h) = &self.config.master_heartbeat {
+            ops.extend(h.drive_setup());
+        }
         ops.extend(csp_setup_sequence(spec.node, self.config.cycle)?);
         let idx = self.drives.len();
         self.drives.push(DriveSlot {
@@ -738,6 +856,8 @@ impl<B: CanBus> BusMaster<B> {
         while let Some(ev) = self.monitor.poll(now) {
             self.on_node_event(ev, now);
         }
+        // Outside the cyclic exchange (the bring-up sends no SYNC) the heartbeat goes from here.
+        self.produce_heartbeat(now)?;
         self.advance_setup(now)
     }
 
@@ -853,15 +973,39 @@ impl<B: CanBus> BusMaster<B> {
     }
 
     /// Sends SYNC if it is due at `now` (start of a cycle). Returns whether it was sent.
+    /// The master heartbeat, when due, goes out right after the SYNC in the same batch
+    /// ([`CanBus::send_batch`]: no extra system call on SocketCAN).
     pub fn sync(&mut self, now: Instant) -> Result<bool> {
         match self.sync.poll(now) {
             Some(f) => {
-                self.bus.send(&f)?;
+                let hb = if self.started {
+                    self.heartbeat.as_mut().and_then(|p| p.poll(now))
+                } else {
+                    None
+                };
+                // The heartbeat's own failure is reported after the SYNC's bookkeeping.
+                let mut late = Ok(());
+                match hb {
+                    Some(h) => {
+                        let batch = [f, h];
+                        let (sent, r) = self.bus.send_batch(&batch);
+                        match (sent, r) {
+                            (0, r) => {
+                                r?;
+                                self.bus.send(&f)?;
+                                late = self.bus.send(&h);
+                            }
+                            (1, Ok(())) => late = self.bus.send(&h),
+                            (_, r) => late = r,
+                        }
+                    }
+                    None => self.bus.send(&f)?,
+                }
                 self.cycles += 1;
                 for d in &mut self.drives {
                     d.fresh = false;
                 }
-                Ok(true)
+                late.map(|()| true)
             }
             None => Ok(false),
         }
@@ -1259,5 +1403,96 @@ mod tests {
             vec![0x1017],
             "the sensor gets its heartbeat time only"
         );
+    }
+
+    #[test]
+    fn drives_are_told_the_master_heartbeat_and_their_reaction_and_sensors_are_not() {
+        let bus = MemoryBus::new("can3");
+        let node = |x| NodeId::new(x).expect("node");
+        let cfg = MasterConfig {
+            master_heartbeat: Some(MasterHeartbeat {
+                node: node(127),
+                period: Duration::from_millis(20),
+                consumer_time: Duration::from_millis(100),
+                abort_connection_option: 3,
+                quick_stop_option: 6,
+            }),
+            ..MasterConfig::default()
+        };
+        let mut m = BusMaster::new(bus.attach(), cfg);
+        m.add_drive(DriveSpec {
+            joint: "left_j7".into(),
+            node: node(7),
+            units: JointUnits::default(),
+        })
+        .expect("drive");
+        m.add_node(NodeSpec {
+            name: "left_ft".into(),
+            node: node(40),
+            setup: Vec::new(),
+        })
+        .expect("sensor");
+        let value = |m: &BusMaster<crate::MemoryPort>, i: usize, index: u16| {
+            m.nodes[i].seq.ops().iter().find_map(|op| match op {
+                SdoOp::Write { index: x, data, .. } if *x == index => Some(data.clone()),
+                _ => None,
+            })
+        };
+        assert_eq!(
+            value(&m, 0, 0x1016),
+            Some(((127u32 << 16) | 100).to_le_bytes().to_vec())
+        );
+        assert_eq!(value(&m, 0, 0x6007), Some(3i16.to_le_bytes().to_vec()));
+        assert_eq!(value(&m, 0, 0x605A), Some(6i16.to_le_bytes().to_vec()));
+        // Before the CSP set-up and its read-backs.
+        let order = written(&m, 0);
+        let at = |i| order.iter().position(|&x| x == i).expect("written");
+        assert!(
+            at(0x1016) < at(0x6060) && at(0x605A) < at(0x6060),
+            "{order:04x?}"
+        );
+        assert_eq!(written(&m, 1), vec![0x1017], "the sensor gets none of them");
+        // --pace 0.1: both times × 10 (the period at once, the consumer time in the set-up).
+        m.set_master_heartbeat(Duration::from_millis(200), Duration::from_millis(1000));
+        assert_eq!(
+            value(&m, 0, 0x1016),
+            Some(((127u32 << 16) | 1000).to_le_bytes().to_vec())
+        );
+        assert_eq!(
+            m.heartbeat.as_ref().map(|h| h.period()),
+            Some(Duration::from_millis(200))
+        );
+        // No heartbeat before start, then one on the first receive.
+        let mut spy = bus.attach();
+        m.receive(Instant::ZERO, &mut |_| {}).expect("receive");
+        assert!(
+            spy.try_recv().expect("spy").is_none(),
+            "nothing before start"
+        );
+        m.start(Instant::ZERO).expect("start");
+        m.receive(Instant::ZERO, &mut |_| {}).expect("receive");
+        let frames: Vec<Frame> = std::iter::from_fn(|| spy.try_recv().ok().flatten())
+            .filter_map(|r| r.frame())
+            .collect();
+        assert!(
+            frames
+                .iter()
+                .any(|f| f.id().raw() == 0x77F && f.data() == [0x05]),
+            "{frames:?}"
+        );
+        // A zero consumer time writes none of the three.
+        let mut cfg = m.config().clone();
+        if let Some(h) = cfg.master_heartbeat.as_mut() {
+            h.consumer_time = Duration::ZERO;
+        }
+        let mut m = BusMaster::new(bus.attach(), cfg);
+        m.add_drive(DriveSpec {
+            joint: "left_j7".into(),
+            node: node(7),
+            units: JointUnits::default(),
+        })
+        .expect("drive");
+        let w = written(&m, 0);
+        assert!(!w.contains(&0x1016) && !w.contains(&0x6007) && !w.contains(&0x605A));
     }
 }

@@ -110,6 +110,62 @@ pub fn heartbeat_frame(node: NodeId, state: NmtState) -> Frame {
     Frame::from_parts(id, [state.byte(), 0, 0, 0, 0, 0, 0, 0], 1).unwrap_or(Frame::empty(id))
 }
 
+/// The master's own heartbeat producer (CiA 301: the master is a node too, COB-ID 0x700 + its
+/// node id, here with the state byte Operational 0x05): what a drive's heartbeat consumer 0x1016
+/// watches. `poll(now)` returns the frame when it is due (the first poll at once); polled late by
+/// more than a period, one heartbeat goes out and the next is a period later (no burst).
+/// Allocation-free.
+#[derive(Debug, Clone)]
+pub struct HeartbeatProducer {
+    frame: Frame,
+    period: Duration,
+    next: Option<Instant>,
+    sent: u64,
+}
+
+impl HeartbeatProducer {
+    /// A producer for `node` every `period` (zero is treated as 1 ms).
+    pub fn new(node: NodeId, period: Duration) -> Self {
+        Self {
+            frame: heartbeat_frame(node, NmtState::Operational),
+            period: period.max(Duration::from_millis(1)),
+            next: None,
+            sent: 0,
+        }
+    }
+
+    /// The period.
+    pub fn period(&self) -> Duration {
+        self.period
+    }
+
+    /// Sets the period (e.g. scaled for a slowed loop); the next heartbeat is due one new period
+    /// after the last one sent.
+    pub fn set_period(&mut self, period: Duration) {
+        let old = self.period;
+        self.period = period.max(Duration::from_millis(1));
+        if let Some(n) = self.next {
+            let last = n.saturating_sub(old);
+            self.next = Some(last + self.period);
+        }
+    }
+
+    /// The heartbeat frame if one is due at `now`.
+    pub fn poll(&mut self, now: Instant) -> Option<Frame> {
+        if self.next.is_some_and(|due| now < due) {
+            return None;
+        }
+        self.next = Some(now + self.period);
+        self.sent += 1;
+        Some(self.frame)
+    }
+
+    /// Heartbeats produced.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+}
+
 /// An event of the master's node tracking.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeEvent {
@@ -395,5 +451,25 @@ mod tests {
             m.poll(Instant::from_millis(11)),
             Some(NodeEvent::HeartbeatLost { .. })
         ));
+    }
+
+    #[test]
+    fn the_master_heartbeat_is_0x700_plus_its_node_with_operational_once_per_period() {
+        let node = NodeId::new(127).unwrap();
+        let mut p = HeartbeatProducer::new(node, Duration::from_millis(20));
+        let f = p.poll(Instant::ZERO).expect("the first poll sends");
+        assert_eq!(f.id().raw(), 0x77F);
+        assert_eq!(f.data(), &[0x05]);
+        assert_eq!(p.poll(Instant::from_millis(19)), None);
+        assert!(p.poll(Instant::from_millis(20)).is_some());
+        // 75 ms late: one heartbeat, the next a period after it (no burst).
+        assert!(p.poll(Instant::from_millis(95)).is_some());
+        assert_eq!(p.poll(Instant::from_millis(114)), None);
+        assert!(p.poll(Instant::from_millis(115)).is_some());
+        assert_eq!(p.sent(), 4);
+        // A new period counts from the last heartbeat sent (at 115 ms).
+        p.set_period(Duration::from_millis(100));
+        assert_eq!(p.poll(Instant::from_millis(214)), None);
+        assert!(p.poll(Instant::from_millis(215)).is_some());
     }
 }

@@ -4,7 +4,7 @@
 
 use can_protocol::cia402::{DriveDevice, JointUnits};
 use can_protocol::device::{DeviceConfig, DeviceEvent};
-use can_protocol::master::{BusMaster, DriveSpec, MasterConfig};
+use can_protocol::master::{BusMaster, DriveSpec, MasterConfig, MasterHeartbeat};
 use can_protocol::{CanBus, Instant, MemoryBus, MemoryPort, NodeId};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -66,7 +66,18 @@ fn pump(port: &mut MemoryPort, d: &mut DriveDevice, now: Instant) {
 #[test]
 fn a_thousand_cyclic_exchanges_with_two_enabled_drives_allocate_nothing() {
     let bus = MemoryBus::new("can0");
-    let mut m = BusMaster::new(bus.attach(), MasterConfig::default());
+    // With the master heartbeat (sent with the SYNC) and the drives consuming it.
+    let cfg = MasterConfig {
+        master_heartbeat: Some(MasterHeartbeat {
+            node: NodeId::new(127).unwrap(),
+            period: Duration::from_millis(20),
+            consumer_time: Duration::from_millis(100),
+            abort_connection_option: 3,
+            quick_stop_option: 6,
+        }),
+        ..MasterConfig::default()
+    };
+    let mut m = BusMaster::new(bus.attach(), cfg);
     let mut devs = Vec::new();
     for (j, node) in [("left_j1", 1u8), ("left_j2", 2)] {
         let node = NodeId::new(node).unwrap();
@@ -107,6 +118,7 @@ fn a_thousand_cyclic_exchanges_with_two_enabled_drives_allocate_nothing() {
         t = t + Duration::from_millis(1);
     }
     assert!(m.all_enabled());
+    let heartbeats = m.heartbeats_sent();
     COUNT.store(0, Ordering::SeqCst);
     ARMED.with(|a| a.set(true));
     for k in 0..1000 {
@@ -119,6 +131,15 @@ fn a_thousand_cyclic_exchanges_with_two_enabled_drives_allocate_nothing() {
         COUNT.load(Ordering::SeqCst),
         0,
         "allocations in the cyclic path"
+    );
+    assert_eq!(
+        m.heartbeats_sent() - heartbeats,
+        50,
+        "a heartbeat every 20 ms"
+    );
+    assert!(
+        devs.iter()
+            .all(|(_, d)| d.consumer_armed() && d.heartbeat_losses() == 0)
     );
     // The counter does count: one boxed value while armed is seen.
     ARMED.with(|a| a.set(true));

@@ -1,14 +1,20 @@
 //! A CiA 402 drive as a CANopen device: [`Device`] with the 402 objects plus [`Cia402Drive`],
 //! and the hooks the emulator calls each cycle.
 
-use super::drive::Cia402Drive;
-use super::{MODE_CSP, obj};
+use super::drive::{AbortConnection, Cia402Drive, DEFAULT_QUICK_STOP_OPTION};
+use super::{DriveState, MODE_CSP, obj};
 use crate::device::{Device, DeviceConfig, DeviceEvent};
 use crate::frame::Frame;
 use crate::node::NodeId;
 use crate::od::{Entry, Value};
 use crate::pdo::{MappedObject, PdoDirection, PdoMapping, PdoType};
 use crate::time::Instant;
+use std::time::Duration;
+
+/// 0x1016 consumer heartbeat time (sub 1: node id << 16 | time in ms).
+const CONSUMER_HEARTBEAT: u16 = crate::master::CONSUMER_HEARTBEAT_TIME;
+/// EMCY error code of a heartbeat consumer timeout (CiA 301: life guard or heartbeat error).
+pub const EMCY_HEARTBEAT_LOST: u16 = 0x8130;
 
 /// 0x1000 device type of a CiA 402 servo drive.
 pub const DEVICE_TYPE_SERVO: u32 = 0x0002_0192;
@@ -34,6 +40,13 @@ pub const DEVICE_TYPE_SERVO: u32 = 0x0002_0192;
 pub struct DriveDevice {
     dev: Device,
     drive: Cia402Drive,
+    /// When the consumed node's last heartbeat arrived (`None`: not armed — the consumer starts
+    /// with the first heartbeat after 0x1016 is written, CiA 301).
+    consumer_last: Option<Instant>,
+    /// Consumer timeouts so far.
+    heartbeat_losses: u64,
+    /// Of these, the ones that changed the drive's state (0x6007 in Operation enabled).
+    connection_aborts: u64,
 }
 
 impl DriveDevice {
@@ -47,7 +60,30 @@ impl DriveDevice {
         let od = dev.od_mut();
         od.insert(obj::CONTROLWORD, 0, Entry::rw(Value::U16(0)).mappable());
         od.insert(obj::STATUSWORD, 0, Entry::ro(Value::U16(0)).mappable());
-        od.insert(obj::QUICK_STOP_OPTION, 0, Entry::rw(Value::I16(6)));
+        // 0x605A: every CiA 402-2 code 0..=8 (0: disable drive function; 1–4: slow down, then
+        // Switch on disabled; 5–8: slow down, then stay in Quick stop active); manufacturer
+        // codes (< 0) and others abort with 0x06090030.
+        od.insert(
+            obj::QUICK_STOP_OPTION,
+            0,
+            Entry::rw(Value::I16(DEFAULT_QUICK_STOP_OPTION))
+                .with_allowed(&[0, 1, 2, 3, 4, 5, 6, 7, 8]),
+        );
+        // 0x6007: 0 no action, 1 fault, 2 disable voltage, 3 quick stop (CiA 402-2; 1 is the
+        // profile's default). Other values abort with 0x06090030.
+        od.insert(
+            obj::ABORT_CONNECTION_OPTION,
+            0,
+            Entry::rw(Value::I16(1)).with_allowed(&[0, 1, 2, 3]),
+        );
+        // 0x1016: one consumer entry (node id << 16 | time in ms, 0 = off). Bits 24..31 are
+        // reserved and node ids are 1..=127: anything above 0x007F_FFFF aborts 0x06090031.
+        od.insert(CONSUMER_HEARTBEAT, 0, Entry::constant(Value::U8(1)));
+        od.insert(
+            CONSUMER_HEARTBEAT,
+            1,
+            Entry::rw(Value::U32(0)).with_range(0, 0x007F_FFFF),
+        );
         od.insert(
             obj::MODES_OF_OPERATION,
             0,
@@ -90,7 +126,13 @@ impl DriveDevice {
         dev.set_default_pdo(PdoDirection::Tpdo, 1, 0xFF, &sw_only);
         dev.set_default_pdo(PdoDirection::Rpdo, 1, 0xFF, &cw_only);
         let drive = Cia402Drive::new();
-        let mut d = Self { dev, drive };
+        let mut d = Self {
+            dev,
+            drive,
+            consumer_last: None,
+            heartbeat_losses: 0,
+            connection_aborts: 0,
+        };
         d.sync_statusword();
         d.dev.mark_defaults();
         d
@@ -116,6 +158,77 @@ impl DriveDevice {
         &mut self.drive
     }
 
+    /// The quick stop option code 0x605A into the state machine.
+    fn sync_options(&mut self) {
+        let code = self
+            .dev
+            .od()
+            .get_i16(obj::QUICK_STOP_OPTION, 0)
+            .unwrap_or(DEFAULT_QUICK_STOP_OPTION);
+        self.drive.set_quick_stop_option(code);
+    }
+
+    /// The consumed node and consumer time from 0x1016:01 (`None`: consumer off).
+    pub fn heartbeat_consumer(&self) -> Option<(NodeId, Duration)> {
+        let e = self.dev.od().get_u32(CONSUMER_HEARTBEAT, 1)?;
+        let ms = e & 0xFFFF;
+        let node = NodeId::new(((e >> 16) & 0xFF) as u8).ok()?;
+        (ms > 0).then(|| (node, Duration::from_millis(u64::from(ms))))
+    }
+
+    /// Heartbeat consumer timeouts so far (each also sent EMCY 0x8130).
+    pub fn heartbeat_losses(&self) -> u64 {
+        self.heartbeat_losses
+    }
+
+    /// Consumer timeouts that changed the drive's state (its 0x6007 reaction in Operation
+    /// enabled).
+    pub fn connection_aborts(&self) -> u64 {
+        self.connection_aborts
+    }
+
+    /// Whether the heartbeat consumer is armed (a heartbeat of the consumed node arrived since
+    /// 0x1016 was written or the last timeout).
+    pub fn consumer_armed(&self) -> bool {
+        self.consumer_last.is_some()
+    }
+
+    fn check_consumer(&mut self, now: Instant) {
+        let (Some((_, time)), Some(last)) = (self.heartbeat_consumer(), self.consumer_last) else {
+            return;
+        };
+        if now.saturating_duration_since(last) <= time {
+            return;
+        }
+        // One event per loss; the next heartbeat arms the consumer again.
+        self.consumer_last = None;
+        self.heartbeat_losses += 1;
+        self.dev.emcy(EMCY_HEARTBEAT_LOST, [0; 5]);
+        let option = self
+            .dev
+            .od()
+            .get_i16(obj::ABORT_CONNECTION_OPTION, 0)
+            .and_then(AbortConnection::from_code)
+            .unwrap_or(AbortConnection::Fault);
+        if self.drive.abort_connection(option) {
+            self.connection_aborts += 1;
+            // The reaction's command becomes the active controlword, as if commanded: a SYNC
+            // with no new controlword (a restarted master's first SYNC comes before its first
+            // RPDO) keeps the drive where the reaction put it instead of re-applying the dead
+            // master's last Enable operation (transition 16); a new controlword by RPDO or SDO
+            // applies as usual.
+            let c = match option {
+                AbortConnection::QuickStop => Some(super::cw::QUICK_STOP),
+                AbortConnection::DisableVoltage => Some(super::cw::DISABLE_VOLTAGE),
+                AbortConnection::Fault | AbortConnection::NoAction => None,
+            };
+            if let Some(c) = c {
+                let _ = self.dev.od_mut().set(obj::CONTROLWORD, 0, Value::U16(c));
+            }
+            self.sync_statusword();
+        }
+    }
+
     fn sync_statusword(&mut self) {
         let s = self.drive.statusword();
         let _ = self.dev.od_mut().set(obj::STATUSWORD, 0, Value::U16(s));
@@ -134,6 +247,8 @@ impl DriveDevice {
     fn power_on(&mut self) {
         self.drive = Cia402Drive::new();
         self.drive.complete_self_test();
+        self.consumer_last = None;
+        self.sync_options();
         self.sync_statusword();
     }
 
@@ -145,10 +260,29 @@ impl DriveDevice {
 
     /// Processes a received frame. On NMT reset node the drive state machine restarts too (in
     /// Switch on disabled); a controlword written by SDO runs the state machine at once.
+    ///
+    /// Heartbeat consumer (0x1016:01): a heartbeat of the consumed node (COB-ID 0x700 + node,
+    /// one byte) arms it and restarts its time; writing 0x1016 or an NMT reset disarms it until
+    /// the next one. When the time passes ([`poll`](Self::poll)) the drive sends EMCY 0x8130 and,
+    /// in Operation enabled, performs its abort connection option 0x6007 (quick stop per 0x605A).
     pub fn on_frame(&mut self, frame: &Frame, now: Instant) -> Option<DeviceEvent> {
+        if frame.dlc() == 1
+            && let Some((node, _)) = self.heartbeat_consumer()
+            && frame.id() == crate::node::heartbeat_id(node)
+            && self.dev.nmt_state() != crate::nmt::NmtState::BootUp
+        {
+            self.consumer_last = Some(now);
+        }
         let ev = self.dev.on_frame(frame, now);
         match ev {
             Some(DeviceEvent::Reset { application: true }) => self.power_on(),
+            Some(DeviceEvent::Reset { application: false }) => self.consumer_last = None,
+            Some(DeviceEvent::Written { index, .. }) if index == CONSUMER_HEARTBEAT => {
+                self.consumer_last = None;
+            }
+            Some(DeviceEvent::Written { index, .. }) if index == obj::QUICK_STOP_OPTION => {
+                self.sync_options();
+            }
             Some(DeviceEvent::Written { index, .. }) if index == obj::CONTROLWORD => {
                 self.run_drive();
             }
@@ -165,6 +299,7 @@ impl DriveDevice {
     /// to another state on its own — an STO, a local fault — while no master ran).
     pub fn set_drive(&mut self, drive: Cia402Drive) {
         self.drive = drive;
+        self.sync_options();
         self.sync_statusword();
     }
 
@@ -182,9 +317,22 @@ impl DriveDevice {
         self.run_drive();
     }
 
-    /// Heartbeat and SDO timeouts.
+    /// Heartbeat production, SDO timeouts, the heartbeat consumer (see
+    /// [`on_frame`](Self::on_frame)) and the end of a quick stop whose option code 0x605A
+    /// ends in Switch on disabled.
     pub fn poll(&mut self, now: Instant) {
         self.dev.poll(now);
+        self.check_consumer(now);
+        let before = self.drive.state();
+        self.drive.settle();
+        if self.drive.state() != before {
+            self.sync_statusword();
+        }
+    }
+
+    /// The drive's CiA 402 state.
+    pub fn state(&self) -> DriveState {
+        self.drive.state()
     }
 
     /// The next frame to send.

@@ -65,8 +65,10 @@ impl HoldingCommands {
 /// [`Cia402Drive::apply`] once per cycle with the active controlword and on each controlword
 /// written outside the cycle; it returns the statusword. [`raise_fault`](Self::raise_fault) (e.g. with an EMCY) goes to Fault reaction
 /// active, then Fault on the next cycle; a rising edge of controlword bit 7 resets it once the
-/// fault condition is cleared. Quick stop from Operation enabled stays in Quick stop active
-/// (option code 6 behaviour) until Disable voltage or Enable operation.
+/// fault condition is cleared. Quick stop from Operation enabled follows the quick stop option
+/// code ([`set_quick_stop_option`](Self::set_quick_stop_option), 0x605A, default 6: stay in
+/// Quick stop active until Disable voltage or Enable operation). Losing the master is
+/// [`abort_connection`](Self::abort_connection) (0x6007).
 #[derive(Debug, Clone)]
 pub struct Cia402Drive {
     state: DriveState,
@@ -74,6 +76,37 @@ pub struct Cia402Drive {
     fault_condition: bool,
     extra_status: u16,
     holding_commands: HoldingCommands,
+    quick_stop_option: i16,
+}
+
+/// The quick stop option code (0x605A) a drive uses unless told otherwise: 6, slow down on the
+/// quick-stop ramp and stay in Quick stop active.
+pub const DEFAULT_QUICK_STOP_OPTION: i16 = 6;
+
+/// What a drive does when it loses the master (0x6007 abort connection option code, CiA 402-2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AbortConnection {
+    /// 0: no action (the drive keeps tracking its last target).
+    NoAction,
+    /// 1: fault signal (→ Fault reaction active → Fault).
+    Fault,
+    /// 2: disable voltage command (→ Switch on disabled: power stage off).
+    DisableVoltage,
+    /// 3: quick stop command (→ Quick stop active, then as the quick stop option code 0x605A).
+    QuickStop,
+}
+
+impl AbortConnection {
+    /// The option for a 0x6007 value (`None` outside 0..=3).
+    pub const fn from_code(code: i16) -> Option<Self> {
+        match code {
+            0 => Some(Self::NoAction),
+            1 => Some(Self::Fault),
+            2 => Some(Self::DisableVoltage),
+            3 => Some(Self::QuickStop),
+            _ => None,
+        }
+    }
 }
 
 impl Default for Cia402Drive {
@@ -92,6 +125,7 @@ impl Cia402Drive {
             fault_condition: false,
             extra_status: 0,
             holding_commands: HoldingCommands::default(),
+            quick_stop_option: DEFAULT_QUICK_STOP_OPTION,
         }
     }
 
@@ -103,6 +137,7 @@ impl Cia402Drive {
             fault_condition: matches!(state, DriveState::Fault | DriveState::FaultReactionActive),
             extra_status: 0,
             holding_commands: HoldingCommands::default(),
+            quick_stop_option: DEFAULT_QUICK_STOP_OPTION,
         }
     }
 
@@ -115,6 +150,53 @@ impl Cia402Drive {
             return false;
         }
         self.state = DriveState::SwitchOnDisabled;
+        true
+    }
+
+    /// Sets the quick stop option code (0x605A): 0 → a quick stop goes straight to Switch on
+    /// disabled; 1–4 → Quick stop active while the drive slows down, then Switch on disabled
+    /// (transition 12, at the next [`apply`](Self::apply) or [`settle`](Self::settle): from a
+    /// still demand the ramp has nothing to do); 5–8 → the drive stays in Quick stop active,
+    /// holding position with the power stage on. Other values are kept as 6.
+    pub fn set_quick_stop_option(&mut self, code: i16) {
+        self.quick_stop_option = if (0..=8).contains(&code) {
+            code
+        } else {
+            DEFAULT_QUICK_STOP_OPTION
+        };
+    }
+
+    /// The quick stop option code in use.
+    pub fn quick_stop_option(&self) -> i16 {
+        self.quick_stop_option
+    }
+
+    /// A quick stop whose option code ends in Switch on disabled (1–4) has finished its ramp:
+    /// Quick stop active → Switch on disabled (transition 12). Nothing in any other case.
+    pub fn settle(&mut self) {
+        if self.state == DriveState::QuickStopActive && (1..=4).contains(&self.quick_stop_option) {
+            self.state = DriveState::SwitchOnDisabled;
+        }
+    }
+
+    /// The drive lost its master (heartbeat consumer timeout): in Operation enabled it performs
+    /// `option` (0x6007) on its own — no controlword, so [`holding_commands`](Self::holding_commands)
+    /// does not count it; in every other state nothing happens. A fault signal leaves no fault
+    /// condition behind (a fault reset succeeds once a master is back). Returns whether the
+    /// state changed.
+    pub fn abort_connection(&mut self, option: AbortConnection) -> bool {
+        if self.state != DriveState::OperationEnabled {
+            return false;
+        }
+        self.state = match option {
+            AbortConnection::NoAction => return false,
+            AbortConnection::Fault => DriveState::FaultReactionActive,
+            AbortConnection::DisableVoltage => DriveState::SwitchOnDisabled,
+            AbortConnection::QuickStop if self.quick_stop_option == 0 => {
+                DriveState::SwitchOnDisabled
+            }
+            AbortConnection::QuickStop => DriveState::QuickStopActive,
+        };
         true
     }
 
@@ -181,6 +263,8 @@ impl Cia402Drive {
         let rising_reset = control & cw::FAULT_RESET != 0 && self.last_cw & cw::FAULT_RESET == 0;
         self.last_cw = control;
         let cmd = decode(control);
+        // A quick stop ending in Switch on disabled (0x605A 1–4) has stopped by now.
+        self.settle();
         use DriveState as S;
         if matches!(self.state, S::OperationEnabled | S::QuickStopActive) {
             let h = &mut self.holding_commands;
@@ -225,6 +309,7 @@ impl Cia402Drive {
                 Command::SwitchOn => S::SwitchedOn,
                 Command::Shutdown => S::ReadyToSwitchOn,
                 Command::DisableVoltage => S::SwitchOnDisabled,
+                Command::QuickStop if self.quick_stop_option == 0 => S::SwitchOnDisabled,
                 Command::QuickStop => S::QuickStopActive,
                 _ => S::OperationEnabled,
             },
@@ -306,5 +391,64 @@ mod tests {
         d.apply(0);
         d.apply(cw::FAULT_RESET);
         assert_eq!(d.state(), DriveState::SwitchOnDisabled);
+    }
+
+    #[test]
+    fn the_quick_stop_option_code_decides_between_holding_and_switch_on_disabled() {
+        for (code, after_stop, after_next) in [
+            (
+                0,
+                DriveState::SwitchOnDisabled,
+                DriveState::SwitchOnDisabled,
+            ),
+            (2, DriveState::QuickStopActive, DriveState::SwitchOnDisabled),
+            (4, DriveState::QuickStopActive, DriveState::SwitchOnDisabled),
+            (5, DriveState::QuickStopActive, DriveState::QuickStopActive),
+            (6, DriveState::QuickStopActive, DriveState::QuickStopActive),
+            (8, DriveState::QuickStopActive, DriveState::QuickStopActive),
+        ] {
+            let mut d = Cia402Drive::in_state(DriveState::OperationEnabled);
+            d.set_quick_stop_option(code);
+            d.apply(cw::QUICK_STOP);
+            assert_eq!(d.state(), after_stop, "0x605A = {code}");
+            d.apply(cw::QUICK_STOP);
+            assert_eq!(d.state(), after_next, "0x605A = {code}, next cycle");
+        }
+    }
+
+    #[test]
+    fn losing_the_master_acts_only_in_operation_enabled_and_counts_no_controlword() {
+        for (option, expect) in [
+            (AbortConnection::NoAction, DriveState::OperationEnabled),
+            (AbortConnection::Fault, DriveState::FaultReactionActive),
+            (
+                AbortConnection::DisableVoltage,
+                DriveState::SwitchOnDisabled,
+            ),
+            (AbortConnection::QuickStop, DriveState::QuickStopActive),
+        ] {
+            let mut d = Cia402Drive::in_state(DriveState::OperationEnabled);
+            d.abort_connection(option);
+            assert_eq!(d.state(), expect, "{option:?}");
+            assert_eq!(d.holding_commands(), HoldingCommands::default());
+        }
+        // A fault signal leaves no condition: the fault resets.
+        let mut d = Cia402Drive::in_state(DriveState::OperationEnabled);
+        d.abort_connection(AbortConnection::Fault);
+        d.apply(0);
+        d.apply(cw::FAULT_RESET);
+        assert_eq!(d.state(), DriveState::SwitchOnDisabled);
+        // Quick stop active already holds; a disabled drive has nothing to stop.
+        for s in [DriveState::QuickStopActive, DriveState::SwitchOnDisabled] {
+            let mut d = Cia402Drive::in_state(s);
+            assert!(!d.abort_connection(AbortConnection::DisableVoltage));
+            assert_eq!(d.state(), s);
+        }
+        assert_eq!(
+            AbortConnection::from_code(3),
+            Some(AbortConnection::QuickStop)
+        );
+        assert_eq!(AbortConnection::from_code(4), None);
+        assert_eq!(AbortConnection::from_code(-1), None);
     }
 }

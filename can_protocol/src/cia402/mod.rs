@@ -7,7 +7,7 @@ mod master;
 mod units;
 
 pub use device::{DEVICE_TYPE_SERVO, DriveDevice};
-pub use drive::{Cia402Drive, HoldingCommands};
+pub use drive::{AbortConnection, Cia402Drive, DEFAULT_QUICK_STOP_OPTION, HoldingCommands};
 pub use master::{DriveCycle, DriveEvent, DriveGoal, DriveMaster};
 pub use units::JointUnits;
 
@@ -22,6 +22,9 @@ pub mod obj {
     pub const CONTROLWORD: u16 = 0x6040;
     /// Statusword (UNSIGNED16).
     pub const STATUSWORD: u16 = 0x6041;
+    /// Abort connection option code (INTEGER16): what the drive does when it loses the master
+    /// (heartbeat consumer timeout, bus-off, ...) in Operation enabled.
+    pub const ABORT_CONNECTION_OPTION: u16 = 0x6007;
     /// Quick stop option code (INTEGER16).
     pub const QUICK_STOP_OPTION: u16 = 0x605A;
     /// Modes of operation (INTEGER8).

@@ -62,6 +62,10 @@ impl SdoOp {
     pub fn write_i8(index: u16, sub: u8, v: i8) -> Self {
         Self::write_u8(index, sub, v as u8)
     }
+    /// A write of an i16 (LE).
+    pub fn write_i16(index: u16, sub: u8, v: i16) -> Self {
+        Self::write_u16(index, sub, v as u16)
+    }
     /// A write of an i32 (LE).
     pub fn write_i32(index: u16, sub: u8, v: i32) -> Self {
         Self::write_u32(index, sub, v as u32)
