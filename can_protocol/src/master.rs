@@ -478,6 +478,11 @@ impl<B: CanBus> BusMaster<B> {
         }
     }
 
+    /// The master heartbeat's period in use (`None`: no master heartbeat).
+    pub fn heartbeat_period(&self) -> Option<Duration> {
+        self.heartbeat.as_ref().map(HeartbeatProducer::period)
+    }
+
     /// Master heartbeats sent on this bus.
     pub fn heartbeats_sent(&self) -> u64 {
         self.heartbeat.as_ref().map_or(0, HeartbeatProducer::sent)

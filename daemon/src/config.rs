@@ -281,8 +281,10 @@ impl Default for RtConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FaultConfig {
-    /// Heartbeat consumer timeout per node in ms (0x1016). Default 100 (3 × a 30 ms producer time
-    /// plus margin). Allowed 1..=65535. Divided by `clampd run --pace`.
+    /// The master's heartbeat consumer timeout per node in ms: a node whose heartbeat is missing
+    /// this long is reported lost (the master's own bookkeeping; nothing is written to the
+    /// nodes). Default 100 (3 × a 30 ms producer time plus margin). Allowed 1..=65535. Divided
+    /// by `clampd run --pace`.
     pub heartbeat_timeout_ms: u32,
     /// Heartbeat producer time the drives are set to, in ms (0x1017). Default 30. Must be less than
     /// the timeout. Divided by `clampd run --pace` (the written 0x1017 saturates at 65 535 ms).
@@ -307,6 +309,28 @@ pub struct FaultConfig {
     /// NMT reset communication and its set-up again, up to this many times in all. Never a drive
     /// found holding an object (it is adopted, not reset); never after an SDO abort.
     pub boot_attempts: u32,
+    /// The master's own CANopen node id: its heartbeat is COB-ID 0x700 + this id on every bus.
+    /// Default 127. Allowed 1..=127, used by no joint or sensor on any bus.
+    pub master_node_id: u8,
+    /// Period of the master's heartbeat (state Operational), in ms. Default 20. Allowed
+    /// 0..=10000; 0 sends none (then `drive_heartbeat_consumer_ms` must be 0). Divided by
+    /// `clampd run --pace`.
+    pub master_heartbeat_ms: u32,
+    /// Heartbeat consumer time written to every drive (0x1016:01 = `master_node_id` << 16 | this),
+    /// in ms: a drive in Operation enabled that hears no master heartbeat this long (the daemon
+    /// died, the PC lost power) performs `abort_connection_option`. Default 200. Allowed
+    /// 0..=65535 and above `master_heartbeat_ms`; 0 writes none of 0x1016, 0x6007, 0x605A.
+    /// Divided by `clampd run --pace`.
+    pub drive_heartbeat_consumer_ms: u32,
+    /// Abort connection option code written to every drive (0x6007, CiA 402-2): 3 (default) =
+    /// quick stop, 0 = no action (the drive tracks its last target unwatched). 1 (fault) and 2
+    /// (disable voltage) are refused: both take the torque off and open the grip.
+    pub abort_connection_option: i16,
+    /// Quick stop option code written to every drive (0x605A, CiA 402-2), used by the reaction
+    /// above and by the safe stop: 5..=8 slow down (slow-down ramp, quick-stop ramp, current
+    /// limit, voltage limit) and stay in Quick stop active, holding position with the power
+    /// stage on. Default 6. 0..=4 (those end in Switch on disabled, power off) are refused.
+    pub quick_stop_option: i16,
 }
 
 impl Default for FaultConfig {
@@ -320,6 +344,11 @@ impl Default for FaultConfig {
             sdo_timeout_ms: 100,
             boot_timeout_ms: 2000,
             boot_attempts: 3,
+            master_node_id: 127,
+            master_heartbeat_ms: 20,
+            drive_heartbeat_consumer_ms: 200,
+            abort_connection_option: 3,
+            quick_stop_option: 6,
         }
     }
 }
@@ -689,6 +718,7 @@ impl Config {
         if !(1..=10).contains(&f.boot_attempts) {
             is.push("faults.boot_attempts", f.boot_attempts, "must be in 1..=10");
         }
+        self.validate_losing_the_pc(is);
         if !(f.joint_limit_margin_rad.is_finite()
             && (0.0..=0.5).contains(&f.joint_limit_margin_rad))
         {
@@ -697,6 +727,77 @@ impl Config {
                 f.joint_limit_margin_rad,
                 "must be in [0, 0.5] rad",
             );
+        }
+    }
+
+    /// The master heartbeat and the drives' reaction to losing it (`faults.master_*`,
+    /// `drive_heartbeat_consumer_ms`, `abort_connection_option`, `quick_stop_option`).
+    fn validate_losing_the_pc(&self, is: &mut Issues) {
+        let f = &self.faults;
+        if !(1..=127).contains(&f.master_node_id) {
+            is.push(
+                "faults.master_node_id",
+                f.master_node_id,
+                "CANopen node ids are 1..=127",
+            );
+        } else {
+            topology::validate_master_node(self, is);
+        }
+        if f.master_heartbeat_ms > 10_000 {
+            is.push(
+                "faults.master_heartbeat_ms",
+                f.master_heartbeat_ms,
+                "must be in 0..=10000 ms (0: no master heartbeat)",
+            );
+        }
+        let consumer = f.drive_heartbeat_consumer_ms;
+        if consumer > 65_535 {
+            is.push(
+                "faults.drive_heartbeat_consumer_ms",
+                consumer,
+                "must be in 0..=65535 ms (0x1016:01 holds the time in 16 bits)",
+            );
+        } else if consumer > 0 && f.master_heartbeat_ms == 0 {
+            is.push(
+                "faults.drive_heartbeat_consumer_ms",
+                consumer,
+                "needs a master heartbeat: with faults.master_heartbeat_ms = 0 none is sent, the drives' consumers never start and a lost PC goes unnoticed (set both to 0 to configure no consumer)",
+            );
+        } else if consumer > 0 && consumer <= f.master_heartbeat_ms {
+            is.push(
+                "faults.drive_heartbeat_consumer_ms",
+                consumer,
+                format!(
+                    "must be above faults.master_heartbeat_ms = {} (a drive would miss a heartbeat that is on time)",
+                    f.master_heartbeat_ms
+                ),
+            );
+        }
+        match f.abort_connection_option {
+            0 | 3 => {}
+            1 | 2 => is.push(
+                "faults.abort_connection_option",
+                f.abort_connection_option,
+                "1 (fault) and 2 (disable voltage) take the drives' torque off when the PC is lost, which opens the grip: use 3 (quick stop, holding) or 0 (no action)",
+            ),
+            _ => is.push(
+                "faults.abort_connection_option",
+                f.abort_connection_option,
+                "must be a CiA 402-2 abort connection option code: 3 (quick stop) or 0 (no action)",
+            ),
+        }
+        match f.quick_stop_option {
+            5..=8 => {}
+            0..=4 => is.push(
+                "faults.quick_stop_option",
+                f.quick_stop_option,
+                "0..=4 end the quick stop in Switch on disabled (power stage off), which opens the grip: use 5..=8 (stay in Quick stop active, holding; 6 = quick-stop ramp)",
+            ),
+            _ => is.push(
+                "faults.quick_stop_option",
+                f.quick_stop_option,
+                "must be a CiA 402-2 quick stop option code in 5..=8 (stay in Quick stop active)",
+            ),
         }
     }
 

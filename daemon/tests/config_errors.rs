@@ -276,6 +276,68 @@ fn bad_files() -> Vec<(&'static str, String, Vec<&'static str>)> {
             ],
         ),
         (
+            "master node id of a drive",
+            set_key(&ex, "master_node_id", "7"),
+            vec![
+                "faults.master_node_id = 7",
+                "node 7 on bus \"can3\" is left_j7",
+            ],
+        ),
+        (
+            "master node id of a sensor",
+            set_key(&ex, "master_node_id", "41"),
+            vec![
+                "faults.master_node_id = 41",
+                "node 41 on bus \"can7\" is right_ft",
+            ],
+        ),
+        (
+            "master node id 0",
+            set_key(&ex, "master_node_id", "0"),
+            vec!["faults.master_node_id = 0", "1..=127"],
+        ),
+        (
+            "drives told to disable voltage when the PC is lost",
+            set_key(&ex, "abort_connection_option", "2"),
+            vec!["faults.abort_connection_option = 2", "opens the grip"],
+        ),
+        (
+            "an abort connection code that does not exist",
+            set_key(&ex, "abort_connection_option", "7"),
+            vec!["faults.abort_connection_option = 7", "CiA 402-2"],
+        ),
+        (
+            "a quick stop that ends in switch on disabled",
+            set_key(&ex, "quick_stop_option", "2"),
+            vec!["faults.quick_stop_option = 2", "Switch on disabled"],
+        ),
+        (
+            "a quick stop code that does not exist",
+            set_key(&ex, "quick_stop_option", "-1"),
+            vec!["faults.quick_stop_option = -1", "5..=8"],
+        ),
+        (
+            "a consumer time below the master heartbeat",
+            set_key(&ex, "drive_heartbeat_consumer_ms", "20"),
+            vec![
+                "faults.drive_heartbeat_consumer_ms = 20",
+                "above faults.master_heartbeat_ms = 20",
+            ],
+        ),
+        (
+            "a consumer time with no master heartbeat",
+            set_key(&ex, "master_heartbeat_ms", "0"),
+            vec![
+                "faults.drive_heartbeat_consumer_ms = 200",
+                "with faults.master_heartbeat_ms = 0 none is sent",
+            ],
+        ),
+        (
+            "a consumer time beyond 16 bits",
+            set_key(&ex, "drive_heartbeat_consumer_ms", "70000"),
+            vec!["faults.drive_heartbeat_consumer_ms = 70000", "16 bits"],
+        ),
+        (
             "k = 0",
             set_key(&ex, "pdo_missing_cycles", "0"),
             vec!["faults.pdo_missing_cycles = 0"],

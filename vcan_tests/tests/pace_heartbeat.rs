@@ -5,7 +5,9 @@
 //! lost that is only late. In closed loop (engine + emulator on the in-memory bus, the shipped
 //! configuration: 30 ms producer, 100 ms timeout), with the loop's wall period `cycle / pace`: one
 //! drive's heartbeat stops for a while, and whether the engine reports it lost is asserted against
-//! the scaled timeout on both sides (scaled, not switched off).
+//! the scaled timeout on both sides (scaled, not switched off). The master's own heartbeat period
+//! (`faults.master_heartbeat_ms`) and the consumer time written to the drives (0x1016,
+//! `faults.drive_heartbeat_consumer_ms`) are scaled too, and no drive misses the slowed master.
 
 use std::time::Duration;
 
@@ -26,6 +28,12 @@ struct Seen {
     producer_ms: u16,
     timeout: Duration,
     lost: bool,
+    /// left_j4's 0x1016:01 (master node << 16 | consumer ms) and the master heartbeat's period.
+    consumer_entry: u32,
+    master_period: Duration,
+    /// Heartbeat consumer timeouts of all 14 drives in the run (the master's heartbeat at its
+    /// scaled period against the scaled consumer time: none).
+    drive_losses: u64,
 }
 
 /// Start-up at `pace`, then in Hold left_j4's heartbeat stops for `gap` of wall (pump) time, and
@@ -58,6 +66,8 @@ fn heartbeat_gap(pace: f64, gap: Duration) -> Seen {
         .find(|b| b.node_names().any(|(_, n)| n.raw() == NODE))
         .expect("the bus of node 4");
     let timeout = bus.config().heartbeat_timeout;
+    let consumer_entry = dev.od().get_u32(0x1016, 1).expect("0x1016:01");
+    let master_period = bus.heartbeat_period().expect("a master heartbeat");
     // The fault window is in robot (simulated) time, which advances one configured period per
     // SYNC round: `pace` × the wall time.
     let t0 = emu.world().time() + 0.1;
@@ -78,13 +88,20 @@ fn heartbeat_gap(pace: f64, gap: Duration) -> Seen {
             .iter()
             .any(|e| e.name() == "heartbeat_lost");
     }
+    let emu = &engine.pump().emulator;
+    let drive_losses = (0..14)
+        .map(|j| emu.drive(j).expect("drive").heartbeat_losses())
+        .sum();
     println!(
-        "pace {pace}: 0x1017 = {producer_ms} ms, consumer timeout {timeout:?}, heartbeat stopped for {gap:?} of wall time: lost {lost}"
+        "pace {pace}: 0x1017 = {producer_ms} ms, consumer timeout {timeout:?}, heartbeat stopped for {gap:?} of wall time: lost {lost}; 0x1016:01 = {consumer_entry:#010x}, master heartbeat every {master_period:?}, drive consumer timeouts {drive_losses}"
     );
     Seen {
         producer_ms,
         timeout,
         lost,
+        consumer_entry,
+        master_period,
+        drive_losses,
     }
 }
 
@@ -94,6 +111,9 @@ fn at_pace_1_the_configured_heartbeat_times_apply() {
     assert_eq!(s.producer_ms, 30);
     assert_eq!(s.timeout, Duration::from_millis(100));
     assert!(s.lost, "a 500 ms gap exceeds the 100 ms timeout");
+    assert_eq!(s.consumer_entry, (127 << 16) | 200, "0x1016:01");
+    assert_eq!(s.master_period, Duration::from_millis(20));
+    assert_eq!(s.drive_losses, 0);
 }
 
 #[test]
@@ -104,6 +124,14 @@ fn at_pace_0_1_the_heartbeat_times_are_divided_by_the_pace() {
     assert_eq!(s.producer_ms, 300, "0x1017 = 30 ms / 0.1");
     assert_eq!(s.timeout, Duration::from_millis(1000), "100 ms / 0.1");
     assert!(!s.lost, "a gap within the scaled timeout is no loss");
+    // The master heartbeat and the drives' consumer time (0x1016), likewise.
+    assert_eq!(
+        s.consumer_entry,
+        (127 << 16) | 2000,
+        "0x1016:01 = 200 ms / 0.1"
+    );
+    assert_eq!(s.master_period, Duration::from_millis(200), "20 ms / 0.1");
+    assert_eq!(s.drive_losses, 0, "no drive missed the slowed master");
     // A 2 s gap (200 ms of robot time) exceeds it: a stopped heartbeat is still detected.
     let s = heartbeat_gap(0.1, Duration::from_secs(2));
     assert!(s.lost, "a gap beyond the scaled timeout is reported lost");

@@ -386,7 +386,13 @@ fn refused_start_up(unheld: &[(usize, DriveState)], named: &[&str]) {
                 state,
                 "drive {j} left the state it had (it was sent a command)"
             ),
-            None => assert!(d.is_operation_enabled(), "drive {j} stopped holding"),
+            // The refused start-up's master heartbeat armed the drives' consumers (0x1016);
+            // with that process gone too they quick-stop and hold in Quick stop active.
+            None => assert_eq!(
+                d.state(),
+                DriveState::QuickStopActive,
+                "drive {j} stopped holding"
+            ),
         }
     }
 }

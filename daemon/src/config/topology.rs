@@ -738,6 +738,60 @@ fn validate_sensor_protocols(c: &Config, is: &mut Issues) {
     }
 }
 
+/// The master's node id (`faults.master_node_id`) is no joint's or sensor's node on any bus,
+/// and its heartbeat id 0x700 + id is no plain-CAN sensor's CAN id.
+pub(super) fn validate_master_node(c: &Config, is: &mut Issues) {
+    use ft_sensor::SensorProtocol;
+    let m = c.faults.master_node_id;
+    let nodes = c
+        .joint
+        .iter()
+        .map(|j| (j.name.as_str(), j.bus.as_str(), j.node))
+        .chain(
+            c.sensor
+                .iter()
+                .filter(|s| s.profile == SensorProfile::Canopen)
+                .map(|s| (s.name.as_str(), s.bus.as_str(), s.node)),
+        );
+    for (name, bus, node) in nodes {
+        if node == m {
+            is.push(
+                "faults.master_node_id",
+                m,
+                format!(
+                    "node {m} on bus {bus:?} is {name}: the master's heartbeat would use its heartbeat id 0x{:03X}",
+                    0x700 + u16::from(m)
+                ),
+            );
+        }
+    }
+    let hb = 0x700 + u16::from(m);
+    for (i, s) in c.sensor.iter().enumerate() {
+        if s.profile == SensorProfile::Canopen {
+            continue;
+        }
+        let Ok(p) = s.protocol(i, c.cycle_rate_hz) else {
+            continue;
+        };
+        if p.rx_ids()
+            .iter()
+            .chain(p.tx_ids().iter())
+            .any(|&id| id == hb)
+        {
+            is.push(
+                "faults.master_node_id",
+                m,
+                format!(
+                    "the master's heartbeat id 0x{hb:03X} on bus {:?} is a CAN id of {} ({})",
+                    s.bus,
+                    s.name,
+                    s.profile.name()
+                ),
+            );
+        }
+    }
+}
+
 fn node_ref<'a>(
     is: &mut Issues,
     buses: &BTreeSet<&str>,

@@ -320,6 +320,10 @@ pub struct EngineParams {
     pub heartbeat_period: Duration,
     /// Heartbeat consumer timeout (`faults.heartbeat_timeout_ms`).
     pub heartbeat_timeout: Duration,
+    /// The master's own heartbeat and the drives' reaction to losing it (`faults.master_node_id`,
+    /// `master_heartbeat_ms`, `drive_heartbeat_consumer_ms`, `abort_connection_option`,
+    /// `quick_stop_option`); `None` with `master_heartbeat_ms = 0`.
+    pub master_heartbeat: Option<can_protocol::master::MasterHeartbeat>,
     /// Fault thresholds.
     pub faults: FaultPolicy,
 }
@@ -344,9 +348,26 @@ impl EngineParams {
             boot_attempts: cfg.faults.boot_attempts,
             heartbeat_period: Duration::from_millis(u64::from(cfg.faults.heartbeat_producer_ms)),
             heartbeat_timeout: Duration::from_millis(u64::from(cfg.faults.heartbeat_timeout_ms)),
+            master_heartbeat: master_heartbeat(cfg),
             faults: FaultPolicy::from_config(cfg),
         }
     }
+}
+
+/// The master heartbeat of the configuration (`None`: `faults.master_heartbeat_ms = 0`, or a
+/// node id outside 1..=127, which `validate` refuses).
+fn master_heartbeat(cfg: &Config) -> Option<can_protocol::master::MasterHeartbeat> {
+    let f = &cfg.faults;
+    if f.master_heartbeat_ms == 0 {
+        return None;
+    }
+    Some(can_protocol::master::MasterHeartbeat {
+        node: NodeId::new(f.master_node_id).ok()?,
+        period: Duration::from_millis(u64::from(f.master_heartbeat_ms)),
+        consumer_time: Duration::from_millis(u64::from(f.drive_heartbeat_consumer_ms)),
+        abort_connection_option: f.abort_connection_option,
+        quick_stop_option: f.quick_stop_option,
+    })
 }
 
 /// The cyclic engine over buses of type `B`, waiting through pump `P`.
@@ -443,6 +464,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             sdo_timeout: params.sdo_timeout,
             boot_timeout: params.boot_timeout,
             boot_attempts: params.boot_attempts,
+            master_heartbeat: params.master_heartbeat,
         };
         let mut master = Master::new();
         for b in buses {
@@ -640,7 +662,9 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
     /// (`SDO 1800:01 on node 40: no response within 100ms` was seen in the guest at pace 0.02).
     /// So are the heartbeat producer time written to the nodes (0x1017,
     /// `faults.heartbeat_producer_ms`) and the consumer timeout (`faults.heartbeat_timeout_ms`):
-    /// every time of the configuration is robot time, and their ratio stays as configured.
+    /// every time of the configuration is robot time, and their ratio stays as configured. So
+    /// are the master's own heartbeat period (`faults.master_heartbeat_ms`) and the consumer
+    /// time written to the drives (0x1016, `faults.drive_heartbeat_consumer_ms`).
     /// Call before [`Engine::start_up`] (the producer time is written in the nodes' set-up).
     pub fn set_pace(&mut self, pace: f64) {
         self.pace = if pace.is_finite() && pace > 0.0 && pace <= 1.0 {
@@ -656,9 +680,18 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             self.params.heartbeat_period.div_f64(self.pace),
             self.params.heartbeat_timeout.div_f64(self.pace),
         );
+        let master_hb = self.params.master_heartbeat.map(|h| {
+            (
+                h.period.div_f64(self.pace),
+                h.consumer_time.div_f64(self.pace),
+            )
+        });
         for b in self.master.buses_mut() {
             b.set_timeouts(sdo, boot);
             b.set_heartbeat(hb_period, hb_timeout);
+            if let Some((period, consumer)) = master_hb {
+                b.set_master_heartbeat(period, consumer);
+            }
         }
     }
 

@@ -196,6 +196,8 @@ pub struct RoundRecord {
     pub targets: crate::physics::JVec,
     /// A SYNC round (true) or a cycle without a master ([`Emulator::run_without_master`]).
     pub with_master: bool,
+    /// Every drive's statusword (0x6041) after the cycle, in joint order.
+    pub statuswords: [u16; NJ],
 }
 
 /// The emulated robot on `B` buses (one endpoint per bus).
@@ -209,6 +211,9 @@ pub struct Emulator<B: CanBus> {
     worker: Option<pipeline::PhysicsWorker>,
     /// World time after the last round (the time the CANopen side lives at between rounds).
     time: f64,
+    /// The CANopen devices' clock: the `now` of the last [`Emulator::poll`], advanced one cycle
+    /// per cycle by [`Emulator::run_without_master`].
+    device_now: Instant,
     /// Ground truth after the last round.
     truth: GroundTruth,
     timing: EmulatorTiming,
@@ -393,6 +398,7 @@ impl<B: CanBus> Emulator<B> {
             world: Arc::new(RwLock::new(world)),
             worker: None,
             time,
+            device_now: Instant::ZERO,
             truth,
             timing: EmulatorTiming::default(),
             buses,
@@ -563,11 +569,17 @@ impl<B: CanBus> Emulator<B> {
     }
 
     /// The master is gone (killed, the PC switched off): `cycles` cycles of physics pass with
-    /// no CANopen traffic. Every drive keeps its CiA 402 state and its last target (a drive with
-    /// no heartbeat consumer configured does not notice that SYNC and RPDOs stopped; in CSP it
-    /// holds the last target), every brake stays engaged. With rounds recorded
+    /// no SYNC, while the devices' clock goes on one cycle per cycle from the last
+    /// [`poll`](Self::poll): the devices produce their heartbeats (sent on the buses) and run
+    /// their heartbeat consumers. A drive with no consumer configured (0x1016) does not notice
+    /// that SYNC and RPDOs stopped and keeps its CiA 402 state and its last target (in CSP it
+    /// holds it); one whose consumer time passes in Operation enabled performs its 0x6007
+    /// reaction (quick stop: Quick stop active, holding its last demand with the servo on;
+    /// disable voltage, a fault, or a quick stop ending in Switch on disabled: brake). Frames
+    /// sent to the devices meanwhile are not read. With rounds recorded
     /// ([`record_rounds`](Self::record_rounds)) each cycle is recorded too.
     pub fn run_without_master(&mut self, cycles: u64) {
+        let cycle = Duration::from_secs_f64(read(&self.world).params().cycle);
         for _ in 0..cycles {
             let mut world = write(&self.world);
             world.begin_targets();
@@ -577,12 +589,67 @@ impl<B: CanBus> Emulator<B> {
             self.timing.steps += 1;
             self.time = world.time();
             self.truth.clone_from(world.truth());
+            self.device_now = self.device_now + cycle;
+            let now = self.device_now;
+            for j in self.joints.iter_mut() {
+                j.dev.poll(now);
+            }
+            for f in self.fts.iter_mut() {
+                f.dev.poll(now);
+            }
+            let truth_q = self.truth.q;
+            Self::drive_targets(&mut self.joints, &mut world, &truth_q);
             if let Some(log) = self.round_log.as_mut() {
                 log.push(RoundRecord {
                     truth: world.truth().clone(),
                     targets: *world.targets(),
                     with_master: false,
+                    statuswords: std::array::from_fn(|j| {
+                        self.joints.get(j).map_or(0, |d| d.dev.statusword())
+                    }),
                 });
+            }
+            drop(world);
+            self.flush();
+        }
+    }
+
+    /// The joint modes and targets the drives give the physics for the next cycle (see
+    /// `round`), and each drive's 0x6062.
+    fn drive_targets(
+        joints: &mut [JointDevice],
+        world: &mut World,
+        truth_q: &crate::physics::JVec,
+    ) {
+        for j in joints.iter_mut() {
+            // Operation enabled in CSP: the servo follows 0x607A. Quick stop active: the drive
+            // stays there holding position with the servo on (quick-stop option codes 5–8 of
+            // 0x605A, the default here 6: slow down on the quick-stop ramp, stay in quick stop):
+            // from a still demand the ramp ends where it starts, so it holds the last demand and
+            // ignores 0x607A until enabled again (transition 16). Every other state: torque off,
+            // the holding brake engaged.
+            let demand = if j.dev.operation_enabled() {
+                Some(j.units.counts_to_rad(j.dev.target_position()))
+            } else if j.dev.drive().state() == can_protocol::cia402::DriveState::QuickStopActive {
+                j.demand.or(Some(truth_q[j.joint]))
+            } else {
+                None
+            };
+            let mode = if demand.is_some() {
+                JointMode::Servo
+            } else {
+                JointMode::Brake
+            };
+            let _ = world.set_joint_mode(j.joint, mode);
+            if let Some(q) = demand {
+                world.set_target(j.joint, q);
+            }
+            j.demand = demand;
+            // 0x6062 position demand value: the demand the servo tracks; braked, the actual
+            // position (a real drive's demand follows the actual position while disabled).
+            let q_demand = demand.unwrap_or(truth_q[j.joint]);
+            if let Ok(c) = j.units.rad_to_counts("", q_demand) {
+                j.dev.set_position_demand(c);
             }
         }
     }
@@ -653,6 +720,9 @@ impl<B: CanBus> Emulator<B> {
     /// complete SYNC rounds step the physics (possibly several), heartbeats are produced for `now`, and
     /// queued frames are sent. Returns the number of SYNC rounds completed.
     pub fn poll(&mut self, now: Instant) -> usize {
+        if now > self.device_now {
+            self.device_now = now;
+        }
         if !self.started {
             let q = self.truth.q;
             for j in self.joints.iter_mut() {
@@ -952,42 +1022,15 @@ impl<B: CanBus> Emulator<B> {
         }
         // targets and modes for the next cycle
         world.begin_targets();
-        for j in self.joints.iter_mut() {
-            // Operation enabled in CSP: the servo follows 0x607A. Quick stop active: the drive
-            // stays there holding position with the servo on (quick-stop option codes 5–8 of
-            // 0x605A, the default here 6: slow down on the quick-stop ramp, stay in quick stop):
-            // from a still demand the ramp ends where it starts, so it holds the last demand and
-            // ignores 0x607A until enabled again (transition 16). Every other state: torque off,
-            // the holding brake engaged.
-            let demand = if j.dev.operation_enabled() {
-                Some(j.units.counts_to_rad(j.dev.target_position()))
-            } else if j.dev.drive().state() == can_protocol::cia402::DriveState::QuickStopActive {
-                j.demand.or(Some(truth_q[j.joint]))
-            } else {
-                None
-            };
-            let mode = if demand.is_some() {
-                JointMode::Servo
-            } else {
-                JointMode::Brake
-            };
-            let _ = world.set_joint_mode(j.joint, mode);
-            if let Some(q) = demand {
-                world.set_target(j.joint, q);
-            }
-            j.demand = demand;
-            // 0x6062 position demand value: the demand the servo tracks; braked, the actual
-            // position (a real drive's demand follows the actual position while disabled).
-            let q_demand = demand.unwrap_or(truth_q[j.joint]);
-            if let Ok(c) = j.units.rad_to_counts("", q_demand) {
-                j.dev.set_position_demand(c);
-            }
-        }
+        Self::drive_targets(&mut self.joints, &mut world, &truth_q);
         if let Some(log) = self.round_log.as_mut() {
             log.push(RoundRecord {
                 truth: self.truth.clone(),
                 targets: *world.targets(),
                 with_master: true,
+                statuswords: std::array::from_fn(|j| {
+                    self.joints.get(j).map_or(0, |d| d.dev.statusword())
+                }),
             });
         }
         drop(world);

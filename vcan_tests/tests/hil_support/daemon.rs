@@ -235,6 +235,21 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
                 .max(1.0) as i64,
         ),
     );
+    // The master heartbeat and the drives' consumer of it (0x1016), likewise: 0.5 s and 3 s of
+    // wall time, so a guest process that does not run for a while does not make every drive
+    // quick-stop (the shipped 20 / 200 ms are for the robot PC).
+    faults.insert(
+        "master_heartbeat_ms".into(),
+        toml::Value::Integer(
+            (HEARTBEAT_PRODUCER_WALL_MS as f64 * pace())
+                .round()
+                .max(1.0) as i64,
+        ),
+    );
+    faults.insert(
+        "drive_heartbeat_consumer_ms".into(),
+        toml::Value::Integer((HEARTBEAT_TIMEOUT_WALL_MS as f64 * pace()).round() as i64),
+    );
     faults.insert("pdo_missing_cycles".into(), toml::Value::Integer(25));
     faults.insert("ft_stale_cycles".into(), toml::Value::Integer(25));
     v.insert("faults".into(), toml::Value::Table(faults));
