@@ -204,6 +204,23 @@ pub enum Error {
         /// The timeout.
         timeout: Duration,
     },
+    /// A value a drive's set-up read back differs from what the master configured or expects
+    /// (mode of operation display, rated current, interpolation period): the node is not used.
+    #[error("node {node}: {index:04X}:{sub:02X} ({object}) reads {actual}, expected {expected}")]
+    ReadBackMismatch {
+        /// The node.
+        node: NodeId,
+        /// Object index.
+        index: u16,
+        /// Subindex.
+        sub: u8,
+        /// What the object is, with the unit or meaning of the values.
+        object: &'static str,
+        /// The value expected.
+        expected: i64,
+        /// The value read.
+        actual: i64,
+    },
 }
 
 impl Error {
@@ -230,6 +247,7 @@ impl Error {
             Error::InvalidConfig { .. } => "invalid_config",
             Error::BusLoadExceeded { .. } => "bus_load_exceeded",
             Error::NodeTimeout { .. } => "node_timeout",
+            Error::ReadBackMismatch { .. } => "read_back_mismatch",
         }
     }
 
@@ -241,7 +259,8 @@ impl Error {
             | Error::SdoBusy { node, .. }
             | Error::SdoSizeMismatch { node, .. }
             | Error::SdoTooLarge { node, .. }
-            | Error::NodeTimeout { node, .. } => Some(*node),
+            | Error::NodeTimeout { node, .. }
+            | Error::ReadBackMismatch { node, .. } => Some(*node),
             _ => None,
         }
     }

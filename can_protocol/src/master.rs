@@ -742,6 +742,21 @@ impl<B: CanBus> BusMaster<B> {
         Ok(())
     }
 
+    /// [`crate::cia402::check_csp_read_backs`] for a drive's finished set-up (nothing for
+    /// other nodes).
+    fn check_read_backs(&self, i: usize) -> Result<()> {
+        let n = &self.nodes[i];
+        let Some(d) = n.drive else {
+            return Ok(());
+        };
+        crate::cia402::check_csp_read_backs(
+            n.node,
+            self.config.cycle,
+            self.drives[d].master.units().rated_current_ma,
+            &n.seq,
+        )
+    }
+
     fn set_phase(&mut self, i: usize, phase: NodePhase, now: Instant) {
         let slot = &mut self.nodes[i];
         if slot.phase != phase || phase == NodePhase::WaitingBootUp {
@@ -941,7 +956,16 @@ impl<B: CanBus> BusMaster<B> {
                     }
                     match st {
                         SequenceStatus::Running => {}
-                        SequenceStatus::Done => self.set_phase(i, NodePhase::Configured, now),
+                        // A drive's read-backs (mode display, rated current, interpolation
+                        // period) must match before it is started and enabled: a mismatch is a
+                        // refusal, not retried.
+                        SequenceStatus::Done => match self.check_read_backs(i) {
+                            Ok(()) => self.set_phase(i, NodePhase::Configured, now),
+                            Err(e) => {
+                                self.set_phase(i, NodePhase::Failed, now);
+                                self.event(MasterEvent::Error(e));
+                            }
+                        },
                         // No answer in time: the node may still be booting or have lost the
                         // exchange; its whole set-up again (an abort is a refusal: no retry).
                         SequenceStatus::Failed(Error::SdoTimeout { .. })

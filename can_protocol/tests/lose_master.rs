@@ -76,7 +76,7 @@ impl Rig {
         let drives = [1u8, 2]
             .into_iter()
             .map(|node| {
-                let mut dev = DriveDevice::new(n(node), DeviceConfig::default(), 3000);
+                let mut dev = DriveDevice::new(n(node), DeviceConfig::default(), 5000);
                 dev.set_position_actual(i32::from(node) * 50_000);
                 Drive {
                     port: bus.attach(),

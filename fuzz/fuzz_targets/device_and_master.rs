@@ -16,7 +16,9 @@ fuzz_target!(|data: &[u8]| {
     let mut inject = bus.attach();
     let mut dport = bus.attach();
     let node = NodeId::new(5).expect("valid");
-    let mut dev = DriveDevice::new(node, DeviceConfig::default(), 1000);
+    // The rated current of `JointUnits::default()`: the master's read-back check (0x6075) lets
+    // the bring-up reach operation.
+    let mut dev = DriveDevice::new(node, DeviceConfig::default(), 5000);
     let mut m = BusMaster::new(bus.attach(), MasterConfig::default());
     m.add_drive(DriveSpec {
         joint: "fuzz_j".into(),

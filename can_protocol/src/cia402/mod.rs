@@ -6,7 +6,7 @@ mod drive;
 mod master;
 mod units;
 
-pub use device::{DEVICE_TYPE_SERVO, DriveDevice};
+pub use device::{DEVICE_TYPE_SERVO, DriveDevice, EMCY_HEARTBEAT_LOST};
 pub use drive::{AbortConnection, Cia402Drive, DEFAULT_QUICK_STOP_OPTION, HoldingCommands};
 pub use master::{DriveCycle, DriveEvent, DriveGoal, DriveMaster};
 pub use units::JointUnits;
@@ -346,7 +346,8 @@ pub fn interpolation_period(cycle: std::time::Duration) -> Result<(u8, i8)> {
 
 /// The SDO set-up of a drive for cyclic synchronous position mode: mode 8, interpolation period
 /// 0x60C2 = `cycle` ([`interpolation_period`]), the default RPDO1/TPDO1 mapping, then reads of
-/// 0x6061 (mode display) and 0x6075 (rated current). Run it in pre-operational.
+/// 0x6061 (mode display), 0x6075 (rated current) and 0x60C2:1/2 (the interpolation period the
+/// drive took), which [`check_csp_read_backs`] compares. Run it in pre-operational.
 pub fn csp_setup_sequence(
     node: NodeId,
     cycle: std::time::Duration,
@@ -368,7 +369,82 @@ pub fn csp_setup_sequence(
         index: obj::RATED_CURRENT,
         sub: 0,
     });
+    for sub in [1, 2] {
+        ops.push(SdoOp::Read {
+            index: obj::INTERPOLATION_PERIOD,
+            sub,
+        });
+    }
     Ok(ops)
+}
+
+/// Checks the read-backs of [`csp_setup_sequence`] before a drive is enabled: mode of operation
+/// display 0x6061 = 8 (CSP), rated current 0x6075 = `rated_current_ma` (the configured value the
+/// current feedback 0x6078 is scaled by), interpolation period 0x60C2:1/2 = the values written for
+/// `cycle`. The first mismatch is an [`Error::ReadBackMismatch`] naming the node, the object and
+/// both values; a read missing from `reads` is not checked (a sequence that failed earlier).
+pub fn check_csp_read_backs(
+    node: NodeId,
+    cycle: std::time::Duration,
+    rated_current_ma: u32,
+    reads: &crate::sdo::SdoSequence,
+) -> Result<()> {
+    let (period, exp) = interpolation_period(cycle)?;
+    let int = |index: u16, sub: u8, signed: bool| -> Option<i64> {
+        let b = reads.read_value(index, sub)?;
+        Some(match (b.len(), signed) {
+            (1, true) => i64::from(b[0] as i8),
+            (1, false) => i64::from(b[0]),
+            (2, false) => i64::from(u16::from_le_bytes([b[0], b[1]])),
+            (4, false) => i64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            _ => return None,
+        })
+    };
+    let checks: [(u16, u8, bool, &'static str, i64); 4] = [
+        (
+            obj::MODES_OF_OPERATION_DISPLAY,
+            0,
+            true,
+            "mode of operation display; 8 = cyclic synchronous position",
+            i64::from(MODE_CSP),
+        ),
+        (
+            obj::RATED_CURRENT,
+            0,
+            false,
+            "rated current, mA; the configured rated_current_ma",
+            i64::from(rated_current_ma),
+        ),
+        (
+            obj::INTERPOLATION_PERIOD,
+            1,
+            false,
+            "interpolation period value, written for the cycle",
+            i64::from(period),
+        ),
+        (
+            obj::INTERPOLATION_PERIOD,
+            2,
+            true,
+            "interpolation period exponent of 10 s, written for the cycle",
+            i64::from(exp),
+        ),
+    ];
+    for (index, sub, signed, object, expected) in checks {
+        if let Some(actual) = int(index, sub, signed)
+            && actual != expected
+        {
+            return Err(Error::ReadBackMismatch {
+                node,
+                index,
+                sub,
+                object,
+                expected,
+                actual,
+            });
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
