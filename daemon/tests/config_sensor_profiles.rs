@@ -224,3 +224,31 @@ counts_per_torque = 2000.0
         "{is:?}"
     );
 }
+
+#[test]
+fn a_plain_sensor_on_the_master_heartbeat_id_is_refused_naming_it() {
+    // Robotous replies on 0x77F (0x700 + the default master node id 127) and 0x7F0 on can3.
+    let text = r#"
+[[sensor]]
+name = "left_ft"
+arm = "left"
+bus = "can3"
+node = 40
+profile = "robotous"
+reply_ids = [0x77F, 0x7F0]
+"#
+    .to_owned()
+        + RIGHT_CANOPEN;
+    let is = issues(&text);
+    assert!(
+        has(
+            &is,
+            "faults.master_node_id",
+            "the master's heartbeat id 0x77F on bus \"can3\" is a CAN id of left_ft (robotous)"
+        ),
+        "{is:?}"
+    );
+    // Another master node id clears it.
+    let ok = text + "\n[faults]\nmaster_node_id = 126\n";
+    parse(&ok).expect("master 126: heartbeat 0x77E is free");
+}

@@ -531,7 +531,8 @@ pub const CONTACT_N: f64 = 0.5;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kill {
     /// SIGKILL between two cycles: the engine simply stops sending; the drives keep their state
-    /// and their last target.
+    /// and their last target until their consumer of the master heartbeat (0x1016) times out,
+    /// then quick-stop and hold in Quick stop active (0x6007 / 0x605A as the engine set them up).
     Sigkill,
     /// SIGTERM: the engine's safe stop ([`Engine::stop`]: quick stop with hold, applied by a
     /// SYNC), then the process exits.
@@ -539,8 +540,9 @@ pub enum Kill {
     /// The watchdog's kill in the middle of a cycle: that cycle's SYNC went out (the drives
     /// sampled and answered), its RPDOs never did.
     WatchdogMidCycle,
-    /// The PC lost power: nothing more is sent, and the drives (on their own supply) hold their
-    /// last target with no SYNC for the seconds the PC takes to boot.
+    /// The PC lost power: nothing more is sent, and the drives (on their own supply) hold with
+    /// no SYNC for the seconds the PC takes to boot (their last target, then, once the master
+    /// heartbeat's consumer time has passed, in Quick stop active).
     PowerCut,
 }
 
