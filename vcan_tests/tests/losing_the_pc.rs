@@ -8,7 +8,9 @@
 //! (true slip < 1 mm, true normal forces ≥ 80 % of their value at the kill), then a fresh engine
 //! adopts all 14 drives from Quick stop active with no target step (< 0.2 mrad per cycle, and the
 //! first commanded target within 1 mrad of the held demand) and the box is still held 2 s later.
-//! And with the heartbeat running normally no drive ever reacts.
+//! With the heartbeat running normally no drive ever reacts; and a loop that stalls beyond the
+//! consumer time (in Hold) finds its drives holding, latches a fault, and `reset-fault` brings them
+//! back to Operation enabled at their held targets.
 
 use std::time::Duration;
 
@@ -277,5 +279,101 @@ fn when_the_daemon_dies_every_drive_quick_stops_in_time_holds_the_box_and_is_ado
             "drive {j} was sent a torque-off command"
         );
         assert!(d.consumer_armed(), "drive {j} hears the new master");
+    }
+}
+
+#[test]
+fn a_daemon_that_stalls_beyond_the_consumer_time_finds_its_drives_holding_and_reset_fault_re_enables_them()
+ {
+    use can_protocol::Instant;
+    use clampd::engine::{Engine, Pump};
+    use clampd::rt::Command;
+    use control::model::DualArmModel;
+    use vcan_tests::sim::{Lockstep, build_emulator, controller_config, memory_buses};
+
+    let cfg = shipped_config().expect("config");
+    let scenario =
+        Scenario::from_toml("name = \"stall\"\nduration = 1.0\n", "stall").expect("scenario");
+    let model = DualArmModel::dual_arm_from_urdf_file(&cfg.urdf).expect("model");
+    let (master_ports, robot_ports) = memory_buses(&cfg);
+    let emulator = build_emulator(&cfg, &scenario, robot_ports).expect("emulator");
+    let pump = Lockstep {
+        emulator,
+        now: Instant::from_millis(1),
+    };
+    let ctl = controller_config(&cfg.controller, &scenario);
+    let mut engine = Engine::new(&cfg, ctl, model, master_ports, pump).expect("engine");
+    engine.start_up().expect("start-up");
+    assert_eq!(engine.state(), EngineState::Hold);
+    let period = cfg.period();
+    let run = |engine: &mut Engine<can_protocol::MemoryPort, Lockstep>, n: u32| {
+        let mut names = Vec::new();
+        for _ in 0..n {
+            let now = engine.pump_mut().now() + period;
+            engine.pump_mut().now = now;
+            for e in engine.run_cycle(now, now + period).events.iter() {
+                names.push(e.name());
+            }
+        }
+        names
+    };
+    run(&mut engine, 500);
+    let held: Vec<i32> = (0..NJ)
+        .map(|j| {
+            engine
+                .pump()
+                .emulator
+                .drive(j)
+                .expect("drive")
+                .target_position()
+        })
+        .collect();
+    // The loop stalls for 400 ms (twice the consumer time) while the drives run on.
+    let stall = 400;
+    engine.pump_mut().emulator.run_without_master(stall);
+    engine.pump_mut().now = engine.pump_mut().now() + Duration::from_millis(stall);
+    for j in 0..NJ {
+        let d = engine.pump().emulator.drive(j).expect("drive");
+        assert_eq!(
+            d.state(),
+            DriveState::QuickStopActive,
+            "drive {j} during the stall"
+        );
+        assert_eq!(d.heartbeat_losses(), 1, "drive {j}");
+    }
+    // The loop resumes: the drives' EMCY 0x8130 latches a fault; they keep holding.
+    let names = run(&mut engine, 100);
+    println!("events after the stall: {names:?}");
+    assert_eq!(engine.state(), EngineState::Fault, "{names:?}");
+    assert!(names.contains(&"emergency"), "{names:?}");
+    for (j, &held) in held.iter().enumerate() {
+        let d = engine.pump().emulator.drive(j).expect("drive");
+        assert!(
+            matches!(
+                d.state(),
+                DriveState::QuickStopActive | DriveState::OperationEnabled
+            ),
+            "drive {j} stopped holding: {:?}",
+            d.state()
+        );
+        assert_eq!(d.drive().holding_commands().torque_off(), 0, "drive {j}");
+        assert_eq!(d.target_position(), held, "drive {j}: target moved");
+    }
+    // The operator's reset-fault: every drive back in Operation enabled at its held target.
+    engine
+        .apply_command(&Command::ResetFault)
+        .expect("reset-fault is accepted: the master heartbeat is back");
+    run(&mut engine, 100);
+    assert_eq!(engine.state(), EngineState::Hold);
+    for (j, &held) in held.iter().enumerate() {
+        let d = engine.pump().emulator.drive(j).expect("drive");
+        assert_eq!(
+            d.state(),
+            DriveState::OperationEnabled,
+            "drive {j} after reset-fault"
+        );
+        assert_eq!(d.drive().holding_commands().torque_off(), 0, "drive {j}");
+        assert_eq!(d.target_position(), held, "drive {j}: no jump");
+        assert!(d.consumer_armed(), "drive {j}");
     }
 }
