@@ -876,9 +876,11 @@ impl<B: CanBus> BusMaster<B> {
         while let Some(ev) = self.monitor.poll(now) {
             self.on_node_event(ev, now);
         }
-        // Outside the cyclic exchange (the bring-up sends no SYNC) the heartbeat goes from here.
-        self.produce_heartbeat(now)?;
-        self.advance_setup(now)
+        // Outside the cyclic exchange (the bring-up sends no SYNC) the heartbeat goes from here;
+        // a failed send (bus-off) is reported after the set-up has advanced.
+        let heartbeat = self.produce_heartbeat(now);
+        self.advance_setup(now)?;
+        heartbeat
     }
 
     fn advance_setup(&mut self, now: Instant) -> Result<()> {

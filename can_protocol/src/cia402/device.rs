@@ -203,7 +203,10 @@ impl DriveDevice {
         // One event per loss; the next heartbeat arms the consumer again.
         self.consumer_last = None;
         self.heartbeat_losses += 1;
-        self.dev.emcy(EMCY_HEARTBEAT_LOST, [0; 5]);
+        // No EMCY in NMT Stopped (CiA 301); the reaction is the drive's all the same.
+        if self.dev.nmt_state() != crate::nmt::NmtState::Stopped {
+            self.dev.emcy(EMCY_HEARTBEAT_LOST, [0; 5]);
+        }
         let option = self
             .dev
             .od()
