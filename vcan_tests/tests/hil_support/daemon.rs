@@ -235,9 +235,12 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
                 .max(1.0) as i64,
         ),
     );
-    // The master heartbeat and the drives' consumer of it (0x1016), likewise: 0.5 s and 3 s of
-    // wall time, so a guest process that does not run for a while does not make every drive
-    // quick-stop (the shipped 20 / 200 ms are for the robot PC).
+    // The master heartbeat and the drives' consumer of it (0x1016): 0.5 s and 10 s of wall time.
+    // The consumer is the shipped 200 ms of robot time at pace 0.02: at 3 s of wall time (60 ms
+    // of robot time, stricter than the robot's) the 4 s interface down of hil_daemon (80 ms of
+    // robot time) outlasted it, the drives on that bus quick-stopped as they should for a longer
+    // outage (losing_the_pc covers that in closed loop) and the master then found them in Quick
+    // stop active (drive_timeout), before the EMCY step the test checks.
     faults.insert(
         "master_heartbeat_ms".into(),
         toml::Value::Integer(
@@ -248,7 +251,7 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
     );
     faults.insert(
         "drive_heartbeat_consumer_ms".into(),
-        toml::Value::Integer((HEARTBEAT_TIMEOUT_WALL_MS as f64 * pace()).round() as i64),
+        toml::Value::Integer((DRIVE_CONSUMER_WALL_MS as f64 * pace()).round() as i64),
     );
     faults.insert("pdo_missing_cycles".into(), toml::Value::Integer(25));
     faults.insert("ft_stale_cycles".into(), toml::Value::Integer(25));
@@ -303,6 +306,9 @@ pub fn emu_config(dir: &Path) -> PathBuf {
 const HEARTBEAT_TIMEOUT_WALL_MS: i64 = 3000;
 /// The guest's heartbeat producer time, wall clock (ms).
 const HEARTBEAT_PRODUCER_WALL_MS: i64 = 500;
+/// The drives' consumer time of the master heartbeat in the guest, wall clock (ms): the shipped
+/// 200 ms of robot time at pace 0.02.
+const DRIVE_CONSUMER_WALL_MS: i64 = 10_000;
 
 /// `clampd ctl --socket S <args>`: (exit success, stdout, stderr).
 pub fn ctl(clampd: &Path, socket: &Path, args: &[&str]) -> (bool, String, String) {
