@@ -206,9 +206,24 @@ pub fn describe_event(e: &Event, nodes: &[NodeRef], buses: &[String]) -> String 
                 joint.name()
             )
         }
-        Event::NodeError { node: n, kind } => {
-            format!("CANopen master error on {}: {kind}", node(n))
-        }
+        Event::NodeError {
+            node: n,
+            kind,
+            stuck,
+        } => match stuck {
+            Some(can_protocol::cia402::DriveState::QuickStopActive) => format!(
+                "CANopen master error on {}: {kind}, stuck in quick stop active: the drive's own \
+                 quick stop (0x6007), e.g. it lost the master heartbeat while its bus was down; \
+                 it holds its position, reset-fault enables it again",
+                node(n)
+            ),
+            Some(state) => format!(
+                "CANopen master error on {}: {kind}, stuck in {}",
+                node(n),
+                state.name()
+            ),
+            None => format!("CANopen master error on {}: {kind}", node(n)),
+        },
         Event::MasterError { bus, kind } => {
             format!("CANopen master error on {}: {kind}", bus_name(buses, bus.0))
         }
@@ -447,7 +462,7 @@ impl<'a> EventFields<'a> {
                 f.emcy_code = Some(format!("{error_code:#06x}"));
                 f.emcy_register = Some(format!("{error_register:#04x}"));
             }
-            Event::NodeError { node: n, kind } => {
+            Event::NodeError { node: n, kind, .. } => {
                 node(&mut f, n.index());
                 f.error_kind = Some(kind);
             }
@@ -591,6 +606,30 @@ mod tests {
         assert_eq!(
             describe_event(&Event::BusOff { bus: BusIndex(7) }, &nodes, &buses),
             "bus-off on can7"
+        );
+        // A drive the master could not enable: the state it stayed in is named, and Quick stop
+        // active (the drive's own reaction to losing the master heartbeat) says what it means.
+        let stuck = |state| {
+            describe_event(
+                &Event::NodeError {
+                    node: slot,
+                    kind: "drive_timeout",
+                    stuck: Some(state),
+                },
+                &nodes,
+                &buses,
+            )
+        };
+        let q = stuck(can_protocol::cia402::DriveState::QuickStopActive);
+        assert!(
+            q.starts_with("CANopen master error on left_j3 (can1 node 3): drive_timeout, stuck in quick stop active")
+                && q.contains("0x6007")
+                && q.contains("master heartbeat"),
+            "{q}"
+        );
+        assert_eq!(
+            stuck(can_protocol::cia402::DriveState::Fault),
+            "CANopen master error on left_j3 (can1 node 3): drive_timeout, stuck in fault"
         );
         let ft = NodeSlot::new(15).expect("slot");
         assert!(
@@ -784,10 +823,12 @@ mod tests {
             Event::NodeError {
                 node: drive,
                 kind: "drive_timeout",
+                stuck: Some(can_protocol::cia402::DriveState::QuickStopActive),
             },
             Event::NodeError {
                 node: ft,
                 kind: "sdo_timeout",
+                stuck: None,
             },
             Event::MasterError { bus, kind: "io" },
             Event::FtStale {

@@ -284,6 +284,8 @@ pub enum Event {
         node: NodeSlot,
         /// [`can_protocol::Error::kind`].
         kind: &'static str,
+        /// For `drive_timeout`: the CiA 402 state the drive stayed in.
+        stuck: Option<can_protocol::cia402::DriveState>,
     },
     /// An error of the CANopen master while running that names no node of the configuration.
     MasterError {

@@ -548,9 +548,14 @@ fn a_drive_whose_fault_does_not_clear_is_named_when_its_enable_times_out() {
         .position(|n| n.name == "right_j2")
         .expect("right_j2 in the node table");
     match sim.engine().fault() {
-        Some(Event::NodeError { node, kind }) => {
+        Some(Event::NodeError { node, kind, stuck }) => {
             assert_eq!(node.index(), slot, "the node of right_j2");
             assert_eq!(kind, "drive_timeout");
+            assert_eq!(
+                stuck,
+                Some(can_protocol::cia402::DriveState::Fault),
+                "the state it stayed in"
+            );
         }
         other => panic!("expected a node_error on right_j2, got {other:?} (events {names:?})"),
     }

@@ -1712,7 +1712,14 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                         .map(|j| self.joint_slot[j])
                         .or_else(|| err.node().and_then(|node| node_slot(node, self)));
                     Some(match slot {
-                        Some(node) => Event::NodeError { node, kind },
+                        Some(node) => Event::NodeError {
+                            node,
+                            kind,
+                            stuck: match &err {
+                                can_protocol::Error::DriveTimeout { state, .. } => Some(*state),
+                                _ => None,
+                            },
+                        },
                         None => Event::MasterError {
                             bus: bus_index,
                             kind,
