@@ -80,6 +80,8 @@ struct SyncShare {
     real_syncs: Cell<u64>,
     synthetic_syncs: Cell<u64>,
     outages: Cell<u64>,
+    /// Bit b: bus b's interface is down (since its last ENETDOWN, until a frame arrives again).
+    down: Cell<u64>,
     /// Bit b: bus b has frames read from its socket and not handed out yet (its socket may
     /// look idle, so the main loop must not wait).
     buffered: Cell<u64>,
@@ -111,6 +113,7 @@ impl OneSyncPerPoll {
     fn went_down(&mut self, why: &str) {
         if !self.down {
             self.down = true;
+            self.share.down.set(self.share.down.get() | self.bit);
             self.share.outages.set(self.share.outages.get() + 1);
             eprintln!(
                 "clampd-emu: {} is down ({why}): its devices run on with SYNCs of their own",
@@ -175,6 +178,7 @@ impl CanBus for OneSyncPerPoll {
             Some(Received::Frame(f)) => {
                 if self.down {
                     self.down = false;
+                    self.share.down.set(self.share.down.get() & !self.bit);
                     eprintln!("clampd-emu: {} is back", self.inner.name());
                 }
                 if f.id() == SYNC_ID {
@@ -955,6 +959,12 @@ fn run(a: &EmuCli, p: Prepared) -> Result<(), String> {
             if !emulator.holding(b) {
                 wanted |= 1u64 << b;
             }
+        }
+        // A bus whose interface went down had its readiness cleared by the ENETDOWN error, and
+        // the wait below may leave it out (a bus holding a frame): read it on every pass until a
+        // frame arrives again, or it never sees its interface come back.
+        if share.down.get() != 0 {
+            set.mark_all();
         }
         let idle =
             rounds == 0 && emulator.counters() == before && share.buffered.get() & wanted == 0;

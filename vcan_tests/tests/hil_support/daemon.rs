@@ -235,16 +235,10 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
                 .max(1.0) as i64,
         ),
     );
-    // The master heartbeat (0.5 s of wall time) goes out, but the drives are not told to consume
-    // it (drive_heartbeat_consumer_ms = 0: none of 0x1016 / 0x6007 / 0x605A is written) — an open
-    // defect, found here and not yet explained: after hil_daemon's 4 s interface down of vcan5,
-    // the drives on can5 stopped hearing the master heartbeat although their bus had recovered
-    // (with a 10 s consumer, EMCY 0x8130 came 9.7 s after the outage began, 4.9 s after
-    // `can5 recovered`), so they quick-stopped and the test's EMCY step saw their fault instead
-    // (with a 3 s consumer they quick-stopped during the outage itself: drive_timeout). Whether
-    // the daemon or clampd-emu drops it is open (docs/hil.md). The reaction itself is tested in
-    // closed loop (losing_the_pc). Once it is found: 10 s of wall time, the shipped 200 ms of robot
-    // time at pace 0.02.
+    // The master heartbeat and the drives' consumer of it (0x1016): 0.5 s and 10 s of wall time;
+    // the consumer is the shipped 200 ms of robot time at pace 0.02. (At 3 s of wall time the 4 s
+    // interface down of hil_daemon outlasted it and the drives on that bus quick-stopped during
+    // the outage, as they should for a longer one; losing_the_pc covers that in closed loop.)
     faults.insert(
         "master_heartbeat_ms".into(),
         toml::Value::Integer(
@@ -255,7 +249,7 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
     );
     faults.insert(
         "drive_heartbeat_consumer_ms".into(),
-        toml::Value::Integer(0),
+        toml::Value::Integer((10_000.0 * pace()).round() as i64),
     );
     faults.insert("pdo_missing_cycles".into(), toml::Value::Integer(25));
     faults.insert("ft_stale_cycles".into(), toml::Value::Integer(25));
