@@ -33,6 +33,23 @@ fn sweep_grid(grid: &Grid) -> sweep::SweepReport {
     .expect("sweep runs")
 }
 
+/// The shipped `contact.f_max` (N).
+const F_MAX: f64 = 80.0;
+
+/// Why a cell does not count as held within the squeeze limit — not held, slid more than 5 mm,
+/// or a measured squeeze above f_max + 5 % — with its outcome, slip, peak, warnings and faults;
+/// `None` if it does.
+fn not_held(c: &sweep::CellResult) -> Option<String> {
+    (c.outcome != Outcome::Held || c.max_slip_mm > 5.0 || c.squeeze_peak_n > 1.05 * F_MAX).then(
+        || {
+            format!(
+                "{}: {:?}, slip {:.2} mm, squeeze peak {:.1} N, {:?} {:?}",
+                c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
+            )
+        },
+    )
+}
+
 #[test]
 fn boxes_below_and_above_the_modelled_mu_are_held_lifted_gradually_lifted_and_stacked() {
     let r = sweep_grid(&Grid {
@@ -44,16 +61,10 @@ fn boxes_below_and_above_the_modelled_mu_are_held_lifted_gradually_lifted_and_st
         load_delays: vec![0.0],
     });
     assert_eq!(r.cells.len(), 24);
-    let f_max = 80.0;
     let mut bad = Vec::new();
     for c in &r.cells {
         assert!(c.holdable, "{} is within 0.9 of the capacity", c.name);
-        if c.outcome != Outcome::Held || c.max_slip_mm > 5.0 || c.squeeze_peak_n > 1.05 * f_max {
-            bad.push(format!(
-                "{}: {:?}, slip {:.1} mm, squeeze peak {:.1} N, {:?} {:?}",
-                c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
-            ));
-        }
+        bad.extend(not_held(c));
     }
     assert!(bad.is_empty(), "not held: {bad:#?}");
     assert!(r.failures.is_empty(), "{:?}", r.failures);
@@ -232,12 +243,7 @@ fn heavy_boxes_lifted_at_once_at_f_max_are_held_without_ringing() {
     let mut bad = Vec::new();
     for c in &r.cells {
         assert!(c.holdable, "{}", c.name);
-        if c.outcome != Outcome::Held || c.max_slip_mm > 5.0 || c.squeeze_peak_n > 1.05 * 80.0 {
-            bad.push(format!(
-                "{}: {:?}, slip {:.2} mm, squeeze peak {:.1} N, {:?} {:?}",
-                c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
-            ));
-        }
+        bad.extend(not_held(c));
     }
     assert!(bad.is_empty(), "{bad:#?}");
 }
@@ -265,18 +271,7 @@ fn told_boxes_near_capacity_lifted_at_once_are_held() {
         "{:?}",
         r.cells.iter().map(|c| &c.name).collect::<Vec<_>>()
     );
-    let bad: Vec<_> = holdable
-        .iter()
-        .filter(|c| {
-            c.outcome != Outcome::Held || c.max_slip_mm > 5.0 || c.squeeze_peak_n > 1.05 * 80.0
-        })
-        .map(|c| {
-            format!(
-                "{}: {:?}, slip {:.2} mm, squeeze peak {:.1} N, {:?} {:?}",
-                c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
-            )
-        })
-        .collect();
+    let bad: Vec<_> = holdable.iter().filter_map(|c| not_held(c)).collect();
     assert!(bad.is_empty(), "{bad:#?}");
 }
 
@@ -301,12 +296,7 @@ fn loads_stacked_at_any_moment_of_the_decay_at_mu_below_the_model_are_held() {
         assert_eq!(r.cells.len(), 8);
         for c in &r.cells {
             assert!(c.holdable, "{}", c.name);
-            if c.outcome != Outcome::Held || c.max_slip_mm > 5.0 || c.squeeze_peak_n > 1.05 * 80.0 {
-                bad.push(format!(
-                    "{} (prior {prior:?}): {:?}, slip {:.2} mm, squeeze peak {:.1} N, {:?} {:?}",
-                    c.name, c.outcome, c.max_slip_mm, c.squeeze_peak_n, c.warnings, c.faults
-                ));
-            }
+            bad.extend(not_held(c).map(|why| format!("prior {prior:?}: {why}")));
         }
     }
     assert!(bad.is_empty(), "{bad:#?}");
