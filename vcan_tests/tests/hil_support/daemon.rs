@@ -227,13 +227,13 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
         "heartbeat_timeout_ms".into(),
         toml::Value::Integer((HEARTBEAT_TIMEOUT_WALL_MS as f64 * pace()).round() as i64),
     );
+    // The nodes' heartbeat period and the master's own: the same 0.5 s of wall time.
+    let producer_ms = (HEARTBEAT_PRODUCER_WALL_MS as f64 * pace())
+        .round()
+        .max(1.0) as i64;
     faults.insert(
         "heartbeat_producer_ms".into(),
-        toml::Value::Integer(
-            (HEARTBEAT_PRODUCER_WALL_MS as f64 * pace())
-                .round()
-                .max(1.0) as i64,
-        ),
+        toml::Value::Integer(producer_ms),
     );
     // The master heartbeat and the drives' consumer of it (0x1016): 0.5 s and 10 s of wall time;
     // the consumer is the shipped 200 ms of robot time at pace 0.02. (At 3 s of wall time the 4 s
@@ -241,15 +241,11 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
     // the outage, as they should for a longer one; losing_the_pc covers that in closed loop.)
     faults.insert(
         "master_heartbeat_ms".into(),
-        toml::Value::Integer(
-            (HEARTBEAT_PRODUCER_WALL_MS as f64 * pace())
-                .round()
-                .max(1.0) as i64,
-        ),
+        toml::Value::Integer(producer_ms),
     );
     faults.insert(
         "drive_heartbeat_consumer_ms".into(),
-        toml::Value::Integer((10_000.0 * pace()).round() as i64),
+        toml::Value::Integer((DRIVE_CONSUMER_WALL_MS as f64 * pace()).round() as i64),
     );
     faults.insert("pdo_missing_cycles".into(), toml::Value::Integer(25));
     faults.insert("ft_stale_cycles".into(), toml::Value::Integer(25));
@@ -304,6 +300,9 @@ pub fn emu_config(dir: &Path) -> PathBuf {
 const HEARTBEAT_TIMEOUT_WALL_MS: i64 = 3000;
 /// The guest's heartbeat producer time, wall clock (ms).
 const HEARTBEAT_PRODUCER_WALL_MS: i64 = 500;
+/// The drives' consumer time of the master heartbeat in the guest, wall clock (ms): the shipped
+/// 200 ms of robot time at pace 0.02.
+const DRIVE_CONSUMER_WALL_MS: i64 = 10_000;
 
 /// `clampd ctl --socket S <args>`: (exit success, stdout, stderr).
 pub fn ctl(clampd: &Path, socket: &Path, args: &[&str]) -> (bool, String, String) {
