@@ -20,7 +20,10 @@
 #
 # Environment:
 #   CLAMPD_HIL_MODE=auto|native|uml|qemu   (default auto: native when the kernel has vcan, else uml)
-#   CLAMPD_HIL_UML_MEM=2048M           memory of the UML guest
+#   CLAMPD_HIL_UML_MEM=2048M           memory of each UML guest
+#   CLAMPD_HIL_GUESTS=<n>              UML guests run at once, each taking the next command not yet
+#                                      taken (default: 2 per host CPU, at most 4 and at most the
+#                                      number of commands, when hil.sh builds the tests; 1 with arguments)
 #   CLAMPD_HIL_PACE=0.02               `clampd run --pace` of the daemon tests (0.05 runs them 2.5x
 #                                      faster in the UML guest, with more deadline misses: docs/hil.md)
 #   CLAMPD_HIL_TEST_TIMEOUT=900        seconds per test command (a failure bound: hil_scenarios runs ~6.5 min)
@@ -85,6 +88,7 @@ apt_update() {
 
 # --- 1. what to run -----------------------------------------------------------------------------
 commands=()
+built=0
 is_rust_test() { [[ "$1" =~ -[0-9a-f]{16}$ ]]; }
 if [ $# -gt 0 ]; then
     for arg in "$@"; do
@@ -95,6 +99,7 @@ if [ $# -gt 0 ]; then
         commands+=("$arg")
     done
 else
+    built=1
     say "building the HIL test executables, clampd and clampd-emu"
     # One cargo invocation for all three: the test executables, and the real daemon and the
     # emulator they run (tests/hil_support/daemon.rs finds both next to the tests' deps/). With
@@ -113,9 +118,23 @@ else
         grep -E '"name":"hil[^"]*"' |
         sed -n 's/.*"executable":"\([^"]*\)".*/\1/p')
     [ ${#exes[@]} -gt 0 ] || die "cargo built no HIL test executables (vcan_tests/tests/hil*.rs)"
-    for exe in "${exes[@]}"; do
-        commands+=("$exe --test-threads=1")
-    done
+    # One command a test (`--exact`), longest first by the durations measured in the guest
+    # (vcan_tests/hil/durations; a test not listed there goes first, as if long), so that guests
+    # run in parallel take the long ones early and finish together.
+    order=$(
+        for exe in "${exes[@]}"; do
+            bin=$(basename "$exe")
+            bin=${bin%-*}
+            names=$("$exe" --list --format terse 2>/dev/null | sed -n 's/: test$//p') ||
+                die "$exe --list failed"
+            [ -n "$names" ] || die "$exe lists no tests"
+            for name in $names; do
+                secs=$(awk -v k="$bin::$name" '$1 == k { print $2 }' "$hil_src/durations" 2>/dev/null)
+                printf '%s\t%s\n' "${secs:-100000}" "$exe --exact $name --test-threads=1"
+            done
+        done | sort -t "$(printf '\t')" -k1,1 -g -r -s | cut -f2-
+    ) || die "could not list the HIL tests"
+    mapfile -t commands <<<"$order"
 fi
 say "${#commands[@]} command(s) to run"
 
@@ -269,32 +288,102 @@ run_uml() {
     fi
     fetch_uml
     set_pace 0.02
-    rm -f "$run/guest-status"
-    local t_boot
-    t_boot=$(date +%s)
-    say "booting the User-mode Linux guest ($(basename "$uml_dir")); console log: $run/serial.log"
-    set +e
-    # The guest writes its console to stdout (con0=fd:0,fd:1); stdin from /dev/null.
-    timeout --kill-after=10 "$guest_timeout" "$uml_dir/linux.uml" \
-        mem="${CLAMPD_HIL_UML_MEM:-2048M}" root=/dev/root rootfstype=hostfs rootflags=/ rw \
-        init="$hil_src/uml-init.sh" con=null con0=fd:0,fd:1 quiet \
-        "clampd.job=$hil_src/guest-job.sh" "clampd.results=$run" \
-        "clampd.modules=$uml_dir/modules" "clampd.busybox=$busybox" \
-        </dev/null 2>&1 | tee "$run/serial.log" >&2
-    local qrc=${PIPESTATUS[0]}
-    set -e
-    say "guest ran $(($(date +%s) - t_boot)) s"
-    if [ "$qrc" = 124 ] || [ "$qrc" = 137 ]; then
-        die "the guest did not finish within ${guest_timeout}s (console log: $run/serial.log)"
+    case "$repo$run" in *' '*) die "the repository path must not contain spaces (it goes on the kernel command line)" ;; esac
+    # Several guests at once, each with its own kernel and its own eight buses (the tests inside
+    # one guest share them, so they run one after another there); UML runs a guest on one host
+    # CPU at a time.
+    local guests=${CLAMPD_HIL_GUESTS:-}
+    if [ -z "$guests" ]; then
+        if [ "$built" = 1 ]; then
+            # A guest at --pace 0.02 waits most of the time (two guests took 0.77 host CPUs
+            # together): 2 per CPU, at most 4 (four on two CPUs ran each test as fast as one).
+            guests=$(( $(nproc 2>/dev/null || echo 1) * 2 ))
+            [ "$guests" -le 4 ] || guests=4
+        else
+            guests=1
+        fi
     fi
-    [ -f "$run/guest-status" ] ||
-        die "the guest stopped without reporting a result (linux.uml exit $qrc; console log: $run/serial.log)"
-    status=$(cat "$run/guest-status")
-    case "$status" in
-        120) die "the guest could not load a CAN module (console log: $run/serial.log)" ;;
-        121) die "the guest's kernel command line lacks a clampd.* word" ;;
-    esac
+    case "$guests" in '' | *[!0-9]* | 0) die "CLAMPD_HIL_GUESTS must be a positive number, not '$guests'" ;; esac
+    [ "$guests" -le "${#commands[@]}" ] || guests=${#commands[@]}
+    if [ "$guests" -gt 1 ]; then
+        mkdir -p "$run/claims"
+        printf 'export CLAMPD_HIL_CLAIMS=%q\n' "$run/claims" >> "$run/env"
+    fi
+    local t_boot k
+    t_boot=$(date +%s)
+    say "booting $guests User-mode Linux guest(s) ($(basename "$uml_dir")); console log(s): $run/serial*.log"
+    for k in $(seq 1 "$guests"); do
+        local word="" log=$run/serial.log tag=""
+        if [ "$guests" -gt 1 ]; then
+            word="clampd.guest=$k"
+            log=$run/serial-$k.log
+            tag="[guest $k] "
+        fi
+        rm -f "$run/guest-status${word:+-$k}" "$run/guest-exit${word:+-$k}"
+        (
+            set +e
+            # The guest writes its console to stdout (con0=fd:0,fd:1); stdin from /dev/null.
+            timeout --kill-after=10 "$guest_timeout" "$uml_dir/linux.uml" \
+                "umid=clampd-hil-$stamp-$k" mem="${CLAMPD_HIL_UML_MEM:-2048M}" \
+                root=/dev/root rootfstype=hostfs rootflags=/ rw \
+                init="$hil_src/uml-init.sh" con=null con0=fd:0,fd:1 quiet \
+                "clampd.job=$hil_src/guest-job.sh" "clampd.results=$run" \
+                "clampd.modules=$uml_dir/modules" "clampd.busybox=$busybox" $word \
+                </dev/null 2>&1 | tee "$log" | sed -u "s/^/$tag/" >&2
+            echo "${PIPESTATUS[0]}" > "$run/guest-exit${word:+-$k}"
+        ) &
+    done
+    wait
+    say "guest(s) ran $(($(date +%s) - t_boot)) s"
+    status=0
+    for k in $(seq 1 "$guests"); do
+        local sfx="" log=$run/serial.log qrc gst
+        if [ "$guests" -gt 1 ]; then
+            sfx=-$k
+            log=$run/serial-$k.log
+        fi
+        qrc=$(cat "$run/guest-exit$sfx" 2>/dev/null || echo 1)
+        if [ "$qrc" = 124 ] || [ "$qrc" = 137 ]; then
+            die "guest $k did not finish within ${guest_timeout}s (console log: $log)"
+        fi
+        [ -f "$run/guest-status$sfx" ] ||
+            die "guest $k stopped without reporting a result (linux.uml exit $qrc; console log: $log)"
+        gst=$(cat "$run/guest-status$sfx")
+        case "$gst" in
+            120) die "guest $k could not load a CAN module (console log: $log)" ;;
+            121) die "guest $k's kernel command line lacks a clampd.* word" ;;
+        esac
+        [ "$gst" = 0 ] || status=$gst
+    done
+    if [ "$guests" -gt 1 ]; then
+        merge_guests "$guests"
+    fi
     return 0
+}
+
+# Merges the guests' status-<k> files into status (in command order) and writes the run's summary;
+# a command that no guest finished (its guest died) is a failure.
+merge_guests() {
+    local guests=$1 n=0 passed=0 failed=0 timed_out=0 missing=0 cmd rc
+    cat "$run"/status-* 2>/dev/null | sort -t '[' -k2,2 -n > "$run/status"
+    while IFS= read -r cmd; do
+        [ -n "$cmd" ] || continue
+        n=$((n + 1))
+        rc=$(cat "$run/rc-$n" 2>/dev/null || echo none)
+        case "$rc" in
+            0) passed=$((passed + 1)) ;;
+            124 | 137) timed_out=$((timed_out + 1)) ;;
+            none)
+                missing=$((missing + 1))
+                echo "HIL: [$n] NOT RUN (no guest finished it): $cmd" >> "$run/status"
+                ;;
+            *) failed=$((failed + 1)) ;;
+        esac
+    done < "$run/commands"
+    local secs
+    secs=$(sed -n 's/.*timed out, \([0-9]*\)s$/\1/p' "$run"/summary-* 2>/dev/null | sort -n | tail -n1)
+    echo "HIL summary (uml, $guests guests): $n commands, $passed passed, $failed failed, $timed_out timed out, $missing not run, ${secs:-?}s" > "$run/summary"
+    [ "$passed" = "$n" ] || { [ "$status" != 0 ] || status=1; }
 }
 
 # --- 4. QEMU guest -------------------------------------------------------------------------------

@@ -7,6 +7,8 @@
 # (the host reads it; a UML guest has no exit-status device). Kernel command line:
 #   clampd.job=<guest-job.sh> clampd.results=<dir> clampd.modules=<dir with the .ko files>
 #   clampd.busybox=<static busybox, for insmod and poweroff>
+#   clampd.guest=<k> (optional: one of several guests run at once; the status goes to
+#   <results>/guest-status-<k> and the job sees CLAMPD_HIL_GUEST=k)
 # Status 120: a module did not load; 121: the command line lacks a clampd.* word.
 PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 export PATH
@@ -15,20 +17,21 @@ mount -t sysfs sysfs /sys
 
 say() { echo "clampd-hil-guest: $*"; }
 
-job="" results="" modules="" busybox=""
+job="" results="" modules="" busybox="" guest=""
 for word in $(cat /proc/cmdline); do
     case "$word" in
         clampd.job=*) job=${word#clampd.job=} ;;
         clampd.results=*) results=${word#clampd.results=} ;;
         clampd.modules=*) modules=${word#clampd.modules=} ;;
         clampd.busybox=*) busybox=${word#clampd.busybox=} ;;
+        clampd.guest=*) guest=${word#clampd.guest=} ;;
     esac
 done
 
 finish() {
     status=$1
     say "exit status $status"
-    [ -n "$results" ] && echo "$status" > "$results/guest-status"
+    [ -n "$results" ] && echo "$status" > "$results/guest-status${guest:+-$guest}"
     sync
     "$busybox" poweroff -f
     exit "$status"
@@ -53,6 +56,10 @@ case "$job$results" in
 esac
 CLAMPD_HIL_PATH=uml
 export CLAMPD_HIL_PATH
+if [ -n "$guest" ]; then
+    CLAMPD_HIL_GUEST=$guest
+    export CLAMPD_HIL_GUEST
+fi
 say "modules loaded, running $job"
 /bin/sh "$job" "$results"
 finish $?
