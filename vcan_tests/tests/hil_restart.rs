@@ -11,6 +11,14 @@
 //! more than 0.2 mrad in a cycle, and no holding drive ever applied a controlword that drops
 //! torque. The restarted daemon logs the adoption and reports `clamped` again, without a fault.
 //!
+//! A sixth death (issue 15 item 4, losing the PC): SIGKILL, and the new daemon starts only after
+//! every drive reacted to the lost master heartbeat on its own. Asserted on each of the 14 drives
+//! (the emulator's truth, wall-clock stamps): its heartbeat consumer (0x1016) timed out no earlier
+//! than the consumer time less one heartbeat period after the kill and no later than 1 s past the
+//! consumer time, it is in Quick stop active (0x6007 = 3, 0x605A = 6), and the restarted daemon
+//! brings it back to Operation enabled with the same bounds as above (no torque-off controlword,
+//! no target step, the box in the grip).
+//!
 //! See `hil_support/daemon.rs` for the rig. Run with `scripts/hil.sh`.
 
 mod hil_support;
@@ -19,7 +27,10 @@ use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use hil_support::daemon::{CLAMP_DEADLINE, REPO, Rig, RigOptions, STARTUP_DEADLINE};
+use hil_support::daemon::{
+    CLAMP_DEADLINE, DRIVE_CONSUMER_WALL_MS, HEARTBEAT_PRODUCER_WALL_MS, REPO, Rig, RigOptions,
+    STARTUP_DEADLINE,
+};
 
 /// Largest slip from the kill to the end of the check (m).
 const MAX_SLIP_M: f64 = 1.5e-3;
@@ -37,17 +48,28 @@ struct Mode {
     power_cut: bool,
     /// The state directory's `ft_bias.json` lost.
     lose_ft_bias: bool,
+    /// The new daemon starts only after every drive reacted to the lost master heartbeat.
+    past_consumer: bool,
 }
 
 /// In this order in one rig (the lost bias last: an adopting start-up does not tare, so no
 /// bias is saved again).
-const MODES: [Mode; 5] = [
+const MODES: [Mode; 6] = [
     Mode {
         name: "SIGKILL",
         signal: "-KILL",
         gap: Duration::ZERO,
         power_cut: false,
         lose_ft_bias: false,
+        past_consumer: false,
+    },
+    Mode {
+        name: "SIGKILL, back after the drives' consumer time",
+        signal: "-KILL",
+        gap: Duration::ZERO,
+        power_cut: false,
+        lose_ft_bias: false,
+        past_consumer: true,
     },
     Mode {
         name: "SIGTERM",
@@ -55,6 +77,7 @@ const MODES: [Mode; 5] = [
         gap: Duration::ZERO,
         power_cut: false,
         lose_ft_bias: false,
+        past_consumer: false,
     },
     Mode {
         name: "watchdog (SIGABRT)",
@@ -62,6 +85,7 @@ const MODES: [Mode; 5] = [
         gap: Duration::ZERO,
         power_cut: false,
         lose_ft_bias: false,
+        past_consumer: false,
     },
     Mode {
         name: "power cut",
@@ -69,6 +93,7 @@ const MODES: [Mode; 5] = [
         gap: Duration::from_secs(2),
         power_cut: true,
         lose_ft_bias: false,
+        past_consumer: false,
     },
     Mode {
         name: "power cut, ft_bias.json lost",
@@ -76,8 +101,62 @@ const MODES: [Mode; 5] = [
         gap: Duration::from_secs(2),
         power_cut: true,
         lose_ft_bias: true,
+        past_consumer: false,
     },
 ];
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("clock after 1970")
+        .as_secs_f64()
+}
+
+/// Waits (in the gap) until every drive's heartbeat consumer timed out after `killed_at` (Unix
+/// seconds), and checks each reaction: on time, and the drive in Quick stop active.
+fn wait_for_the_drives_reaction(truth_file: &Path, killed_at: f64) {
+    let consumer = DRIVE_CONSUMER_WALL_MS as f64 / 1e3;
+    let producer = HEARTBEAT_PRODUCER_WALL_MS as f64 / 1e3;
+    let t0 = Instant::now();
+    let bound = Duration::from_secs_f64(consumer + 20.0);
+    loop {
+        let truth: serde_json::Value = std::fs::read_to_string(truth_file)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(serde_json::Value::Null);
+        let drives = truth["drives"].as_array().cloned().unwrap_or_default();
+        let reacted: Vec<f64> = drives
+            .iter()
+            .filter_map(|d| d["last_heartbeat_loss_unix_s"].as_f64())
+            .filter(|&t| t > killed_at)
+            .collect();
+        if drives.len() == 14 && reacted.len() == 14 {
+            for (j, d) in drives.iter().enumerate() {
+                let dt = num(&d["last_heartbeat_loss_unix_s"], "loss time") - killed_at;
+                eprintln!(
+                    "drive {j}: consumer timed out {dt:.2} s after the kill, now {}",
+                    d["state"]
+                );
+                assert!(
+                    dt >= consumer - producer - 0.1 && dt <= consumer + 1.0,
+                    "drive {j}: its consumer timed out {dt:.2} s after the kill (consumer {consumer} s, master heartbeat every {producer} s): {d}"
+                );
+                assert_eq!(
+                    d["state"], "QuickStopActive",
+                    "drive {j}: not holding in Quick stop active after losing the master: {d}"
+                );
+            }
+            return;
+        }
+        assert!(
+            t0.elapsed() < bound,
+            "{} of 14 drives reacted to the lost master heartbeat within {bound:?} of the kill: {}",
+            reacted.len(),
+            truth["drives"]
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
 
 fn num(v: &serde_json::Value, what: &str) -> f64 {
     v.as_f64()
@@ -111,7 +190,11 @@ fn clampd_killed_and_restarted_while_clamped_on_vcan_keeps_the_box() {
             num(&at_kill["normal_force_n"][1], "normal force"),
         ];
         let log_before = rig.daemon.log_text().len();
+        let killed_at = unix_now();
         let status = rig.restart_daemon_after(mode.signal, mode.gap, |dir| {
+            if mode.past_consumer {
+                wait_for_the_drives_reaction(&dir.join("truth.json"), killed_at);
+            }
             if mode.power_cut {
                 // /run is gone after a power cut: no stale socket file.
                 let _ = std::fs::remove_file(dir.join("ctl.sock"));
@@ -185,6 +268,14 @@ fn clampd_killed_and_restarted_while_clamped_on_vcan_keeps_the_box() {
             after["holding_torque_off_commands"], 0,
             "{what}: a holding drive was sent a torque-off controlword: {after}"
         );
+        if mode.past_consumer {
+            for (j, d) in after["drives"].as_array().into_iter().flatten().enumerate() {
+                assert_eq!(
+                    d["state"], "OperationEnabled",
+                    "{what}: drive {j} not back in Operation enabled after the adoption: {d}"
+                );
+            }
+        }
         if mode.signal == "-TERM" {
             assert!(
                 num(&after["holding_quick_stops"], "quick stops") > 0.0,

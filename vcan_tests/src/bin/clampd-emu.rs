@@ -729,6 +729,54 @@ struct Truth {
     holding_quick_stops: u64,
     /// What `--watch-from` tracks (null without it, or before its time).
     watch: Option<Watch>,
+    /// Each drive (model order): its CiA 402 state and its reactions to losing the master.
+    drives: Vec<DriveTruth>,
+}
+
+/// One drive's state and its heartbeat consumer's record (0x1016 / 0x6007, issue 15 item 4).
+#[derive(Debug, Clone, Serialize)]
+struct DriveTruth {
+    /// CiA 402 state (`OperationEnabled`, `QuickStopActive`, ...).
+    state: String,
+    /// Heartbeat consumer timeouts so far (each one a reaction per 0x6007).
+    heartbeat_losses: u64,
+    /// Reactions to an aborted connection (0x6007) so far.
+    connection_aborts: u64,
+    /// Wall time of the last heartbeat consumer timeout, seconds since the Unix epoch (null:
+    /// none yet): a test compares it with the time it killed the master.
+    last_heartbeat_loss_unix_s: Option<f64>,
+}
+
+/// Notes when each drive's heartbeat consumer times out (the loop looks every pass: at least
+/// every `IDLE`).
+#[derive(Debug, Default)]
+struct LossClock {
+    seen: Vec<u64>,
+    at: Vec<Option<f64>>,
+}
+
+impl LossClock {
+    /// Whether a drive timed out since the last look.
+    fn observe<B: CanBus>(&mut self, e: &Emulator<B>) -> bool {
+        let n = vcan_tests::physics::NJ;
+        if self.seen.len() != n {
+            self.seen = vec![0; n];
+            self.at = vec![None; n];
+        }
+        let mut changed = false;
+        for j in 0..n {
+            let losses = e.drive(j).map_or(0, |d| d.heartbeat_losses());
+            if losses != self.seen[j] {
+                self.seen[j] = losses;
+                self.at[j] = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .ok()
+                    .map(|d| d.as_secs_f64());
+                changed = true;
+            }
+        }
+        changed
+    }
 }
 
 /// Extremes from the `--watch-from` time on, every physics cycle.
@@ -774,6 +822,7 @@ fn truth_of(
     tl: &Timeline,
     share: &SyncShare,
     watch: Option<Watch>,
+    losses: &LossClock,
 ) -> Truth {
     let t = e.truth();
     let c = e.counters();
@@ -816,6 +865,15 @@ fn truth_of(
         holding_torque_off_commands: held.torque_off(),
         holding_quick_stops: held.quick_stop,
         watch,
+        drives: (0..vcan_tests::physics::NJ)
+            .filter_map(|j| e.drive(j).map(|d| (j, d)))
+            .map(|(j, d)| DriveTruth {
+                state: format!("{:?}", d.state()),
+                heartbeat_losses: d.heartbeat_losses(),
+                connection_aborts: d.connection_aborts(),
+                last_heartbeat_loss_unix_s: losses.at.get(j).copied().flatten(),
+            })
+            .collect(),
     }
 }
 
@@ -920,6 +978,7 @@ fn run(a: &EmuCli, p: Prepared) -> Result<(), String> {
     // (bus system calls, physics cycles) at the last progress line.
     let mut last_io = (0u64, 0u64);
     let mut watch: Option<Watch> = None;
+    let mut losses = LossClock::default();
     let mut result = Ok(());
     while !stop.load(Ordering::Relaxed) {
         let elapsed = epoch.elapsed();
@@ -975,6 +1034,15 @@ fn run(a: &EmuCli, p: Prepared) -> Result<(), String> {
             set.mark_all();
             std::thread::sleep(Duration::from_micros(100));
         }
+        // A drive that lost the master's heartbeat: the truth at once (a test waits for it).
+        if losses.observe(&emulator)
+            && let Some(path) = &a.truth
+        {
+            write_truth(
+                path,
+                &truth_of(&emulator, &timeline, &share, watch, &losses),
+            )?;
+        }
         if elapsed >= next_report {
             next_report += STATUS_EVERY;
             let t = emulator.truth();
@@ -1000,11 +1068,14 @@ fn run(a: &EmuCli, p: Prepared) -> Result<(), String> {
                 c.bus_events
             );
             if let Some(path) = &a.truth {
-                write_truth(path, &truth_of(&emulator, &timeline, &share, watch))?;
+                write_truth(
+                    path,
+                    &truth_of(&emulator, &timeline, &share, watch, &losses),
+                )?;
             }
         }
     }
-    let truth = truth_of(&emulator, &timeline, &share, watch);
+    let truth = truth_of(&emulator, &timeline, &share, watch, &losses);
     if let Some(io) = emulator.bus_io() {
         let n = truth.cycles.max(1) as f64;
         eprintln!(

@@ -299,10 +299,10 @@ pub fn emu_config(dir: &Path) -> PathBuf {
 /// for 100 ms.
 const HEARTBEAT_TIMEOUT_WALL_MS: i64 = 3000;
 /// The guest's heartbeat producer time, wall clock (ms).
-const HEARTBEAT_PRODUCER_WALL_MS: i64 = 500;
+pub const HEARTBEAT_PRODUCER_WALL_MS: i64 = 500;
 /// The drives' consumer time of the master heartbeat in the guest, wall clock (ms): the shipped
 /// 200 ms of robot time at pace 0.02.
-const DRIVE_CONSUMER_WALL_MS: i64 = 10_000;
+pub const DRIVE_CONSUMER_WALL_MS: i64 = 10_000;
 
 /// `clampd ctl --socket S <args>`: (exit success, stdout, stderr).
 pub fn ctl(clampd: &Path, socket: &Path, args: &[&str]) -> (bool, String, String) {
