@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use hil_support::daemon::{CLAMP_DEADLINE, HELD_MAX_SLIP_M, REPO, Rig, RigOptions, wall_per_sim_s};
 use hil_support::{key, open, parse_log_line, std_frame};
-use socketcan::{CanErrorFrame, CanFrame, Socket};
+use socketcan::{CanErrorFrame, CanFrame, Socket, SocketOptions};
 
 fn f64_of(v: &serde_json::Value, what: &str) -> f64 {
     v.as_f64()
@@ -91,8 +91,13 @@ fn check_candump_log(path: &Path, dir: &Path) {
     let replay_text: String = vcan3.iter().map(|(l, _, _)| format!("{l}\n")).collect();
     std::fs::write(&replay, replay_text).expect("write replay log");
     let rx = open("vcan3");
-    // canplayer runs while this test reads: a socket's receive buffer holds only ~280 frames, so
-    // reading after canplayer finished would lose the tail (the receiver drops silently).
+    // canplayer runs while this test reads: a socket's default receive buffer holds only ~280
+    // frames, so a reader that falls behind loses the tail (the receiver drops silently). With
+    // four HIL guests and a build on the two host CPUs this reader did fall behind (frame 290 of
+    // 300 lost, 2026-12-25): the buffer is raised to hold the whole replay many times over
+    // (SO_RCVBUFFORCE lifts the rmem_max cap; the harness runs as root, as the burst test needs).
+    rx.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUFFORCE, 8 << 20)
+        .expect("SO_RCVBUFFORCE (run as root through scripts/hil.sh)");
     let player = Command::new("canplayer")
         .args(["-v", "-t", "-g", "2", "-I"])
         .arg(&replay)
