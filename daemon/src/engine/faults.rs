@@ -69,6 +69,11 @@ pub(super) struct FaultTracker {
     bus_off_pending: u32,
     /// Bit per bus: bus-off reported and not yet recovered (reported once per outage).
     bus_off_reported: u32,
+    /// Bit per bus: the CAN driver reported its controller bus-off (error frame `CAN_ERR_BUSOFF`)
+    /// and not yet back (`CAN_ERR_RESTARTED` or error-active). On a real controller the sends
+    /// also fail then (`bus_off_reported`); the error frame alone (a driver that still queues,
+    /// vcan) must refuse `reset-fault` too.
+    controller_off: u32,
     protocol_errors: u64,
 }
 
@@ -87,6 +92,7 @@ impl FaultTracker {
             tx_full_pending: 0,
             bus_off_pending: 0,
             bus_off_reported: 0,
+            controller_off: 0,
             protocol_errors: 0,
         }
     }
@@ -291,9 +297,12 @@ impl FaultTracker {
         any
     }
 
-    /// Notes heartbeat loss or recovery, EMCY and drive faults seen in events.
+    /// Notes heartbeat loss or recovery, EMCY, drive faults and the driver's bus-off / restart
+    /// seen in the master's events.
     pub(super) fn note(&mut self, e: &Event) {
         match *e {
+            Event::BusOff { bus } => self.controller_off |= bus_bit(usize::from(bus.0)),
+            Event::BusRecovered { bus } => self.controller_off &= !bus_bit(usize::from(bus.0)),
             Event::HeartbeatLost { node } => self.nodes[node.index()].heartbeat_lost = true,
             Event::HeartbeatRestored { node } => self.nodes[node.index()].heartbeat_lost = false,
             Event::Emergency { node, .. } => self.nodes[node.index()].fault = true,
@@ -322,7 +331,7 @@ impl FaultTracker {
                 return Some("ft_saturated");
             }
         }
-        if self.bus_off_reported != 0 {
+        if self.bus_off_reported | self.controller_off != 0 {
             return Some("bus_off");
         }
         None
@@ -511,5 +520,25 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    /// A bus-off the CAN driver reports by error frame refuses `reset-fault` until the driver's
+    /// restart (or error-active) frame, on that bus only; a send failure's bus-off is separate.
+    #[test]
+    fn a_driver_reported_bus_off_refuses_reset_until_the_driver_restarts_the_controller() {
+        let mut t = FaultTracker::new(16, policy());
+        assert_eq!(t.active_cause(16), None);
+        t.note(&Event::BusOff {
+            bus: crate::rt::BusIndex(6),
+        });
+        assert_eq!(t.active_cause(16), Some("bus_off"));
+        t.note(&Event::BusRecovered {
+            bus: crate::rt::BusIndex(5),
+        });
+        assert_eq!(t.active_cause(16), Some("bus_off"), "another bus recovered");
+        t.note(&Event::BusRecovered {
+            bus: crate::rt::BusIndex(6),
+        });
+        assert_eq!(t.active_cause(16), None);
     }
 }
