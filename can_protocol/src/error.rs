@@ -221,6 +221,78 @@ pub enum Error {
         /// The value read.
         actual: i64,
     },
+    /// A device description (EDS/DCF) that cannot be read or parsed: names the file, the line
+    /// (0: the file as a whole), the section and the key.
+    #[error("{}", eds_message(file, *line, section, key, reason))]
+    Eds {
+        /// The file.
+        file: String,
+        /// Line number, 1-based (0: the file as a whole).
+        line: usize,
+        /// The section, as written (empty: none).
+        section: String,
+        /// The key, as written (empty: none).
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A device description that does not allow what the bring-up of the device needs (an
+    /// object it writes marked read-only, or absent): the node is not added.
+    #[error("{file}: object {index:04X}:{sub:02X}: {reason}")]
+    DescribedObject {
+        /// The description file.
+        file: String,
+        /// Object index.
+        index: u16,
+        /// Subindex.
+        sub: u8,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A device whose identity (0x1000, 0x1018, 0x6502) read at bring-up is not the one its
+    /// description names: the node is not configured, started or enabled.
+    #[error(
+        "node {node} (joint {joint}): {index:04X}:{sub:02X} ({object}) reads {actual:#010X}, expected {expected:#010X} by {file}"
+    )]
+    DeviceMismatch {
+        /// The node.
+        node: NodeId,
+        /// The joint.
+        joint: String,
+        /// Object index.
+        index: u16,
+        /// Subindex.
+        sub: u8,
+        /// What the object is and how it is compared.
+        object: &'static str,
+        /// The value the description names (for 0x6502: the bit that must be set; for the
+        /// revision: the major revision in bits 16..31).
+        expected: u32,
+        /// The value read.
+        actual: u32,
+        /// The description file.
+        file: String,
+    },
+}
+
+fn eds_message(file: &str, line: usize, section: &str, key: &str, reason: &str) -> String {
+    let mut s = file.to_owned();
+    if line > 0 {
+        s.push_str(&format!(":{line}"));
+    }
+    s.push(':');
+    if !section.is_empty() {
+        s.push_str(&format!(" [{section}]"));
+    }
+    if !key.is_empty() {
+        s.push_str(&format!(" {key}"));
+    }
+    if !section.is_empty() || !key.is_empty() {
+        s.push(':');
+    }
+    s.push(' ');
+    s.push_str(reason);
+    s
 }
 
 impl Error {
@@ -248,6 +320,9 @@ impl Error {
             Error::BusLoadExceeded { .. } => "bus_load_exceeded",
             Error::NodeTimeout { .. } => "node_timeout",
             Error::ReadBackMismatch { .. } => "read_back_mismatch",
+            Error::Eds { .. } => "eds",
+            Error::DescribedObject { .. } => "described_object",
+            Error::DeviceMismatch { .. } => "device_mismatch",
         }
     }
 
@@ -260,7 +335,8 @@ impl Error {
             | Error::SdoSizeMismatch { node, .. }
             | Error::SdoTooLarge { node, .. }
             | Error::NodeTimeout { node, .. }
-            | Error::ReadBackMismatch { node, .. } => Some(*node),
+            | Error::ReadBackMismatch { node, .. }
+            | Error::DeviceMismatch { node, .. } => Some(*node),
             _ => None,
         }
     }
@@ -270,7 +346,8 @@ impl Error {
         match self {
             Error::DriveTimeout { joint, .. }
             | Error::DriveFault { joint, .. }
-            | Error::PositionOutOfRange { joint, .. } => Some(joint),
+            | Error::PositionOutOfRange { joint, .. }
+            | Error::DeviceMismatch { joint, .. } => Some(joint),
             _ => None,
         }
     }

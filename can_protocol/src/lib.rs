@@ -11,6 +11,7 @@
 //! - [`od`], [`pdo`], [`device`]: object dictionary, PDO mapping and codec, the device side.
 //! - [`cia402`]: drive states, the master's enable state machine, the device-side drive, units.
 //! - [`master`]: a per-bus master that brings nodes up and runs the cyclic exchange.
+//! - [`eds`]: CiA 306 device descriptions (EDS/DCF) and the checks of a drive against one.
 //! - [`busload`]: worst-case bus-load calculation for a topology.
 //!
 //! Time is injected everywhere ([`Instant`], [`Clock`]), so tests run in simulated time.
@@ -21,6 +22,7 @@ pub mod busload;
 pub mod cia402;
 pub mod counters;
 pub mod device;
+pub mod eds;
 pub mod emcy;
 mod error;
 pub mod frame;
