@@ -10,9 +10,10 @@
 //! runs the drive state machines and sends the RPDOs, which the drives apply at the next SYNC.
 
 use crate::bus::{BusEvent, CanBus, Received};
-use crate::cia402::csp_setup_sequence;
 use crate::cia402::{DriveCommand, DriveEvent, DriveFeedback, DriveMaster, JointUnits};
+use crate::cia402::{csp_setup_sequence_for, interpolation_period_with, obj};
 use crate::counters::{RxCounters, bump};
+use crate::eds::{DeviceDescription, Identity, ObjectUse};
 use crate::emcy::Emcy;
 use crate::frame::{CanId, Frame};
 use crate::nmt::{HeartbeatProducer, NmtCommand, NmtState, NodeEvent, NodeMonitor, nmt_frame};
@@ -22,6 +23,7 @@ use crate::sync::SyncProducer;
 use crate::time::Instant;
 use crate::{Error, Result};
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::Duration;
 
 /// Capacity of a bus master's event queue; older events are kept, newer ones dropped (counted).
@@ -304,6 +306,203 @@ impl DriveProbe {
     }
 }
 
+/// 0x1017 (heartbeat producer time) for every node; 0x1006 (communication cycle period) for
+/// a drive only, whose CSP interpolation follows the SYNC. The F/T sensors' documented
+/// dictionary (docs/ft_sensor.md) has no 0x1006: a strict sensor would abort the write and
+/// fail its bring-up (issue 22).
+fn base_setup(config: &MasterConfig, sync_consumer: bool) -> Vec<SdoOp> {
+    let hb = u16::try_from(config.heartbeat_period.as_millis()).unwrap_or(u16::MAX);
+    let cyc = u32::try_from(config.cycle.as_micros()).unwrap_or(u32::MAX);
+    let mut ops = vec![SdoOp::write_u16(0x1017, 0, hb)];
+    if sync_consumer {
+        ops.push(SdoOp::write_u32(0x1006, 0, cyc));
+    }
+    ops
+}
+
+/// What an object a drive's bring-up or cyclic exchange uses is, for messages.
+fn object_role(index: u16) -> &'static str {
+    match index {
+        0x1000 => "device type",
+        0x1006 => "communication cycle period",
+        0x1017 => "producer heartbeat time",
+        0x1016 => "consumer heartbeat time",
+        0x1018 => "identity",
+        0x1400..=0x15FF => "RPDO communication parameter",
+        0x1600..=0x17FF => "RPDO mapping parameter",
+        0x1800..=0x19FF => "TPDO communication parameter",
+        0x1A00..=0x1BFF => "TPDO mapping parameter",
+        obj::CONTROLWORD => "controlword",
+        obj::STATUSWORD => "statusword",
+        obj::ABORT_CONNECTION_OPTION => "abort connection option code",
+        obj::QUICK_STOP_OPTION => "quick stop option code",
+        obj::MODES_OF_OPERATION => "modes of operation",
+        obj::MODES_OF_OPERATION_DISPLAY => "modes of operation display",
+        obj::POSITION_ACTUAL => "position actual value",
+        obj::RATED_CURRENT => "motor rated current",
+        obj::CURRENT_ACTUAL => "current actual value",
+        obj::TARGET_POSITION => "target position",
+        obj::INTERPOLATION_PERIOD => "interpolation time period",
+        obj::SUPPORTED_MODES => "supported drive modes",
+        _ => "object",
+    }
+}
+
+/// Every object of a CiA 402 drive the master uses under `config`, with how (written, read,
+/// mapped) and what it is: the SDO set-up ([`BusMaster::add_drive`]: 0x1017, 0x1006, the master
+/// heartbeat's 0x1016 / 0x6007 / 0x605A, the CSP mode, interpolation period, RPDO1 / TPDO1
+/// mapping and the read-backs), the start-up probe (0x6041, 0x6061, 0x6064, 0x607A), the
+/// identity reads (0x1000, 0x1018:1/2) and the objects mapped into RPDO1 and TPDO1. The one
+/// list `clampd check-config` and the bring-up check a description against.
+pub fn drive_object_uses(config: &MasterConfig) -> Vec<(u16, u8, ObjectUse, &'static str)> {
+    let node = NodeId::new(1).unwrap_or_else(|_| unreachable!("1 is a node id"));
+    let period = crate::cia402::interpolation_period(config.cycle).unwrap_or((1, -3));
+    let mut out: Vec<(u16, u8, ObjectUse, &'static str)> = Vec::new();
+    let mut add = |index: u16, sub: u8, u: ObjectUse| {
+        if let Some(e) = out.iter_mut().find(|e| e.0 == index && e.1 == sub) {
+            // A write (or a mapping) says more than a read of the same object.
+            if e.2 == ObjectUse::Read {
+                e.2 = u;
+            }
+        } else {
+            out.push((index, sub, u, object_role(index)));
+        }
+    };
+    for (index, sub) in [(0x1000, 0), (0x1018, 1), (0x1018, 2)] {
+        add(index, sub, ObjectUse::Read);
+    }
+    for op in BusMaster::<crate::MemoryPort>::drive_setup_ops(config, node, period)
+        .iter()
+        .chain(probe_ops().iter())
+    {
+        match *op {
+            SdoOp::Write { index, sub, .. } if index == obj::INTERPOLATION_PERIOD => {
+                add(index, sub, ObjectUse::WriteIfWritable)
+            }
+            SdoOp::Write { index, sub, .. } => add(index, sub, ObjectUse::Write),
+            SdoOp::Read { index, sub } => add(index, sub, ObjectUse::Read),
+            // The device may lack it (0x6062): nothing to require.
+            SdoOp::ReadOptional { .. } => {}
+        }
+    }
+    for o in crate::cia402::drive_rpdo_mapping().objects() {
+        add(o.index, o.sub, ObjectUse::Rpdo);
+    }
+    for o in crate::cia402::drive_tpdo_mapping().objects() {
+        add(o.index, o.sub, ObjectUse::Tpdo);
+    }
+    out
+}
+
+/// The interpolation period for `cycle` on a drive described by `d`: a 0x60C2 sub the
+/// description does not let the master write is fixed at its value there.
+fn described_period(d: &DeviceDescription, cycle: Duration, node: NodeId) -> Result<(u8, i8)> {
+    let fixed = |sub: u8| -> Option<i128> {
+        (!d.writable(obj::INTERPOLATION_PERIOD, sub))
+            .then(|| d.int_value(obj::INTERPOLATION_PERIOD, sub, node.raw()))
+            .flatten()
+    };
+    let value = fixed(1).and_then(|v| u8::try_from(v).ok());
+    let exponent = fixed(2).and_then(|v| i8::try_from(v).ok());
+    interpolation_period_with(cycle, value, exponent).map_err(|_| Error::DescribedObject {
+        file: d.file.clone(),
+        index: obj::INTERPOLATION_PERIOD,
+        sub: if exponent.is_some() { 2 } else { 1 },
+        reason: format!(
+            "interpolation time period: the description fixes value {value:?} × 10^{exponent:?} s, which cannot make the cycle of {cycle:?}"
+        ),
+    })
+}
+
+/// The identity reads of a described drive's set-up, before any write: 0x1000, 0x1018:1/2,
+/// and 0x1018:3 and 0x6502 where the description has them.
+fn identity_reads(d: &DeviceDescription) -> Vec<SdoOp> {
+    let mut ops = vec![
+        SdoOp::Read {
+            index: 0x1000,
+            sub: 0,
+        },
+        SdoOp::Read {
+            index: 0x1018,
+            sub: 1,
+        },
+        SdoOp::Read {
+            index: 0x1018,
+            sub: 2,
+        },
+    ];
+    for (index, sub) in [(0x1018, 3), (obj::SUPPORTED_MODES, 0)] {
+        if d.sub(index, sub).is_some_and(|s| s.access.readable()) {
+            ops.push(SdoOp::Read { index, sub });
+        }
+    }
+    ops
+}
+
+/// Compares the identity reads done so far in `seq` with `id` (the description's): 0x1000
+/// equal (and CiA 402 in its low 16 bits), vendor 0x1018:1 and product 0x1018:2 equal, the
+/// major revision (bits 16..31 of 0x1018:3) equal where the description names a revision (a
+/// minor revision, bits 0..15, is the same CANopen behaviour, CiA 301 §7.5.2.24), and bit 7
+/// (cyclic synchronous position) set in 0x6502. A read not yet done is not checked.
+fn check_identity(
+    node: NodeId,
+    joint: &str,
+    d: &DeviceDescription,
+    id: &Identity,
+    seq: &SdoSequence,
+) -> Result<()> {
+    let read = |index, sub| -> Option<u32> {
+        let b = seq.read_value(index, sub)?;
+        Some(u32::from_le_bytes(b.get(..4)?.try_into().ok()?))
+    };
+    let mismatch = |index, sub, object, expected, actual| Error::DeviceMismatch {
+        node,
+        joint: joint.to_owned(),
+        index,
+        sub,
+        object,
+        expected,
+        actual,
+        file: d.file.clone(),
+    };
+    if let Some(t) = read(0x1000, 0) {
+        let want = id.device_type.unwrap_or(crate::eds::DEVICE_PROFILE_402);
+        if t & 0xFFFF != crate::eds::DEVICE_PROFILE_402 || id.device_type.is_some_and(|w| w != t) {
+            return Err(mismatch(0x1000, 0, "device type", want, t));
+        }
+    }
+    for (sub, want, object) in [(1, id.vendor, "vendor id"), (2, id.product, "product code")] {
+        if let (Some(want), Some(got)) = (want, read(0x1018, sub))
+            && want != got
+        {
+            return Err(mismatch(0x1018, sub, object, want, got));
+        }
+    }
+    if let (Some(want), Some(got)) = (id.revision.filter(|&r| r != 0), read(0x1018, 3))
+        && want >> 16 != got >> 16
+    {
+        return Err(mismatch(
+            0x1018,
+            3,
+            "revision number; the major revision, bits 16..31, must match",
+            want,
+            got,
+        ));
+    }
+    if let Some(m) = read(obj::SUPPORTED_MODES, 0)
+        && m & crate::eds::SUPPORTED_MODE_CSP == 0
+    {
+        return Err(mismatch(
+            obj::SUPPORTED_MODES,
+            0,
+            "supported drive modes; bit 7, cyclic synchronous position, must be set",
+            crate::eds::SUPPORTED_MODE_CSP,
+            m,
+        ));
+    }
+    Ok(())
+}
+
 #[derive(Debug)]
 struct DriveSlot {
     master: DriveMaster,
@@ -315,6 +514,11 @@ struct DriveSlot {
     missed: u64,
     command: DriveCommand,
     probe: Option<DriveProbe>,
+    /// The interpolation period 0x60C2 (value, exponent) the set-up writes or, where the
+    /// description fixes it, reads and expects.
+    period: (u8, i8),
+    /// The device description the drive is checked against, and the identity it names.
+    description: Option<(Arc<DeviceDescription>, Identity)>,
 }
 
 /// The master of one bus.
@@ -514,18 +718,8 @@ impl<B: CanBus> BusMaster<B> {
         &mut self.bus
     }
 
-    /// 0x1017 (heartbeat producer time) for every node; 0x1006 (communication cycle period) for
-    /// a drive only, whose CSP interpolation follows the SYNC. The F/T sensors' documented
-    /// dictionary (docs/ft_sensor.md) has no 0x1006: a strict sensor would abort the write and
-    /// fail its bring-up (issue 22).
     fn base_setup(&self, sync_consumer: bool) -> Vec<SdoOp> {
-        let hb = u16::try_from(self.config.heartbeat_period.as_millis()).unwrap_or(u16::MAX);
-        let cyc = u32::try_from(self.config.cycle.as_micros()).unwrap_or(u32::MAX);
-        let mut ops = vec![SdoOp::write_u16(0x1017, 0, hb)];
-        if sync_consumer {
-            ops.push(SdoOp::write_u32(0x1006, 0, cyc));
-        }
-        ops
+        base_setup(&self.config, sync_consumer)
     }
 
     fn check_new(&self, node: NodeId) -> Result<()> {
@@ -540,15 +734,77 @@ impl<B: CanBus> BusMaster<B> {
     }
 
     /// Adds a CiA 402 drive; returns its index on this bus. Its set-up is the CSP sequence
-    /// ([`csp_setup_sequence`]).
+    /// ([`csp_setup_sequence`](crate::cia402::csp_setup_sequence)), with the built-in profile of
+    /// the objects (no device description; see [`add_described_drive`](Self::add_described_drive)).
     pub fn add_drive(&mut self, spec: DriveSpec) -> Result<usize> {
-        self.check_new(spec.node)?;
-        let master = DriveMaster::new(&spec.joint, spec.units, self.config.enable_timeout)?;
-        let mut ops = self.base_setup(true);
-        if let Some(h) = &self.config.master_heartbeat {
+        self.add_described_drive(spec, None)
+    }
+
+    /// The SDO set-up of a drive on `node` under `config` with the interpolation period
+    /// `period`: 0x1017 and 0x1006 ([`base_setup`](Self::base_setup)), the master heartbeat's
+    /// 0x1016 / 0x6007 / 0x605A, then the CSP sequence with its read-backs.
+    fn drive_setup_ops(config: &MasterConfig, node: NodeId, period: (u8, i8)) -> Vec<SdoOp> {
+        let mut ops = base_setup(config, true);
+        if let Some(h) = &config.master_heartbeat {
             ops.extend(h.drive_setup());
         }
-        ops.extend(csp_setup_sequence(spec.node, self.config.cycle)?);
+        ops.extend(csp_setup_sequence_for(node, period));
+        ops
+    }
+
+    /// Adds a CiA 402 drive described by `description` (its EDS or DCF), or with the built-in
+    /// profile (`None`, as [`add_drive`](Self::add_drive)); returns its index on this bus.
+    ///
+    /// With a description: every object the bring-up uses is checked against it first
+    /// ([`drive_object_uses`], [`DeviceDescription::check_drive`]), and the first problem is an
+    /// [`Error::DescribedObject`] (the drive is not added). The set-up never writes an object
+    /// the description marks read-only or absent: the interpolation period 0x60C2:1/2, where the
+    /// description fixes a sub (read-only or const), is not written; the free sub is chosen for
+    /// the cycle around the fixed one's `DefaultValue` ([`interpolation_period_with`]) and both
+    /// are read back and compared as before. Before anything is written, the set-up reads 0x1000,
+    /// 0x1018:1..3 and 0x6502 and compares them with the description (see the module docs of
+    /// [`crate::eds`]); a mismatch fails the node with [`Error::DeviceMismatch`] before its first
+    /// write.
+    pub fn add_described_drive(
+        &mut self,
+        spec: DriveSpec,
+        description: Option<Arc<DeviceDescription>>,
+    ) -> Result<usize> {
+        self.check_new(spec.node)?;
+        let master = DriveMaster::new(&spec.joint, spec.units, self.config.enable_timeout)?;
+        let period = match &description {
+            None => crate::cia402::interpolation_period(self.config.cycle)?,
+            Some(d) => described_period(d, self.config.cycle, spec.node)?,
+        };
+        let mut ops = Self::drive_setup_ops(&self.config, spec.node, period);
+        let described = match description {
+            None => None,
+            Some(d) => {
+                if let Some(i) = d
+                    .check_drive(&drive_object_uses(&self.config))
+                    .into_iter()
+                    .next()
+                {
+                    return Err(Error::DescribedObject {
+                        file: d.file.clone(),
+                        index: i.index,
+                        sub: i.sub,
+                        reason: i.reason,
+                    });
+                }
+                // Only the writes the description allows (the fixed 0x60C2 subs go); the
+                // identity reads come first, before any write.
+                ops.retain(|op| match op {
+                    SdoOp::Write { index, sub, .. } => d.writable(*index, *sub),
+                    _ => true,
+                });
+                let mut first: Vec<SdoOp> = identity_reads(&d);
+                first.append(&mut ops);
+                ops = first;
+                let id = d.identity();
+                Some((d, id))
+            }
+        };
         let idx = self.drives.len();
         self.drives.push(DriveSlot {
             master,
@@ -560,6 +816,8 @@ impl<B: CanBus> BusMaster<B> {
             missed: 0,
             command: DriveCommand::default(),
             probe: None,
+            period,
+            description: described,
         });
         self.push_node(spec.joint, spec.node, ops, Some(idx));
         Ok(idx)
@@ -749,12 +1007,24 @@ impl<B: CanBus> BusMaster<B> {
         let Some(d) = n.drive else {
             return Ok(());
         };
-        crate::cia402::check_csp_read_backs(
+        crate::cia402::check_csp_read_backs_for(
             n.node,
-            self.config.cycle,
+            self.drives[d].period,
             self.drives[d].master.units().rated_current_ma,
             &n.seq,
         )
+    }
+
+    /// [`check_identity`] of node `i` if it is a described drive.
+    fn check_identity_of(&self, i: usize) -> Result<()> {
+        let n = &self.nodes[i];
+        let Some(d) = n.drive.map(|d| &self.drives[d]) else {
+            return Ok(());
+        };
+        match &d.description {
+            Some((desc, id)) => check_identity(n.node, d.master.joint(), desc, id, &n.seq),
+            None => Ok(()),
+        }
     }
 
     fn set_phase(&mut self, i: usize, phase: NodePhase, now: Instant) {
@@ -953,6 +1223,15 @@ impl<B: CanBus> BusMaster<B> {
                     let slot = &mut self.nodes[i];
                     slot.client.poll(now);
                     let st = slot.seq.step(&mut slot.client, now);
+                    // A described drive's identity, as its reads complete: a mismatch fails the
+                    // node before the request just started (its first write) is sent.
+                    if let Err(e) = self.check_identity_of(i) {
+                        while self.nodes[i].client.poll_transmit().is_some() {}
+                        self.set_phase(i, NodePhase::Failed, now);
+                        self.event(MasterEvent::Error(e));
+                        continue;
+                    }
+                    let slot = &mut self.nodes[i];
                     while let Some(f) = slot.client.poll_transmit() {
                         self.bus.send(&f)?;
                     }
@@ -1253,6 +1532,27 @@ impl<B: CanBus> Master<B> {
                 reason: "no such bus",
             })?;
         let local = b.add_drive(spec)?;
+        self.drives.push((bus, local));
+        Ok(self.drives.len() - 1)
+    }
+
+    /// Adds a drive described by `description` on bus `bus`
+    /// ([`BusMaster::add_described_drive`]); returns its global joint index.
+    pub fn add_described_drive(
+        &mut self,
+        bus: usize,
+        spec: DriveSpec,
+        description: Option<Arc<DeviceDescription>>,
+    ) -> Result<usize> {
+        let b = self
+            .buses
+            .get_mut(bus)
+            .ok_or_else(|| Error::InvalidConfig {
+                key: "bus index".into(),
+                value: bus.to_string(),
+                reason: "no such bus",
+            })?;
+        let local = b.add_described_drive(spec, description)?;
         self.drives.push((bus, local));
         Ok(self.drives.len() - 1)
     }

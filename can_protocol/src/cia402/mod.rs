@@ -344,6 +344,34 @@ pub fn interpolation_period(cycle: std::time::Duration) -> Result<(u8, i8)> {
     })
 }
 
+/// The interpolation period 0x60C2 for `cycle` on a drive that fixes sub1 (`value`) or sub2
+/// (`exponent`), e.g. an Elmo drive whose exponent is −3 (ms) and read-only: the free part is
+/// chosen so that value × 10^exponent s = `cycle` exactly; with neither fixed it is
+/// [`interpolation_period`]. An error names the cycle if the fixed parts cannot make it.
+pub fn interpolation_period_with(
+    cycle: std::time::Duration,
+    value: Option<u8>,
+    exponent: Option<i8>,
+) -> Result<(u8, i8)> {
+    let us = cycle.as_micros();
+    let fits = |v: u8, e: i8| -> bool {
+        (-6..=0).contains(&e)
+            && u128::from(v) * 10u128.pow(u32::from((e + 6) as u8)) == us
+            && us > 0
+    };
+    let found = match (value, exponent) {
+        (None, None) => return interpolation_period(cycle),
+        (Some(v), Some(e)) => fits(v, e).then_some((v, e)),
+        (None, Some(e)) => (0..=u8::MAX).find(|&v| fits(v, e)).map(|v| (v, e)),
+        (Some(v), None) => (-6..=0).rev().find(|&e| fits(v, e)).map(|e| (v, e)),
+    };
+    found.ok_or_else(|| Error::InvalidConfig {
+        key: "cycle".into(),
+        value: format!("{cycle:?}"),
+        reason: "not representable with the drive's fixed 0x60C2 value or exponent",
+    })
+}
+
 /// The SDO set-up of a drive for cyclic synchronous position mode: mode 8, interpolation period
 /// 0x60C2 = `cycle` ([`interpolation_period`]), the default RPDO1/TPDO1 mapping, then reads of
 /// 0x6061 (mode display), 0x6075 (rated current) and 0x60C2:1/2 (the interpolation period the
@@ -352,8 +380,12 @@ pub fn csp_setup_sequence(
     node: NodeId,
     cycle: std::time::Duration,
 ) -> Result<Vec<crate::sdo::SdoOp>> {
+    Ok(csp_setup_sequence_for(node, interpolation_period(cycle)?))
+}
+
+/// [`csp_setup_sequence`] with the interpolation period 0x60C2 (value, exponent) given.
+pub fn csp_setup_sequence_for(node: NodeId, (value, exp): (u8, i8)) -> Vec<crate::sdo::SdoOp> {
     use crate::sdo::SdoOp;
-    let (value, exp) = interpolation_period(cycle)?;
     let mut ops = vec![
         SdoOp::write_i8(obj::MODES_OF_OPERATION, 0, MODE_CSP),
         SdoOp::write_u8(obj::INTERPOLATION_PERIOD, 1, value),
@@ -375,7 +407,7 @@ pub fn csp_setup_sequence(
             sub,
         });
     }
-    Ok(ops)
+    ops
 }
 
 /// Checks the read-backs of [`csp_setup_sequence`] before a drive is enabled: mode of operation
@@ -389,7 +421,17 @@ pub fn check_csp_read_backs(
     rated_current_ma: u32,
     reads: &crate::sdo::SdoSequence,
 ) -> Result<()> {
-    let (period, exp) = interpolation_period(cycle)?;
+    check_csp_read_backs_for(node, interpolation_period(cycle)?, rated_current_ma, reads)
+}
+
+/// [`check_csp_read_backs`] with the interpolation period 0x60C2 (value, exponent) expected
+/// given (written, or on a drive that fixes a part of it, read and compared only).
+pub fn check_csp_read_backs_for(
+    node: NodeId,
+    (period, exp): (u8, i8),
+    rated_current_ma: u32,
+    reads: &crate::sdo::SdoSequence,
+) -> Result<()> {
     let int = |index: u16, sub: u8, signed: bool| -> Option<i64> {
         let b = reads.read_value(index, sub)?;
         Some(match (b.len(), signed) {
@@ -419,14 +461,14 @@ pub fn check_csp_read_backs(
             obj::INTERPOLATION_PERIOD,
             1,
             false,
-            "interpolation period value, written for the cycle",
+            "interpolation period value, for the cycle",
             i64::from(period),
         ),
         (
             obj::INTERPOLATION_PERIOD,
             2,
             true,
-            "interpolation period exponent of 10 s, written for the cycle",
+            "interpolation period exponent of 10 s, for the cycle",
             i64::from(exp),
         ),
     ];

@@ -1,0 +1,418 @@
+//! Issue 15 item 1: a drive brought up from its device description (EDS). The set-up first
+//! reads 0x1000, 0x1018:1..3 and 0x6502 and compares them with the description — a mismatch
+//! fails the node before its first SDO write, and it is never started — and it never writes an
+//! object the description marks read-only (0x60C2:2 on Elmo-like drives): that sub is read and
+//! compared instead. One memory bus, simulated time; the frames on the bus are the evidence.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use can_protocol::cia402::{DriveDevice, JointUnits, obj};
+use can_protocol::device::{DeviceConfig, DeviceEvent};
+use can_protocol::eds::{AccessType, DeviceDescription, EdsType, ObjectType, ObjectUse};
+use can_protocol::master::{
+    BusMaster, DriveSpec, MasterConfig, MasterEvent, NodePhase, drive_object_uses,
+};
+use can_protocol::od::{Entry, Value};
+use can_protocol::{CanBus, Error, Frame, Instant, MemoryBus, NodeId};
+
+const EMU_EDS: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../config/devices/clampd-emu-drive.eds"
+);
+const VENDOR_EDS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/vendor-servo.eds");
+
+/// The emulated drive's identity, as `config/devices/clampd-emu-drive.eds` names it.
+const EMU_IDENTITY: [u32; 4] = [0x0000_0C1A, 0x0000_0402, 1, 0];
+
+fn emu_eds_text() -> String {
+    std::fs::read_to_string(EMU_EDS).expect("the shipped EDS")
+}
+
+fn description(text: &str) -> Arc<DeviceDescription> {
+    Arc::new(DeviceDescription::parse(text, "test.eds").expect("parses"))
+}
+
+/// What one bring-up showed.
+struct Outcome {
+    errors: Vec<Error>,
+    phase: NodePhase,
+    /// Every frame the master sent (SDO requests, NMT), in order.
+    sent: Vec<Frame>,
+}
+
+impl Outcome {
+    /// The SDO download requests (client → server, ccs 1) to `index:sub`.
+    fn downloads_to(&self, index: u16, sub: u8) -> usize {
+        self.sdo_requests(0x20, index, sub)
+    }
+
+    /// The SDO upload requests (ccs 2) of `index:sub`.
+    fn uploads_of(&self, index: u16, sub: u8) -> usize {
+        self.sdo_requests(0x40, index, sub)
+    }
+
+    fn sdo_requests(&self, ccs: u8, index: u16, sub: u8) -> usize {
+        let [lo, hi] = index.to_le_bytes();
+        self.sent
+            .iter()
+            .filter(|f| f.id().raw() == 0x603 && f.data().len() == 8)
+            .filter(|f| f.data()[0] & 0xE0 == ccs && f.data()[1..4] == [lo, hi, sub])
+            .count()
+    }
+
+    fn any_download(&self) -> bool {
+        self.sent
+            .iter()
+            .any(|f| f.id().raw() == 0x603 && f.data().first().is_some_and(|b| b & 0xE0 == 0x20))
+    }
+
+    /// Whether NMT start or an RPDO reached the drive.
+    fn started(&self) -> bool {
+        self.sent
+            .iter()
+            .any(|f| (f.id().raw() == 0 && f.data() == [0x01, 3]) || f.id().raw() == 0x203)
+    }
+}
+
+/// Brings a drive on node 3 (rated current 5000 mA, as `JointUnits::default()`) up with
+/// `description`, after `prepare` ran on the device; `cycle` is the master's.
+fn bring_up(
+    identity: [u32; 4],
+    description: Option<Arc<DeviceDescription>>,
+    cycle: Duration,
+    prepare: impl Fn(&mut DriveDevice),
+) -> Outcome {
+    let bus = MemoryBus::new("can1");
+    let node = NodeId::new(3).unwrap();
+    let mut dport = bus.attach();
+    let mut dev = DriveDevice::new(
+        node,
+        DeviceConfig {
+            identity,
+            ..DeviceConfig::default()
+        },
+        5000,
+    );
+    prepare(&mut dev);
+    dev.device_mut().mark_defaults();
+    let mut m = BusMaster::new(
+        bus.attach(),
+        MasterConfig {
+            cycle,
+            ..MasterConfig::default()
+        },
+    );
+    m.add_described_drive(
+        DriveSpec {
+            joint: "left_j3".into(),
+            node,
+            units: JointUnits::default(),
+        },
+        description,
+    )
+    .expect("the description allows the bring-up");
+    let mut t = Instant::ZERO;
+    dev.start(t);
+    m.start(t).unwrap();
+    let mut sent = Vec::new();
+    let mut errors = Vec::new();
+    for _ in 0..3000 {
+        while let Some(r) = dport.try_recv().unwrap() {
+            let Some(f) = r.frame() else { continue };
+            sent.push(f);
+            if dev.on_frame(&f, t) == Some(DeviceEvent::Sync) {
+                dev.process_sync();
+            }
+        }
+        dev.poll(t);
+        while let Some(f) = dev.poll_transmit() {
+            dport.send(&f).unwrap();
+        }
+        m.receive(t, &mut |_| {}).unwrap();
+        while let Some(e) = m.next_event() {
+            if let MasterEvent::Error(e) = e {
+                errors.push(e);
+            }
+        }
+        if matches!(
+            m.phase(node).unwrap(),
+            NodePhase::Failed | NodePhase::Operational
+        ) {
+            break;
+        }
+        t = t + Duration::from_millis(1);
+    }
+    // Whatever the master sent last.
+    while let Some(r) = dport.try_recv().unwrap() {
+        if let Some(f) = r.frame() {
+            sent.push(f);
+        }
+    }
+    Outcome {
+        errors,
+        phase: m.phase(node).unwrap(),
+        sent,
+    }
+}
+
+/// A drive whose 0x60C2:2 is fixed (const) at `exp`, as on an Elmo drive.
+fn fixed_exponent(exp: i8) -> impl Fn(&mut DriveDevice) {
+    move |d: &mut DriveDevice| {
+        d.device_mut().od_mut().insert(
+            obj::INTERPOLATION_PERIOD,
+            2,
+            Entry::constant(Value::I8(exp)),
+        );
+    }
+}
+
+/// The shipped EDS with 0x60C2sub2 read-only at `default`.
+fn eds_with_read_only_exponent(default: i8) -> String {
+    let from = "[60C2sub2]\r\nParameterName=Interpolation time index\r\nDataType=0x0002\r\nAccessType=rw\r\nDefaultValue=-3\r\n";
+    let text = emu_eds_text();
+    assert!(text.contains(from));
+    text.replace(
+        from,
+        &format!("[60C2sub2]\r\nParameterName=Interpolation time index\r\nDataType=0x0002\r\nAccessType=ro\r\nDefaultValue={default}\r\n"),
+    )
+}
+
+#[test]
+fn a_vendor_style_eds_parses_with_identity_objects_types_and_limits() {
+    let d = DeviceDescription::from_file(Path::new(VENDOR_EDS)).expect("parses");
+    let id = d.identity();
+    assert_eq!(id.vendor, Some(0x9A));
+    assert_eq!(id.product, Some(0x0003_0924));
+    assert_eq!(id.revision, Some(0x0002_0011));
+    assert_eq!(id.device_type, Some(0x0002_0192));
+    assert_eq!(id.supported_modes, Some(0x3ED));
+    assert_eq!(d.device_info.product_name, "EXD-402 servo");
+    assert_eq!(
+        d.device_info.baud_rates_kbit,
+        [50, 125, 250, 500, 800, 1000]
+    );
+    assert_eq!(
+        d.objects.len(),
+        26,
+        "3 mandatory + 22 optional + 1 manufacturer"
+    );
+    let cur = d.sub(0x30D1, 1).expect("manufacturer current object");
+    assert_eq!((cur.data_type, cur.pdo_mapping), (EdsType::I32, true));
+    assert_eq!(d.objects[&0x1016].object_type, ObjectType::Array);
+    assert_eq!(d.sub(0x60C2, 2).map(|s| s.access), Some(AccessType::Ro));
+    assert_eq!(d.sub(0x6040, 0).map(|s| s.access), Some(AccessType::Rww));
+    assert_eq!(d.int_value(0x60C2, 2, 1), Some(-3));
+    assert_eq!(d.int_value(0x6075, 0, 1), Some(4096), "010000 is octal");
+    assert_eq!(d.int_value(0x1800, 1, 9), Some(0x189));
+    assert_eq!(d.int_value(0x6064, 0, 1), None, "no DefaultValue");
+    assert!(d.sub(0x6062, 0).is_none());
+    let s = d.sub(0x1017, 0).expect("1017");
+    assert_eq!(
+        (
+            s.low_limit.as_ref().and_then(|v| v.int()),
+            s.high_limit.as_ref().and_then(|v| v.int())
+        ),
+        (Some(0), Some(0xFFFF))
+    );
+    // What clampd needs of a drive, against this one: everything is there and allowed.
+    let issues = d.check_drive(&drive_object_uses(&MasterConfig::default()));
+    assert!(issues.is_empty(), "{issues:?}");
+}
+
+#[test]
+fn the_master_uses_list_names_the_objects_written_read_and_mapped() {
+    let uses = drive_object_uses(&MasterConfig::default());
+    let how = |i, s| uses.iter().find(|u| u.0 == i && u.1 == s).map(|u| u.2);
+    assert_eq!(how(0x6060, 0), Some(ObjectUse::Write));
+    assert_eq!(how(0x60C2, 2), Some(ObjectUse::WriteIfWritable));
+    assert_eq!(how(0x1600, 1), Some(ObjectUse::Write));
+    assert_eq!(how(0x6075, 0), Some(ObjectUse::Read));
+    assert_eq!(how(0x1018, 2), Some(ObjectUse::Read));
+    assert_eq!(how(0x6078, 0), Some(ObjectUse::Tpdo));
+    assert_eq!(how(0x6040, 0), Some(ObjectUse::Rpdo));
+    assert_eq!(how(0x607A, 0), Some(ObjectUse::Rpdo), "probed, then mapped");
+    assert_eq!(how(0x6062, 0), None, "probed only where present");
+}
+
+#[test]
+fn a_drive_whose_product_code_differs_fails_before_any_write_and_is_never_started() {
+    let wrong = [EMU_IDENTITY[0], 0x0000_0403, 1, 0];
+    let o = bring_up(
+        wrong,
+        Some(description(&emu_eds_text())),
+        Duration::from_millis(1),
+        |_| {},
+    );
+    assert_eq!(o.phase, NodePhase::Failed);
+    assert_eq!(
+        o.errors,
+        vec![Error::DeviceMismatch {
+            node: NodeId::new(3).unwrap(),
+            joint: "left_j3".into(),
+            index: 0x1018,
+            sub: 2,
+            object: "product code",
+            expected: 0x402,
+            actual: 0x403,
+            file: "test.eds".into(),
+        }]
+    );
+    assert_eq!(
+        o.errors[0].to_string(),
+        "node 3 (joint left_j3): 1018:02 (product code) reads 0x00000403, expected 0x00000402 by test.eds"
+    );
+    assert_eq!(o.errors[0].joint(), Some("left_j3"));
+    assert!(!o.any_download(), "no SDO write reached the wrong device");
+    assert!(!o.started(), "never started, never sent an RPDO");
+    assert_eq!(o.uploads_of(0x1018, 2), 1);
+    // The same device without a description is brought up: the identity check refused it.
+    let plain = bring_up(wrong, None, Duration::from_millis(1), |_| {});
+    assert_eq!(plain.phase, NodePhase::Operational, "{:?}", plain.errors);
+}
+
+#[test]
+fn a_major_revision_other_than_the_described_one_is_refused_a_minor_one_is_not() {
+    let eds = description(
+        &emu_eds_text().replace("RevisionNumber=0x00000001", "RevisionNumber=0x00010001"),
+    );
+    let minor = bring_up(
+        [0xC1A, 0x402, 0x0001_0007, 0],
+        Some(eds.clone()),
+        Duration::from_millis(1),
+        |_| {},
+    );
+    let major = bring_up(
+        [0xC1A, 0x402, 0x0002_0001, 0],
+        Some(eds),
+        Duration::from_millis(1),
+        |_| {},
+    );
+    // The revision read is 0x1018:3 of the device, which the description's 0x1018sub3 still
+    // names 0x00000001: the DeviceInfo RevisionNumber is what counts.
+    assert_eq!(minor.phase, NodePhase::Operational, "{:?}", minor.errors);
+    assert_eq!(major.phase, NodePhase::Failed);
+    assert!(
+        matches!(
+            &major.errors[..],
+            [Error::DeviceMismatch {
+                index: 0x1018,
+                sub: 3,
+                expected: 0x0001_0001,
+                actual: 0x0002_0001,
+                ..
+            }]
+        ),
+        "{:?}",
+        major.errors
+    );
+}
+
+#[test]
+fn a_read_only_interpolation_exponent_is_never_written_and_the_drive_comes_up() {
+    let o = bring_up(
+        EMU_IDENTITY,
+        Some(description(&eds_with_read_only_exponent(-3))),
+        Duration::from_millis(1),
+        fixed_exponent(-3),
+    );
+    assert!(o.errors.is_empty(), "{:?}", o.errors);
+    assert_eq!(o.phase, NodePhase::Operational);
+    assert_eq!(o.downloads_to(0x60C2, 2), 0, "0x60C2:2 is read-only");
+    assert_eq!(o.uploads_of(0x60C2, 2), 1, "read and compared instead");
+    assert_eq!(o.downloads_to(0x60C2, 1), 1, "the writable sub is written");
+    assert_eq!(o.uploads_of(0x1000, 0), 1);
+    assert_eq!(o.uploads_of(0x6502, 0), 1);
+    // The same drive under the built-in profile: the write is sent and refused.
+    let plain = bring_up(
+        EMU_IDENTITY,
+        None,
+        Duration::from_millis(1),
+        fixed_exponent(-3),
+    );
+    assert_eq!(plain.downloads_to(0x60C2, 2), 1);
+    assert_eq!(plain.phase, NodePhase::Failed);
+    assert!(
+        matches!(
+            &plain.errors[..],
+            [Error::SdoAbort {
+                index: 0x60C2,
+                sub: 2,
+                ..
+            }]
+        ),
+        "{:?}",
+        plain.errors
+    );
+}
+
+#[test]
+fn the_free_interpolation_sub_is_chosen_around_a_fixed_exponent_and_a_wrong_one_is_refused() {
+    // Fixed at 10^-4 s: a 1 ms cycle is 10 × 10^-4 s, written to sub1 only.
+    let o = bring_up(
+        EMU_IDENTITY,
+        Some(description(&eds_with_read_only_exponent(-4))),
+        Duration::from_millis(1),
+        fixed_exponent(-4),
+    );
+    assert!(o.errors.is_empty(), "{:?}", o.errors);
+    assert_eq!(o.phase, NodePhase::Operational);
+    assert_eq!(o.downloads_to(0x60C2, 2), 0);
+    let sub1: Vec<u8> = o
+        .sent
+        .iter()
+        .filter(|f| f.id().raw() == 0x603 && f.data()[0] & 0xE0 == 0x20)
+        .filter(|f| f.data()[1..4] == [0xC2, 0x60, 1])
+        .map(|f| f.data()[4])
+        .collect();
+    assert_eq!(sub1, [10]);
+    // The description says 10^-3 s but the drive runs 10^-4 s: the read-back names both.
+    let o = bring_up(
+        EMU_IDENTITY,
+        Some(description(&eds_with_read_only_exponent(-3))),
+        Duration::from_millis(1),
+        fixed_exponent(-4),
+    );
+    assert_eq!(o.phase, NodePhase::Failed);
+    assert!(
+        matches!(
+            &o.errors[..],
+            [Error::ReadBackMismatch {
+                index: 0x60C2,
+                sub: 2,
+                expected: -3,
+                actual: -4,
+                ..
+            }]
+        ),
+        "{:?}",
+        o.errors
+    );
+    assert_eq!(o.downloads_to(0x60C2, 2), 0);
+}
+
+#[test]
+fn a_description_that_forbids_a_needed_write_refuses_the_drive_before_the_bring_up() {
+    let text = emu_eds_text().replace(
+        "[6060]\r\nParameterName=Modes of operation\r\nObjectType=0x7\r\nDataType=0x0002\r\nAccessType=rw",
+        "[6060]\r\nParameterName=Modes of operation\r\nObjectType=0x7\r\nDataType=0x0002\r\nAccessType=ro",
+    );
+    let bus = MemoryBus::new("can1");
+    let mut m = BusMaster::new(bus.attach(), MasterConfig::default());
+    let e = m
+        .add_described_drive(
+            DriveSpec {
+                joint: "left_j3".into(),
+                node: NodeId::new(3).unwrap(),
+                units: JointUnits::default(),
+            },
+            Some(description(&text)),
+        )
+        .expect_err("0x6060 read-only");
+    assert_eq!(
+        e.to_string(),
+        "test.eds: object 6060:00: modes of operation: written at bring-up but AccessType=ro"
+    );
+    assert_eq!(m.drive_count(), 0);
+}
