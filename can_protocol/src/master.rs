@@ -320,6 +320,18 @@ fn base_setup(config: &MasterConfig, sync_consumer: bool) -> Vec<SdoOp> {
     ops
 }
 
+/// The SDO set-up of a drive on `node` under `config` with the interpolation period
+/// `period`: 0x1017 and 0x1006 ([`base_setup`]), the master heartbeat's 0x1016 / 0x6007 /
+/// 0x605A, then the CSP sequence with its read-backs.
+fn drive_setup_ops(config: &MasterConfig, node: NodeId, period: (u8, i8)) -> Vec<SdoOp> {
+    let mut ops = base_setup(config, true);
+    if let Some(h) = &config.master_heartbeat {
+        ops.extend(h.drive_setup());
+    }
+    ops.extend(csp_setup_sequence_for(node, period));
+    ops
+}
+
 /// What an object a drive's bring-up or cyclic exchange uses is, for messages.
 fn object_role(index: u16) -> &'static str {
     match index {
@@ -371,7 +383,7 @@ pub fn drive_object_uses(config: &MasterConfig) -> Vec<(u16, u8, ObjectUse, &'st
     for (index, sub) in [(0x1000, 0), (0x1018, 1), (0x1018, 2)] {
         add(index, sub, ObjectUse::Read);
     }
-    for op in BusMaster::<crate::MemoryPort>::drive_setup_ops(config, node, period)
+    for op in drive_setup_ops(config, node, period)
         .iter()
         .chain(probe_ops().iter())
     {
@@ -390,6 +402,26 @@ pub fn drive_object_uses(config: &MasterConfig) -> Vec<(u16, u8, ObjectUse, &'st
     }
     for o in crate::cia402::drive_tpdo_mapping().objects() {
         add(o.index, o.sub, ObjectUse::Tpdo);
+    }
+    out
+}
+
+/// Everything wrong with description `d` for a drive on `node` under `config`: the
+/// [`DeviceDescription::check_drive`] issues for [`drive_object_uses`], and a fixed 0x60C2 sub
+/// that cannot make the cycle. Empty: [`BusMaster::add_described_drive`] accepts it. What
+/// `clampd check-config` reports, all of it.
+pub fn description_issues(
+    config: &MasterConfig,
+    d: &DeviceDescription,
+    node: NodeId,
+) -> Vec<crate::eds::DescriptionIssue> {
+    let mut out = d.check_drive(&drive_object_uses(config));
+    if out.is_empty()
+        && let Err(Error::DescribedObject {
+            index, sub, reason, ..
+        }) = described_period(d, config.cycle, node)
+    {
+        out.push(crate::eds::DescriptionIssue { index, sub, reason });
     }
     out
 }
@@ -740,18 +772,6 @@ impl<B: CanBus> BusMaster<B> {
         self.add_described_drive(spec, None)
     }
 
-    /// The SDO set-up of a drive on `node` under `config` with the interpolation period
-    /// `period`: 0x1017 and 0x1006 ([`base_setup`](Self::base_setup)), the master heartbeat's
-    /// 0x1016 / 0x6007 / 0x605A, then the CSP sequence with its read-backs.
-    fn drive_setup_ops(config: &MasterConfig, node: NodeId, period: (u8, i8)) -> Vec<SdoOp> {
-        let mut ops = base_setup(config, true);
-        if let Some(h) = &config.master_heartbeat {
-            ops.extend(h.drive_setup());
-        }
-        ops.extend(csp_setup_sequence_for(node, period));
-        ops
-    }
-
     /// Adds a CiA 402 drive described by `description` (its EDS or DCF), or with the built-in
     /// profile (`None`, as [`add_drive`](Self::add_drive)); returns its index on this bus.
     ///
@@ -762,9 +782,10 @@ impl<B: CanBus> BusMaster<B> {
     /// description fixes a sub (read-only or const), is not written; the free sub is chosen for
     /// the cycle around the fixed one's `DefaultValue` ([`interpolation_period_with`]) and both
     /// are read back and compared as before. Before anything is written, the set-up reads 0x1000,
-    /// 0x1018:1..3 and 0x6502 and compares them with the description (see the module docs of
-    /// [`crate::eds`]); a mismatch fails the node with [`Error::DeviceMismatch`] before its first
-    /// write.
+    /// 0x1018:1..3 and 0x6502 and compares them with the description (device type equal, vendor
+    /// and product equal, the major revision equal where the description names a revision,
+    /// 0x6502 bit 7 set); a mismatch fails the node with [`Error::DeviceMismatch`] before its
+    /// first write is sent (docs/deploying.md).
     pub fn add_described_drive(
         &mut self,
         spec: DriveSpec,
@@ -772,26 +793,26 @@ impl<B: CanBus> BusMaster<B> {
     ) -> Result<usize> {
         self.check_new(spec.node)?;
         let master = DriveMaster::new(&spec.joint, spec.units, self.config.enable_timeout)?;
+        if let Some(d) = &description
+            && let Some(i) = description_issues(&self.config, d, spec.node)
+                .into_iter()
+                .next()
+        {
+            return Err(Error::DescribedObject {
+                file: d.file.clone(),
+                index: i.index,
+                sub: i.sub,
+                reason: i.reason,
+            });
+        }
         let period = match &description {
             None => crate::cia402::interpolation_period(self.config.cycle)?,
             Some(d) => described_period(d, self.config.cycle, spec.node)?,
         };
-        let mut ops = Self::drive_setup_ops(&self.config, spec.node, period);
+        let mut ops = drive_setup_ops(&self.config, spec.node, period);
         let described = match description {
             None => None,
             Some(d) => {
-                if let Some(i) = d
-                    .check_drive(&drive_object_uses(&self.config))
-                    .into_iter()
-                    .next()
-                {
-                    return Err(Error::DescribedObject {
-                        file: d.file.clone(),
-                        index: i.index,
-                        sub: i.sub,
-                        reason: i.reason,
-                    });
-                }
                 // Only the writes the description allows (the fixed 0x60C2 subs go); the
                 // identity reads come first, before any write.
                 ops.retain(|op| match op {

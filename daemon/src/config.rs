@@ -555,12 +555,25 @@ impl Config {
                     source,
                 }
             })?;
-        let config = Config::from_toml_str(&text, path)?;
+        let mut config = Config::from_toml_str(&text, path)?;
+        config.resolve_relative_to(path.parent().unwrap_or(Path::new("")));
         config.validate().map_err(|issues| ConfigError::Invalid {
             path: path.to_owned(),
             issues,
         })?;
         Ok(config)
+    }
+
+    /// Makes the paths that are relative to the configuration file (`[[joint]] device`)
+    /// relative to `dir`, the file's directory ([`load`](Self::load) does this).
+    pub fn resolve_relative_to(&mut self, dir: &Path) {
+        for j in &mut self.joint {
+            if let Some(d) = j.device.as_mut()
+                && d.is_relative()
+            {
+                *d = dir.join(&*d);
+            }
+        }
     }
 
     /// Parses and validates TOML text (`path` is only used in errors).

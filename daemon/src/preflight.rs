@@ -11,7 +11,9 @@
 //!   solvers set up;
 //! - `ctl.group` resolved to a group id, the directories of `ctl.socket`, `telemetry.dir` and
 //!   `logging.candump` checked;
-//! - `rt.cpu` below the number of CPUs online.
+//! - `rt.cpu` below the number of CPUs online;
+//! - each `[[joint]] device` description read, parsed and checked for what the bring-up does
+//!   with the drive (`check_devices`; docs/deploying.md).
 //!
 //! Every problem is reported (not the first), each as a [`ConfigIssue`] naming the key.
 
@@ -74,7 +76,10 @@ pub fn check_machine(config: Config, path: &Path) -> Result<Checked, ConfigError
             None
         }
     };
-    if let Some(m) = &model {
+    check_devices(&config, &mut is);
+    if let Some(m) = &model
+        && is.0.is_empty()
+    {
         check_engine(&config, m, &mut is);
     }
     check_ctl(&config, &mut is);
@@ -147,6 +152,141 @@ fn check_engine(config: &Config, model: &DualArmModel, is: &mut Issues) {
         );
     }
     debug_assert_eq!(sent.load(Ordering::Relaxed), 0, "pre-flight sent a frame");
+}
+
+/// Each `[[joint]] device`: the file is read and parsed (CiA 306), then checked for what the
+/// bring-up does with the drive ([`can_protocol::master::description_issues`]: every object it
+/// writes present and writable, every object it reads or probes present and readable, the
+/// PDO-mapped ones `PDOMapping=1`, 0x1000 a CiA 402 device, 0x6502 with cyclic synchronous
+/// position, a vendor and product to check the device against, a fixed 0x60C2 that can make the
+/// cycle), and a DCF's `[DeviceComissioning]` against the joint's node and bus, and the
+/// description's bit rates against the bus's. Every problem is an issue of `joint[i].device`
+/// naming the joint, the file and the object.
+fn check_devices(config: &Config, is: &mut Issues) {
+    let mcfg = crate::engine::EngineParams::from_config(config).master_config();
+    // One file often serves many joints: read and check it once, naming all of them.
+    let mut files: Vec<(&Path, Vec<usize>)> = Vec::new();
+    for (i, j) in config.joint.iter().enumerate() {
+        let Some(path) = j.device.as_deref() else {
+            continue;
+        };
+        match files.iter_mut().find(|(p, _)| *p == path) {
+            Some((_, js)) => js.push(i),
+            None => files.push((path, vec![i])),
+        }
+    }
+    for (path, joints) in files {
+        let key = format!("joint[{}].device", joints[0]);
+        let names: Vec<&str> = joints
+            .iter()
+            .map(|&i| config.joint[i].name.as_str())
+            .collect();
+        let who = if names.len() == 1 {
+            format!("joint {}", names[0])
+        } else {
+            format!("joints {}", names.join(", "))
+        };
+        let d = match can_protocol::eds::DeviceDescription::from_file(path) {
+            Ok(d) => d,
+            Err(e) => {
+                is.push(&key, path.display(), format!("{who}: {}", eds_reason(&e)));
+                continue;
+            }
+        };
+        let Ok(node) = can_protocol::NodeId::new(config.joint[joints[0]].node) else {
+            continue;
+        };
+        for issue in can_protocol::master::description_issues(&mcfg, &d, node) {
+            is.push(&key, path.display(), format!("{who}: {issue}"));
+        }
+        for &i in &joints {
+            check_device_network(config, i, &d, path, is);
+        }
+    }
+}
+
+/// A description's read or parse error without the file, which the issue's value names:
+/// `line 25: [DeviceInfo] VendorNumber: …`.
+fn eds_reason(e: &can_protocol::Error) -> String {
+    match e {
+        can_protocol::Error::Eds {
+            line,
+            section,
+            key,
+            reason,
+            ..
+        } => {
+            let mut s = String::new();
+            if *line > 0 {
+                s.push_str(&format!("line {line}: "));
+            }
+            if !section.is_empty() {
+                s.push_str(&format!("[{section}] "));
+            }
+            if !key.is_empty() {
+                s.push_str(&format!("{key}: "));
+            }
+            s.push_str(reason);
+            s
+        }
+        other => other.to_string(),
+    }
+}
+
+/// A description's network data against joint `i`'s: a DCF's `[DeviceComissioning]` node id
+/// and bit rate, and the bit rates `[DeviceInfo]` marks supported.
+fn check_device_network(
+    config: &Config,
+    i: usize,
+    d: &can_protocol::eds::DeviceDescription,
+    path: &Path,
+    is: &mut Issues,
+) {
+    let j = &config.joint[i];
+    let key = format!("joint[{i}].device");
+    let bitrate_kbit = config
+        .bus
+        .iter()
+        .find(|b| b.name == j.bus)
+        .map(|b| b.bitrate / 1000);
+    if let Some(c) = d.commissioning {
+        if let Some(n) = c.node_id.filter(|&n| n != j.node) {
+            is.push(
+                &key,
+                path.display(),
+                format!(
+                    "joint {}: the DCF's [DeviceComissioning] NodeID is {n}, the joint's node is {}",
+                    j.name, j.node
+                ),
+            );
+        }
+        if let (Some(b), Some(want)) = (c.baudrate_kbit, bitrate_kbit)
+            && b != want
+        {
+            is.push(
+                &key,
+                path.display(),
+                format!(
+                    "joint {}: the DCF's [DeviceComissioning] Baudrate is {b} kbit/s, bus {} runs {want} kbit/s",
+                    j.name, j.bus
+                ),
+            );
+        }
+    }
+    let rates = &d.device_info.baud_rates_kbit;
+    if let Some(want) = bitrate_kbit
+        && !rates.is_empty()
+        && !rates.contains(&want)
+    {
+        is.push(
+            &key,
+            path.display(),
+            format!(
+                "joint {}: [DeviceInfo] marks {rates:?} kbit/s supported, not the {want} kbit/s of bus {}",
+                j.name, j.bus
+            ),
+        );
+    }
 }
 
 fn check_ctl(config: &Config, is: &mut Issues) {

@@ -39,7 +39,14 @@ fn local_config(dir: &Path) -> PathBuf {
             "dir = \"/var/lib/clampd/telemetry\"",
             &format!("dir = \"{}\"", dir.join("telemetry").display()),
         )
-        .replacen("interface = \"can0\"", "interface = \"can9\"", 1);
+        .replacen("interface = \"can0\"", "interface = \"can9\"", 1)
+        .replace(
+            "device = \"devices/",
+            &format!(
+                "device = \"{}/",
+                common::repo_root().join("config/devices").display()
+            ),
+        );
     let p = dir.join("clampd.toml");
     std::fs::write(&p, text).expect("write config");
     p

@@ -58,11 +58,23 @@ fn the_commented_example_is_valid_and_has_the_default_topology_and_service_setti
         .expect("the example is valid");
     // Everything but the controller's tuning is the built-in default (the `[controller]` section
     // may carry tuned gains; it is validated above).
+    // The one other difference: the example names a device description for every joint (the
+    // emulated drive's), the default none (the built-in profile).
     let d = Config::default();
+    let mut without_devices = c.clone();
+    for j in &mut without_devices.joint {
+        assert_eq!(
+            j.device.as_deref(),
+            Some(Path::new("devices/clampd-emu-drive.eds")),
+            "{}",
+            j.name
+        );
+        j.device = None;
+    }
     assert_eq!(
         Config {
             controller: d.controller.clone(),
-            ..c.clone()
+            ..without_devices
         },
         d
     );

@@ -185,6 +185,14 @@ fn the_shipped_configuration_passes_the_corpus_check() {
             &format!("{:?}", tmp.join("telemetry").display().to_string()),
         );
     std::fs::write(&file, text).expect("write");
+    // The device descriptions it names, relative to the file, as installed beside it.
+    let devices = tmp.join("devices");
+    std::fs::create_dir_all(&devices).expect("devices dir");
+    for e in std::fs::read_dir(common::repo_root().join("config/devices")).expect("config/devices")
+    {
+        let p = e.expect("entry").path();
+        std::fs::copy(&p, devices.join(p.file_name().expect("name"))).expect("copy");
+    }
     if let Err(e) = preflight::check_file(&file) {
         panic!("{e}");
     }

@@ -72,3 +72,63 @@ fn a_drive_whose_rated_current_differs_from_the_configuration_fails_start_up_by_
         assert_ne!(s, DriveState::OperationEnabled, "drive {k} was enabled");
     }
 }
+
+/// Issue 15 item 1: the shipped configuration names `config/devices/clampd-emu-drive.eds` for
+/// every joint; a drive whose product code 0x1018:2 is not the described one fails the start-up
+/// with an error naming the joint, the object, both values and the file, before any drive is
+/// enabled and before anything is written to it.
+#[test]
+fn a_drive_that_is_not_the_described_product_fails_start_up_by_name() {
+    let cfg = shipped_config().expect("config");
+    let jc = cfg
+        .joint
+        .iter()
+        .find(|j| j.name == "left_j5")
+        .expect("left_j5");
+    let eds = jc.device.clone().expect("the shipped joint names its EDS");
+    assert!(
+        eds.ends_with("config/devices/clampd-emu-drive.eds"),
+        "{eds:?}"
+    );
+    let scenario =
+        Scenario::from_toml("name = \"identity\"\nduration = 1.0\n", "identity").expect("scenario");
+    let model = DualArmModel::dual_arm_from_urdf_file(&cfg.urdf).expect("model");
+    let j = model
+        .joint_names()
+        .iter()
+        .position(|n| n == "left_j5")
+        .expect("joint");
+    let (master_ports, robot_ports) = memory_buses(&cfg);
+    let mut emulator = build_emulator(&cfg, &scenario, robot_ports).expect("emulator");
+    let d = emulator.drive_mut(j).expect("drive");
+    d.device_mut()
+        .od_mut()
+        .set(0x1018, 2, Value::U32(0x0000_0403))
+        .expect("0x1018:2");
+    // The drive's mode of operation stays what it was if nothing is written: no 0x6060 = 8.
+    let pump = Lockstep {
+        emulator,
+        now: Instant::from_millis(1),
+    };
+    let ctl = controller_config(&cfg.controller, &scenario);
+    let mut engine = Engine::new(&cfg, ctl, model, master_ports, pump).expect("engine");
+    let err = engine
+        .start_up()
+        .expect_err("another product fails the start-up")
+        .to_string();
+    println!("{err}");
+    for needle in [
+        "left_j5 (node 5 on can2)",
+        "joint left_j5",
+        "1018:02 (product code) reads 0x00000403, expected 0x00000402",
+        "clampd-emu-drive.eds",
+    ] {
+        assert!(err.contains(needle), "{needle:?} missing from: {err}");
+    }
+    for k in 0..NJ {
+        let s = engine.pump().emulator.drive(k).expect("drive").state();
+        assert_ne!(s, DriveState::OperationEnabled, "drive {k} was enabled");
+    }
+    let d = engine.pump().emulator.drive(j).expect("drive");
+    assert_eq!(d.mode_of_operation(), 0, "nothing was written to it");
+}

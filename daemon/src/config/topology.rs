@@ -68,6 +68,13 @@ pub struct JointConfig {
     /// efficiency. Default 0.85.
     #[serde(default = "default_efficiency")]
     pub efficiency: f64,
+    /// The drive's CiA 306 device description (EDS or DCF), relative to the configuration
+    /// file's directory (`devices/clampd-emu-drive.eds`). The bring-up checks the device's
+    /// identity against it and writes only what it allows; `clampd check-config` refuses a
+    /// description the bring-up could not use (docs/deploying.md). Default none: the built-in
+    /// CiA 402 profile, with a warning naming the joint at start-up.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<std::path::PathBuf>,
 }
 
 fn default_counts_per_rev() -> u32 {
@@ -419,6 +426,7 @@ pub fn default_joints() -> Vec<JointConfig> {
                 rated_current_ma: if wrist { 1500 } else { 3000 },
                 torque_constant_nm_per_a: default_torque_constant(),
                 efficiency: default_efficiency(),
+                device: None,
             }
         })
         .collect()

@@ -354,6 +354,54 @@ impl EngineParams {
     }
 }
 
+impl EngineParams {
+    /// The bus masters' configuration (each bus the same).
+    pub fn master_config(&self) -> MasterConfig {
+        MasterConfig {
+            cycle: self.cycle,
+            heartbeat_period: self.heartbeat_period,
+            heartbeat_timeout: self.heartbeat_timeout,
+            // Per drive the same bound as the engine's start-up for all drives (the master's own
+            // default, 200 ms, is too short for a loaded machine or a slow test guest).
+            enable_timeout: self.enable_timeout,
+            sdo_timeout: self.sdo_timeout,
+            boot_timeout: self.boot_timeout,
+            boot_attempts: self.boot_attempts,
+            master_heartbeat: self.master_heartbeat,
+        }
+    }
+}
+
+/// Each `[[joint]]`'s device description (`device`), parsed once per file; `None` for a joint
+/// that names none, which is warned about (it gets the built-in CiA 402 profile).
+pub fn load_descriptions(
+    cfg: &Config,
+) -> Result<Vec<Option<std::sync::Arc<can_protocol::eds::DeviceDescription>>>, EngineError> {
+    let mut loaded: Vec<(
+        std::path::PathBuf,
+        std::sync::Arc<can_protocol::eds::DeviceDescription>,
+    )> = Vec::new();
+    let mut out = Vec::with_capacity(cfg.joint.len());
+    for j in &cfg.joint {
+        let Some(path) = &j.device else {
+            tracing::warn!(
+                joint = %j.name,
+                "no device description ([[joint]] device): the built-in CiA 402 profile is used and the drive's identity is not checked"
+            );
+            out.push(None);
+            continue;
+        };
+        if let Some((_, d)) = loaded.iter().find(|(p, _)| p == path) {
+            out.push(Some(std::sync::Arc::clone(d)));
+            continue;
+        }
+        let d = std::sync::Arc::new(can_protocol::eds::DeviceDescription::from_file(path)?);
+        loaded.push((path.clone(), std::sync::Arc::clone(&d)));
+        out.push(Some(d));
+    }
+    Ok(out)
+}
+
 /// The master heartbeat of the configuration (`None`: `faults.master_heartbeat_ms = 0`, or a
 /// node id outside 1..=127, which `validate` refuses).
 fn master_heartbeat(cfg: &Config) -> Option<can_protocol::master::MasterHeartbeat> {
@@ -454,18 +502,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 "one transport per configured bus is needed",
             ));
         }
-        let mcfg = MasterConfig {
-            cycle: params.cycle,
-            heartbeat_period: params.heartbeat_period,
-            heartbeat_timeout: params.heartbeat_timeout,
-            // Per drive the same bound as the engine's start-up for all drives (the master's own
-            // default, 200 ms, is too short for a loaded machine or a slow test guest).
-            enable_timeout: params.enable_timeout,
-            sdo_timeout: params.sdo_timeout,
-            boot_timeout: params.boot_timeout,
-            boot_attempts: params.boot_attempts,
-            master_heartbeat: params.master_heartbeat,
-        };
+        let mcfg = params.master_config();
+        let descriptions = load_descriptions(cfg)?;
         let mut master = Master::new();
         for b in buses {
             master.add_bus(BusMaster::new(b, mcfg.clone()));
@@ -499,13 +537,14 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             let jc = &cfg.joint[ji];
             let bus = bus_index(&jc.bus, format!("joint[{ji}].bus"))?;
             let node = NodeId::new(jc.node)?;
-            let index = master.add_drive(
+            let index = master.add_described_drive(
                 bus,
                 DriveSpec {
                     joint: name.clone(),
                     node,
                     units: jc.units(),
                 },
+                descriptions[ji].clone(),
             )?;
             if index != j {
                 return Err(config_err(

@@ -180,6 +180,16 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
         let n = iface.strip_prefix("can").expect("interface canN");
         t.insert("interface".into(), toml::Value::String(format!("vcan{n}")));
     }
+    // The joints' device descriptions are relative to the shipped file: make them the
+    // repository's, as this file is written elsewhere.
+    if let Some(joints) = v.get_mut("joint").and_then(toml::Value::as_array_mut) {
+        for j in joints.iter_mut().filter_map(toml::Value::as_table_mut) {
+            if let Some(d) = j.get("device").and_then(toml::Value::as_str) {
+                let abs = format!("{REPO}/config/{d}");
+                j.insert("device".into(), toml::Value::String(abs));
+            }
+        }
+    }
     let group = String::from_utf8(
         Command::new("id")
             .arg("-gn")
