@@ -2,9 +2,9 @@
 //! can be checked as a drive's (every lookup the bring-up and `clampd check-config` make).
 #![no_main]
 
+use can_protocol::NodeId;
 use can_protocol::eds::DeviceDescription;
 use can_protocol::master::{MasterConfig, description_issues};
-use can_protocol::NodeId;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
