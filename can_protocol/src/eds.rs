@@ -248,7 +248,7 @@ impl EdsValue {
                 value,
                 plus_node_id,
             } => Some(if plus_node_id {
-                value + i128::from(node)
+                value.saturating_add(i128::from(node))
             } else {
                 value
             }),
@@ -503,7 +503,7 @@ fn parse_value(
         })?;
         // A node-relative value is checked with the node ids 1..=127 added.
         let (vlo, vhi) = if plus_node_id {
-            (v + 1, v + 127)
+            (v.saturating_add(1), v.saturating_add(127))
         } else {
             (v, v)
         };
@@ -1231,6 +1231,14 @@ mod tests {
             "0xFF + 127 overflows"
         );
         assert!(parse_value("$NODEID", EdsType::U8, false).is_err());
+        // The largest integer there is, plus a node id: out of range, not an overflow.
+        assert!(
+            v(
+                "$NODEID+170141183460469231731687303715884105727",
+                EdsType(0x1B)
+            )
+            .is_err()
+        );
         assert_eq!(
             v("0xFFFFFFFFFFFFFFFF", EdsType(0x1B)),
             int(u64::MAX.into(), false)

@@ -407,21 +407,73 @@ pub fn drive_object_uses(config: &MasterConfig) -> Vec<(u16, u8, ObjectUse, &'st
 }
 
 /// Everything wrong with description `d` for a drive on `node` under `config`: the
-/// [`DeviceDescription::check_drive`] issues for [`drive_object_uses`], and a fixed 0x60C2 sub
-/// that cannot make the cycle. Empty: [`BusMaster::add_described_drive`] accepts it. What
-/// `clampd check-config` reports, all of it.
+/// [`DeviceDescription::check_drive`] issues for [`drive_object_uses`]; then a fixed 0x60C2 sub
+/// that cannot make the cycle; then each value the set-up writes against the description's
+/// data type (a write of another size is aborted by a drive) and `LowLimit` / `HighLimit`
+/// (e.g. 0x605A = 6 on a drive whose quick stop option codes end at 4). Empty:
+/// [`BusMaster::add_described_drive`] accepts it. What `clampd check-config` reports, all of it.
 pub fn description_issues(
     config: &MasterConfig,
     d: &DeviceDescription,
     node: NodeId,
 ) -> Vec<crate::eds::DescriptionIssue> {
     let mut out = d.check_drive(&drive_object_uses(config));
-    if out.is_empty()
-        && let Err(Error::DescribedObject {
+    if !out.is_empty() {
+        return out;
+    }
+    let period = match described_period(d, config.cycle, node) {
+        Ok(p) => p,
+        Err(Error::DescribedObject {
             index, sub, reason, ..
-        }) = described_period(d, config.cycle, node)
-    {
-        out.push(crate::eds::DescriptionIssue { index, sub, reason });
+        }) => {
+            out.push(crate::eds::DescriptionIssue { index, sub, reason });
+            return out;
+        }
+        Err(_) => return out,
+    };
+    // The values written, against the description's data type (its size: a drive aborts a
+    // write of another length) and LowLimit / HighLimit.
+    for op in drive_setup_ops(config, node, period) {
+        let SdoOp::Write { index, sub, data } = op else {
+            continue;
+        };
+        let Some(s) = d.sub(index, sub) else { continue };
+        let Some((signed, bits)) = s.data_type.integer() else {
+            continue;
+        };
+        let role = object_role(index);
+        if bits.div_ceil(8) as usize != data.len() {
+            out.push(crate::eds::DescriptionIssue {
+                index,
+                sub,
+                reason: format!(
+                    "{role}: written as {} bytes at bring-up but DataType={}",
+                    data.len(),
+                    s.data_type.name()
+                ),
+            });
+            continue;
+        }
+        let mut raw = [0u8; 16];
+        raw[..data.len()].copy_from_slice(&data);
+        let mut v = i128::from_le_bytes(raw);
+        if signed && bits < 128 && v >> (bits - 1) & 1 == 1 {
+            v -= 1i128 << bits;
+        }
+        let limit =
+            |l: &Option<crate::eds::EdsValue>| l.as_ref().and_then(|x| x.int_for(node.raw()));
+        let (lo, hi) = (limit(&s.low_limit), limit(&s.high_limit));
+        if lo.is_some_and(|lo| v < lo) || hi.is_some_and(|hi| v > hi) {
+            out.push(crate::eds::DescriptionIssue {
+                index,
+                sub,
+                reason: format!(
+                    "{role}: bring-up writes {v}, outside LowLimit..HighLimit {}..{}",
+                    lo.map_or("".into(), |x| x.to_string()),
+                    hi.map_or("".into(), |x| x.to_string())
+                ),
+            });
+        }
     }
     out
 }

@@ -216,9 +216,25 @@ fn a_vendor_style_eds_parses_with_identity_objects_types_and_limits() {
         ),
         (Some(0), Some(0xFFFF))
     );
-    // What clampd needs of a drive, against this one: everything is there and allowed.
-    let issues = d.check_drive(&drive_object_uses(&MasterConfig::default()));
+    // What clampd needs of a drive, against this one (with the daemon's master heartbeat, so
+    // 0x1016, 0x6007 and 0x605A are written too): everything is there, writable, in range.
+    let config = MasterConfig {
+        master_heartbeat: Some(can_protocol::master::MasterHeartbeat {
+            node: NodeId::new(127).unwrap(),
+            period: Duration::from_millis(20),
+            consumer_time: Duration::from_millis(200),
+            abort_connection_option: 3,
+            quick_stop_option: 6,
+        }),
+        ..MasterConfig::default()
+    };
+    let issues = can_protocol::master::description_issues(&config, &d, NodeId::new(3).unwrap());
     assert!(issues.is_empty(), "{issues:?}");
+    assert_eq!(
+        d.check_drive(&drive_object_uses(&config)),
+        Vec::new(),
+        "and its objects for the uses alone"
+    );
 }
 
 #[test]
@@ -415,4 +431,55 @@ fn a_description_that_forbids_a_needed_write_refuses_the_drive_before_the_bring_
         "test.eds: object 6060:00: modes of operation: written at bring-up but AccessType=ro"
     );
     assert_eq!(m.drive_count(), 0);
+}
+
+#[test]
+fn a_written_value_outside_the_described_limits_or_of_another_size_is_refused() {
+    let eds = emu_eds_text();
+    let config = MasterConfig {
+        master_heartbeat: Some(can_protocol::master::MasterHeartbeat {
+            node: NodeId::new(127).unwrap(),
+            period: Duration::from_millis(20),
+            consumer_time: Duration::from_millis(200),
+            abort_connection_option: 3,
+            quick_stop_option: 6,
+        }),
+        ..MasterConfig::default()
+    };
+    let node = NodeId::new(3).unwrap();
+    let issues = |text: &str| {
+        can_protocol::master::description_issues(&config, &description(text), node)
+            .iter()
+            .map(ToString::to_string)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        issues(&eds),
+        Vec::<String>::new(),
+        "the shipped EDS allows 3 and 6"
+    );
+    // A drive whose quick stop option codes end at 4 (no "stay in quick stop").
+    let low = eds.replace(
+        "DefaultValue=6\r\nPDOMapping=0\r\nLowLimit=0\r\nHighLimit=8",
+        "DefaultValue=2\r\nPDOMapping=0\r\nLowLimit=-1\r\nHighLimit=4",
+    );
+    assert_ne!(low, eds);
+    assert_eq!(
+        issues(&low),
+        [
+            "object 605A:00: quick stop option code: bring-up writes 6, outside LowLimit..HighLimit -1..4"
+        ]
+    );
+    // A vendor whose producer heartbeat time is UNSIGNED32: the 2-byte write would be aborted.
+    let wide = eds.replace(
+        "[1017]\r\nParameterName=Producer heartbeat time\r\nObjectType=0x7\r\nDataType=0x0006",
+        "[1017]\r\nParameterName=Producer heartbeat time\r\nObjectType=0x7\r\nDataType=0x0007",
+    );
+    assert_ne!(wide, eds);
+    assert_eq!(
+        issues(&wide),
+        [
+            "object 1017:00: producer heartbeat time: written as 2 bytes at bring-up but DataType=UNSIGNED32"
+        ]
+    );
 }
