@@ -255,6 +255,13 @@ fn cmd_check(cli: &Cli, skip_files: bool) -> ExitCode {
     };
     println!("# {}: valid. Resolved configuration:\n", path.display());
     print!("{}", config.to_toml_string());
+    // Valid, but worth saying: `clampd run` logs the same warning at start-up.
+    for j in config.joint.iter().filter(|j| j.device.is_none()) {
+        eprintln!(
+            "clampd: warning: joint {} names no device description ([[joint]] device): the built-in CiA 402 profile is used and the drive's identity is not checked",
+            j.name
+        );
+    }
     match config.bus_load_table() {
         Ok(table) => {
             println!(

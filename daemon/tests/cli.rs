@@ -90,6 +90,21 @@ fn check_config_accepts_the_example_and_prints_the_resolved_configuration() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // Every joint of the example names its EDS: no warning. Without one, the joint is named.
+    let warning = "names no device description";
+    assert!(!String::from_utf8_lossy(&out.stderr).contains(warning));
+    let text = std::fs::read_to_string(&cfg).expect("read");
+    let i = text.find("device = ").expect("a device key");
+    let end = i + text[i..].find('\n').expect("line end") + 1;
+    std::fs::write(&cfg, format!("{}{}", &text[..i], &text[end..])).expect("write");
+    let out = clampd(&["check-config", "--config", cfg.to_str().expect("utf-8")]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(stderr.matches(warning).count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("warning: joint left_j1 names no device description"),
+        "{stderr}"
+    );
 }
 
 #[test]
