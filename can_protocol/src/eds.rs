@@ -1009,7 +1009,7 @@ pub const SUPPORTED_MODE_CSP: u32 = 1 << 7;
 /// CiA 402 in the low 16 bits of 0x1000.
 pub const DEVICE_PROFILE_402: u32 = 402;
 
-/// How the master uses an object of a drive (what [`DeviceDescription::check_uses`] checks).
+/// How the master uses an object of a drive (what [`DeviceDescription::check_drive`] checks).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ObjectUse {
     /// Written by SDO at bring-up: must be present and writable.
