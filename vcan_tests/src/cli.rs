@@ -230,6 +230,10 @@ pub struct EmuCli {
     /// largest joint-target step of a cycle (`watch`)
     #[arg(long, value_name = "S", value_parser = Seconds::parse, allow_hyphen_values = true)]
     pub watch_from: Option<Seconds>,
+    /// The drive with node id N is another device on the bus (e.g. a third-party drive): the
+    /// emulator's drive of that joint stays silent and its joint rests on its brake (repeatable)
+    #[arg(long = "external-node", value_name = "N")]
+    pub external_nodes: Vec<u8>,
     /// Completions and man pages.
     #[command(flatten)]
     pub generate: Generate,

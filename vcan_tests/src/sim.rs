@@ -13,6 +13,7 @@
 use std::path::Path;
 use std::time::Duration;
 
+use crate::physics::NJ;
 use can_protocol::{Instant, MemoryBus, MemoryPort};
 use clampd::config::Config;
 use clampd::engine::{Engine, EngineError, Pump};
@@ -602,6 +603,24 @@ pub fn build_emulator<B: can_protocol::CanBus>(
     scenario: &Scenario,
     buses: Vec<B>,
 ) -> Result<Emulator<B>, SimError> {
+    build_emulator_with(cfg, scenario, buses, [false; NJ])
+}
+
+/// The index in the robot model's joint order of the configured joint `name`, if the model has it.
+pub fn joint_index(cfg: &Config, name: &str) -> Option<usize> {
+    let robot = setup::load_robot(&cfg.urdf.to_string_lossy()).ok()?;
+    let model = DualArmModel::dual_arm_from_robot(&robot).ok()?;
+    model.joint_names().iter().position(|n| n == name)
+}
+
+/// [`build_emulator`] with some joints' drives left to other devices on the bus
+/// ([`EmulatorConfig::external`], in the model's joint order).
+pub fn build_emulator_with<B: can_protocol::CanBus>(
+    cfg: &Config,
+    scenario: &Scenario,
+    buses: Vec<B>,
+    external: [bool; NJ],
+) -> Result<Emulator<B>, SimError> {
     let urdf_path = cfg.urdf.to_string_lossy().to_string();
     let robot = setup::load_robot(&urdf_path)?;
     let model = DualArmModel::dual_arm_from_robot(&robot)?;
@@ -674,6 +693,7 @@ pub fn build_emulator<B: can_protocol::CanBus>(
 
     let mut ecfg = EmulatorConfig {
         topology: topology_from_config(cfg, &model)?,
+        external,
         ..EmulatorConfig::default()
     };
     for (j, name) in model.joint_names().iter().enumerate() {

@@ -1,7 +1,11 @@
 //! HIL: the real `clampd` binary (`clampd run`, SocketCAN) against `clampd-emu` (the emulated robot
 //! on SocketCAN) over vcan0..vcan7, both as child processes: start-up to cyclic operation and the
 //! operator status, then faults while the box is clamped — a node that stops its heartbeat, an
-//! interface taken down and brought back, and an EMCY from a drive — each named by the daemon.
+//! interface taken down and brought back, and an EMCY from a drive — each named by the daemon;
+//! and the rows of the README's fault table that were tested only on the in-memory bus: a stale
+//! and a saturated F/T sensor, missing PDOs on a drive bus, and the error frames a CAN driver
+//! sends (error-passive then error-active: a warning; bus-off then restarted: a fault), injected on
+//! vcan6 by the test as a real controller's driver would report them.
 //!
 //! See `hil_support/daemon.rs` for the rig (pace 0.02, timeline alignment). Run with
 //! `scripts/hil.sh`.
@@ -13,6 +17,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use hil_support::daemon::{CLAMP_DEADLINE, CONTACT_N, HELD_MAX_SLIP_M, REPO, Rig, RigOptions};
+use socketcan::{CanErrorFrame, CanFrame, Socket};
 
 /// The nodes of docs/CONVENTIONS.md: (name, bus, node id), in the configuration's node table order.
 const TOPOLOGY: [(&str, &str, u64); 16] = [
@@ -286,5 +291,272 @@ fn faults_on_vcan_are_named_by_node_and_bus_latch_fault_and_keep_the_box_clamped
         "clampd panicked; its log:\n{log}"
     );
     rig.stop();
+    eprintln!("test time: {:.1} s", t0.elapsed().as_secs_f64());
+}
+
+/// SocketCAN error classes and controller bits (linux/can/error.h) of the frames a CAN driver
+/// sends, which the test injects on vcan6.
+const CAN_ERR_CRTL: u32 = 0x0000_0004;
+const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
+const CAN_ERR_RESTARTED: u32 = 0x0000_0100;
+const CAN_ERR_CNT: u32 = 0x0000_0200;
+const CAN_ERR_CRTL_TX_PASSIVE: u8 = 0x20;
+const CAN_ERR_CRTL_ACTIVE: u8 = 0x40;
+
+fn inject_error(iface: &str, class: u32, data: [u8; 8]) {
+    let sock = hil_support::open(iface);
+    let frame = CanErrorFrame::new_error(class, &data).expect("error frame");
+    sock.write_frame(&CanFrame::Error(frame))
+        .unwrap_or_else(|e| panic!("inject an error frame on {iface}: {e}"));
+}
+
+/// Waits until the daemon's log (from byte `from`) contains `line`.
+fn wait_log(rig: &mut Rig, from: usize, line: &str, bound: Duration) {
+    let t0 = Instant::now();
+    loop {
+        let log = rig.daemon.log_text();
+        if log.get(from..).is_some_and(|l| l.contains(line)) {
+            return;
+        }
+        rig.daemon.assert_running();
+        assert!(
+            t0.elapsed() < bound,
+            "no `{line}` in clampd's log within {bound:?}; its log:\n{log}"
+        );
+        std::thread::sleep(Duration::from_millis(300));
+    }
+}
+
+/// Waits for the fault state and checks its message has every one of `parts`.
+fn wait_fault_naming(rig: &mut Rig, parts: &[&str], bound: Duration) -> serde_json::Value {
+    let s = rig.wait_status(parts[0], bound, |s| s["state"] == "fault");
+    let fault = s["fault"].as_str().unwrap_or_default();
+    assert!(
+        parts.iter().all(|p| fault.contains(p)),
+        "the fault names {parts:?}: {s}"
+    );
+    s
+}
+
+#[test]
+fn stale_and_saturated_ft_missing_pdos_and_driver_error_frames_on_vcan_are_named_and_keep_the_box_clamped()
+ {
+    let t0 = Instant::now();
+    let scenario = Path::new(REPO).join("vcan_tests/hil/scenarios/sensor_faults.toml");
+    let mut rig = Rig::start(
+        "sensor-faults",
+        &RigOptions {
+            scenario: Some(scenario),
+            ..RigOptions::default()
+        },
+    );
+    rig.start_timeline();
+    rig.wait_state("clamped", CLAMP_DEADLINE);
+    let clamped = rig.wait_timeline(1.0, Duration::from_secs(120));
+    Rig::assert_pads_press(&clamped, "clamped, table removed");
+    let held = |rig: &Rig, when: &str| {
+        let t = rig.truth_now();
+        Rig::assert_pads_press(&t, when);
+        let slip = Rig::slip_since(&t, &clamped);
+        assert!(
+            slip < HELD_MAX_SLIP_M,
+            "{when}: the box slipped {:.2} mm",
+            slip * 1e3
+        );
+    };
+
+    // 1. left_ft (can3, node 40) repeats one sample from 1.10 s: named after 25 cycles, Fault,
+    //    hold; reset-fault once it is fresh again (1.20 s).
+    let s = wait_fault_naming(
+        &mut rig,
+        &["F/T sensor stale for", "left_ft (can3 node 40)"],
+        Duration::from_secs(120),
+    );
+    assert_eq!(s["nodes"][14]["name"], "left_ft");
+    held(&rig, "F/T stale");
+    reset_fault_until_accepted(&mut rig, "left_ft is fresh again");
+    held(&rig, "after the stale F/T");
+
+    // 2. right_ft (can7, node 41) reads 2000 N from 1.45 s: named, Fault; reset after 1.50 s.
+    wait_fault_naming(
+        &mut rig,
+        &["F/T sensor saturated or non-finite: right_ft (can7 node 41)"],
+        Duration::from_secs(120),
+    );
+    held(&rig, "F/T saturated");
+    reset_fault_until_accepted(&mut rig, "right_ft is in range again");
+
+    // 3. Every frame on can2 lost for 30 cycles from 1.75 s: the TPDOs of left_j5/left_j6 missing
+    //    past the 25-cycle bound, named by node; reset once they are back.
+    let s = wait_fault_naming(
+        &mut rig,
+        &["TPDO missing for", "left_j"],
+        Duration::from_secs(120),
+    );
+    let fault = s["fault"].as_str().unwrap_or_default();
+    assert!(
+        fault.contains("(can2 node 5)") || fault.contains("(can2 node 6)"),
+        "the missing TPDOs are named on can2: {s}"
+    );
+    held(&rig, "PDOs missing");
+    reset_fault_until_accepted(&mut rig, "can2's PDOs are back");
+    let t_pdo = rig.truth_now()["timeline_s"].as_f64().unwrap_or(0.0);
+    assert!(
+        t_pdo < 2.3,
+        "the PDO phase ended at {t_pdo} s, too late for the error frames"
+    );
+
+    // 4. vcan6 (right_j5, right_j6): error-passive with counters, then error-active, as a driver
+    //    reports them: a warning each, no fault, control continues in hold.
+    let from = rig.daemon.log_text().len();
+    let c0 = rig.status()["cycle"].as_u64().expect("cycle");
+    inject_error(
+        "vcan6",
+        CAN_ERR_CRTL | CAN_ERR_CNT,
+        [0, CAN_ERR_CRTL_TX_PASSIVE, 0, 0, 0, 0, 130, 5],
+    );
+    wait_log(
+        &mut rig,
+        from,
+        "can6 is error-passive",
+        Duration::from_secs(30),
+    );
+    inject_error(
+        "vcan6",
+        CAN_ERR_CRTL,
+        [0, CAN_ERR_CRTL_ACTIVE, 0, 0, 0, 0, 0, 0],
+    );
+    wait_log(&mut rig, from, "can6 recovered", Duration::from_secs(30));
+    let s = rig.wait_status(
+        "cycles after the error-passive episode",
+        Duration::from_secs(30),
+        |s| s["cycle"].as_u64().is_some_and(|c| c > c0 + 10),
+    );
+    assert_eq!(s["state"], "hold", "error-passive is a warning only: {s}");
+    assert!(s["fault"].is_null(), "error-passive latched a fault: {s}");
+
+    // 5. Bus-off on vcan6, then the driver's restart: Fault naming the bus, then recovered and
+    //    reset-fault accepted; the box still clamped.
+    let from = rig.daemon.log_text().len();
+    inject_error("vcan6", CAN_ERR_BUSOFF, [0; 8]);
+    wait_fault_naming(&mut rig, &["bus-off on can6"], Duration::from_secs(30));
+    held(&rig, "bus-off");
+    // Until the driver restarts the controller, reset-fault is refused and names the cause.
+    let (ok, out, err) = rig.ctl(&["reset-fault"]);
+    assert!(
+        !ok && format!("{out}{err}").contains("bus_off"),
+        "reset-fault while can6's controller is off: accepted or unnamed: {out} {err}"
+    );
+    inject_error("vcan6", CAN_ERR_RESTARTED, [0; 8]);
+    wait_log(&mut rig, from, "can6 recovered", Duration::from_secs(30));
+    reset_fault_until_accepted(&mut rig, "can6 restarted");
+    held(&rig, "after the bus-off");
+
+    let log = rig.daemon.log_text();
+    assert!(
+        !log.contains("panicked"),
+        "clampd panicked; its log:\n{log}"
+    );
+    let truth = rig.stop();
+    assert_eq!(
+        truth["holding_torque_off_commands"], 0,
+        "a holding drive was sent a torque-off controlword: {truth}"
+    );
+    eprintln!("test time: {:.1} s", t0.elapsed().as_secs_f64());
+}
+
+/// Issue 15 item 5 / issue 22 item 5: a bus of third-party drives. On can6 both drives (right_j5,
+/// node 15; right_j6, node 16) are `vcan_tests/hil/cia402_drive.py`: python-canopen LocalNodes
+/// whose object dictionaries are built from the EDS the configuration names for the joints
+/// (`config/devices/clampd-emu-drive.eds`), with a CiA 402 state machine and CSP written in
+/// python, not in clampd's code; the emulator's own drives of those joints are silent. `clampd
+/// run` brings all 16 nodes up (Rig::start: `hold`, every node operational with its heartbeat),
+/// and the python drives show what the daemon did to them: the NMT sequence, CSP (mode 8), the
+/// CiA 402 enable sequence to Operation enabled, SYNC-driven PDOs, a held position equal to the
+/// joint's true angle they started at (no jump at the enable), and on SIGTERM the daemon's safe
+/// stop: Quick stop active, never a transition that drops torque.
+#[test]
+fn third_party_python_canopen_drives_built_from_the_eds_are_brought_up_by_clampd_run_and_held() {
+    let t0 = Instant::now();
+    let mut rig = Rig::start(
+        "pydrives",
+        &RigOptions {
+            python_drives: vec![15, 16],
+            ..RigOptions::default()
+        },
+    );
+    let s = rig.status();
+    for (k, name) in [(11, "right_j5"), (12, "right_j6")] {
+        let n = &s["nodes"][k];
+        assert_eq!(n["name"], name, "{s}");
+        assert_eq!(n["bus"], "can6", "{n}");
+        assert_eq!(n["pdo_ok"], true, "{name}'s TPDOs from python arrive: {n}");
+        assert_eq!(n["fault"], false, "{name}: {n}");
+    }
+    // 100 more SYNC rounds (5 s of wall time at pace 0.02) with the python drives answering.
+    let c0 = s["cycle"].as_u64().expect("cycle");
+    let s = rig.wait_status("100 more cycles", Duration::from_secs(120), |x| {
+        x["cycle"].as_u64().is_some_and(|c| c > c0 + 100)
+    });
+    assert_eq!(s["state"], "hold", "{s}");
+    assert!(s["fault"].is_null(), "{s}");
+    for d in &rig.python {
+        let l = d.lines();
+        let at = |want: &str| {
+            l.iter()
+                .position(|x| x == want)
+                .unwrap_or_else(|| panic!("{}: no `{want}` in {l:?}", d.joint))
+        };
+        // NMT: reset by the master (a second boot-up) and started; the set-up in between.
+        let op = at("nmt OPERATIONAL");
+        assert!(
+            at("mode 8") < at("state OPERATION_ENABLED"),
+            "{}: {l:?}",
+            d.joint
+        );
+        assert!(
+            op < at("sync"),
+            "{}: PDOs only in Operational: {l:?}",
+            d.joint
+        );
+        // The enable sequence, in order, and nothing that drops torque after it.
+        let (rtso, so, oe) = (
+            at("state READY_TO_SWITCH_ON"),
+            at("state SWITCHED_ON"),
+            at("state OPERATION_ENABLED"),
+        );
+        assert!(rtso < so && so < oe, "{}: enable sequence {l:?}", d.joint);
+        assert!(
+            !l[oe..]
+                .iter()
+                .any(|x| x.starts_with("state ") && x != "state OPERATION_ENABLED"),
+            "{}: left Operation enabled while the daemon ran: {l:?}",
+            d.joint
+        );
+        // The daemon held the drive where it stood: every reported position is the start.
+        let positions: Vec<i64> = l
+            .iter()
+            .filter_map(|x| x.strip_prefix("syncs "))
+            .filter_map(|x| x.split_whitespace().nth(2)?.parse().ok())
+            .collect();
+        assert!(!positions.is_empty(), "{}: no sync report: {l:?}", d.joint);
+        assert!(
+            positions.iter().all(|&p| p == i64::from(d.start_counts)),
+            "{}: position moved from {} counts in hold: {positions:?}",
+            d.joint,
+            d.start_counts
+        );
+    }
+    rig.stop();
+    for d in &rig.python {
+        d.wait_line("state QUICK_STOP_ACTIVE", false, Duration::from_secs(30));
+        let l = d.lines();
+        assert!(
+            !l.iter()
+                .any(|x| x == "state SWITCH_ON_DISABLED" || x == "state FAULT"),
+            "{}: a torque-dropping state after the enable: {l:?}",
+            d.joint
+        );
+    }
     eprintln!("test time: {:.1} s", t0.elapsed().as_secs_f64());
 }

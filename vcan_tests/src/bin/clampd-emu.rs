@@ -731,6 +731,8 @@ struct Truth {
     watch: Option<Watch>,
     /// Each drive (model order): its CiA 402 state and its reactions to losing the master.
     drives: Vec<DriveTruth>,
+    /// The true joint angles (rad, model order).
+    joint_positions_rad: Vec<f64>,
 }
 
 /// One drive's state and its heartbeat consumer's record (0x1016 / 0x6007, issue 15 item 4).
@@ -874,6 +876,7 @@ fn truth_of(
                 last_heartbeat_loss_unix_s: losses.at.get(j).copied().flatten(),
             })
             .collect(),
+        joint_positions_rad: t.q.iter().copied().collect(),
     }
 }
 
@@ -890,6 +893,8 @@ struct Prepared {
     cfg: Config,
     scenario: Scenario,
     faults: Vec<FaultSpec>,
+    /// `--external-node`: joints (model order) whose drive is another device.
+    external: [bool; vcan_tests::physics::NJ],
 }
 
 /// Reads and validates the configuration, the scenario and the faults (errors: exit 2).
@@ -916,10 +921,26 @@ fn prepare(a: &EmuCli) -> Result<Prepared, String> {
             &cfg,
         )?);
     }
+    let mut external = [false; vcan_tests::physics::NJ];
+    for &node in &a.external_nodes {
+        let Some(j) = cfg.joint.iter().position(|j| j.node == node) else {
+            return Err(format!(
+                "--external-node {node}: no [[joint]] has this node id"
+            ));
+        };
+        let name = &cfg.joint[j].name;
+        let Some(k) = sim::joint_index(&cfg, name) else {
+            return Err(format!(
+                "--external-node {node}: joint {name} is not in the robot model"
+            ));
+        };
+        external[k] = true;
+    }
     Ok(Prepared {
         cfg,
         scenario,
         faults,
+        external,
     })
 }
 
@@ -928,6 +949,7 @@ fn run(a: &EmuCli, p: Prepared) -> Result<(), String> {
         cfg,
         scenario,
         faults,
+        external,
     } = p;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
@@ -967,7 +989,8 @@ fn run(a: &EmuCli, p: Prepared) -> Result<(), String> {
         });
         names.push(iface);
     }
-    let mut emulator = sim::build_emulator(&cfg, &scenario, buses).map_err(|e| e.to_string())?;
+    let mut emulator =
+        sim::build_emulator_with(&cfg, &scenario, buses, external).map_err(|e| e.to_string())?;
     let mut timeline = Timeline::new(&scenario, faults, &emulator.world())?;
     let dt = cfg.period().as_secs_f64();
     println!("clampd-emu: ready on {}", names.join(" "));

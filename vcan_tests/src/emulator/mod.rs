@@ -91,6 +91,10 @@ pub struct EmulatorConfig {
     pub faults: Vec<Fault>,
     /// Seed of the current noise and frame fault generators.
     pub seed: u64,
+    /// Joints whose drive is another device on the bus (a third-party drive in the HIL suite):
+    /// the emulator's drive of such a joint never boots, hears no frame and sends none, and
+    /// the physics holds the joint on its brake where it started. Default: none.
+    pub external: [bool; NJ],
 }
 
 impl Default for EmulatorConfig {
@@ -105,6 +109,7 @@ impl Default for EmulatorConfig {
             ft_protocols: [FtProtocol::Canopen; 2],
             faults: Vec::new(),
             seed: 3,
+            external: [false; NJ],
         }
     }
 }
@@ -140,6 +145,9 @@ struct JointDevice {
     /// The position demand (rad) the servo followed in the last round it was on: where a quick
     /// stop holds.
     demand: Option<f64>,
+    /// Another device drives this joint on the bus ([`EmulatorConfig::external`]): this one is
+    /// silent.
+    external: bool,
 }
 
 #[derive(Debug)]
@@ -348,6 +356,7 @@ impl<B: CanBus> Emulator<B> {
                 units,
                 fault_state: 0,
                 demand: None,
+                external: config.external[j],
             });
         }
         let mut fts = Vec::with_capacity(2);
@@ -725,7 +734,7 @@ impl<B: CanBus> Emulator<B> {
         }
         if !self.started {
             let q = self.truth.q;
-            for j in self.joints.iter_mut() {
+            for j in self.joints.iter_mut().filter(|j| !j.external) {
                 j.dev.start(now);
                 seed_position(j, q[j.joint]);
             }
@@ -874,7 +883,7 @@ impl<B: CanBus> Emulator<B> {
             };
             let mut sync = false;
             let q = self.truth.q;
-            for j in self.joints.iter_mut().filter(|j| j.bus == b) {
+            for j in self.joints.iter_mut().filter(|j| j.bus == b && !j.external) {
                 match j.dev.on_frame(&frame, now) {
                     Some(DeviceEvent::Sync) => sync = true,
                     // A reset restores the dictionary's defaults: the actual position is the
@@ -1093,7 +1102,7 @@ impl<B: CanBus> Emulator<B> {
             for k in 0..self.joints.len() + self.fts.len() {
                 let sensor = k.checked_sub(self.joints.len());
                 let on_bus = match sensor {
-                    None => self.joints[k].bus == b,
+                    None => self.joints[k].bus == b && !self.joints[k].external,
                     Some(i) => self.fts[i].bus == b,
                 };
                 if !on_bus {

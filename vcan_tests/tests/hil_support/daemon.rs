@@ -341,6 +341,152 @@ pub struct RigOptions {
     pub candump: bool,
     /// More `clampd-emu` arguments (e.g. `--watch-from 1.1`).
     pub emu_args: Vec<String>,
+    /// Node ids of drives that are third-party devices: `vcan_tests/hil/cia402_drive.py`, a
+    /// python-canopen LocalNode built from the joint's EDS (`[[joint]] device`), on the joint's
+    /// bus, starting at the joint's true angle; the emulator's drive of that joint is silent
+    /// (`clampd-emu --external-node`).
+    pub python_drives: Vec<u8>,
+}
+
+/// A third-party drive process (`cia402_drive.py`): its stdout lines, killed on drop.
+pub struct PyDrive {
+    pub node: u8,
+    pub joint: String,
+    /// Its position at start (counts).
+    pub start_counts: i32,
+    pub lines: Arc<Mutex<Vec<String>>>,
+    child: Child,
+}
+
+impl PyDrive {
+    /// Its output lines so far.
+    pub fn lines(&self) -> Vec<String> {
+        self.lines.lock().map(|l| l.clone()).unwrap_or_default()
+    }
+
+    /// Waits until a line equals `want` (or starts with it, `prefix`); fails after `bound`.
+    pub fn wait_line(&self, want: &str, prefix: bool, bound: Duration) -> String {
+        let t0 = Instant::now();
+        loop {
+            if let Some(l) = self.lines().into_iter().find(|l| {
+                if prefix {
+                    l.starts_with(want)
+                } else {
+                    l == want
+                }
+            }) {
+                return l;
+            }
+            assert!(
+                t0.elapsed() < bound,
+                "python drive {} (node {}) printed no `{want}` within {bound:?}: {:?}",
+                self.joint,
+                self.node,
+                self.lines()
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+impl Drop for PyDrive {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Starts the third-party drives of `nodes` (see [`RigOptions::python_drives`]) at the joints'
+/// true angles from the emulator's truth, and waits until each printed `ready`.
+fn start_python_drives(config: &Path, truth: &Path, nodes: &[u8]) -> Vec<PyDrive> {
+    if nodes.is_empty() {
+        return Vec::new();
+    }
+    let cfg = clampd::config::Config::load(config).expect("the rig's configuration loads");
+    // The truth file appears within 2 s of the emulator's start.
+    let t0 = Instant::now();
+    let q: Vec<f64> = loop {
+        let v: Option<serde_json::Value> = std::fs::read_to_string(truth)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+        if let Some(q) = v.as_ref().and_then(|v| v["joint_positions_rad"].as_array()) {
+            break q.iter().filter_map(serde_json::Value::as_f64).collect();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no joint_positions_rad in the emulator's truth within 60 s"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let python = std::env::var("CLAMPD_HIL_PYTHON").unwrap_or_else(|_| "python3".to_owned());
+    let script = format!("{}/hil/cia402_drive.py", env!("CARGO_MANIFEST_DIR"));
+    let mut out = Vec::new();
+    for &node in nodes {
+        let jc = cfg
+            .joint
+            .iter()
+            .find(|j| j.node == node)
+            .unwrap_or_else(|| panic!("no joint has node id {node}"));
+        let k = vcan_tests::sim::joint_index(&cfg, &jc.name)
+            .unwrap_or_else(|| panic!("{} is not in the robot model", jc.name));
+        let counts = jc
+            .units()
+            .rad_to_counts(&jc.name, q[k])
+            .expect("the true angle in counts");
+        let bus = cfg
+            .bus
+            .iter()
+            .find(|b| b.name == jc.bus)
+            .expect("the joint's bus");
+        // The rig's configuration names vcanN already; a canN is mapped as clampd-emu --vcan does.
+        let iface = if bus.interface.starts_with("vcan") {
+            bus.interface.clone()
+        } else {
+            bus.interface.replacen("can", "vcan", 1)
+        };
+        let eds = jc.device.clone().expect("the joint names its EDS");
+        let mut child = Command::new(&python)
+            .arg(&script)
+            .arg(&iface)
+            .arg(node.to_string())
+            .arg(&eds)
+            .arg(counts.to_string())
+            // Its commissioning, as a vendor's tool leaves it: the motor's rated current (the
+            // daemon reads 0x6075 back and refuses a drive whose value differs: it did, with
+            // the EDS default 3000 mA, before this was set).
+            .arg(format!("6075:0={}", jc.rated_current_ma))
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn cia402_drive.py");
+        let stdout = child.stdout.take().expect("python stdout");
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        {
+            let lines = Arc::clone(&lines);
+            let tag = format!("[py {}]", jc.name);
+            std::thread::spawn(move || {
+                for line in BufReader::new(stdout).lines() {
+                    let Ok(line) = line else { break };
+                    eprintln!("{tag} {line}");
+                    if let Ok(mut l) = lines.lock() {
+                        l.push(line);
+                    }
+                }
+            });
+        }
+        let d = PyDrive {
+            node,
+            joint: jc.name.clone(),
+            start_counts: counts,
+            lines,
+            child,
+        };
+        // Python's start-up (imports, the EDS) takes seconds in the guest.
+        d.wait_line("ready", false, Duration::from_secs(180));
+        out.push(d);
+    }
+    out
 }
 
 /// A controller command announced by `clampd-emu` and what `clampd ctl` answered.
@@ -367,9 +513,10 @@ pub struct Rig {
     pub commands: Arc<Mutex<Vec<SentCommand>>>,
     pub emu_lines: Arc<Mutex<Vec<String>>>,
     pub started: Instant,
-    // Field order: the daemon is stopped (dropped) before the emulator.
+    // Field order: the daemon is stopped (dropped) before the emulator and the python drives.
     pub daemon: Proc,
     pub emu: Proc,
+    pub python: Vec<PyDrive>,
 }
 
 /// Turns an announced controller command into `clampd ctl` arguments.
@@ -477,6 +624,9 @@ impl Rig {
         for f in &opts.faults {
             cmd.arg("--fault").arg(f);
         }
+        for n in &opts.python_drives {
+            cmd.arg("--external-node").arg(n.to_string());
+        }
         if opts.scenario.is_none() && !opts.faults.is_empty() {
             cmd.arg("--start-on-signal");
         }
@@ -550,6 +700,7 @@ impl Rig {
             });
         }
 
+        let python = start_python_drives(&config, &truth, &opts.python_drives);
         let daemon_log = dir.join("clampd.log");
         let daemon_child = spawn_daemon(&clampd, &config, &dir, &daemon_log);
         let mut rig = Rig {
@@ -568,6 +719,7 @@ impl Rig {
                 log: daemon_log,
             },
             emu,
+            python,
         };
         let s = rig.wait_state("hold", STARTUP_DEADLINE);
         let nodes = s["nodes"].as_array().expect("status.nodes");
