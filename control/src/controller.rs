@@ -25,10 +25,10 @@ use crate::internal_force::{
 use crate::joint_admittance::JointAdmittance;
 use crate::model::{Data, FrameId, Model};
 use crate::object_admittance::{ObjectAdmittance, PoseSetpoint, pose_error};
-use crate::observer::{ContactTorqueFilter, MomentumObserver};
+use crate::observer::{ContactTorqueFilter, MomentumObserver, OBSERVER_HISTORY};
 use crate::qp::{QpReport, QpStatus};
 use crate::slip::SlipGuard;
-use crate::types::{Command, Diagnostics, Flags, Measurements, Output, Phase};
+use crate::types::{Command, Diagnostics, Flags, Measurements, Output, Phase, SampleTiming};
 
 /// Velocity overshoot of a solver beyond its bounds that is clipped silently (solver tolerance), rad/s.
 const CLIP_TOLERANCE: f64 = 1e-6;
@@ -100,6 +100,12 @@ pub struct Controller {
     tare: bool,
     /// The previous cycle was skipped: no finite difference across it.
     sample_gap: bool,
+    /// Controller time (Σ Δt of the computed cycles), s, and when each pad's last new F/T sample
+    /// was taken on it (None: none yet).
+    clock: f64,
+    sample_time: [Option<f64>; 2],
+    /// This cycle's F/T sample timing ([`SampleTiming`]).
+    timing: SampleTiming,
     /// The targets the drives hold at start-up (see [`Controller::set_start_targets`]).
     start_target: Option<JointVec>,
     out: Output,
@@ -308,6 +314,9 @@ impl Controller {
             fault_count: 0,
             tare: false,
             sample_gap: false,
+            clock: 0.0,
+            sample_time: [None; 2],
+            timing: SampleTiming::every_cycle(1.0 / cfg.rate_hz),
             start_target: None,
             out: Output::default(),
             pads: [left, right],
@@ -682,6 +691,7 @@ impl Controller {
                 });
             }
         }
+        self.timing = self.sample_timing(m, &wrench_ok, dt);
         Some(Inputs {
             q: m.q,
             qd,
@@ -691,6 +701,40 @@ impl Controller {
             wrench,
             dt,
         })
+    }
+
+    /// When each pad's wrench sample was taken (`Measurements::wrench_age`) and whether it is new
+    /// since the last cycle: a held sample of a sensor slower than the loop is not new, and its
+    /// F/T quantities are neither differenced, integrated nor filtered again (eq. 10, 12, the
+    /// slip guard). An unusable wrench is no new sample; the next usable one spans the gap.
+    fn sample_timing(&mut self, m: &Measurements, ok: &[bool; 2], dt: f64) -> SampleTiming {
+        self.clock += dt;
+        let mut t = SampleTiming::every_cycle(dt);
+        for i in 0..2 {
+            let age = m.wrench_age[i];
+            let age = if age.is_finite() && age > 0.0 {
+                age
+            } else {
+                0.0
+            };
+            let lag = (age / dt).round();
+            t.lag[i] = if lag < OBSERVER_HISTORY as f64 {
+                lag as usize
+            } else {
+                OBSERVER_HISTORY - 1
+            };
+            let taken = self.clock - age;
+            match self.sample_time[i] {
+                _ if !ok[i] => t.fresh[i] = false,
+                Some(prev) if taken <= prev + 0.5 * dt => t.fresh[i] = false,
+                Some(prev) => {
+                    t.interval[i] = (taken - prev).max(dt);
+                    self.sample_time[i] = Some(taken);
+                }
+                None => self.sample_time[i] = Some(taken),
+            }
+        }
+        t
     }
 
     /// Counts a serious fault; after `safety.fault_cycles` consecutive ones the phase drops to Hold.
@@ -808,11 +852,16 @@ impl Controller {
         if inp.tau_ok {
             self.observer
                 .update(&self.model, &mut self.data, &inp.q, &inp.qd, &inp.tau, dt);
-            self.contact_torque.update(&self.jc, &w_c12, dt);
+            self.contact_torque
+                .update_sampled(&self.jc, &w_c12, dt, &self.timing);
         } else {
             self.observer.mark_gap();
             self.contact_torque.mark_gap();
         }
+        // The split compares each arm's F/T term with τ̂_ext of its sample's time (a held sample
+        // of a slower sensor is that many cycles old).
+        self.contact_torque
+            .remember(self.observer.estimate(), &self.timing);
         d.tau_ext = *self.observer.estimate();
         // τ̂_l with the F/T term at the observer's bandwidth (beyond the paper, see
         // `ContactTorqueFilter`): the literal split passes every fast contact-force change to
@@ -959,6 +1008,7 @@ impl Controller {
                     self.cfg.internal_force.optimal_margin,
                     self.force_mode == ForceMode::Optimized,
                     dt,
+                    &self.timing,
                 );
                 self.slip.observe_lift(d.x_a.translation.vector.z, dt);
                 if action.latch_weight {
@@ -1245,7 +1295,10 @@ impl Controller {
             _ => Vector6::zeros(),
         };
         w_r_d[FX] = target;
-        let w_star = self.pid.update(&w_r_d, w_r[FX], xd_r[FX], dt);
+        let fresh = self.timing.any_fresh();
+        let w_star = self
+            .pid
+            .update_sampled(&w_r_d, w_r[FX], xd_r[FX], dt, fresh);
         d.w_r_target = w_star;
         d.x_r_err = relative_pose_error(&pose[0], &pose[1], &self.rel_ref);
         let xd_r_c = self

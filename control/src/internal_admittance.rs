@@ -64,6 +64,8 @@ pub struct InternalForcePid {
     ceiling: f64,
     /// Sign of the previous cycle's saturated command (+1 closing, −1 opening, 0 none).
     saturated: f64,
+    /// Time since the integral's last step (a new F/T sample), s.
+    pending: f64,
 }
 
 impl InternalForcePid {
@@ -77,6 +79,7 @@ impl InternalForcePid {
             integral: 0.0,
             ceiling: f64::INFINITY,
             saturated: 0.0,
+            pending: 0.0,
         }
     }
 
@@ -105,6 +108,7 @@ impl InternalForcePid {
     pub fn reset(&mut self) {
         self.integral = 0.0;
         self.saturated = 0.0;
+        self.pending = 0.0;
     }
 
     /// Current k_i ∫f̃ dt term, N.
@@ -123,9 +127,34 @@ impl InternalForcePid {
         xd_r_x: f64,
         dt: f64,
     ) -> Vector6<f64> {
+        self.update_sampled(w_r_d, w_r_x, xd_r_x, dt, true)
+    }
+
+    /// [`update`](Self::update) for a measured W_r,x that may be a held F/T sample: the integral
+    /// k_i ∫f̃ dt of eq. (10) steps only when `fresh` (a new sample), by the error of that
+    /// sample's instant (the target and the measurement of the same cycle) times the real time
+    /// since the previous step, the rectangle rule over the samples, not over cycles that repeat
+    /// one. The proportional path uses the held error (zero-order hold) and the damping term
+    /// −k_d ẋ_r,x is kinematic (the joints, every cycle): eq. (10) has no F/T derivative.
+    pub fn update_sampled(
+        &mut self,
+        w_r_d: &Vector6<f64>,
+        w_r_x: f64,
+        xd_r_x: f64,
+        dt: f64,
+        fresh: bool,
+    ) -> Vector6<f64> {
+        self.pending += dt;
         let err = w_r_d[FX] - w_r_x;
         let base = w_r_d[FX] + self.kp * err - self.kd * xd_r_x;
-        let candidate = (self.integral + self.ki * err * dt)
+        let mut out = *w_r_d;
+        if !fresh {
+            out[FX] = (base + self.integral).min(self.ceiling);
+            return out;
+        }
+        let span = self.pending;
+        self.pending = 0.0;
+        let candidate = (self.integral + self.ki * err * span)
             .max(-self.limit)
             .min(self.limit);
         // Conditional integration: integrate unless that pushes a limited output further.
@@ -138,7 +167,6 @@ impl InternalForcePid {
         {
             self.integral = candidate;
         }
-        let mut out = *w_r_d;
         out[FX] = (base + self.integral).min(self.ceiling);
         out
     }
@@ -208,5 +236,51 @@ impl InternalAdmittance {
             }
         }
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Eq. (10)'s integral over a 200 Hz sensor held five cycles: it moves only in the cycle a
+    /// sample arrives, by k_i × that sample's error × the 5 ms since the previous one, while the
+    /// target ramps; fed as if fresh every cycle it integrates the held measurement against
+    /// each later cycle's target, an error the sample never had.
+    #[test]
+    fn the_integral_steps_once_per_sample_by_its_error_over_its_spacing() {
+        let cfg = InternalForceConfig::default();
+        let (mut sampled, mut as_fresh) =
+            (InternalForcePid::new(&cfg), InternalForcePid::new(&cfg));
+        let dt = 0.001;
+        let mut expected = 0.0;
+        let mut measured = 0.0;
+        let mut drift = 0.0_f64;
+        for k in 0..50 {
+            let target = 20.0 + 0.5 * k as f64 * dt * 100.0;
+            let fresh = k % 5 == 0;
+            if fresh {
+                measured = target - 0.3;
+            }
+            let mut w = Vector6::zeros();
+            w[FX] = target;
+            let before = sampled.integral();
+            sampled.update_sampled(&w, measured, 0.0, dt, fresh);
+            as_fresh.update(&w, measured, 0.0, dt);
+            if fresh {
+                let span = if k == 0 { dt } else { 5.0 * dt };
+                expected =
+                    (expected + cfg.ki * 0.3 * span).clamp(-cfg.integral_limit, cfg.integral_limit);
+                assert!((sampled.integral() - expected).abs() < 1e-12, "cycle {k}");
+            } else {
+                assert_eq!(
+                    sampled.integral(),
+                    before,
+                    "no step on a held sample (cycle {k})"
+                );
+            }
+            drift = drift.max((as_fresh.integral() - sampled.integral()).abs());
+        }
+        assert!(drift > 0.1 * cfg.ki * 0.3 * 0.005, "as fresh {drift}");
     }
 }

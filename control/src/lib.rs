@@ -27,6 +27,7 @@
 //!     tau: nalgebra::SVector::zeros(),
 //!     wrench: [nalgebra::Vector6::zeros(); 2],
 //!     wrench_valid: [true; 2],
+//!     wrench_age: [0.0; 2],
 //!     dt: 0.001,
 //! };
 //! let out = ctl.step(&m);
@@ -114,4 +115,4 @@ impl AdmittanceInertia {
 }
 pub use controller::{AdoptError, AdoptedClamp, Controller, MAX_EXPECTED_MASS_KG};
 pub use error::{CommandError, ConfigError, ControlError};
-pub use types::{Command, Diagnostics, Flags, Measurements, Output, Phase};
+pub use types::{Command, Diagnostics, Flags, Measurements, Output, Phase, SampleTiming};

@@ -19,6 +19,7 @@ use nalgebra::SMatrix;
 use crate::config::{NJ, ObserverConfig};
 use crate::hqp::{ContactJacobian, JointVec, TaskVec};
 use crate::model::{Data, Model};
+use crate::types::SampleTiming;
 
 /// Friction model τ_f(q̇) = τ_c tanh(q̇ / v_s) + b q̇ per joint.
 #[derive(Debug, Clone)]
@@ -172,7 +173,24 @@ pub struct ContactTorqueFilter {
     gain: JointVec,
     y: JointVec,
     x_prev: JointVec,
-    anchored: bool,
+    anchored: [bool; 2],
+    /// Time since each arm's last filter step, s.
+    pending: [f64; 2],
+    /// τ̂_ext of the last [`OBSERVER_HISTORY`] cycles (a ring, newest at `head`), and each arm's
+    /// sample lag in cycles: τ̂_l compares y with the estimate of the sample's time.
+    history: [JointVec; OBSERVER_HISTORY],
+    head: usize,
+    lag: [usize; 2],
+}
+
+/// Cycles of τ̂_ext the disturbance split keeps for held samples (32 ms at 1 kHz; a sample older
+/// than that is compared with the oldest, and is stale by then at the shipped limits).
+pub const OBSERVER_HISTORY: usize = 32;
+
+/// The arm (0 left, 1 right) of joint `j` (CONVENTIONS.md order): its row of J_cᵀ W_c carries
+/// only that arm's pad wrench.
+fn arm_of(j: usize) -> usize {
+    usize::from(j >= NJ / 2)
 }
 
 impl ContactTorqueFilter {
@@ -182,39 +200,99 @@ impl ContactTorqueFilter {
             gain: JointVec::from_column_slice(&cfg.gain),
             y: JointVec::zeros(),
             x_prev: JointVec::zeros(),
-            anchored: false,
+            anchored: [false; 2],
+            pending: [0.0; 2],
+            history: [JointVec::zeros(); OBSERVER_HISTORY],
+            head: 0,
+            lag: [0; 2],
         }
     }
 
     /// A gap in the samples (the observer was not updated this cycle): y is held, the next update
     /// re-anchors.
     pub fn mark_gap(&mut self) {
-        self.anchored = false;
+        self.anchored = [false; 2];
+        self.pending = [0.0; 2];
     }
 
-    /// The filtered F/T-explained torque y.
+    /// The filtered F/T-explained torque y (at each arm's last sample).
     pub fn value(&self) -> &JointVec {
         &self.y
     }
 
-    /// One step with x = J_cᵀ W_c of this cycle, Δt after the previous one (call it in the cycles
-    /// the observer is updated, with the same Δt).
+    /// One step with x = J_cᵀ W_c of this cycle, Δt after the previous one, both samples taken
+    /// this cycle (call it in the cycles the observer is updated, with the same Δt).
     pub fn update(&mut self, j_c: &ContactJacobian, w_c_base: &TaskVec, dt: f64) -> &JointVec {
+        self.update_sampled(j_c, w_c_base, dt, &SampleTiming::every_cycle(dt))
+    }
+
+    /// Remembers this cycle's τ̂_ext (the observer's, updated or held) and the pads' sample lags,
+    /// for [`Self::arm_disturbance`]. Call it every cycle, after the observer.
+    pub fn remember(&mut self, tau_ext: &JointVec, timing: &SampleTiming) {
+        self.head = (self.head + 1) % OBSERVER_HISTORY;
+        self.history[self.head] = *tau_ext;
+        self.lag = timing.lag;
+    }
+
+    /// One cycle with the pads' sample timing: an arm's y steps only when its F/T sample is new,
+    /// over the real time since its previous one, as the observer's recursion would have over
+    /// those cycles with x linear between the two samples (the trapezoid of each cycle on the
+    /// interpolated x, γ = e^(−K Δt_s / n) for the n cycles of the interval). With every sample
+    /// fresh this is [`Self::update`]. Allocation-free.
+    pub fn update_sampled(
+        &mut self,
+        j_c: &ContactJacobian,
+        w_c_base: &TaskVec,
+        dt: f64,
+        timing: &SampleTiming,
+    ) -> &JointVec {
         let x = j_c.tr_mul(w_c_base);
-        if self.anchored && dt > 0.0 {
-            for i in 0..NJ {
-                let gamma = (-self.gain[i] * dt).exp();
-                self.y[i] = gamma * self.y[i] + (1.0 - gamma) * 0.5 * (x[i] + self.x_prev[i]);
+        for arm in 0..2 {
+            self.pending[arm] += dt;
+            if !timing.fresh[arm] {
+                continue;
             }
+            let span = self.pending[arm];
+            self.pending[arm] = 0.0;
+            let n = (span / dt.max(f64::MIN_POSITIVE)).round().max(1.0);
+            let step = span / n;
+            for j in (0..NJ).filter(|&j| arm_of(j) == arm) {
+                if self.anchored[arm] && span > 0.0 {
+                    let gamma = (-self.gain[j] * step).exp();
+                    let (a, b) = (self.x_prev[j], x[j]);
+                    // n ≤ a few for a held sample (5 at 200 Hz); bounded by the stale limit.
+                    let n = n as u32;
+                    let mut lo = a;
+                    for k in 1..=n {
+                        let hi = if k == n {
+                            b
+                        } else {
+                            a + (b - a) * f64::from(k) / f64::from(n)
+                        };
+                        self.y[j] = gamma * self.y[j] + (1.0 - gamma) * 0.5 * (lo + hi);
+                        lo = hi;
+                    }
+                }
+                self.x_prev[j] = x[j];
+            }
+            self.anchored[arm] = true;
         }
-        self.anchored = true;
-        self.x_prev = x;
         &self.y
     }
 
-    /// τ̂_l = τ̂_ext + y: the arm disturbance of eq. (12) with both terms at the observer's bandwidth.
+    /// τ̂_l = τ̂_ext + y: the arm disturbance of eq. (12) with both terms at the observer's bandwidth
+    /// and of the same instant: each arm's τ̂_ext is the observer's estimate of its F/T sample's
+    /// time, `lag` cycles ago ([`Self::remember`]; this cycle's `tau_ext` for a fresh sample).
     pub fn arm_disturbance(&self, tau_ext: &JointVec) -> JointVec {
-        tau_ext + self.y
+        JointVec::from_fn(|j, _| {
+            let lag = self.lag[arm_of(j)].min(OBSERVER_HISTORY - 1);
+            let at = if lag == 0 {
+                tau_ext[j]
+            } else {
+                self.history[(self.head + OBSERVER_HISTORY - lag) % OBSERVER_HISTORY][j]
+            };
+            at + self.y[j]
+        })
     }
 }
 
@@ -222,6 +300,7 @@ impl ContactTorqueFilter {
 mod tests {
     use super::*;
     use crate::config::ObserverConfig;
+    use crate::types::SampleTiming;
 
     /// A contact-only disturbance (τ_ext = −J_cᵀW_c, nothing on the arms) that steps and then
     /// oscillates: the observer's own recursion (r ← γ r + (1 − γ) τ̄, τ̄ the interval mean) and the
@@ -259,5 +338,77 @@ mod tests {
         }
         assert!(worst_split < 1e-9, "filtered split {worst_split}");
         assert!(worst_literal > 1.0, "literal split {worst_literal}");
+    }
+
+    /// The same contact-only disturbance seen by a 200 Hz F/T sensor whose samples the loop holds
+    /// for five cycles: fed every cycle as if fresh (the held sample against this cycle's
+    /// τ̂_ext), the split shows the sensor's hold as an arm disturbance; with the sample timing
+    /// (y steps once per sample over its real spacing, compared with τ̂_ext of the sample's
+    /// cycle) it stays at the interpolation error.
+    #[test]
+    fn a_held_200_hz_sample_is_compared_with_the_observer_estimate_of_its_own_time() {
+        let cfg = ObserverConfig::default();
+        let j = ContactJacobian::from_fn(|r, c| {
+            if (r < 6) == (c < NJ / 2) {
+                ((r * 7 + c * 3) % 5) as f64 * 0.1 - 0.2
+            } else {
+                0.0
+            }
+        });
+        let dt = 0.001;
+        let (mut aligned, mut naive) = (
+            ContactTorqueFilter::new(&cfg),
+            ContactTorqueFilter::new(&cfg),
+        );
+        let mut r = JointVec::zeros();
+        let mut x_prev = JointVec::zeros();
+        let mut held = TaskVec::zeros();
+        let mut since = 0.0;
+        let (mut worst_aligned, mut worst_naive) = (0.0_f64, 0.0_f64);
+        for k in 0..600 {
+            let t = k as f64 * dt;
+            // A squeeze ramp and an 8 Hz swing (a pad's load changing at a few N per ms).
+            let amp =
+                40.0 * (t / 0.2).min(1.0) + 6.0 * (2.0 * std::f64::consts::PI * 8.0 * t).sin();
+            let w = TaskVec::from_fn(|i, _| if i % 6 == 3 { amp } else { 0.1 * amp });
+            let x = j.tr_mul(&w);
+            if k > 0 {
+                for i in 0..NJ {
+                    let gamma = (-cfg.gain[i] * dt).exp();
+                    r[i] = gamma * r[i] + (1.0 - gamma) * (-0.5 * (x[i] + x_prev[i]));
+                }
+            }
+            x_prev = x;
+            let fresh = k % 5 == 0;
+            if fresh {
+                held = w;
+                since = 0.0;
+            } else {
+                since += dt;
+            }
+            let lag = (since / dt).round() as usize;
+            let timing = SampleTiming {
+                fresh: [fresh; 2],
+                interval: [5.0 * dt; 2],
+                lag: [lag; 2],
+            };
+            aligned.update_sampled(&j, &held, dt, &timing);
+            aligned.remember(&r, &timing);
+            naive.update(&j, &held, dt);
+            if k >= 50 {
+                worst_aligned = worst_aligned.max(aligned.arm_disturbance(&r).amax());
+                worst_naive = worst_naive.max(naive.arm_disturbance(&r).amax());
+            }
+        }
+        // Measured: 0.160 N·m held as fresh, 0.0043 N·m aligned (exact, 2e-15, for the ramp
+        // alone: the rest is the swing's curvature between two samples).
+        assert!(worst_aligned < 0.01, "aligned split {worst_aligned} N·m");
+        assert!(
+            worst_naive > 20.0 * worst_aligned,
+            "held as fresh {worst_naive} N·m"
+        );
+        println!(
+            "arm disturbance of a contact-only load: held as fresh {worst_naive:.4} N·m, aligned {worst_aligned:.2e} N·m"
+        );
     }
 }

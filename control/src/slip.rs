@@ -41,6 +41,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::internal_force::FX;
 use crate::lowpass_gain;
+use crate::types::SampleTiming;
 
 /// Standard gravity (m/s²) of the slip estimate.
 pub const G: f64 = 9.81;
@@ -452,6 +453,9 @@ pub struct SlipGuard {
     // Kinetic signature per pad, and how long it has held.
     kinetic: [Kinetic; 2],
     kinetic_time: f64,
+    // Time since the load's last filter step and since the last window entry, s.
+    load_pending: f64,
+    window_pending: f64,
     // Weight prior (N): in force, and set for the next clamp.
     expected: f64,
     pending: Option<f64>,
@@ -528,6 +532,8 @@ impl SlipGuard {
             lost_time: 0.0,
             kinetic: [Kinetic::default(); 2],
             kinetic_time: 0.0,
+            load_pending: 0.0,
+            window_pending: 0.0,
             expected: 0.0,
             pending: None,
             lift_ref: None,
@@ -571,6 +577,8 @@ impl SlipGuard {
         self.lost_time = 0.0;
         self.kinetic = [Kinetic::default(); 2];
         self.kinetic_time = 0.0;
+        self.load_pending = 0.0;
+        self.window_pending = 0.0;
         self.lift_ref = None;
         self.lift_raised = false;
         self.short_ref = 0.0;
@@ -670,6 +678,7 @@ impl SlipGuard {
         margin: f64,
         reflex: bool,
         dt: f64,
+        timing: &SampleTiming,
     ) -> SlipAction {
         let mut action = SlipAction {
             floor: 0.0,
@@ -684,10 +693,18 @@ impl SlipGuard {
             return action;
         }
         let cfg = self.cfg;
-        let a = lowpass_gain(dt, cfg.filter_tau);
+        // The pad forces' low-passes and the kinetic signature step once per new F/T sample,
+        // over its real spacing (a held sample of a 200 Hz sensor is one sample, not five); the
+        // load, a quantity of both pads, steps when either pad's sample is new.
+        self.load_pending += dt;
+        let load_sample = timing.any_fresh() || self.fresh;
+        let load_span = self.load_pending;
+        if load_sample {
+            self.load_pending = 0.0;
+        }
+        let a = lowpass_gain(load_span, cfg.filter_tau);
         let load_now = w_a.fixed_rows::<3>(3).norm();
         let mut ratio = [0.0; 2];
-        let a_k = lowpass_gain(dt, KINETIC_WINDOW);
         let mut sliding = false;
         let mut pad_f_n = [0.0; 2];
         let mut pad_f_t = [0.0; 2];
@@ -696,15 +713,19 @@ impl SlipGuard {
             let f_t = local[i][4].hypot(local[i][5]);
             pad_f_n[i] = f_n;
             pad_f_t[i] = f_t;
-            self.kinetic[i].update(f_n, f_t, a_k);
-            sliding |= self.kinetic[i].sliding(self.cfg.mu_low);
-            if self.fresh {
-                self.f_n[i] = f_n;
-                self.f_t[i] = f_t;
-            } else {
-                self.f_n[i] += a * (f_n - self.f_n[i]);
-                self.f_t[i] += a * (f_t - self.f_t[i]);
+            if timing.fresh[i] || self.fresh {
+                let span = timing.interval[i].max(dt);
+                self.kinetic[i].update(f_n, f_t, lowpass_gain(span, KINETIC_WINDOW));
+                if self.fresh {
+                    self.f_n[i] = f_n;
+                    self.f_t[i] = f_t;
+                } else {
+                    let a = lowpass_gain(span, cfg.filter_tau);
+                    self.f_n[i] += a * (f_n - self.f_n[i]);
+                    self.f_t[i] += a * (f_t - self.f_t[i]);
+                }
             }
+            sliding |= self.kinetic[i].sliding(self.cfg.mu_low);
             ratio[i] = if self.f_n[i] > MIN_NORMAL {
                 self.f_t[i] / self.f_n[i]
             } else {
@@ -738,7 +759,7 @@ impl SlipGuard {
                 self.ratio_verified = self.ratio_verified.max(ratio[0].max(ratio[1]));
             }
             self.ratio_prev = ratio;
-        } else {
+        } else if load_sample {
             self.load += a * (load_now - self.load);
             self.carried_up += a * (w_a[5] - self.carried_up);
         }
@@ -855,11 +876,19 @@ impl SlipGuard {
         // A pad that sheds its load to the other at a level ratio (`PadPlateaus`).
         let mut pad_onset = None;
         if decaying {
-            if let Some((mean, prev)) = self.windows.push(load_now, dt) {
-                window_onset = mean < prev - 0.045_f64.max(0.012 * self.verified);
+            // One entry per new sample, each carrying its real spacing: the 50 ms means are over
+            // samples, not over cycles that repeat one.
+            self.window_pending += dt;
+            if load_sample {
+                let span = self.window_pending;
+                self.window_pending = 0.0;
+                if let Some((mean, prev)) = self.windows.push(load_now, span) {
+                    window_onset = mean < prev - 0.045_f64.max(0.012 * self.verified);
+                }
+                pad_onset = self.plateaus.push(pad_f_n, pad_f_t, 0.9 * cfg.mu_low, span);
             }
-            pad_onset = self.plateaus.push(pad_f_n, pad_f_t, 0.9 * cfg.mu_low, dt);
         } else {
+            self.window_pending = 0.0;
             self.windows = LoadWindows::default();
             self.plateaus = PadPlateaus::default();
         }
@@ -1194,7 +1223,16 @@ mod tests {
             latch_weight: false,
         };
         for _ in 0..(secs / DT).round() as usize {
-            a = g.update(&local, &w_a, squeeze, target, 1.0, true, DT);
+            a = g.update(
+                &local,
+                &w_a,
+                squeeze,
+                target,
+                1.0,
+                true,
+                DT,
+                &SampleTiming::every_cycle(DT),
+            );
         }
         a
     }
@@ -1220,7 +1258,16 @@ mod tests {
                 crossed = Some(t);
             }
             let (local, w_a) = pads(squeeze, if sliding { w - deficit } else { w });
-            let a = g.update(&local, &w_a, squeeze, target, 1.0, true, DT);
+            let a = g.update(
+                &local,
+                &w_a,
+                squeeze,
+                target,
+                1.0,
+                true,
+                DT,
+                &SampleTiming::every_cycle(DT),
+            );
             if g.status().onsets > 0 {
                 return (crossed.map(|c| t - c), g);
             }
@@ -1317,7 +1364,16 @@ mod tests {
                 Vector6::new(0.0, 0.0, 0.0, squeeze, 0.0, w - f_l),
             ];
             let w_a = Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, w);
-            let a = g.update(&local, &w_a, squeeze, target, 1.0, true, DT);
+            let a = g.update(
+                &local,
+                &w_a,
+                squeeze,
+                target,
+                1.0,
+                true,
+                DT,
+                &SampleTiming::every_cycle(DT),
+            );
             if g.status().onsets > 0 {
                 return (Some(squeeze), g);
             }
@@ -1485,5 +1541,60 @@ mod tests {
         let want = G * 1.2 / (2.0 * 0.09) + 1.0;
         let a = run(&mut g, want, 0.4 * G, 20.0, 3.0);
         assert!((a.floor - want).abs() < 1e-9, "floor {}", a.floor);
+    }
+
+    /// A 200 Hz sensor's samples held for five 1 ms cycles (with their timing) filter exactly as
+    /// the same samples fed once each at 5 ms: the load's and the pads' low-passes and the
+    /// kinetic window step once per sample over its real spacing. Fed as if every cycle were a
+    /// new sample, each sample counts five times and the filtered load lags the samples.
+    #[test]
+    fn held_samples_filter_as_the_samples_themselves_at_their_own_rate() {
+        let (mut held, mut native, mut as_fresh) = (guard(), guard(), guard());
+        let (mut worst, mut worst_as_fresh) = (0.0_f64, 0.0_f64);
+        for s in 0..200 {
+            let t = s as f64 * 0.005;
+            let load = 4.0 + 1.5 * (2.0 * std::f64::consts::PI * 6.0 * t).sin();
+            let squeeze = 30.0 + 4.0 * (2.0 * std::f64::consts::PI * 3.0 * t).sin();
+            let (local, w_a) = pads(squeeze, load);
+            native.update(
+                &local,
+                &w_a,
+                squeeze,
+                12.0,
+                1.0,
+                true,
+                0.005,
+                &SampleTiming::every_cycle(0.005),
+            );
+            for k in 0..5 {
+                let timing = SampleTiming {
+                    fresh: [k == 0; 2],
+                    interval: [0.005; 2],
+                    lag: [k; 2],
+                };
+                held.update(&local, &w_a, squeeze, 12.0, 1.0, true, DT, &timing);
+                as_fresh.update(
+                    &local,
+                    &w_a,
+                    squeeze,
+                    12.0,
+                    1.0,
+                    true,
+                    DT,
+                    &SampleTiming::every_cycle(DT),
+                );
+                if k == 0 && s > 0 {
+                    worst = worst.max((held.status().load - native.status().load).abs());
+                    worst = worst.max((held.status().ratio[0] - native.status().ratio[0]).abs());
+                    worst_as_fresh =
+                        worst_as_fresh.max((as_fresh.status().load - native.status().load).abs());
+                }
+            }
+        }
+        assert!(worst < 1e-12, "held vs native {worst}");
+        assert!(
+            worst_as_fresh > 0.05,
+            "held as fresh vs native {worst_as_fresh}"
+        );
     }
 }

@@ -21,8 +21,44 @@ pub struct Measurements {
     pub wrench: [Vector6<f64>; 2],
     /// Whether each wrench sample is fresh and valid (sensor status).
     pub wrench_valid: [bool; 2],
+    /// Age of each wrench sample, s: 0 for a sample taken this cycle, k Δt for a sample held k
+    /// cycles (a sensor slower than the loop, `ft_sensor`'s `Reading::age`). The controller
+    /// differences, integrates and filters F/T quantities only across new samples, with their real
+    /// spacing, and compares them with the observer's estimate of the sample's time
+    /// ([`SampleTiming`]). Non-finite or negative ages count as 0.
+    pub wrench_age: [f64; 2],
     /// Time since the previous sample, s.
     pub dt: f64,
+}
+
+/// When each pad's wrench sample was taken, as the controller uses it this cycle (derived from
+/// [`Measurements::wrench_age`]). With a sensor at the loop rate every cycle is `fresh`, with
+/// `interval` = Δt and `lag` = 0, and every use below reduces to the per-cycle form.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleTiming {
+    /// A sample newer than the one of the previous cycle arrived.
+    pub fresh: [bool; 2],
+    /// Time from the previous new sample to this one, s (only meaningful when `fresh`; Δt of the
+    /// cycle for the first sample).
+    pub interval: [f64; 2],
+    /// Whole cycles between the sample and this cycle (its age / Δt, rounded).
+    pub lag: [usize; 2],
+}
+
+impl SampleTiming {
+    /// Every sample fresh, taken this cycle: a sensor at the loop rate.
+    pub fn every_cycle(dt: f64) -> Self {
+        Self {
+            fresh: [true; 2],
+            interval: [dt; 2],
+            lag: [0; 2],
+        }
+    }
+
+    /// Whether either pad's sample is new (a quantity of both wrenches, e.g. W_r, changed).
+    pub fn any_fresh(&self) -> bool {
+        self.fresh[0] || self.fresh[1]
+    }
 }
 
 /// Controller phase.

@@ -314,3 +314,73 @@ fn ati_sensors_are_no_canopen_nodes_and_are_polled_before_each_sync() {
             .any(|(id, d)| *id == 0x628 || (*id == 0 && d.get(1) == Some(&40)))
     );
 }
+
+/// The paper's Fig. 5b with 200 Hz Robotous sensors: the optimized squeeze holds the stacked
+/// loads and rises to the friction bound, with the bounds of `paper_experiments`.
+#[test]
+fn optimized_squeeze_holds_the_stacked_loads_with_robotous_sensors_at_200_hz() {
+    let mut sim = Simulation::new(
+        &config(SensorProfile::Robotous),
+        &scenario("stacked_loads_optimized"),
+    )
+    .expect("start-up");
+    let r = sim.run(&SimOptions::default()).expect("simulation runs");
+    println!("{}", r.summary());
+    assert!(r.held, "the box is held");
+    assert!(r.max_slip_m < 0.001, "slip {:.2} mm", r.max_slip_m * 1e3);
+    // 1.4 kg on two contacts with the controller's safety μ = 0.15: f_n ≥ m g / (2 μ) = 45.8 N.
+    let bound = 1.4 * 9.81 / (2.0 * 0.15);
+    assert!(
+        r.internal_force_final_n > 0.97 * bound,
+        "final squeeze {:.1} N, bound {bound:.1} N",
+        r.internal_force_final_n
+    );
+    assert!(
+        r.internal_force_min_n < 0.5 * bound,
+        "the squeeze started low ({:.1} N) and adapted",
+        r.internal_force_min_n
+    );
+    assert_eq!(r.max_joint_limit_violation_rad, 0.0);
+}
+
+/// A 200 Hz sample held for five 1 kHz cycles is one sample to the controller: the disturbance
+/// split of eq. (12) (τ̂_l, the F/T term against the observer's estimate of the sample's time)
+/// and the slip guard's filtered load and pad ratios step only in the cycles a new sample
+/// arrives (age 0), never while one is held. Fed as fresh every cycle (before the age was
+/// used) both changed in every held cycle: the held sample entered their filters five times
+/// and τ̂_l compared it with later observer estimates.
+#[test]
+fn held_robotous_samples_step_the_controllers_f_t_quantities_only_when_a_sample_arrives() {
+    let mut sim =
+        Simulation::new(&config(SensorProfile::Robotous), &scenario("push_box")).expect("start-up");
+    let mut prev: Option<(nalgebra::SVector<f64, 14>, f64, [f64; 2])> = None;
+    let (mut held, mut fresh, mut moved_held, mut moved_fresh) = (0, 0, 0, 0);
+    sim.run_cycles_with(6000, |sim| {
+        let e = sim.engine();
+        let o = e.output();
+        let t = sim.emulator().truth().time;
+        let ages = [e.ft_readings()[0].age, e.ft_readings()[1].age];
+        let now = (o.diag.tau_l, o.diag.slip.load, o.diag.slip.ratio);
+        if let Some(p) = prev.filter(|_| o.phase == control::Phase::Clamped && t >= 3.0) {
+            let moved = p.0 != now.0 || p.1 != now.1 || p.2 != now.2;
+            if ages[0] > 0.0 && ages[1] > 0.0 {
+                held += 1;
+                moved_held += usize::from(moved);
+            } else {
+                fresh += 1;
+                moved_fresh += usize::from(moved);
+            }
+        }
+        prev = Some(now);
+    })
+    .expect("cycles");
+    println!(
+        "held cycles {held} (moved {moved_held}), new-sample cycles {fresh} (moved {moved_fresh})"
+    );
+    assert!(held > 1000 && fresh > 250, "held {held}, fresh {fresh}");
+    assert_eq!(moved_held, 0, "F/T quantities moved on a held sample");
+    assert!(
+        moved_fresh > fresh / 2,
+        "and they follow the new samples: {moved_fresh} of {fresh}"
+    );
+}

@@ -224,6 +224,7 @@ impl Rig {
             tau,
             wrench: [local(0), local(1)],
             wrench_valid: self.wrench_valid,
+            wrench_age: [0.0; 2],
             dt: self.dt,
         }
     }

@@ -610,6 +610,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             tau: SVector::zeros(),
             wrench: [nalgebra::Vector6::zeros(); 2],
             wrench_valid: [false; 2],
+            wrench_age: [0.0; 2],
             dt: params.cycle.as_secs_f64(),
         };
         let faults = faults::FaultTracker::new(table.len(), params.faults);
@@ -1433,6 +1434,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
             self.meas.wrench[i] = reading.wrench;
             // Fresh, or a held sample of a slower sensor within its age limit.
             self.meas.wrench_valid[i] = reading.usable;
+            // Its age: the controller uses held samples at their real time (eq. 10, 12).
+            self.meas.wrench_age[i] = reading.age;
             s.stale = reading.cycles_since_sample;
         }
     }
