@@ -14,8 +14,9 @@ mod topology;
 
 pub use controller::{ControllerConfig, LiveGains, restart_only_changes};
 pub use topology::{
-    Arm, BUS_LOAD_BUDGET, BusConfig, JOINT_NAMES, JointConfig, NodeRef, SensorConfig,
-    SensorKeyError, SensorProfile, default_buses, default_joints, default_sensors, topology,
+    Arm, BUS_LOAD_BUDGET, BusConfig, DEFAULT_IDENTITY_TIMEOUT_MS, IdentityCheck, JOINT_NAMES,
+    JointConfig, NodeRef, SensorConfig, SensorKeyError, SensorProfile, default_buses,
+    default_joints, default_sensors, topology,
 };
 
 use std::fmt;

@@ -252,3 +252,81 @@ reply_ids = [0x77F, 0x7F0]
     let ok = text + "\n[faults]\nmaster_node_id = 126\n";
     parse(&ok).expect("master 126: heartbeat 0x77E is free");
 }
+
+/// The identity keys: accepted on Robotous (checked at start-up) and ATI (a statement), refused
+/// on CANopen (its product code is checked over SDO) and when the value cannot be what a sensor
+/// reports (empty, longer than 15 bytes, not printable ASCII) or the timeout is out of range.
+#[test]
+fn identity_keys_are_validated_by_profile_and_value() {
+    let robotous = |extra: &str| {
+        format!(
+            r#"
+[[sensor]]
+name = "left_ft"
+arm = "left"
+bus = "can3"
+node = 40
+profile = "robotous"
+{extra}
+{RIGHT_CANOPEN}"#
+        )
+    };
+    let cfg = parse(&robotous(
+        "expected_model = \"RFT64-SB01\"\nexpected_serial = \"SN1\"\nidentity_timeout_ms = 200",
+    ))
+    .expect("valid identity keys");
+    let check = cfg.sensor[0].identity_check(0).expect("valid");
+    assert_eq!(check.expected[0].as_deref(), Some("RFT64-SB01"));
+    assert_eq!(check.expected[1].as_deref(), Some("SN1"));
+    assert_eq!(check.expected[2], None);
+    assert_eq!(check.timeout, std::time::Duration::from_millis(200));
+    let is = issues(&robotous("expected_serial = \"0123456789ABCDEF\""));
+    assert!(
+        has(&is, "sensor[0].expected_serial", "1..=15 printable ASCII"),
+        "{is:?}"
+    );
+    let is = issues(&robotous("expected_model = \"\""));
+    assert!(
+        has(&is, "sensor[0].expected_model", "printable ASCII"),
+        "{is:?}"
+    );
+    let is = issues(&robotous("expected_firmware = \"v1\\u0007\""));
+    assert!(
+        has(&is, "sensor[0].expected_firmware", "printable ASCII"),
+        "{is:?}"
+    );
+    let is = issues(&robotous("identity_timeout_ms = 0"));
+    assert!(
+        has(&is, "sensor[0].identity_timeout_ms", "1..=10000"),
+        "{is:?}"
+    );
+    let canopen = format!(
+        r#"
+[[sensor]]
+name = "left_ft"
+arm = "left"
+bus = "can3"
+node = 40
+expected_serial = "SN1"
+{RIGHT_CANOPEN}"#
+    );
+    let is = issues(&canopen);
+    assert!(has(&is, "sensor[0].expected_serial", "canopen"), "{is:?}");
+    let ati = format!(
+        r#"
+[[sensor]]
+name = "left_ft"
+arm = "left"
+bus = "can3"
+node = 40
+profile = "ati"
+base_id = 0x20
+counts_per_force = 50.0
+counts_per_torque = 2000.0
+expected_serial = "FT12345"
+{RIGHT_CANOPEN}"#
+    );
+    parse(&ati).expect("an ATI identity is a statement");
+    let is = issues(&ati.replace("expected_serial = \"FT12345\"", "identity_timeout_ms = 100"));
+    assert!(has(&is, "sensor[0].identity_timeout_ms", "ati"), "{is:?}");
+}

@@ -24,8 +24,8 @@ use crate::error::{Error, Result};
 use crate::ids::SensorId;
 use crate::profile::{COUNT_RAIL, FaultFlags, RawCounts, StateFlags};
 use crate::protocol::{
-    BringUp, CalibrationSource, Liveness, ProtocolKind, ProtocolSample, SensorProtocol, frame,
-    i16_at, put_i16,
+    BringUp, CalibrationSource, IdentityQuery, Liveness, ProtocolKind, ProtocolSample,
+    SensorProtocol, frame, i16_at, put_i16,
 };
 use can_protocol::Frame;
 use can_protocol::busload::CyclicFrame;
@@ -259,6 +259,14 @@ impl SensorProtocol for AtiProtocol {
             CyclicFrame::new("reply base+5", 8),
             CyclicFrame::new("reply base+6", 8),
         ]
+    }
+    fn identity_query(&self) -> IdentityQuery {
+        // ATI's Net CANOEM has serial-number (opcode 0x5, 8 ASCII bytes) and firmware (opcode
+        // 0xF) requests, but in its `base << 4 | opcode` id scheme, which this profile's layout
+        // (requests at `base`, replies at base + 5 / base + 6) does not have: no query here.
+        IdentityQuery::None(
+            "the ATI-style layout has no identity command (ATI Net CANOEM's opcodes 0x5/0xF belong to its base << 4 | opcode id scheme)",
+        )
     }
 }
 

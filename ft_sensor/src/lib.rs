@@ -49,6 +49,6 @@ pub use error::{Error, Result};
 pub use filter::LowPass;
 pub use ids::{Channel, NodeId, SensorId, Side, Tpdo};
 pub use protocol::{
-    BringUp, CalibrationSource, CanopenProtocol, Liveness, Protocol, ProtocolKind, ProtocolSample,
-    SensorProtocol,
+    BringUp, CalibrationSource, CanopenProtocol, IdText, Identity, IdentityField, IdentityQuery,
+    Liveness, Protocol, ProtocolKind, ProtocolSample, SensorProtocol,
 };

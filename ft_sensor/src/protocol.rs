@@ -149,6 +149,123 @@ pub trait SensorProtocol {
     fn tx_ids(&self) -> &[u16];
     /// Worst-case frames of one cycle on the bus, both directions, for the bus-load budget.
     fn bus_load(&self) -> Vec<CyclicFrame>;
+    /// The start-up identity query: the frames that ask the sensor who it is (sent before
+    /// [`SensorProtocol::bring_up`]'s frames), or why the profile has none. Start-up only.
+    fn identity_query(&self) -> IdentityQuery {
+        IdentityQuery::None("the profile has no identity query")
+    }
+    /// What the sensor answered to the identity query so far (fields it has not answered are
+    /// `None`).
+    fn identity(&self) -> Identity {
+        Identity::default()
+    }
+}
+
+/// A sensor's identity field (the vendor's text, at most [`IdText::CAPACITY`] bytes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum IdentityField {
+    /// Model (product) name.
+    Model,
+    /// Serial number.
+    Serial,
+    /// Firmware version.
+    Firmware,
+}
+
+impl IdentityField {
+    /// All fields, in query order.
+    pub const ALL: [IdentityField; 3] = [Self::Model, Self::Serial, Self::Firmware];
+
+    /// The field's name in the configuration (`expected_<name>`) and in messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Model => "model",
+            Self::Serial => "serial",
+            Self::Firmware => "firmware",
+        }
+    }
+}
+
+/// A fixed-size identity text as the sensor sent it (no allocation on receipt): trailing NUL and
+/// space bytes are not part of it; bytes that are not printable ASCII show as `?`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IdText {
+    bytes: [u8; IdText::CAPACITY],
+    len: u8,
+}
+
+impl IdText {
+    /// Longest text a reply carries (Robotous: 15 bytes after the command echo).
+    pub const CAPACITY: usize = 15;
+
+    /// The text of `raw` (at most `CAPACITY` bytes are kept).
+    pub fn from_bytes(raw: &[u8]) -> Self {
+        let mut bytes = [0u8; Self::CAPACITY];
+        let n = raw.len().min(Self::CAPACITY);
+        for (d, &b) in bytes.iter_mut().zip(&raw[..n]) {
+            *d = if b == 0 || b.is_ascii_graphic() || b == b' ' {
+                b
+            } else {
+                b'?'
+            };
+        }
+        let mut len = n;
+        while len > 0 && (bytes[len - 1] == 0 || bytes[len - 1] == b' ') {
+            len -= 1;
+        }
+        // Text after an embedded NUL is padding.
+        if let Some(z) = bytes[..len].iter().position(|&b| b == 0) {
+            len = z;
+        }
+        IdText {
+            bytes,
+            len: len as u8,
+        }
+    }
+
+    /// The text.
+    pub fn as_str(&self) -> &str {
+        // Only printable ASCII is stored, so this never fails.
+        std::str::from_utf8(&self.bytes[..usize::from(self.len)]).unwrap_or("")
+    }
+}
+
+/// What a sensor reported about itself at start-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Identity {
+    /// Model name.
+    pub model: Option<IdText>,
+    /// Serial number.
+    pub serial: Option<IdText>,
+    /// Firmware version.
+    pub firmware: Option<IdText>,
+}
+
+impl Identity {
+    /// The answered value of `field`.
+    pub fn get(&self, field: IdentityField) -> Option<&IdText> {
+        match field {
+            IdentityField::Model => self.model.as_ref(),
+            IdentityField::Serial => self.serial.as_ref(),
+            IdentityField::Firmware => self.firmware.as_ref(),
+        }
+    }
+
+    /// Whether every field has been answered.
+    pub fn complete(&self) -> bool {
+        IdentityField::ALL.iter().all(|&f| self.get(f).is_some())
+    }
+}
+
+/// A profile's start-up identity query.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IdentityQuery {
+    /// The frames that ask for every [`IdentityField`] (answers arrive through
+    /// [`SensorProtocol::accept`]).
+    Frames(Vec<Frame>),
+    /// The profile cannot be asked (the reason): the configured identity is a statement the
+    /// start-up reports, not a check.
+    None(&'static str),
 }
 
 /// A frame from a raw 11-bit id and data; `None` if the id or length is invalid (start-up
@@ -344,6 +461,9 @@ impl SensorProtocol for CanopenProtocol {
     fn bus_load(&self) -> Vec<CyclicFrame> {
         vec![CyclicFrame::new("TPDO1", 8), CyclicFrame::new("TPDO2", 8)]
     }
+    fn identity_query(&self) -> IdentityQuery {
+        IdentityQuery::None("identified by its SDO set-up (0x1018:02 product code, WrongDevice)")
+    }
 }
 
 // ---- The closed set the configuration chooses from --------------------------------------------
@@ -414,6 +534,12 @@ impl SensorProtocol for Protocol {
     }
     fn bus_load(&self) -> Vec<CyclicFrame> {
         dispatch!(self, p => p.bus_load())
+    }
+    fn identity_query(&self) -> IdentityQuery {
+        dispatch!(self, p => p.identity_query())
+    }
+    fn identity(&self) -> Identity {
+        dispatch!(self, p => p.identity())
     }
 }
 

@@ -24,8 +24,8 @@ use crate::error::{Error, Result};
 use crate::ids::SensorId;
 use crate::profile::{COUNT_RAIL, FaultFlags, RawCounts, StateFlags};
 use crate::protocol::{
-    BringUp, CalibrationSource, Liveness, ProtocolKind, ProtocolSample, SensorProtocol, frame,
-    i16_at, put_i16,
+    BringUp, CalibrationSource, IdText, Identity, IdentityField, IdentityQuery, Liveness,
+    ProtocolKind, ProtocolSample, SensorProtocol, frame, i16_at, put_i16,
 };
 use can_protocol::Frame;
 use can_protocol::busload::CyclicFrame;
@@ -39,6 +39,21 @@ pub const CMD_STOP: u8 = 0x0C;
 pub const CMD_SET_RATE: u8 = 0x0F;
 /// Command: bias (parameter 1 set, 0 clear).
 pub const CMD_BIAS: u8 = 0x11;
+/// Commands: read the model (product) name, the serial number, the firmware version. Each is
+/// answered with a 16-byte packet on the reply ids: byte 0 the command echo, bytes 1..16 the text
+/// (15 ASCII bytes; Robotous' RFT packet code: `CMD_GET_PRODUCT_NAME` 1, `CMD_GET_SERIAL_NUMBER`
+/// 2, `CMD_GET_FIRMWARE_VER` 3, 15-byte fields).
+pub const CMD_READ_MODEL: u8 = 0x01;
+/// See [`CMD_READ_MODEL`].
+pub const CMD_READ_SERIAL: u8 = 0x02;
+/// See [`CMD_READ_MODEL`].
+pub const CMD_READ_FIRMWARE: u8 = 0x03;
+/// The identity command of each field.
+const IDENTITY_COMMANDS: [(IdentityField, u8); 3] = [
+    (IdentityField::Model, CMD_READ_MODEL),
+    (IdentityField::Serial, CMD_READ_SERIAL),
+    (IdentityField::Firmware, CMD_READ_FIRMWARE),
+];
 /// Default command id.
 pub const DEFAULT_COMMAND_ID: u16 = 0x64;
 /// Default reply ids (first and second half of the packet).
@@ -153,6 +168,8 @@ pub struct RobotousProtocol {
     orphan_second: bool,
     malformed: [Option<usize>; 2],
     malformed_count: u64,
+    /// Answers to the identity query (fixed-size: a reply is stored without allocating).
+    identity: Identity,
 }
 
 impl RobotousProtocol {
@@ -167,6 +184,7 @@ impl RobotousProtocol {
             orphan_second: false,
             malformed: [None; 2],
             malformed_count: 0,
+            identity: Identity::default(),
         })
     }
 
@@ -229,6 +247,24 @@ impl SensorProtocol for RobotousProtocol {
         None
     }
 
+    fn identity_query(&self) -> IdentityQuery {
+        // Stop a stream first: its packets would interleave with the answers.
+        IdentityQuery::Frames(
+            std::iter::once(self.config.command(CMD_STOP, 0))
+                .chain(
+                    IDENTITY_COMMANDS
+                        .iter()
+                        .map(|&(_, c)| self.config.command(c, 0)),
+                )
+                .flatten()
+                .collect(),
+        )
+    }
+
+    fn identity(&self) -> Identity {
+        self.identity
+    }
+
     fn accept(&mut self, id: u16, payload: &[u8]) -> bool {
         let slot = if id == self.config.reply_ids[0] {
             0
@@ -250,6 +286,14 @@ impl SensorProtocol for RobotousProtocol {
             packet[8..].copy_from_slice(p);
             if let Some(s) = decode_packet(&packet) {
                 self.complete = Some(s);
+            } else {
+                let text = IdText::from_bytes(&packet[1..]);
+                match packet[0] {
+                    CMD_READ_MODEL => self.identity.model = Some(text),
+                    CMD_READ_SERIAL => self.identity.serial = Some(text),
+                    CMD_READ_FIRMWARE => self.identity.firmware = Some(text),
+                    _ => {}
+                }
             }
         } else {
             self.orphan_second = true;
@@ -341,7 +385,14 @@ pub struct RobotousDevice {
     bias_pending: bool,
     stalled: bool,
     error: u8,
+    /// Model, serial and firmware it answers with (None: it does not answer the identity
+    /// commands), and the answers it owes.
+    identity: Option<[IdText; 3]>,
+    replies: [Option<u8>; 3],
 }
+
+/// The identity an emulated RFT answers with unless told otherwise.
+pub const EMULATED_IDENTITY: [&str; 3] = ["RFT64-SB01", "EMU-000001", "1.0-emulator"];
 
 impl RobotousDevice {
     /// A sensor with `config` (validated), not streaming.
@@ -356,7 +407,31 @@ impl RobotousDevice {
             bias_pending: false,
             stalled: false,
             error: 0,
+            identity: Some(EMULATED_IDENTITY.map(|t| IdText::from_bytes(t.as_bytes()))),
+            replies: [None; 3],
         })
+    }
+
+    /// The model, serial and firmware texts it answers with; `None`: it ignores the identity
+    /// commands (a sensor that does not answer).
+    pub fn set_identity(&mut self, identity: Option<[&str; 3]>) {
+        self.identity = identity.map(|t| t.map(|x| IdText::from_bytes(x.as_bytes())));
+    }
+
+    /// The next identity answer it owes (two frames), if any: the emulator sends it in the
+    /// cycle after the command.
+    pub fn poll_reply(&mut self) -> Option<[Frame; 2]> {
+        let ids = self.identity?;
+        let slot = self.replies.iter().position(Option::is_some)?;
+        let cmd = self.replies[slot].take()?;
+        let k = IDENTITY_COMMANDS.iter().position(|&(_, c)| c == cmd)?;
+        let text = ids[k].as_str().as_bytes();
+        let mut packet = [0u8; 16];
+        packet[0] = cmd;
+        packet[1..1 + text.len()].copy_from_slice(text);
+        let a = frame(self.config.reply_ids[0], &packet[..8])?;
+        let b = frame(self.config.reply_ids[1], &packet[8..])?;
+        Some([a, b])
     }
 
     /// A received frame: commands at the command id (others ignored).
@@ -377,6 +452,11 @@ impl RobotousDevice {
             }
             (Some(CMD_BIAS), Some(1)) => self.bias_pending = true,
             (Some(CMD_BIAS), Some(0)) => self.bias = [0; 6],
+            (Some(c @ (CMD_READ_MODEL | CMD_READ_SERIAL | CMD_READ_FIRMWARE)), _) => {
+                if let Some(free) = self.replies.iter_mut().find(|r| r.is_none()) {
+                    *free = Some(c);
+                }
+            }
             _ => {}
         }
     }

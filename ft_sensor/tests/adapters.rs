@@ -318,3 +318,65 @@ fn a_lost_robotous_half_is_reported_and_never_paired_across_packets() {
             .any(|c| matches!(c, Condition::MissingFrame { id: 0x01, .. }))
     );
 }
+
+/// The Robotous identity query: a stop, then the model, serial and firmware commands (0x01,
+/// 0x02, 0x03 at the command id); the device answers each with a 16-byte packet (echo + 15 ASCII
+/// bytes) and the master reads the three texts. A device that does not answer leaves them empty;
+/// the ATI-style and CANopen profiles name why they have no query.
+#[test]
+fn robotous_identity_query_reads_model_serial_and_firmware() {
+    use ft_sensor::{IdentityField, IdentityQuery, SensorProtocol};
+    let c = RobotousConfig::new(1000.0);
+    let mut p = RobotousProtocol::new(c).expect("valid");
+    let mut dev = RobotousDevice::new(c).expect("valid");
+    dev.set_identity(Some(["RFT60-HA01", "SN12345", "V2.3"]));
+    let IdentityQuery::Frames(frames) = p.identity_query() else {
+        panic!("Robotous has an identity query")
+    };
+    let bytes: Vec<(u16, u8)> = frames.iter().map(|f| (f.id().raw(), f.data()[0])).collect();
+    assert_eq!(
+        bytes,
+        vec![(0x64, 0x0C), (0x64, 0x01), (0x64, 0x02), (0x64, 0x03)]
+    );
+    for f in &frames {
+        dev.on_frame(f.id().raw(), f.data());
+    }
+    while let Some(reply) = dev.poll_reply() {
+        assert_eq!(reply[0].id().raw(), 0x01);
+        assert_eq!(reply[1].id().raw(), 0x02);
+        for f in &reply {
+            assert!(p.accept(f.id().raw(), f.data()));
+        }
+    }
+    let id = p.identity();
+    assert_eq!(
+        id.get(IdentityField::Model).map(|t| t.as_str()),
+        Some("RFT60-HA01")
+    );
+    assert_eq!(
+        id.get(IdentityField::Serial).map(|t| t.as_str()),
+        Some("SN12345")
+    );
+    assert_eq!(
+        id.get(IdentityField::Firmware).map(|t| t.as_str()),
+        Some("V2.3")
+    );
+    assert!(id.complete());
+    // No sample came of it.
+    assert!(!p.has_complete_sample());
+
+    let mut silent = RobotousDevice::new(c).expect("valid");
+    silent.set_identity(None);
+    let mut q = RobotousProtocol::new(c).expect("valid");
+    for f in &frames {
+        silent.on_frame(f.id().raw(), f.data());
+    }
+    assert!(silent.poll_reply().is_none());
+    assert!(!q.identity().complete() && q.identity().model.is_none());
+    let _ = q.accept(0x01, &[0; 8]);
+
+    let ati = AtiProtocol::new(ati_config()).expect("valid");
+    assert!(
+        matches!(ati.identity_query(), IdentityQuery::None(why) if why.contains("no identity command"))
+    );
+}

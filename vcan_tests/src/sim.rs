@@ -765,6 +765,16 @@ impl Simulation {
     /// Builds the emulated robot for `scenario` (box, mismatch, drives consistent with the daemon
     /// configuration's units), the buses, and the engine; runs the engine's start-up.
     pub fn new(cfg: &Config, scenario: &Scenario) -> Result<Self, SimError> {
+        Self::new_with(cfg, scenario, |_| {})
+    }
+
+    /// [`Simulation::new`], with `adjust` applied to the emulated robot before the engine's
+    /// start-up (e.g. a sensor that answers its identity query differently, or not at all).
+    pub fn new_with(
+        cfg: &Config,
+        scenario: &Scenario,
+        adjust: impl FnOnce(&mut Emulator<MemoryPort>),
+    ) -> Result<Self, SimError> {
         let urdf_path = cfg.urdf.to_string_lossy().to_string();
         let robot = setup::load_robot(&urdf_path)?;
         let model = DualArmModel::dual_arm_from_robot(&robot)?;
@@ -772,6 +782,7 @@ impl Simulation {
 
         let (master_ports, robot_ports) = memory_buses(cfg);
         let mut emulator = build_emulator(cfg, scenario, robot_ports)?;
+        adjust(&mut emulator);
         // Pipelined by default; without a second thread the loop is sequential (same results).
         let _ = emulator.set_pipelined(true);
         let pump = SimPump {

@@ -183,6 +183,34 @@ pub struct SensorConfig {
     /// every cycle: 5 ms at 1 kHz; Robotous at 200 Hz: 25 ms). At least one sample period.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_sample_age_ms: Option<f64>,
+    /// `robotous` and `ati`: the model name the sensor must report (printable ASCII, at most 15
+    /// characters). A `robotous` sensor is asked at start-up (command 0x01) and a different or
+    /// missing answer refuses the start-up; the `ati` layout has no identity command, so there
+    /// it is a statement the start-up log reports, not a check. Default: not checked.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expected_model: Option<String>,
+    /// As `expected_model`, for the serial number (Robotous command 0x02).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expected_serial: Option<String>,
+    /// As `expected_model`, for the firmware version (Robotous command 0x03).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expected_firmware: Option<String>,
+    /// `robotous` only: how long the start-up waits for the answers to the identity query, ms
+    /// (1..=10000, default 500; divided by `--pace`). No answer in time refuses the start-up.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub identity_timeout_ms: Option<u64>,
+}
+
+/// Default of `[[sensor]] identity_timeout_ms`.
+pub const DEFAULT_IDENTITY_TIMEOUT_MS: u64 = 500;
+
+/// A sensor's configured identity check (`[[sensor]] expected_*`, `identity_timeout_ms`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IdentityCheck {
+    /// Expected model, serial, firmware (`None`: not checked).
+    pub expected: [Option<String>; 3],
+    /// How long the start-up waits for the answers (robot time).
+    pub timeout: std::time::Duration,
 }
 
 /// A `[[sensor]]` entry that does not make a protocol: the key, the value and why.
@@ -213,6 +241,10 @@ impl SensorConfig {
             command_id: None,
             reply_ids: None,
             max_sample_age_ms: None,
+            expected_model: None,
+            expected_serial: None,
+            expected_firmware: None,
+            identity_timeout_ms: None,
         }
     }
 
@@ -227,6 +259,10 @@ impl SensorConfig {
             ("command_id", self.command_id.is_some()),
             ("reply_ids", self.reply_ids.is_some()),
             ("max_sample_age_ms", self.max_sample_age_ms.is_some()),
+            ("expected_model", self.expected_model.is_some()),
+            ("expected_serial", self.expected_serial.is_some()),
+            ("expected_firmware", self.expected_firmware.is_some()),
+            ("identity_timeout_ms", self.identity_timeout_ms.is_some()),
         ];
         let allowed: &[&str] = match self.profile {
             SensorProfile::Canopen => &[],
@@ -236,6 +272,9 @@ impl SensorConfig {
                 "counts_per_torque",
                 "big_endian",
                 "max_sample_age_ms",
+                "expected_model",
+                "expected_serial",
+                "expected_firmware",
             ],
             SensorProfile::Robotous => &[
                 "counts_per_force",
@@ -244,12 +283,61 @@ impl SensorConfig {
                 "command_id",
                 "reply_ids",
                 "max_sample_age_ms",
+                "expected_model",
+                "expected_serial",
+                "expected_firmware",
+                "identity_timeout_ms",
             ],
         };
         set.iter()
             .filter(|(k, on)| *on && !allowed.contains(k))
             .map(|(k, _)| *k)
             .collect()
+    }
+
+    /// The configured identity: the expected model, serial and firmware (in
+    /// [`ft_sensor::IdentityField::ALL`] order) and the answer timeout. Errors name the key.
+    pub fn identity_check(&self, i: usize) -> Result<IdentityCheck, SensorKeyError> {
+        let mut expected: [Option<String>; 3] = [None, None, None];
+        for (k, (key, v)) in [
+            ("expected_model", &self.expected_model),
+            ("expected_serial", &self.expected_serial),
+            ("expected_firmware", &self.expected_firmware),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let Some(v) = v else { continue };
+            let bad = v.is_empty()
+                || v.len() > ft_sensor::IdText::CAPACITY
+                || !v.bytes().all(|b| b.is_ascii_graphic() || b == b' ')
+                || v.ends_with(' ');
+            if bad {
+                return Err(SensorKeyError {
+                    key: format!("sensor[{i}].{key}"),
+                    value: format!("{v:?}"),
+                    reason: format!(
+                        "must be 1..={} printable ASCII characters without trailing spaces (what the sensor reports)",
+                        ft_sensor::IdText::CAPACITY
+                    ),
+                });
+            }
+            expected[k] = Some(v.clone());
+        }
+        let ms = self
+            .identity_timeout_ms
+            .unwrap_or(DEFAULT_IDENTITY_TIMEOUT_MS);
+        if !(1..=10_000).contains(&ms) {
+            return Err(SensorKeyError {
+                key: format!("sensor[{i}].identity_timeout_ms"),
+                value: ms.to_string(),
+                reason: "must be 1..=10000 (ms)".to_owned(),
+            });
+        }
+        Ok(IdentityCheck {
+            expected,
+            timeout: std::time::Duration::from_millis(ms),
+        })
     }
 
     /// The sensor's protocol at loop rate `cycle_hz` (`i`: its index, for the error's key).
@@ -270,6 +358,7 @@ impl SensorConfig {
                 ),
             ));
         }
+        self.identity_check(i)?;
         let side = match self.arm {
             Arm::Left => ft_sensor::Side::Left,
             Arm::Right => ft_sensor::Side::Right,

@@ -246,6 +246,22 @@ pub enum EngineError {
     /// A node failed during start-up.
     #[error("start-up: {0}")]
     Startup(String),
+    /// An F/T sensor's answer to the identity query is not the configured one, or did not come.
+    #[error(
+        "start-up refused: F/T sensor {sensor} on {bus}: {field} is {found}, expected {expected} (`[[sensor]] expected_{field}`, `identity_timeout_ms`)"
+    )]
+    SensorIdentity {
+        /// The sensor's configured name.
+        sensor: String,
+        /// Its bus.
+        bus: String,
+        /// `model`, `serial` or `firmware`.
+        field: &'static str,
+        /// The configured value (quoted), or "an answer".
+        expected: String,
+        /// What came (quoted), or "no answer within …".
+        found: String,
+    },
     /// Start-up found an object clamped while drives hold no torque (braked, faulted, or not
     /// answering). Those drives were sent no NMT command (their reset waits for the clamp check,
     /// which found the object), and nothing that drops torque was sent to any drive; the holding
@@ -293,6 +309,9 @@ struct FtSlot {
     stale_limit: u32,
     /// Frames that start a plain-CAN sensor (sent once the CANopen nodes are up).
     bring_up: Vec<Frame>,
+    /// Its configured name (`left_ft`) and identity check.
+    name: String,
+    identity: crate::config::IdentityCheck,
 }
 
 /// Tunables of the engine (from the configuration).
@@ -543,6 +562,12 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                     value: e.value,
                     reason: "not a valid F/T sensor profile (see `clampd check-config`)",
                 })?;
+            // Valid once `protocol` is (checked there).
+            let identity = sc.identity_check(si).map_err(|e| EngineError::Config {
+                key: e.key,
+                value: e.value,
+                reason: "not a valid F/T sensor identity (see `clampd check-config`)",
+            })?;
             let stale_limit =
                 sc.stale_cycles(&protocol, cfg.cycle_rate_hz, params.faults.ft_stale_cycles);
             let (sensor_frame, pad_frame) = match side {
@@ -596,6 +621,8 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
                 stale: 0,
                 stale_limit,
                 bring_up,
+                name: sc.name.clone(),
+                identity,
             });
         }
         let sensors: [FtSlot; 2] = match sensors.try_into() {
@@ -841,6 +868,7 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         self.master.set_defer_resets(true);
         self.master.start(now)?;
         now = self.wait_bring_up(now, Master::all_operational_or_deferred)?;
+        now = self.identify_sensors(now)?;
         self.start_plain_sensors()?;
         self.apply_device_calibrations()?;
         let adopted: Vec<usize> = (0..NJ)
@@ -995,6 +1023,104 @@ impl<B: CanBus, P: Pump> Engine<B, P> {
         self.targets_valid = true;
         self.state = EngineState::Hold;
         Ok(())
+    }
+
+    /// Asks every sensor whose profile has an identity query who it is
+    /// ([`ft_sensor::SensorProtocol::identity_query`]), waits for the answers up to each sensor's
+    /// `identity_timeout_ms` (robot time, divided by the pace) and compares them with the
+    /// configured `expected_*` values. An answer missing after the timeout, or one that differs,
+    /// refuses the start-up ([`EngineError::SensorIdentity`], naming the sensor, its bus, the
+    /// field, what was expected and what came). A profile without a query has its configured
+    /// identity logged as a statement.
+    fn identify_sensors(&mut self, mut now: Instant) -> Result<Instant, EngineError> {
+        use ft_sensor::{IdentityField, IdentityQuery};
+        let mut asked = [false; 2];
+        let mut until = now;
+        for (i, s) in self.sensors.iter().enumerate() {
+            match s.driver.protocol().identity_query() {
+                IdentityQuery::Frames(frames) => {
+                    for f in &frames {
+                        self.master.buses_mut()[s.bus].bus_mut().send(f)?;
+                    }
+                    asked[i] = true;
+                    until = until.max(now + s.identity.timeout.div_f64(self.pace));
+                }
+                IdentityQuery::None(why) => {
+                    if s.identity.expected.iter().any(Option::is_some) {
+                        tracing::info!(
+                            sensor = %s.name,
+                            model = ?s.identity.expected[0],
+                            serial = ?s.identity.expected[1],
+                            firmware = ?s.identity.expected[2],
+                            reason = why,
+                            "F/T sensor identity stated by the configuration, not read"
+                        );
+                    }
+                }
+            }
+        }
+        if !asked.iter().any(|&a| a) {
+            return Ok(now);
+        }
+        loop {
+            for (bus, b) in self.master.buses_mut().iter_mut().enumerate() {
+                let sensors = &mut self.sensors;
+                b.receive(now, &mut |f: &Frame| {
+                    for s in sensors.iter_mut() {
+                        if s.bus == bus && s.driver.accept_frame(f) {
+                            return;
+                        }
+                    }
+                })?;
+            }
+            let answered = self
+                .sensors
+                .iter()
+                .zip(asked)
+                .all(|(s, a)| !a || s.driver.protocol().identity().complete());
+            if answered || now >= until {
+                break;
+            }
+            now = self.pump.wait_until(now + Duration::from_millis(1));
+        }
+        for (i, s) in self.sensors.iter().enumerate() {
+            if !asked[i] {
+                continue;
+            }
+            let got = s.driver.protocol().identity();
+            let bus = self.master.buses()[s.bus].name().to_owned();
+            for (k, field) in IdentityField::ALL.into_iter().enumerate() {
+                let found = got.get(field).map(|t| t.as_str().to_owned());
+                let expected = s.identity.expected[k].clone();
+                let refused = match (&expected, &found) {
+                    (_, None) => true,
+                    (Some(e), Some(f)) => e != f,
+                    (None, Some(_)) => false,
+                };
+                if refused {
+                    return Err(EngineError::SensorIdentity {
+                        sensor: s.name.clone(),
+                        bus,
+                        field: field.name(),
+                        expected: expected
+                            .map_or_else(|| "an answer".to_owned(), |e| format!("{e:?}")),
+                        found: found.map_or_else(
+                            || format!("no answer within {:?}", s.identity.timeout),
+                            |f| format!("{f:?}"),
+                        ),
+                    });
+                }
+            }
+            tracing::info!(
+                sensor = %s.name,
+                bus = %bus,
+                model = got.model.as_ref().map_or("", |t| t.as_str()),
+                serial = got.serial.as_ref().map_or("", |t| t.as_str()),
+                firmware = got.firmware.as_ref().map_or("", |t| t.as_str()),
+                "F/T sensor identified"
+            );
+        }
+        Ok(now)
     }
 
     /// Sends the start-up frames of the sensors that are no CANopen nodes (their profile's

@@ -438,6 +438,19 @@ impl<B: CanBus> Emulator<B> {
         write(&self.world)
     }
 
+    /// The identity emulated plain-CAN sensor `sensor` (0 left, 1 right) answers with (model,
+    /// serial, firmware; `None`: it does not answer the identity commands). False if that sensor
+    /// has no identity commands (CANopen, ATI-style).
+    pub fn set_ft_identity(&mut self, sensor: usize, identity: Option<[&str; 3]>) -> bool {
+        match self.fts.get_mut(sensor).and_then(|f| f.plain.as_mut()) {
+            Some(PlainFt::Robotous(d)) => {
+                d.set_identity(identity);
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// Ground truth of the last cycle (the state the last TPDOs reported).
     pub fn truth(&self) -> &GroundTruth {
         &self.truth
@@ -1098,6 +1111,27 @@ impl<B: CanBus> Emulator<B> {
                 };
                 if !on_bus {
                     continue;
+                }
+                // A plain-CAN sensor's answers to identity commands (up to three packets).
+                let mut replies = [None; 6];
+                if let Some(i) = sensor
+                    && let Some(PlainFt::Robotous(d)) = self.fts[i].plain.as_mut()
+                {
+                    for pair in replies.chunks_mut(2) {
+                        let Some([x, y]) = d.poll_reply() else { break };
+                        pair[0] = Some(x);
+                        pair[1] = Some(y);
+                    }
+                }
+                for f in replies.into_iter().flatten() {
+                    if let Some(f) = self.outgoing(b, f) {
+                        if n == batch.len() {
+                            self.send_batch(b, &batch[..n]);
+                            n = 0;
+                        }
+                        batch[n] = f;
+                        n += 1;
+                    }
                 }
                 // The device's queued frames, then (a plain-CAN sensor) its reply pair.
                 let mut plain = 0;
