@@ -897,13 +897,19 @@ impl<B: CanBus> Emulator<B> {
                 }
             }
             for f in self.fts.iter_mut().filter(|f| f.bus == b) {
+                // A plain-CAN sensor is no node, but it samples at the SYNC rounds like an
+                // Operational one: its SYNC counts for the round (else a bus whose drive is not
+                // yet started, as at the start-up's pad-force check, never had one).
+                let plain_sync = frame.id().raw() == SYNC_ID;
                 match f.plain.as_mut() {
                     Some(PlainFt::Ati(d)) => {
                         d.on_frame(frame.id().raw(), frame.data());
+                        sync |= plain_sync;
                         continue;
                     }
                     Some(PlainFt::Robotous(d)) => {
                         d.on_frame(frame.id().raw(), frame.data());
+                        sync |= plain_sync;
                         continue;
                     }
                     None => {}

@@ -161,7 +161,7 @@ pub fn clampd_exe() -> PathBuf {
 /// The shipped configuration with bus `canN` on `vcanN`, the repository's URDF, and the ctl
 /// socket, its group (the caller's) and the telemetry directory under `dir`; with `candump`, the
 /// daemon's candump log at that path.
-pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
+pub fn write_config(dir: &Path, candump: Option<&Path>, plain_sensors: bool) -> PathBuf {
     let text = std::fs::read_to_string(Path::new(REPO).join("config/clampd.toml"))
         .expect("config/clampd.toml");
     let mut v: toml::Table = toml::from_str(&text).expect("config/clampd.toml parses");
@@ -261,6 +261,9 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
         .unwrap_or_default();
     safety.insert("fault_cycles".into(), toml::Value::Integer(25));
     controller.insert("safety".into(), toml::Value::Table(safety));
+    if plain_sensors {
+        set_plain_sensors(&mut v);
+    }
     if let Some(path) = candump {
         let mut logging = table(&mut v, "logging");
         logging.insert(
@@ -288,6 +291,42 @@ pub fn write_config(dir: &Path, candump: Option<&Path>) -> PathBuf {
         .expect("write the emulator's config");
     path
 }
+
+/// The left sensor ATI-style (base id [`PLAIN_ATI_BASE_ID`] on can3, 50 counts/N, 2000
+/// counts/N·m), the right one Robotous-style at its defaults (200 Hz, command 0x64, replies
+/// 0x01/0x02 on can7) with the emulated RFT's model name expected: the daemon and `clampd-emu`
+/// read the same file, so the emulator speaks what the daemon expects.
+fn set_plain_sensors(v: &mut toml::Table) {
+    let sensors = v
+        .get_mut("sensor")
+        .and_then(toml::Value::as_array_mut)
+        .expect("[[sensor]]");
+    for s in sensors.iter_mut() {
+        let t = s.as_table_mut().expect("[[sensor]] table");
+        match t["arm"].as_str() {
+            Some("left") => {
+                t.insert("profile".into(), toml::Value::String("ati".into()));
+                t.insert(
+                    "base_id".into(),
+                    toml::Value::Integer(i64::from(PLAIN_ATI_BASE_ID)),
+                );
+                t.insert("counts_per_force".into(), toml::Value::Float(50.0));
+                t.insert("counts_per_torque".into(), toml::Value::Float(2000.0));
+            }
+            Some("right") => {
+                t.insert("profile".into(), toml::Value::String("robotous".into()));
+                t.insert(
+                    "expected_model".into(),
+                    toml::Value::String(ft_sensor::robotous::EMULATED_IDENTITY[0].into()),
+                );
+            }
+            other => panic!("[[sensor]] arm {other:?}"),
+        }
+    }
+}
+
+/// The ATI-style sensor's base id with [`RigOptions::plain_sensors`].
+pub const PLAIN_ATI_BASE_ID: u16 = 0x020;
 
 /// The configuration [`write_config`] wrote for `clampd-emu` in `dir`: the daemon's, with the
 /// heartbeat times in wall-clock ms.
@@ -331,6 +370,9 @@ pub struct RigOptions {
     pub candump: bool,
     /// More `clampd-emu` arguments (e.g. `--watch-from 1.1`).
     pub emu_args: Vec<String>,
+    /// The F/T sensors on plain CAN: the left one ATI-style, the right one Robotous-style
+    /// (`set_plain_sensors`), in both configurations.
+    pub plain_sensors: bool,
 }
 
 /// A controller command announced by `clampd-emu` and what `clampd ctl` answered.
@@ -449,7 +491,7 @@ impl Rig {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).expect("temp dir");
         let candump = opts.candump.then(|| dir.join("bus.log"));
-        let config = write_config(&dir, candump.as_deref());
+        let config = write_config(&dir, candump.as_deref(), opts.plain_sensors);
         let socket = dir.join("ctl.sock");
         let truth = dir.join("truth.json");
         let clampd = clampd_exe();
