@@ -251,3 +251,130 @@ fn python_canopen_node_answers_expedited_and_segmented_sdo_and_runs_nmt_and_hear
     assert_eq!(stopped.data(), &[0x04], "heartbeat after broadcast stop");
     node.stop();
 }
+
+/// Issue 22 item 4: a third-party master accepts the emulator. python-canopen's `RemoteNode`,
+/// its dictionary from the drive's EDS (`config/devices/clampd-emu-drive.eds`), brings
+/// `clampd-emu`'s left_j2 (vcan0, node 2) up by SDO as a generic master does, with no SYNC on the
+/// bus: boot-up after an NMT reset node, the identity, Switch on disabled from boot-up (0x0240:
+/// transition 1 needs no SYNC), 0x6064 the joint's true position in counts (not 0: a master
+/// setting target = actual by SDO would otherwise command a jump of the whole angle), 0x6060 = 1
+/// aborted with 0x06090030 (0x6502 lists CSP only), 0x6060 = 8 shown in 0x6061, each controlword
+/// taking effect on receipt (Ready to switch on, Switched on, Operation enabled, Switch on
+/// disabled), and the emulated F/T sensor (vcan3, node 40) aborting a bias command outside its
+/// documented range (0x2020 = 7) with 0x06090031; after NMT start the drive's heartbeat says
+/// Operational.
+#[test]
+fn a_python_canopen_master_brings_an_emulated_drive_up_from_its_eds_and_gets_the_documented_answers()
+ {
+    use hil_support::daemon::{emu_config, write_config};
+    let dir = std::env::temp_dir().join(format!("clampd-hil-pymaster-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let config = write_config(&dir, None, false);
+    let truth = dir.join("truth.json");
+    let emu_log = std::fs::File::create(dir.join("emu.log")).expect("emu log");
+    let mut emu = Command::new(env!("CARGO_BIN_EXE_clampd-emu"))
+        .arg("--config")
+        .arg(emu_config(&dir))
+        .arg("--truth")
+        .arg(&truth)
+        .stdout(Stdio::piped())
+        .stderr(emu_log)
+        .spawn()
+        .expect("spawn clampd-emu");
+    struct Kill(Child);
+    impl Drop for Kill {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut ready = String::new();
+    let mut stdout = BufReader::new(emu.stdout.take().expect("emu stdout"));
+    stdout.read_line(&mut ready).expect("clampd-emu stdout");
+    // Keep reading its stdout: a closed pipe would fail its next line.
+    std::thread::spawn(move || for _ in stdout.lines() {});
+    let _emu = Kill(emu);
+    assert!(
+        ready.starts_with("clampd-emu: ready"),
+        "clampd-emu: {ready:?}"
+    );
+
+    let cfg = clampd::config::Config::load(&config).expect("the rig's configuration");
+    let joint = cfg
+        .joint
+        .iter()
+        .find(|j| j.name == "left_j2")
+        .expect("left_j2");
+    let eds = joint.device.clone().expect("left_j2 names its EDS");
+    // The joint's true angle from the emulator's truth (written within 2 s), in counts.
+    let t0 = std::time::Instant::now();
+    let q = loop {
+        let v: Option<serde_json::Value> = std::fs::read_to_string(&truth)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+        if let Some(q) = v.and_then(|v| v["joint_positions_rad"][1].as_f64()) {
+            break q;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no truth file");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let want = joint.units().rad_to_counts("left_j2", q).expect("counts");
+    assert_ne!(want, 0, "left_j2 stands away from 0 rad");
+
+    let python = std::env::var("CLAMPD_HIL_PYTHON").unwrap_or_else(|_| "python3".to_owned());
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/hil/canopen_drive_master.py");
+    let out = Command::new(&python)
+        .arg(script)
+        .args(["vcan0", "2"])
+        .arg(&eds)
+        .args(["vcan3", "40"])
+        .stderr(Stdio::inherit())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {python} {script}: {e}"));
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    eprintln!("python master:\n{text}");
+    assert!(
+        out.status.success(),
+        "the python master failed: {}",
+        out.status
+    );
+    let value = |key: &str| -> String {
+        text.lines()
+            .find_map(|l| l.strip_prefix(&format!("{key} ")))
+            .unwrap_or_else(|| panic!("no `{key}` from the python master:\n{text}"))
+            .to_string()
+    };
+    assert_eq!(value("bootup"), "1");
+    assert_eq!(value("device_type"), "0x00020192", "a CiA 402 servo drive");
+    assert_eq!(
+        value("identity"),
+        "0xc1a 0x402",
+        "vendor and product of the EDS"
+    );
+    assert_eq!(
+        value("statusword"),
+        "0x0240",
+        "Switch on disabled from boot-up"
+    );
+    assert_eq!(
+        value("position").parse::<i32>().ok(),
+        Some(want),
+        "0x6064 before any SYNC: left_j2 at {q} rad"
+    );
+    assert_eq!(value("mode_abort"), "0x06090030");
+    assert_eq!(value("mode_display"), "8");
+    let cws: Vec<&str> = text.lines().filter_map(|l| l.strip_prefix("cw ")).collect();
+    assert_eq!(
+        cws,
+        ["0x06 0x0231", "0x07 0x0233", "0x0f 0x1237", "0x00 0x0240"],
+        "each controlword takes effect on receipt"
+    );
+    assert_eq!(
+        value("ft_abort"),
+        "0x06090031",
+        "0x2020 = 7 is outside tare/clear"
+    );
+    assert_eq!(value("heartbeat"), "OPERATIONAL");
+    assert!(text.lines().any(|l| l == "done 1"), "{text}");
+}

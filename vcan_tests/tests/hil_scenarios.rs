@@ -340,3 +340,68 @@ fn push_and_pull_on_vcan_the_box_complies_without_slipping_through_a_flood_of_ma
     );
     eprintln!("test time: {:.1} s", t0.elapsed().as_secs_f64());
 }
+
+/// The constant-squeeze half of the paper's Fig. 5 (5a) over vcan, shortened as the optimized
+/// half above: with the squeeze held at the constant 12 N (`clampd ctl squeeze constant` before
+/// the clamp) the 1.2 kg (box + stacked load) slides through the pads — 12 N at μ 0.2 holds 0.49 kg
+/// — as in the paper and in closed loop (`paper_experiments.rs`,
+/// `constant_12n_squeeze_lets_the_box_slip_when_the_800g_load_is_stacked`: slip > 5 mm, not held);
+/// the squeeze target stays at the constant, and the daemon names the slide (a `slip` warning or
+/// the lost contact), never silently.
+#[test]
+fn stacked_loads_on_vcan_a_constant_12_n_squeeze_lets_the_box_slide_and_the_slide_is_named() {
+    let t0 = Instant::now();
+    let scenario = Path::new(REPO).join("vcan_tests/hil/scenarios/stacked_loads_constant.toml");
+    let mut rig = Rig::start(
+        "stacked-constant",
+        &RigOptions {
+            scenario: Some(scenario),
+            ..RigOptions::default()
+        },
+    );
+    rig.start_timeline();
+    rig.wait_state("clamped", CLAMP_DEADLINE);
+    let at_clamp = rig.truth_now();
+    // Before the load: the 400 g box hangs in the 12 N grip.
+    let before = rig.wait_timeline(1.35, timeline_bound(1.35));
+    let s = rig.status();
+    let target = f64_of(&s["internal_force_target_n"], "internal_force_target_n");
+    assert!(
+        (target - 12.0).abs() < 0.5,
+        "the constant squeeze: target {target:.2} N, expected 12 N: {s}"
+    );
+    let slip_before = Rig::slip_since(&before, &at_clamp);
+    assert!(
+        slip_before < HELD_MAX_SLIP_M,
+        "the 400 g box alone slipped {:.2} mm in the 12 N grip",
+        slip_before * 1e3
+    );
+    rig.assert_commands_accepted(2);
+    let end = rig.wait_timeline(3.4, timeline_bound(3.4));
+    let slip = Rig::slip_since(&end, &at_clamp);
+    eprintln!(
+        "constant squeeze: slip {:.1} mm, pad normal forces {} N",
+        slip * 1e3,
+        end["normal_force_n"]
+    );
+    assert!(
+        slip > 0.005,
+        "the paper's Fig. 5a: 12 N cannot hold 1.2 kg at μ 0.2, but the box slipped only {:.2} mm",
+        slip * 1e3
+    );
+    let log = rig.daemon.log_text();
+    assert!(
+        log.contains("slip: the object slid") || log.contains("pad lost contact"),
+        "the slide is not named in clampd's log:\n{log}"
+    );
+    assert!(
+        !log.contains("panicked"),
+        "clampd panicked; its log:\n{log}"
+    );
+    let truth = rig.stop();
+    assert_eq!(
+        truth["holding_torque_off_commands"], 0,
+        "a holding drive was sent a torque-off controlword: {truth}"
+    );
+    eprintln!("test time: {:.1} s", t0.elapsed().as_secs_f64());
+}
