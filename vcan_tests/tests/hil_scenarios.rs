@@ -405,3 +405,66 @@ fn stacked_loads_on_vcan_a_constant_12_n_squeeze_lets_the_box_slide_and_the_slid
     );
     eprintln!("test time: {:.1} s", t0.elapsed().as_secs_f64());
 }
+
+/// The paper's Fig. 9 over vcan, shortened (`left_arm_push.toml`, 3.4 s): an 80 N push on the left
+/// elbow from 1.3 s drives left j6 (model index 5) into its 0.8 rad limit while the box is clamped;
+/// the HQP's bounds (eq. 14/15) hold it there. Asserted from the emulator's truth, every physics
+/// cycle from 1.3 s on (`--watch-from`): the true left j6 reaches the limit (within 2 mrad: the
+/// servo's deflection under the wrist's weight, as `paper_experiments.rs` allows) and never
+/// exceeds it; the daemon warns `left_j6 near its limit` and stays `clamped` without a fault; the
+/// box stays in the grip (slip < 5 mm). The daemon runs with `position_margin = 0`, as the
+/// scenario's `[controller]` sets it in `clampd-sim`.
+#[test]
+fn left_arm_push_on_vcan_drives_left_j6_into_its_limit_and_the_bounds_hold_it() {
+    const J6: usize = 5;
+    const J6_LIMIT: f64 = 0.8;
+    let t0 = Instant::now();
+    let scenario = Path::new(REPO).join("vcan_tests/hil/scenarios/left_arm_push.toml");
+    let mut rig = Rig::start(
+        "left-arm-push",
+        &RigOptions {
+            scenario: Some(scenario),
+            emu_args: vec!["--watch-from".into(), "1.3".into()],
+            hqp_position_margin: Some(0.0),
+            ..RigOptions::default()
+        },
+    );
+    rig.start_timeline();
+    rig.wait_state("clamped", CLAMP_DEADLINE);
+    let at_clamp = rig.truth_now();
+    let end = rig.wait_timeline(3.4, timeline_bound(3.4));
+    let s = rig.status();
+    assert_eq!(s["state"], "clamped", "still clamped after the push: {s}");
+    assert!(s["fault"].is_null(), "no fault: {s}");
+    let max_j6 = f64_of(
+        &end["watch"]["max_joint_positions_rad"][J6],
+        "watch.max_joint_positions_rad",
+    );
+    eprintln!(
+        "left j6 max {max_j6:.6} rad (limit {J6_LIMIT}); watched {} cycles",
+        end["watch"]["cycles"]
+    );
+    assert!(
+        max_j6 >= J6_LIMIT - 2e-3,
+        "the push did not drive left j6 to its limit: max {max_j6:.5} rad"
+    );
+    assert!(
+        max_j6 <= J6_LIMIT,
+        "left j6 went past its limit: max {max_j6:.6} rad"
+    );
+    let log = rig.daemon.log_text();
+    assert!(
+        log.contains("left_j6 near its limit"),
+        "no joint-limit warning for left_j6 in clampd's log:\n{log}"
+    );
+    rig.assert_commands_accepted(1);
+    let truth = rig.stop();
+    Rig::assert_pads_press(&truth, "after the push");
+    let slip = Rig::slip_since(&truth, &at_clamp);
+    assert!(
+        slip < HELD_MAX_SLIP_M,
+        "the box slipped {:.2} mm in the push",
+        slip * 1e3
+    );
+    eprintln!("test time: {:.1} s", t0.elapsed().as_secs_f64());
+}

@@ -794,6 +794,8 @@ struct Watch {
     max_target_step_rad: f64,
     /// The joint of that step (model order).
     max_target_step_joint: usize,
+    /// Largest true angle of each joint (rad, model order).
+    max_joint_positions_rad: [f64; vcan_tests::physics::NJ],
     #[serde(skip)]
     last_targets: Option<vcan_tests::physics::JVec>,
 }
@@ -803,6 +805,9 @@ impl Watch {
         let t = e.truth();
         for i in 0..2 {
             self.min_normal_force_n[i] = self.min_normal_force_n[i].min(t.normal_force[i]);
+        }
+        for (m, q) in self.max_joint_positions_rad.iter_mut().zip(t.q.iter()) {
+            *m = m.max(*q);
         }
         let targets = *e.world().targets();
         if let Some(last) = self.last_targets {
@@ -1028,6 +1033,7 @@ fn run(a: &EmuCli, p: Prepared) -> Result<(), String> {
                         min_normal_force_n: [f64::INFINITY; 2],
                         max_target_step_rad: 0.0,
                         max_target_step_joint: 0,
+                        max_joint_positions_rad: [f64::NEG_INFINITY; vcan_tests::physics::NJ],
                         last_targets: None,
                     })
                     .observe(&emulator);

@@ -388,6 +388,9 @@ pub struct RigOptions {
     /// The F/T sensors on plain CAN: the left one ATI-style, the right one Robotous-style
     /// (`set_plain_sensors`), in both configurations.
     pub plain_sensors: bool,
+    /// `controller.hqp.position_margin` of the daemon (rad), as a scenario's `[controller]
+    /// position_margin` sets it in `clampd-sim`; `None`: the shipped value.
+    pub hqp_position_margin: Option<f64>,
 }
 
 /// A third-party drive process (`cia402_drive.py`): its stdout lines, killed on drop.
@@ -649,6 +652,18 @@ impl Rig {
         std::fs::create_dir_all(&dir).expect("temp dir");
         let candump = opts.candump.then(|| dir.join("bus.log"));
         let config = write_config(&dir, candump.as_deref(), opts.plain_sensors);
+        if let Some(m) = opts.hqp_position_margin {
+            let text = std::fs::read_to_string(&config).expect("the rig's configuration");
+            let mut v: toml::Table = toml::from_str(&text).expect("it parses");
+            let hqp = v
+                .get_mut("controller")
+                .and_then(toml::Value::as_table_mut)
+                .and_then(|c| c.get_mut("hqp"))
+                .and_then(toml::Value::as_table_mut)
+                .expect("[controller.hqp]");
+            hqp.insert("position_margin".into(), toml::Value::Float(m));
+            std::fs::write(&config, toml::to_string(&v).expect("serialize")).expect("write");
+        }
         let socket = dir.join("ctl.sock");
         let truth = dir.join("truth.json");
         let clampd = clampd_exe();
