@@ -393,8 +393,8 @@ pub fn drive_object_uses(config: &MasterConfig) -> Vec<(u16, u8, ObjectUse, &'st
             }
             SdoOp::Write { index, sub, .. } => add(index, sub, ObjectUse::Write),
             SdoOp::Read { index, sub } => add(index, sub, ObjectUse::Read),
-            // The device may lack it (0x6062): nothing to require.
-            SdoOp::ReadOptional { .. } => {}
+            // The device may lack it (0x6062, PDOs 2..4): nothing to require.
+            SdoOp::ReadOptional { .. } | SdoOp::WriteOptional { .. } => {}
         }
     }
     for o in crate::cia402::drive_rpdo_mapping().objects() {
@@ -868,7 +868,9 @@ impl<B: CanBus> BusMaster<B> {
                 // Only the writes the description allows (the fixed 0x60C2 subs go); the
                 // identity reads come first, before any write.
                 ops.retain(|op| match op {
-                    SdoOp::Write { index, sub, .. } => d.writable(*index, *sub),
+                    SdoOp::Write { index, sub, .. } | SdoOp::WriteOptional { index, sub, .. } => {
+                        d.writable(*index, *sub)
+                    }
                     _ => true,
                 });
                 let mut first: Vec<SdoOp> = identity_reads(&d);

@@ -282,6 +282,11 @@ impl ObjectDictionary {
         self.entries.insert((index, sub), entry);
     }
 
+    /// Removes the entry at `index:sub` (a device without that object), returning it.
+    pub fn remove(&mut self, index: u16, sub: u8) -> Option<Entry> {
+        self.entries.remove(&(index, sub))
+    }
+
     /// The entry at `index:sub`.
     pub fn entry(&self, index: u16, sub: u8) -> Option<&Entry> {
         self.entries.get(&(index, sub))

@@ -40,6 +40,8 @@ struct Outcome {
     phase: NodePhase,
     /// Every frame the master sent (SDO requests, NMT), in order.
     sent: Vec<Frame>,
+    /// The ids the drive sent on one SYNC after the bring-up.
+    after_sync: Vec<u16>,
 }
 
 impl Outcome {
@@ -144,16 +146,24 @@ fn bring_up(
         }
         t = t + Duration::from_millis(1);
     }
-    // Whatever the master sent last.
+    // Whatever the master sent last (NMT start), to the drive too.
     while let Some(r) = dport.try_recv().unwrap() {
         if let Some(f) = r.frame() {
+            let _ = dev.on_frame(&f, t);
             sent.push(f);
         }
+    }
+    while dev.poll_transmit().is_some() {}
+    dev.process_sync();
+    let mut after_sync = Vec::new();
+    while let Some(f) = dev.poll_transmit() {
+        after_sync.push(f.id().raw());
     }
     Outcome {
         errors,
         phase: m.phase(node).unwrap(),
         sent,
+        after_sync,
     }
 }
 
@@ -482,4 +492,182 @@ fn a_written_value_outside_the_described_limits_or_of_another_size_is_refused() 
             "object 1017:00: producer heartbeat time: written as 2 bytes at bring-up but DataType=UNSIGNED32"
         ]
     );
+}
+
+/// A drive whose TPDO2 is on out of the box (as EPOS4 ships TPDO2..4: here TPDO2 = 0x283, every
+/// SYNC, velocity actual 0x606C), and a device that has no PDO 4 at all.
+fn vendor_default_tpdo2(with_pdo4: bool) -> impl Fn(&mut DriveDevice) {
+    move |d: &mut DriveDevice| {
+        let od = d.device_mut().od_mut();
+        od.set(0x1801, 1, Value::U32(0x283)).expect("0x1801:1");
+        od.set(0x1801, 2, Value::U8(1)).expect("0x1801:2");
+        od.set(0x1A01, 0, Value::U8(0)).expect("0x1A01:0");
+        od.set(0x1A01, 1, Value::U32(0x606C_0020))
+            .expect("0x1A01:1");
+        od.set(0x1A01, 0, Value::U8(1)).expect("0x1A01:0");
+        if !with_pdo4 {
+            for index in [0x1403u16, 0x1603, 0x1803, 0x1A03] {
+                let subs: Vec<u8> = od
+                    .iter()
+                    .filter(|((i, _), _)| *i == index)
+                    .map(|((_, s), _)| s)
+                    .collect();
+                for s in subs {
+                    let _ = od.remove(index, s);
+                }
+            }
+        }
+    }
+}
+
+/// Issue 15 item 2 (unused PDOs disabled): the bring-up writes RPDO2..4 and TPDO2..4 not valid
+/// (bit 31 of sub 1), so a vendor's default TPDO on SYNC does not load the bus; a drive that lacks
+/// a PDO aborts that write and still comes up; a described drive is not sent a PDO its EDS lacks.
+#[test]
+fn a_vendors_default_tpdo2_is_disabled_at_bring_up_and_a_missing_pdo4_is_no_failure() {
+    // The check can fail: this drive does send TPDO2 on SYNC before the bring-up touches it.
+    let mut before = DriveDevice::new(NodeId::new(3).unwrap(), DeviceConfig::default(), 5000);
+    vendor_default_tpdo2(true)(&mut before);
+    before.device_mut().mark_defaults();
+    before.start(Instant::ZERO);
+    let _ = before.on_frame(
+        &Frame::new(can_protocol::CanId::new(0).unwrap(), &[0x01, 3]).unwrap(),
+        Instant::ZERO,
+    );
+    while before.poll_transmit().is_some() {}
+    before.process_sync();
+    let mut ids = Vec::new();
+    while let Some(f) = before.poll_transmit() {
+        ids.push(f.id().raw());
+    }
+    assert!(
+        ids.contains(&0x283),
+        "the vendor default sends TPDO2 on SYNC: {ids:03x?}"
+    );
+
+    for (with_pdo4, described) in [(true, false), (false, false), (true, true)] {
+        let d = described.then(|| description(&emu_eds_text()));
+        let o = bring_up(
+            EMU_IDENTITY,
+            d,
+            Duration::from_millis(1),
+            vendor_default_tpdo2(with_pdo4),
+        );
+        let what = format!("PDO 4 present {with_pdo4}, described {described}");
+        assert!(o.errors.is_empty(), "{what}: {:?}", o.errors);
+        assert_eq!(o.phase, NodePhase::Operational, "{what}");
+        for index in [0x1401u16, 0x1402, 0x1403, 0x1801, 0x1802, 0x1803] {
+            assert_eq!(
+                o.downloads_to(index, 1),
+                1,
+                "{what}: {index:#06x}:01 written"
+            );
+        }
+        // The disabling writes carry the default COB-ID with bit 31 set.
+        let tpdo2 = o
+            .sent
+            .iter()
+            .find(|f| {
+                f.id().raw() == 0x603
+                    && f.data()[0] & 0xE0 == 0x20
+                    && f.data()[1..4] == [0x01, 0x18, 1]
+            })
+            .expect("the 0x1801:01 download");
+        assert_eq!(
+            u32::from_le_bytes([
+                tpdo2.data()[4],
+                tpdo2.data()[5],
+                tpdo2.data()[6],
+                tpdo2.data()[7]
+            ]),
+            0x8000_0283,
+            "{what}"
+        );
+        // On a SYNC after the bring-up: TPDO1, and no TPDO2.
+        assert!(
+            o.after_sync.contains(&0x183),
+            "{what}: {:03x?}",
+            o.after_sync
+        );
+        assert!(
+            !o.after_sync.contains(&0x283),
+            "{what}: {:03x?}",
+            o.after_sync
+        );
+    }
+    // A description without PDO 4: its PDO 4 is not written at all.
+    let text = emu_eds_text();
+    let without = strip_objects(&text, &["1403", "1603", "1803", "1A03"]);
+    let o = bring_up(
+        EMU_IDENTITY,
+        Some(description(&without)),
+        Duration::from_millis(1),
+        vendor_default_tpdo2(false),
+    );
+    assert!(o.errors.is_empty(), "{:?}", o.errors);
+    assert_eq!(o.phase, NodePhase::Operational);
+    assert_eq!(
+        o.downloads_to(0x1803, 1),
+        0,
+        "not in the EDS: never written"
+    );
+    assert_eq!(
+        o.downloads_to(0x1403, 1),
+        0,
+        "not in the EDS: never written"
+    );
+    assert_eq!(o.downloads_to(0x1802, 1), 1);
+}
+
+/// `text` without the object sections `names` (and their subs); the object lists renumbered
+/// without them.
+fn strip_objects(text: &str, names: &[&str]) -> String {
+    let gone = |index: &str| {
+        names.iter().any(|n| {
+            index
+                .trim()
+                .trim_start_matches("0x")
+                .trim_start_matches("0X")
+                .eq_ignore_ascii_case(n)
+        })
+    };
+    let mut out = String::new();
+    let mut skip = false;
+    let mut list: Option<Vec<String>> = None;
+    let flush = |list: &mut Option<Vec<String>>, out: &mut String| {
+        if let Some(items) = list.take() {
+            out.push_str(&format!("SupportedObjects={}\r\n", items.len()));
+            for (k, item) in items.iter().enumerate() {
+                out.push_str(&format!("{}={item}\r\n", k + 1));
+            }
+            out.push_str("\r\n");
+        }
+    };
+    for line in text.split_inclusive('\n') {
+        let t = line.trim();
+        if let Some(sec) = t.strip_prefix('[').and_then(|x| x.strip_suffix(']')) {
+            flush(&mut list, &mut out);
+            let lower = sec.to_ascii_lowercase();
+            skip = gone(lower.split("sub").next().unwrap_or(&lower));
+            if lower.ends_with("objects") && lower != "dummyobjects" {
+                out.push_str(line);
+                list = Some(Vec::new());
+                continue;
+            }
+        }
+        if let Some(items) = list.as_mut() {
+            if let Some((k, v)) = t.split_once('=')
+                && k.trim().parse::<u32>().is_ok()
+                && !gone(v)
+            {
+                items.push(v.trim().to_string());
+            }
+            continue;
+        }
+        if !skip {
+            out.push_str(line);
+        }
+    }
+    flush(&mut list, &mut out);
+    out
 }

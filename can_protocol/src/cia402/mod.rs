@@ -383,6 +383,30 @@ pub fn csp_setup_sequence(
     Ok(csp_setup_sequence_for(node, interpolation_period(cycle)?))
 }
 
+/// Disables RPDO2..4 and TPDO2..4 (sub 1, the COB-ID with bit 31 "not valid" set; CiA 301
+/// §7.5.2.35/37): only RPDO1 and TPDO1 are used, and a vendor's default TPDOs on SYNC (EPOS4:
+/// TPDO2..4 active out of the box) would add up to three frames a drive a cycle to a bus budgeted
+/// for one (`busload`). Optional writes: a drive with fewer PDOs aborts them and comes up; a
+/// described drive whose EDS lacks one, or has it read-only, is not sent it.
+pub fn unused_pdos_disabled(node: NodeId) -> Vec<crate::sdo::SdoOp> {
+    use crate::sdo::SdoOp;
+    let mut ops = Vec::with_capacity(6);
+    for n in 2..=4u8 {
+        let k = u16::from(n - 1);
+        ops.push(SdoOp::write_optional_u32(
+            0x1400 + k,
+            1,
+            0x8000_0000 | u32::from(rpdo_id(n, node).raw()),
+        ));
+        ops.push(SdoOp::write_optional_u32(
+            0x1800 + k,
+            1,
+            0x8000_0000 | u32::from(tpdo_id(n, node).raw()),
+        ));
+    }
+    ops
+}
+
 /// [`csp_setup_sequence`] with the interpolation period 0x60C2 (value, exponent) given.
 pub fn csp_setup_sequence_for(node: NodeId, (value, exp): (u8, i8)) -> Vec<crate::sdo::SdoOp> {
     use crate::sdo::SdoOp;
@@ -393,6 +417,7 @@ pub fn csp_setup_sequence_for(node: NodeId, (value, exp): (u8, i8)) -> Vec<crate
     ];
     ops.extend(drive_rpdo_config(node).setup_sequence());
     ops.extend(drive_tpdo_config(node).setup_sequence());
+    ops.extend(unused_pdos_disabled(node));
     ops.push(SdoOp::Read {
         index: obj::MODES_OF_OPERATION_DISPLAY,
         sub: 0,

@@ -31,6 +31,16 @@ pub enum SdoOp {
         /// Subindex.
         sub: u8,
     },
+    /// Write `data` to `index:sub` of an object the device may not have (PDOs 2..4 of a drive
+    /// with fewer): an abort skips it; a timeout still fails.
+    WriteOptional {
+        /// Index.
+        index: u16,
+        /// Subindex.
+        sub: u8,
+        /// Little-endian value bytes.
+        data: Vec<u8>,
+    },
 }
 
 impl SdoOp {
@@ -53,6 +63,14 @@ impl SdoOp {
     /// A write of a u32 (LE).
     pub fn write_u32(index: u16, sub: u8, v: u32) -> Self {
         Self::Write {
+            index,
+            sub,
+            data: v.to_le_bytes().to_vec(),
+        }
+    }
+    /// An optional write of a u32 (LE): [`SdoOp::WriteOptional`].
+    pub fn write_optional_u32(index: u16, sub: u8, v: u32) -> Self {
+        Self::WriteOptional {
             index,
             sub,
             data: v.to_le_bytes().to_vec(),
@@ -133,7 +151,10 @@ impl SdoSequence {
             match client.take_result() {
                 None => return SequenceStatus::Running,
                 Some(Err(crate::Error::SdoAbort { .. }))
-                    if matches!(self.ops.get(self.next), Some(SdoOp::ReadOptional { .. })) =>
+                    if matches!(
+                        self.ops.get(self.next),
+                        Some(SdoOp::ReadOptional { .. } | SdoOp::WriteOptional { .. })
+                    ) =>
                 {
                     self.started = false;
                     self.next += 1;
@@ -156,7 +177,9 @@ impl SdoSequence {
             return SequenceStatus::Done;
         };
         let r = match op {
-            SdoOp::Write { index, sub, data } => client.start_download(*index, *sub, data, now),
+            SdoOp::Write { index, sub, data } | SdoOp::WriteOptional { index, sub, data } => {
+                client.start_download(*index, *sub, data, now)
+            }
             SdoOp::Read { index, sub } | SdoOp::ReadOptional { index, sub } => {
                 client.start_upload(*index, *sub, now)
             }
@@ -190,6 +213,12 @@ impl SdoSequence {
                     Err(crate::Error::SdoAbort { .. }) => {}
                     Err(e) => return Err(e),
                 },
+                SdoOp::WriteOptional { index, sub, data } => {
+                    match sdo.download(*index, *sub, data) {
+                        Ok(()) | Err(crate::Error::SdoAbort { .. }) => {}
+                        Err(e) => return Err(e),
+                    }
+                }
             }
         }
         self.next = self.ops.len();
