@@ -184,7 +184,9 @@ mod tests {
         let writes: Vec<(u16, u8, Vec<u8>)> = ops
             .iter()
             .filter_map(|o| match o {
-                SdoOp::Write { index, sub, data } => Some((*index, *sub, data.clone())),
+                SdoOp::Write { index, sub, data } | SdoOp::WriteOptional { index, sub, data } => {
+                    Some((*index, *sub, data.clone()))
+                }
                 SdoOp::Read { .. } | SdoOp::ReadOptional { .. } => None,
             })
             .collect();
