@@ -696,6 +696,25 @@ pub fn build_emulator_with<B: can_protocol::CanBus>(
         external,
         ..EmulatorConfig::default()
     };
+    // The drive model each joint's description names (issue 15 item 5); a description of a
+    // drive the emulator has no model of leaves clampd's, whose identity the bring-up then
+    // refuses by name, as a real mismatch.
+    for (j, name) in model.joint_names().iter().enumerate() {
+        let Some(path) = cfg
+            .joint
+            .iter()
+            .find(|c| &c.name == name)
+            .and_then(|c| c.device.as_ref())
+        else {
+            continue;
+        };
+        if let Ok(d) = can_protocol::eds::DeviceDescription::from_file(path) {
+            let id = d.identity();
+            if let Some(v) = crate::emulator::DriveVariant::from_identity(id.vendor, id.product) {
+                ecfg.variants[j] = v;
+            }
+        }
+    }
     for (j, name) in model.joint_names().iter().enumerate() {
         if let Some(jc) = cfg.joint.iter().find(|c| &c.name == name) {
             ecfg.counts_per_rev = jc.counts_per_rev;

@@ -8,7 +8,7 @@ use std::path::Path;
 
 use can_protocol::eds::{DeviceDescription, EdsValue};
 use can_protocol::od::{ObjectDictionary, Value};
-use vcan_tests::emulator::{Emulator, EmulatorConfig, Topology};
+use vcan_tests::emulator::{DriveVariant, Emulator, EmulatorConfig, Topology};
 use vcan_tests::physics::setup::{DEFAULT_URDF, default_box_pose, load_robot, world_at_box};
 use vcan_tests::physics::{NJ, WorldParams};
 
@@ -110,6 +110,10 @@ fn differences(
 }
 
 fn emulator() -> Emulator<can_protocol::MemoryPort> {
+    emulator_with(EmulatorConfig::default())
+}
+
+fn emulator_with(config: EmulatorConfig) -> Emulator<can_protocol::MemoryPort> {
     let robot = load_robot(DEFAULT_URDF).expect("robot");
     let world =
         world_at_box(&robot, WorldParams::default(), &default_box_pose(), 0.05).expect("world");
@@ -117,12 +121,7 @@ fn emulator() -> Emulator<can_protocol::MemoryPort> {
     let buses: Vec<can_protocol::MemoryBus> = (0..topo.bus_count)
         .map(|i| can_protocol::MemoryBus::new(&format!("can{i}")))
         .collect();
-    Emulator::new(
-        buses.iter().map(|b| b.attach()).collect(),
-        world,
-        EmulatorConfig::default(),
-    )
-    .expect("emulator")
+    Emulator::new(buses.iter().map(|b| b.attach()).collect(), world, config).expect("emulator")
 }
 
 /// Checks every emulated drive against the text of a description.
@@ -168,6 +167,38 @@ fn the_shipped_eds_is_the_emulated_drives_object_dictionary() {
         (Some(ident[0]), Some(ident[1]), Some(ident[2]))
     );
     assert_eq!(id.device_type, Some(dev.config().device_type));
+}
+
+/// Issue 15 item 5: the Elmo-like drive model and its description `elmo-like-drive.eds` agree
+/// the same way, on every joint, and the file names the variant's identity (so a joint whose
+/// `device` names it gets that model in the simulation).
+#[test]
+fn the_elmo_like_eds_is_the_elmo_like_drives_object_dictionary() {
+    const ELMO: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/devices/elmo-like-drive.eds"
+    );
+    let emu = emulator_with(EmulatorConfig {
+        variants: [DriveVariant::ElmoLike; NJ],
+        ..EmulatorConfig::default()
+    });
+    let text = std::fs::read_to_string(Path::new(ELMO)).expect("read the EDS");
+    let diffs = check_all(&emu, &text);
+    assert!(diffs.is_empty(), "{}", diffs.join("\n"));
+    let d = DeviceDescription::from_file(Path::new(ELMO)).expect("from_file");
+    let id = d.identity();
+    assert_eq!(
+        DriveVariant::from_identity(id.vendor, id.product),
+        Some(DriveVariant::ElmoLike)
+    );
+    // What makes it another drive: no 0x6062, a fixed exponent, TPDO2 on.
+    let od = emu.drive(0).expect("drive").device().od();
+    assert!(od.entry(0x6062, 0).is_none());
+    assert!(!od.entry(0x60C2, 2).expect("60C2:2").access.writable());
+    assert_eq!(od.get_u32(0x1801, 1), Some(0x281));
+    // And the clampd drive's file does not describe it.
+    let clampd = std::fs::read_to_string(Path::new(EDS)).expect("read the EDS");
+    assert!(!check_all(&emu, &clampd).is_empty());
 }
 
 /// The comparison finds each kind of difference (so the test above can fail).

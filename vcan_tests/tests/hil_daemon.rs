@@ -474,7 +474,10 @@ fn stale_and_saturated_ft_missing_pdos_and_driver_error_frames_on_vcan_are_named
 /// and the python drives show what the daemon did to them: the NMT sequence, CSP (mode 8), the
 /// CiA 402 enable sequence to Operation enabled, SYNC-driven PDOs, a held position equal to the
 /// joint's true angle they started at (no jump at the enable), and on SIGTERM the daemon's safe
-/// stop: Quick stop active, never a transition that drops torque.
+/// stop: Quick stop active, never a transition that drops torque. The same rig has a mixed bus
+/// too: left_j5 on can2 is the emulator's Elmo-like drive (`config/devices/elmo-like-drive.eds`:
+/// 0x60C2:2 fixed, no 0x6062, TPDO2 on out of the box), left_j6 beside it clampd's; the Elmo-like
+/// drive is enabled with the others.
 #[test]
 fn third_party_python_canopen_drives_built_from_the_eds_are_brought_up_by_clampd_run_and_held() {
     let t0 = Instant::now();
@@ -482,8 +485,25 @@ fn third_party_python_canopen_drives_built_from_the_eds_are_brought_up_by_clampd
         "pydrives",
         &RigOptions {
             python_drives: vec![15, 16],
+            // A mixed bus as well (issue 15 item 5): left_j5 is the emulator's Elmo-like drive
+            // (its description), left_j6 on the same bus clampd's.
+            devices: vec![(
+                "left_j5".into(),
+                "config/devices/elmo-like-drive.eds".into(),
+            )],
             ..RigOptions::default()
         },
+    );
+    let truth = rig.truth_now();
+    assert_eq!(
+        truth["drives"][4]["variant"], "ElmoLike",
+        "{}",
+        truth["drives"]
+    );
+    assert_eq!(
+        truth["drives"][5]["variant"], "Clampd",
+        "{}",
+        truth["drives"]
     );
     let s = rig.status();
     for (k, name) in [(11, "right_j5"), (12, "right_j6")] {
@@ -500,6 +520,12 @@ fn third_party_python_canopen_drives_built_from_the_eds_are_brought_up_by_clampd
     });
     assert_eq!(s["state"], "hold", "{s}");
     assert!(s["fault"].is_null(), "{s}");
+    let truth = rig.truth_now();
+    assert_eq!(
+        truth["drives"][4]["state"], "OperationEnabled",
+        "the Elmo-like left_j5 enabled: {}",
+        truth["drives"][4]
+    );
     for d in &rig.python {
         let l = d.lines();
         let at = |want: &str| {

@@ -738,6 +738,8 @@ struct Truth {
 /// One drive's state and its heartbeat consumer's record (0x1016 / 0x6007, issue 15 item 4).
 #[derive(Debug, Clone, Serialize)]
 struct DriveTruth {
+    /// The drive model (`Clampd`, `ElmoLike`), as its joint's description named it.
+    variant: String,
     /// CiA 402 state (`OperationEnabled`, `QuickStopActive`, ...).
     state: String,
     /// Heartbeat consumer timeouts so far (each one a reaction per 0x6007).
@@ -875,6 +877,7 @@ fn truth_of(
         drives: (0..vcan_tests::physics::NJ)
             .filter_map(|j| e.drive(j).map(|d| (j, d)))
             .map(|(j, d)| DriveTruth {
+                variant: format!("{:?}", e.config().variants[j]),
                 state: format!("{:?}", d.state()),
                 heartbeat_losses: d.heartbeat_losses(),
                 connection_aborts: d.connection_aborts(),

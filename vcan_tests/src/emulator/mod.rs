@@ -91,6 +91,8 @@ pub struct EmulatorConfig {
     pub faults: Vec<Fault>,
     /// Seed of the current noise and frame fault generators.
     pub seed: u64,
+    /// The kind of drive each joint has (model order). Default: all [`DriveVariant::Clampd`].
+    pub variants: [DriveVariant; NJ],
     /// Joints whose drive is another device on the bus (a third-party drive in the HIL suite):
     /// the emulator's drive of such a joint never boots, hears no frame and sends none, and
     /// the physics holds the joint on its brake where it started. Default: none.
@@ -109,8 +111,69 @@ impl Default for EmulatorConfig {
             ft_protocols: [FtProtocol::Canopen; 2],
             faults: Vec::new(),
             seed: 3,
+            variants: [DriveVariant::Clampd; NJ],
             external: [false; NJ],
         }
+    }
+}
+
+/// An emulated drive model (issue 15 item 5): the same CiA 402 behaviour and physics, a vendor's
+/// object dictionary. Each has its description in `config/devices/`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DriveVariant {
+    /// clampd's own emulated drive (`clampd-emu-drive.eds`).
+    #[default]
+    Clampd,
+    /// Elmo-like (`elmo-like-drive.eds`): vendor 0x9A; 0x60C2:2 fixed at −3 (ms, read-only, as
+    /// Elmo's DSP 402 guide has it); no 0x6062; TPDO1 maps statusword and position only out of
+    /// the box, and TPDO2 (velocity actual, every SYNC) is on.
+    ElmoLike,
+}
+
+impl DriveVariant {
+    /// CiA 301 identity (vendor, product, revision, serial) of the variant.
+    pub const fn identity(self) -> [u32; 4] {
+        match self {
+            DriveVariant::Clampd => [0x0000_0C1A, 0x0000_0402, 1, 0],
+            DriveVariant::ElmoLike => [0x0000_009A, 0x0001_0402, 0x0001_0000, 0],
+        }
+    }
+
+    /// The variant whose identity `vendor`/`product` is (a joint's EDS names it), if any.
+    pub fn from_identity(vendor: Option<u32>, product: Option<u32>) -> Option<Self> {
+        [DriveVariant::Clampd, DriveVariant::ElmoLike]
+            .into_iter()
+            .find(|v| Some(v.identity()[0]) == vendor && Some(v.identity()[1]) == product)
+    }
+
+    /// Turns a freshly built clampd drive's dictionary into this variant's (its power-on
+    /// defaults: an NMT reset restores them).
+    fn apply(self, dev: &mut DriveDevice, node: NodeId) {
+        if self == DriveVariant::Clampd {
+            return;
+        }
+        let od = dev.device_mut().od_mut();
+        od.insert(
+            can_protocol::cia402::obj::INTERPOLATION_PERIOD,
+            2,
+            Entry::constant(Value::I8(-3)),
+        );
+        let _ = od.remove(can_protocol::cia402::obj::POSITION_DEMAND, 0);
+        let tpdo2 = u32::from(can_protocol::node::tpdo_id(2, node).raw());
+        for (index, sub, v) in [
+            (0x1A00u16, 0u8, Value::U8(0)),
+            (0x1A00, 1, Value::U32(0x6041_0010)),
+            (0x1A00, 2, Value::U32(0x6064_0020)),
+            (0x1A00, 0, Value::U8(2)),
+            (0x1801, 1, Value::U32(tpdo2)),
+            (0x1801, 2, Value::U8(1)),
+            (0x1A01, 0, Value::U8(0)),
+            (0x1A01, 1, Value::U32(0x606C_0020)),
+            (0x1A01, 0, Value::U8(1)),
+        ] {
+            let _ = od.set(index, sub, v);
+        }
+        dev.device_mut().mark_defaults();
     }
 }
 
@@ -320,7 +383,7 @@ impl<B: CanBus> Emulator<B> {
         let dev_cfg = |name: String| DeviceConfig {
             heartbeat_ms: config.heartbeat_ms,
             name,
-            identity: [0x0000_0C1A, 0x0000_0402, 1, 0],
+            identity: DriveVariant::Clampd.identity(),
             ..DeviceConfig::default()
         };
         let mut joints = Vec::with_capacity(NJ);
@@ -344,11 +407,16 @@ impl<B: CanBus> Emulator<B> {
                 bus: p.bus,
                 message: e.to_string(),
             })?;
-            let dev = DriveDevice::new(
+            let variant = config.variants[j];
+            let mut dev = DriveDevice::new(
                 node_id(p.node)?,
-                dev_cfg(format!("emulated drive {name}")),
+                DeviceConfig {
+                    identity: variant.identity(),
+                    ..dev_cfg(format!("emulated drive {name}"))
+                },
                 units.rated_current_ma,
             );
+            variant.apply(&mut dev, node_id(p.node)?);
             joints.push(JointDevice {
                 dev,
                 joint: j,

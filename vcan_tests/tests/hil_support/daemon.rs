@@ -391,6 +391,30 @@ pub struct RigOptions {
     /// `controller.hqp.position_margin` of the daemon (rad), as a scenario's `[controller]
     /// position_margin` sets it in `clampd-sim`; `None`: the shipped value.
     pub hqp_position_margin: Option<f64>,
+    /// Joints whose `[[joint]] device` is another description (joint name, file relative to the
+    /// repository), in both configurations: the emulator then builds the drive model the file
+    /// names (e.g. `config/devices/elmo-like-drive.eds`).
+    pub devices: Vec<(String, String)>,
+}
+
+/// Sets the `device` of the joints in `devices` in the configuration file `path`.
+fn set_devices(path: &Path, devices: &[(String, String)]) {
+    let text = std::fs::read_to_string(path).expect("the rig's configuration");
+    let mut v: toml::Table = toml::from_str(&text).expect("it parses");
+    let joints = v
+        .get_mut("joint")
+        .and_then(toml::Value::as_array_mut)
+        .expect("[[joint]]");
+    for (name, file) in devices {
+        let j = joints
+            .iter_mut()
+            .filter_map(toml::Value::as_table_mut)
+            .find(|j| j.get("name").and_then(toml::Value::as_str) == Some(name))
+            .unwrap_or_else(|| panic!("no joint {name}"));
+        let abs = Path::new(REPO).join(file).display().to_string();
+        j.insert("device".into(), toml::Value::String(abs));
+    }
+    std::fs::write(path, toml::to_string(&v).expect("serialize")).expect("write");
 }
 
 /// A third-party drive process (`cia402_drive.py`): its stdout lines, killed on drop.
@@ -652,6 +676,10 @@ impl Rig {
         std::fs::create_dir_all(&dir).expect("temp dir");
         let candump = opts.candump.then(|| dir.join("bus.log"));
         let config = write_config(&dir, candump.as_deref(), opts.plain_sensors);
+        if !opts.devices.is_empty() {
+            set_devices(&config, &opts.devices);
+            set_devices(&emu_config(&dir), &opts.devices);
+        }
         if let Some(m) = opts.hqp_position_margin {
             let text = std::fs::read_to_string(&config).expect("the rig's configuration");
             let mut v: toml::Table = toml::from_str(&text).expect("it parses");
