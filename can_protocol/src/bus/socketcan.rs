@@ -13,9 +13,8 @@
 //! the wire ([`WireFrame`]: extended ids, remote and error frames included), with the kernel's
 //! wall-clock stamp to an observer: that is what the daemon's bus log records.
 //!
-//!
 //! **System calls.** Frames are read in batches: one `recvmmsg` call takes up to
-//! [`RX_BATCH`](super::RX_BATCH) frames with their kernel stamps (the bus clock and the wall
+//! [`RX_BATCH`] frames with their kernel stamps (the bus clock and the wall
 //! clock are read once per batch, not per frame), and a batch shorter than that means the queue
 //! was empty, so the next non-blocking receive after it reports "nothing" without another call.
 //! [`CanBus::send_batch`] writes a cycle's frames with one `sendmmsg`. A bus joined to a
