@@ -119,8 +119,8 @@ else
         sed -n 's/.*"executable":"\([^"]*\)".*/\1/p')
     [ ${#exes[@]} -gt 0 ] || die "cargo built no HIL test executables (vcan_tests/tests/hil*.rs)"
     # One command a test (`--exact`), longest first by the durations measured in the guest
-    # (vcan_tests/hil/durations; a test not listed there goes first, as if long), so that guests
-    # run in parallel take the long ones early and finish together.
+    # (target/hil/durations from this machine's last runs, else vcan_tests/hil/durations; a test
+    # in neither goes first, as if long), so that guests run in parallel finish together.
     order=$(
         for exe in "${exes[@]}"; do
             bin=$(basename "$exe")
@@ -129,7 +129,9 @@ else
                 die "$exe --list failed"
             [ -n "$names" ] || die "$exe lists no tests"
             for name in $names; do
-                secs=$(awk -v k="$bin::$name" '$1 == k { print $2 }' "$hil_src/durations" 2>/dev/null)
+                # This machine's own measurement first (target/hil/durations, written by the
+                # last runs), then the repository's.
+                secs=$(awk -v k="$bin::$name" '$1 == k { print $2; exit }' "$hil/durations" "$hil_src/durations" 2>/dev/null)
                 printf '%s\t%s\n' "${secs:-100000}" "$exe --exact $name --test-threads=1"
             done
         done | sort -t "$(printf '\t')" -k1,1 -g -r -s | cut -f2-
@@ -612,6 +614,24 @@ else
     [ "$mode" = auto ] && say "kernel has no vcan (socket(AF_CAN) unsupported here): using a User-mode Linux guest"
     run_uml
 fi
+
+# The durations of the tests that passed, for the next run's order (target/hil/durations; the
+# entries of tests not run this time are kept).
+record_durations() {
+    [ -f "$run/status" ] || return 0
+    local new=$run/durations.new
+    sed -n 's/^HIL: \[[0-9]*\] PASS in \([0-9]*\)s: .*\/\([a-z_0-9]*\)-[0-9a-f]\{16\} --exact \([^ ]*\) .*/\2::\3 \1/p' \
+        "$run/status" > "$new" 2>/dev/null || return 0
+    [ -s "$new" ] || return 0
+    if [ -f "$hil/durations" ]; then
+        awk 'NR == FNR { seen[$1] = 1; print; next } !($1 in seen)' "$new" "$hil/durations" > "$new.all"
+    else
+        cp "$new" "$new.all"
+    fi
+    mv "$new.all" "$hil/durations"
+    rm -f "$new"
+}
+record_durations || true
 
 summary="(no summary: see $run)"
 [ -f "$run/summary" ] && summary=$(cat "$run/summary")
