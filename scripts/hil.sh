@@ -121,6 +121,12 @@ else
     # One command a test (`--exact`), longest first by the durations measured in the guest
     # (target/hil/durations from this machine's last runs, else vcan_tests/hil/durations; a test
     # in neither goes first, as if long), so that guests run in parallel finish together.
+    # (Only files that exist: awk stops at a missing one without reading the next.)
+    known=()
+    for f in "$hil/durations" "$hil_src/durations"; do
+        [ -f "$f" ] && known+=("$f")
+    done
+    [ ${#known[@]} -gt 0 ] || known=(/dev/null)
     order=$(
         for exe in "${exes[@]}"; do
             bin=$(basename "$exe")
@@ -131,7 +137,7 @@ else
             for name in $names; do
                 # This machine's own measurement first (target/hil/durations, written by the
                 # last runs), then the repository's.
-                secs=$(awk -v k="$bin::$name" '$1 == k { print $2; exit }' "$hil/durations" "$hil_src/durations" 2>/dev/null)
+                secs=$(awk -v k="$bin::$name" '$1 == k && !done { print $2; done = 1 }' "${known[@]}")
                 printf '%s\t%s\n' "${secs:-100000}" "$exe --exact $name --test-threads=1"
             done
         done | sort -t "$(printf '\t')" -k1,1 -g -r -s | cut -f2-
