@@ -367,9 +367,15 @@ fn record_through_the_ctl_socket_during_a_clamp_reads_back_and_plots() {
         "squeeze while clamped: median {median:.2} N, max {:.2} N, {blind} rows without an estimate",
         sq[sq.len() - 1]
     );
+    // Its maximum within the controller's range, f_max + 5 % (issue 14 item 4). Not a tighter
+    // bound: the box rests on its table here, and the slip guard's known rise on a support
+    // (issue 14, see the switch back below) sometimes starts inside the recorded window — seen
+    // 2026-12-25 in 3 of 16 runs on an idle machine, max 42.9–44.9 N against 18.0–18.7 N in the
+    // others, which the former bound of 40 N failed.
     assert!(
-        median > 8.0 && sq[sq.len() - 1] < 40.0,
-        "squeeze median {median:.2} N"
+        median > 8.0 && sq[sq.len() - 1] <= 1.05 * cfg_f_max,
+        "squeeze median {median:.2} N, max {:.2} N (f_max {cfg_f_max} N)",
+        sq[sq.len() - 1]
     );
     // One row per cycle: consecutive rows one cycle apart (an overrun skips cycles, never adds).
     assert!(
