@@ -15,6 +15,7 @@ Prints "ready" once it listens, then waits for the device's boot-up, and prints 
 and "done" last. Any failure raises (non-zero exit, traceback on stderr).
 """
 import sys
+import threading
 
 import canopen
 from canopen.objectdictionary import ObjectDictionary
@@ -36,9 +37,15 @@ def main():
     network.connect(interface="socketcan", channel=interface)
     node = network.add_node(node_id, ObjectDictionary())
     node.sdo.RESPONSE_TIMEOUT = 10.0
+    # Listen for the boot-up before saying "ready": python-canopen's wait_for_bootup forgets a
+    # boot-up that came before it was called, and the device boots as soon as it reads "ready"
+    # (seen failing once in a full HIL run, 2026-12-25).
+    booted = threading.Event()
+    network.subscribe(0x700 + node_id, lambda _id, data, _t: data[:1] == b"\x00" and booted.set())
     print("ready", flush=True)
     try:
-        node.nmt.wait_for_bootup(TIMEOUT_S)
+        if not booted.wait(TIMEOUT_S):
+            raise RuntimeError(f"no boot-up of node {node_id} within {TIMEOUT_S} s")
         say("bootup", 1)
         say("device_type", int.from_bytes(node.sdo.upload(0x1000, 0), "little"))
         say("name", node.sdo.upload(0x1008, 0).decode())
