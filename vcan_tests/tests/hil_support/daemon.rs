@@ -397,24 +397,31 @@ pub struct RigOptions {
     pub devices: Vec<(String, String)>,
 }
 
-/// Sets the `device` of the joints in `devices` in the configuration file `path`.
-fn set_devices(path: &Path, devices: &[(String, String)]) {
+/// Reads the configuration file `path`, lets `edit` change it, writes it back.
+fn patch_config(path: &Path, edit: impl FnOnce(&mut toml::Table)) {
     let text = std::fs::read_to_string(path).expect("the rig's configuration");
     let mut v: toml::Table = toml::from_str(&text).expect("it parses");
-    let joints = v
-        .get_mut("joint")
-        .and_then(toml::Value::as_array_mut)
-        .expect("[[joint]]");
-    for (name, file) in devices {
-        let j = joints
-            .iter_mut()
-            .filter_map(toml::Value::as_table_mut)
-            .find(|j| j.get("name").and_then(toml::Value::as_str) == Some(name))
-            .unwrap_or_else(|| panic!("no joint {name}"));
-        let abs = Path::new(REPO).join(file).display().to_string();
-        j.insert("device".into(), toml::Value::String(abs));
-    }
+    edit(&mut v);
     std::fs::write(path, toml::to_string(&v).expect("serialize")).expect("write");
+}
+
+/// Sets the `device` of the joints in `devices` in the configuration file `path`.
+fn set_devices(path: &Path, devices: &[(String, String)]) {
+    patch_config(path, |v| {
+        let joints = v
+            .get_mut("joint")
+            .and_then(toml::Value::as_array_mut)
+            .expect("[[joint]]");
+        for (name, file) in devices {
+            let j = joints
+                .iter_mut()
+                .filter_map(toml::Value::as_table_mut)
+                .find(|j| j.get("name").and_then(toml::Value::as_str) == Some(name))
+                .unwrap_or_else(|| panic!("no joint {name}"));
+            let abs = Path::new(REPO).join(file).display().to_string();
+            j.insert("device".into(), toml::Value::String(abs));
+        }
+    });
 }
 
 /// A third-party drive process (`cia402_drive.py`): its stdout lines, killed on drop.
@@ -681,16 +688,15 @@ impl Rig {
             set_devices(&emu_config(&dir), &opts.devices);
         }
         if let Some(m) = opts.hqp_position_margin {
-            let text = std::fs::read_to_string(&config).expect("the rig's configuration");
-            let mut v: toml::Table = toml::from_str(&text).expect("it parses");
-            let hqp = v
-                .get_mut("controller")
-                .and_then(toml::Value::as_table_mut)
-                .and_then(|c| c.get_mut("hqp"))
-                .and_then(toml::Value::as_table_mut)
-                .expect("[controller.hqp]");
-            hqp.insert("position_margin".into(), toml::Value::Float(m));
-            std::fs::write(&config, toml::to_string(&v).expect("serialize")).expect("write");
+            patch_config(&config, |v| {
+                let hqp = v
+                    .get_mut("controller")
+                    .and_then(toml::Value::as_table_mut)
+                    .and_then(|c| c.get_mut("hqp"))
+                    .and_then(toml::Value::as_table_mut)
+                    .expect("[controller.hqp]");
+                hqp.insert("position_margin".into(), toml::Value::Float(m));
+            });
         }
         let socket = dir.join("ctl.sock");
         let truth = dir.join("truth.json");
